@@ -1,0 +1,40 @@
+//! The interface every controller implements, and what it reports about each step.
+
+use glam::DVec3;
+use serde::Serialize;
+
+use crate::model::{Input, State};
+
+/// What a controller reports about its last step, for plots, recording and metrics.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct Diagnostics {
+    /// Wall time of the last step, s.
+    pub solve_s: f64,
+    /// Lowest sampled cost of the last iteration.
+    pub min_cost: f64,
+    /// Effective sample size `1 / Σ w²` of the last iteration.
+    pub effective_samples: f64,
+    /// Gate the controller is flying to.
+    pub target_gate: Option<usize>,
+    /// Predicted positions of the nominal trajectory after the last update.
+    #[serde(skip)]
+    pub predicted: Vec<DVec3>,
+}
+
+/// A feedback controller: from the measured state to the rotor-thrust rates to apply.
+pub trait Controller: Send {
+    /// Computes the input to apply from `time_s` on, given the measured `state`.
+    fn step(&mut self, time_s: f64, state: &State<f64>) -> Input<f64>;
+
+    /// What the last step found.
+    fn diagnostics(&self) -> &Diagnostics;
+
+    /// The solver's name in reports (`mppi`, `ocp`).
+    fn solver(&self) -> &'static str;
+
+    /// The objective's name in reports.
+    fn objective(&self) -> &'static str;
+
+    /// Where the computation runs (`cpu`, `gpu`).
+    fn backend(&self) -> &'static str;
+}

@@ -1,0 +1,35 @@
+//! # mppi-racing
+//!
+//! Flies a simulated racing quadrotor through gates with Model Predictive Path Integral control,
+//! after Zhao, Guan and Li, *Rethinking Reference Trajectories in Agile Drone Racing* (the paper in
+//! `shared/reference/paper.tex`).
+//!
+//! The data path:
+//! ```text
+//! tracks/*.ron ─► track (gates, start, gate-crossing geometry)
+//!                   ▼
+//!             controller ── mppi (sampling, rollouts, softmax update; CPU backend)
+//!                   │        objective: gate progress (+ shared feasibility costs)
+//!                   ▼
+//!             sim (plant = model + RK4, referee: passes / misses / crashes / laps) ─► metrics
+//!                   ▼
+//!             cli (`fly`, human summary or `--json`)
+//! ```
+//! One quadrotor model ([`model`]) written over a scalar trait serves the plant (`f64`), the
+//! MPPI rollouts (lanes of `f32`) and any later gradient-based solver.
+
+pub mod cli;
+pub mod controller;
+pub mod fsutil;
+pub mod model;
+pub mod mppi;
+pub mod objective;
+pub mod sim;
+pub mod track;
+
+pub use controller::{Controller, Diagnostics};
+pub use model::{QuadParams, State};
+pub use mppi::{Mppi, MppiParams, NoiseSigma};
+pub use objective::{Feasibility, FeasibilityParams, GateProgress, GateProgressParams, Objective};
+pub use sim::{RunReport, SimConfig};
+pub use track::{Gate, GateFrame, Pose, Track};

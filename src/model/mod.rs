@@ -1,0 +1,291 @@
+//! The quadrotor: parameters, state layout, continuous dynamics (paper eq. 2) and the RK4 step.
+//!
+//! The state is `x = [p, v, q, ω, T]` (17 numbers: position and velocity in the world frame, the
+//! body-to-world unit quaternion `(w, x, y, z)`, body rates, and the four rotor thrusts); the
+//! input is `u = dT/dt`, the four rotor-thrust rates. Everything is generic over [`Real`] so that
+//! the simulator, the MPPI rollouts and the OCP Jacobians use this one definition.
+
+mod real;
+
+pub use real::{LANES, Lanes, Real};
+
+use serde::{Deserialize, Serialize};
+
+/// Number of state components.
+pub const STATE_DIM: usize = 17;
+/// Number of input components (rotor-thrust rates).
+pub const INPUT_DIM: usize = 4;
+/// Offset of the position `p` in the state vector.
+pub const P: usize = 0;
+/// Offset of the velocity `v`.
+pub const V: usize = 3;
+/// Offset of the quaternion `q = (w, x, y, z)`.
+pub const Q: usize = 6;
+/// Offset of the body rates `ω`.
+pub const W: usize = 10;
+/// Offset of the rotor thrusts `T1..T4`.
+pub const T: usize = 13;
+
+/// Gravity, m/s², along world −z.
+pub const GRAVITY: f64 = 9.81;
+
+/// A state vector; see the module docs for the layout.
+pub type State<S> = [S; STATE_DIM];
+/// An input vector: rotor-thrust rates in N/s.
+pub type Input<S> = [S; INPUT_DIM];
+
+/// Physical parameters of the quadrotor. Defaults are the CPC quadrotor of Foehn et al. (2021)
+/// used by the paper (Table I).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct QuadParams {
+    /// Mass, kg.
+    pub mass_kg: f64,
+    /// Distance from the centre to each rotor, m (rotors sit on the diagonals of an X frame).
+    pub arm_m: f64,
+    /// Diagonal of the inertia tensor, kg m².
+    pub inertia: [f64; 3],
+    /// Rotor drag-torque coefficient: yaw torque per newton of thrust, m.
+    pub c_tau: f64,
+    /// Lowest rotor thrust, N.
+    pub thrust_min_n: f64,
+    /// Highest rotor thrust, N.
+    pub thrust_max_n: f64,
+    /// Largest rotor-thrust rate, N/s. Not in the paper's model: a 5" racing motor spins from idle
+    /// to full thrust in roughly 0.1 s, so 60 N/s (6.9 N in 0.115 s) is a physical bound that still
+    /// lets the controller use the full thrust range within four MPPI steps.
+    pub thrust_rate_max_n_per_s: f64,
+    /// Body-rate limit, rad/s (paper Table I); the controllers penalise or constrain beyond it.
+    pub body_rate_max_rad_s: f64,
+    /// Linear drag coefficients in the body frame, 1/s (`−R D Rᵀ v`); zero as in the paper's runs.
+    pub drag: [f64; 3],
+}
+
+impl Default for QuadParams {
+    fn default() -> Self {
+        Self {
+            mass_kg: 0.85,
+            arm_m: 0.15,
+            inertia: [0.001, 0.001, 0.0017],
+            c_tau: 0.05,
+            thrust_min_n: 0.0,
+            thrust_max_n: 6.879,
+            thrust_rate_max_n_per_s: 60.0,
+            body_rate_max_rad_s: 10.0,
+            drag: [0.0; 3],
+        }
+    }
+}
+
+impl QuadParams {
+    /// Rotor thrust that holds the quadrotor in hover, N.
+    #[must_use]
+    pub fn hover_thrust_n(&self) -> f64 {
+        self.mass_kg * GRAVITY / 4.0
+    }
+
+    /// The state hovering at `position` with heading `yaw_rad`.
+    #[must_use]
+    pub fn hover_state(&self, position: [f64; 3], yaw_rad: f64) -> State<f64> {
+        let mut x = [0.0; STATE_DIM];
+        x[P..P + 3].copy_from_slice(&position);
+        x[Q] = (yaw_rad / 2.0).cos();
+        x[Q + 3] = (yaw_rad / 2.0).sin();
+        x[T..T + 4].fill(self.hover_thrust_n());
+        x
+    }
+
+    /// The parameters converted once to the scalar type `S`, for use in inner loops.
+    #[must_use]
+    pub fn constants<S: Real>(&self) -> Constants<S> {
+        let [jx, jy, jz] = self.inertia;
+        Constants {
+            inv_mass: S::cst(1.0 / self.mass_kg),
+            arm_diag: S::cst(self.arm_m / std::f64::consts::SQRT_2),
+            c_tau: S::cst(self.c_tau),
+            j: [S::cst(jx), S::cst(jy), S::cst(jz)],
+            inv_j: [S::cst(1.0 / jx), S::cst(1.0 / jy), S::cst(1.0 / jz)],
+            gravity: S::cst(GRAVITY),
+            drag: self.drag.iter().any(|&d| d != 0.0).then(|| self.drag.map(S::cst)),
+            thrust_min: S::cst(self.thrust_min_n),
+            thrust_max: S::cst(self.thrust_max_n),
+            rate_max: S::cst(self.thrust_rate_max_n_per_s),
+        }
+    }
+}
+
+/// [`QuadParams`] in the scalar type of a computation.
+#[derive(Clone, Copy, Debug)]
+pub struct Constants<S> {
+    inv_mass: S,
+    arm_diag: S,
+    c_tau: S,
+    j: [S; 3],
+    inv_j: [S; 3],
+    gravity: S,
+    /// `None` when there is no drag, so the common case skips the two rotations.
+    drag: Option<[S; 3]>,
+    thrust_min: S,
+    thrust_max: S,
+    rate_max: S,
+}
+
+/// Body torques from the four rotor thrusts (X configuration, arms on the diagonals).
+///
+/// Rotor 1 rolls positive, pitches negative and yaws positive; see the paper's eq. 2.
+#[inline(always)]
+pub fn torques<S: Real>(c: &Constants<S>, t: [S; 4]) -> [S; 3] {
+    let [t1, t2, t3, t4] = t;
+    [
+        c.arm_diag * (t1 + t2 - t3 - t4),
+        c.arm_diag * (-t1 + t2 + t3 - t4),
+        c.c_tau * (t1 - t2 + t3 - t4),
+    ]
+}
+
+/// Rotates the body-frame vector `b` into the world frame by the unit quaternion `q = (w, x, y, z)`.
+#[inline(always)]
+pub fn rotate<S: Real>(q: [S; 4], b: [S; 3]) -> [S; 3] {
+    let [w, x, y, z] = q;
+    let two = S::cst(2.0);
+    // t = 2 (q_vec × b);  result = b + w t + q_vec × t
+    let t = [
+        two * (y * b[2] - z * b[1]),
+        two * (z * b[0] - x * b[2]),
+        two * (x * b[1] - y * b[0]),
+    ];
+    [
+        b[0] + w * t[0] + (y * t[2] - z * t[1]),
+        b[1] + w * t[1] + (z * t[0] - x * t[2]),
+        b[2] + w * t[2] + (x * t[1] - y * t[0]),
+    ]
+}
+
+/// The continuous dynamics `ẋ = f(x, u)` of paper eq. 2.
+#[inline(always)]
+pub fn derivative<S: Real>(c: &Constants<S>, x: &State<S>, u: &Input<S>) -> State<S> {
+    let q = [x[Q], x[Q + 1], x[Q + 2], x[Q + 3]];
+    let w = [x[W], x[W + 1], x[W + 2]];
+    let thrust = [x[T], x[T + 1], x[T + 2], x[T + 3]];
+    let collective = (thrust[0] + thrust[1] + thrust[2] + thrust[3]) * c.inv_mass;
+
+    // Thrust acts along body z: its world direction is the third column of R(q).
+    let [qw, qx, qy, qz] = q;
+    let two = S::cst(2.0);
+    let one = S::cst(1.0);
+    let z_axis = [
+        two * (qx * qz + qw * qy),
+        two * (qy * qz - qw * qx),
+        one - two * (qx * qx + qy * qy),
+    ];
+    let mut acc = [
+        z_axis[0] * collective,
+        z_axis[1] * collective,
+        z_axis[2] * collective - c.gravity,
+    ];
+    if let Some(d) = c.drag {
+        // −R D Rᵀ v: rotate v into the body frame, scale, rotate back.
+        let conj = [qw, -qx, -qy, -qz];
+        let vb = rotate(conj, [x[V], x[V + 1], x[V + 2]]);
+        let drag = rotate(q, [d[0] * vb[0], d[1] * vb[1], d[2] * vb[2]]);
+        for i in 0..3 {
+            acc[i] = acc[i] - drag[i];
+        }
+    }
+
+    let half = S::cst(0.5);
+    let q_dot = [
+        half * (-qx * w[0] - qy * w[1] - qz * w[2]),
+        half * (qw * w[0] + qy * w[2] - qz * w[1]),
+        half * (qw * w[1] - qx * w[2] + qz * w[0]),
+        half * (qw * w[2] + qx * w[1] - qy * w[0]),
+    ];
+
+    // J⁻¹ (τ − ω × Jω), J diagonal.
+    let tau = torques(c, thrust);
+    let jw = [c.j[0] * w[0], c.j[1] * w[1], c.j[2] * w[2]];
+    let gyro = [
+        w[1] * jw[2] - w[2] * jw[1],
+        w[2] * jw[0] - w[0] * jw[2],
+        w[0] * jw[1] - w[1] * jw[0],
+    ];
+
+    [
+        x[V],
+        x[V + 1],
+        x[V + 2],
+        acc[0],
+        acc[1],
+        acc[2],
+        q_dot[0],
+        q_dot[1],
+        q_dot[2],
+        q_dot[3],
+        c.inv_j[0] * (tau[0] - gyro[0]),
+        c.inv_j[1] * (tau[1] - gyro[1]),
+        c.inv_j[2] * (tau[2] - gyro[2]),
+        u[0],
+        u[1],
+        u[2],
+        u[3],
+    ]
+}
+
+/// The input that actually acts during a step of `h` seconds from `x`: the commanded rates limited
+/// to the rate bound and to what keeps each thrust inside `[T_min, T_max]` over the step.
+///
+/// MPPI averages these effective inputs (not the raw samples), so a nominal sequence cannot drift
+/// to the rate bound while the thrusts sit at their limit.
+#[inline(always)]
+pub fn saturate_input<S: Real>(c: &Constants<S>, x: &State<S>, u: &Input<S>, h: S) -> Input<S> {
+    let inv_h = S::cst(1.0) / h;
+    std::array::from_fn(|i| {
+        let rate = u[i].clamp_to(-c.rate_max, c.rate_max);
+        let reached = (x[T + i] + rate * h).clamp_to(c.thrust_min, c.thrust_max);
+        (reached - x[T + i]) * inv_h
+    })
+}
+
+/// One RK4 step of `h` seconds with the input held constant. Returns the next state (quaternion
+/// renormalised, thrusts inside their bounds) and the effective input that acted.
+#[inline(always)]
+pub fn rk4_step<S: Real>(
+    c: &Constants<S>,
+    x: &State<S>,
+    u: &Input<S>,
+    h: S,
+) -> (State<S>, Input<S>) {
+    let u = saturate_input(c, x, u, h);
+    let half = h * S::cst(0.5);
+    let k1 = derivative(c, x, &u);
+    let k2 = derivative(c, &axpy(x, &k1, half), &u);
+    let k3 = derivative(c, &axpy(x, &k2, half), &u);
+    let k4 = derivative(c, &axpy(x, &k3, h), &u);
+    let sixth = h / S::cst(6.0);
+    let two = S::cst(2.0);
+    let mut next: State<S> =
+        std::array::from_fn(|i| x[i] + sixth * (k1[i] + two * (k2[i] + k3[i]) + k4[i]));
+    let norm = (next[Q] * next[Q]
+        + next[Q + 1] * next[Q + 1]
+        + next[Q + 2] * next[Q + 2]
+        + next[Q + 3] * next[Q + 3])
+        .sqrt();
+    let inv_norm = S::cst(1.0) / norm;
+    for value in &mut next[Q..Q + 4] {
+        *value = *value * inv_norm;
+    }
+    // Thrust integrates exactly (it is linear in time); the clamp only removes rounding.
+    for value in &mut next[T..T + 4] {
+        *value = value.clamp_to(c.thrust_min, c.thrust_max);
+    }
+    (next, u)
+}
+
+/// `x + h k`.
+#[inline(always)]
+fn axpy<S: Real>(x: &State<S>, k: &State<S>, h: S) -> State<S> {
+    std::array::from_fn(|i| x[i] + h * k[i])
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,271 @@
+//! Model Predictive Path Integral control (paper eqs. 3–5, Algorithm 1), CPU backend.
+//!
+//! Each iteration draws `M` input sequences around the warm-started nominal, rolls them out with
+//! the shared RK4 model, costs them with the objective plus the feasibility terms, and replaces
+//! the nominal by the softmax-weighted average of the inputs that acted. Samples are advanced
+//! `LANES` at a time in structure-of-arrays form (vectorised by the compiler) and blocks of lanes
+//! run in parallel with rayon. Noise is a pure function of (seed, iteration, sample, step), so a
+//! run is reproducible whatever the thread count.
+
+mod noise;
+mod params;
+
+pub use noise::{normals, pcg4d};
+pub use params::{MppiParams, NoiseSigma, ParamError};
+
+use std::time::Instant;
+
+use glam::DVec3;
+use rayon::prelude::*;
+
+use crate::controller::{Controller, Diagnostics};
+use crate::model::{
+    Constants, INPUT_DIM, Input, LANES, Lanes, P, QuadParams, STATE_DIM, State, rk4_step,
+};
+use crate::objective::{Feasibility, IterationContext, Objective, Rollout};
+
+/// Rotor signs of the roll, pitch and yaw noise directions (the torque map of paper eq. 2), so
+/// noise drawn in the collective/roll/pitch/yaw basis becomes rotor-thrust rates.
+const MIX: [[f32; 4]; 3] = [[1.0, 1.0, -1.0, -1.0], [-1.0, 1.0, 1.0, -1.0], [1.0, -1.0, 1.0, -1.0]];
+
+/// The MPPI controller on the CPU.
+pub struct Mppi {
+    params: MppiParams,
+    lanes_model: Constants<Lanes>,
+    scalar_model: Constants<f32>,
+    objective: Box<dyn Objective>,
+    feasibility: Feasibility,
+    /// Nominal input sequence, `K` rotor-rate vectors.
+    nominal: Vec<Input<f32>>,
+    /// Effective inputs of every sample, sample-major: `M × K`.
+    sampled: Vec<Input<f32>>,
+    costs: Vec<f64>,
+    iteration: u32,
+    last_time_s: Option<f64>,
+    diagnostics: Diagnostics,
+}
+
+impl Mppi {
+    /// An MPPI controller for `quad` minimising `objective` plus `feasibility`.
+    ///
+    /// # Errors
+    /// [`ParamError`] if the parameters are out of range.
+    pub fn new(
+        params: MppiParams,
+        quad: QuadParams,
+        objective: Box<dyn Objective>,
+        feasibility: Feasibility,
+    ) -> Result<Self, ParamError> {
+        params.validate()?;
+        let (m, k) = (params.padded_samples(), params.horizon);
+        Ok(Self {
+            lanes_model: quad.constants(),
+            scalar_model: quad.constants(),
+            objective,
+            feasibility,
+            nominal: vec![[0.0; INPUT_DIM]; k],
+            sampled: vec![[0.0; INPUT_DIM]; m * k],
+            costs: vec![0.0; m],
+            iteration: 0,
+            last_time_s: None,
+            diagnostics: Diagnostics::default(),
+            params,
+        })
+    }
+
+    /// The parameters in use.
+    #[must_use]
+    pub fn params(&self) -> &MppiParams {
+        &self.params
+    }
+
+    /// The current nominal input sequence.
+    #[must_use]
+    pub fn nominal(&self) -> &[Input<f32>] {
+        &self.nominal
+    }
+
+    /// Sampled costs of the last iteration (sample 0 is the unperturbed nominal).
+    #[must_use]
+    pub fn costs(&self) -> &[f64] {
+        &self.costs
+    }
+
+    /// Shifts the nominal forward by `elapsed_s`, interpolating between steps; inputs past the
+    /// end of the old horizon are zero (hold the thrusts).
+    fn warm_start(&mut self, elapsed_s: f64) {
+        let shift = (elapsed_s / self.params.dt_s).max(0.0);
+        let old = self.nominal.clone();
+        let at = |i: usize| old.get(i).copied().unwrap_or([0.0; INPUT_DIM]);
+        let whole = shift.floor() as usize;
+        let frac = (shift - shift.floor()) as f32;
+        for (k, u) in self.nominal.iter_mut().enumerate() {
+            let (a, b) = (at(k + whole), at(k + whole + 1));
+            *u = std::array::from_fn(|i| a[i] + (b[i] - a[i]) * frac);
+        }
+    }
+
+    /// Rolls out every sample and costs it; fills `self.sampled` and `self.costs`.
+    fn evaluate_samples(&mut self, x0: &State<f32>) {
+        let k_len = self.params.horizon;
+        let dt = Lanes::splat(self.params.dt_s as f32);
+        let sigma = self.params.sigma.as_array();
+        let seed = self.params.seed_u32();
+        let iteration = self.iteration;
+        let (model, objective, feasibility, nominal) =
+            (&self.lanes_model, &*self.objective, &self.feasibility, &self.nominal);
+        let x0_lanes: State<Lanes> = x0.map(Lanes::splat);
+
+        self.sampled
+            .par_chunks_mut(LANES * k_len)
+            .zip(self.costs.par_chunks_mut(LANES))
+            .enumerate()
+            .for_each_init(
+                || (vec![[Lanes::splat(0.0); STATE_DIM]; k_len + 1], vec![[0f32; STATE_DIM]; k_len + 1]),
+                |(lane_states, states), (block, (inputs, costs))| {
+                    let first = (block * LANES) as u32;
+                    lane_states[0] = x0_lanes;
+                    for k in 0..k_len {
+                        let n = normals(seed, iteration, first, k as u32);
+                        let u: Input<Lanes> = std::array::from_fn(|r| {
+                            let noise = n[0] * Lanes::splat(sigma[0])
+                                + n[1] * Lanes::splat(sigma[1] * MIX[0][r])
+                                + n[2] * Lanes::splat(sigma[2] * MIX[1][r])
+                                + n[3] * Lanes::splat(sigma[3] * MIX[2][r]);
+                            let mut v = Lanes::splat(nominal[k][r]) + noise;
+                            if first == 0 {
+                                v.0[0] = nominal[k][r]; // sample 0 is the nominal itself
+                            }
+                            v
+                        });
+                        let (next, acted) = rk4_step(model, &lane_states[k], &u, dt);
+                        lane_states[k + 1] = next;
+                        for l in 0..LANES {
+                            inputs[l * k_len + k] = std::array::from_fn(|r| acted[r].0[l]);
+                        }
+                    }
+                    for l in 0..LANES {
+                        for (s, ls) in states.iter_mut().zip(lane_states.iter()) {
+                            *s = std::array::from_fn(|i| ls[i].0[l]);
+                        }
+                        let rollout =
+                            Rollout { states, inputs: &inputs[l * k_len..(l + 1) * k_len] };
+                        costs[l] = feasibility.cost(&rollout) + objective.cost(&rollout);
+                    }
+                },
+            );
+    }
+
+    /// Softmax weights of the sampled costs at temperature λ, and the weighted-average update.
+    fn update_nominal(&mut self) {
+        let k_len = self.params.horizon;
+        let m = self.params.samples;
+        let costs = &self.costs[..m];
+        let min_cost = costs.iter().copied().fold(f64::INFINITY, f64::min);
+        let inv_lambda = 1.0 / self.params.lambda;
+        let (sum, sum_sq, weighted) = costs
+            .par_iter()
+            .zip(self.sampled.par_chunks(k_len))
+            .fold(
+                || (0.0f64, 0.0f64, vec![[0.0f64; INPUT_DIM]; k_len]),
+                |(mut s, mut s2, mut acc), (&c, seq)| {
+                    let w = if c.is_finite() { (-(c - min_cost) * inv_lambda).exp() } else { 0.0 };
+                    s += w;
+                    s2 += w * w;
+                    for (a, u) in acc.iter_mut().zip(seq) {
+                        for i in 0..INPUT_DIM {
+                            a[i] += w * f64::from(u[i]);
+                        }
+                    }
+                    (s, s2, acc)
+                },
+            )
+            .reduce(
+                || (0.0, 0.0, vec![[0.0; INPUT_DIM]; k_len]),
+                |(s, s2, mut acc), (t, t2, other)| {
+                    for (a, b) in acc.iter_mut().zip(&other) {
+                        for i in 0..INPUT_DIM {
+                            a[i] += b[i];
+                        }
+                    }
+                    (s + t, s2 + t2, acc)
+                },
+            );
+        if sum > 0.0 && min_cost.is_finite() {
+            for (u, a) in self.nominal.iter_mut().zip(&weighted) {
+                *u = a.map(|v| (v / sum) as f32);
+            }
+        }
+        self.diagnostics.min_cost = min_cost;
+        self.diagnostics.effective_samples = if sum_sq > 0.0 { sum * sum / sum_sq } else { 0.0 };
+    }
+
+    /// Rolls out the nominal sequence from `x0` (scalar), returning states and acted inputs.
+    fn nominal_rollout(&self, x0: &State<f32>) -> (Vec<State<f32>>, Vec<Input<f32>>) {
+        let dt = self.params.dt_s as f32;
+        let mut states = vec![*x0];
+        let mut inputs = Vec::with_capacity(self.nominal.len());
+        for u in &self.nominal {
+            let (next, acted) = rk4_step(&self.scalar_model, states.last().unwrap_or(x0), u, dt);
+            states.push(next);
+            inputs.push(acted);
+        }
+        (states, inputs)
+    }
+}
+
+impl Controller for Mppi {
+    fn step(&mut self, time_s: f64, state: &State<f64>) -> Input<f64> {
+        let started = Instant::now();
+        if let Some(last) = self.last_time_s {
+            self.warm_start(time_s - last);
+        }
+        self.last_time_s = Some(time_s);
+        let ctx = IterationContext {
+            time_s,
+            state,
+            dt_s: self.params.dt_s,
+            horizon: self.params.horizon,
+        };
+        self.objective.begin_iteration(&ctx);
+        let here = DVec3::new(state[P], state[P + 1], state[P + 2]);
+        // Farther than any rollout can fly in the horizon at 40 m/s.
+        self.feasibility.prepare(here, 40.0 * self.params.dt_s * self.params.horizon as f64);
+
+        let x0 = state.map(|v| v as f32);
+        self.evaluate_samples(&x0);
+        self.update_nominal();
+
+        let (states, inputs) = self.nominal_rollout(&x0);
+        self.objective.end_iteration(&ctx, &Rollout { states: &states, inputs: &inputs });
+        self.iteration = self.iteration.wrapping_add(1);
+
+        let d = &mut self.diagnostics;
+        d.target_gate = self.objective.target_gate();
+        d.predicted = states
+            .iter()
+            .map(|s| DVec3::new(f64::from(s[P]), f64::from(s[P + 1]), f64::from(s[P + 2])))
+            .collect();
+        d.solve_s = started.elapsed().as_secs_f64();
+        self.nominal[0].map(f64::from)
+    }
+
+    fn diagnostics(&self) -> &Diagnostics {
+        &self.diagnostics
+    }
+
+    fn solver(&self) -> &'static str {
+        "mppi"
+    }
+
+    fn objective(&self) -> &'static str {
+        self.objective.name()
+    }
+
+    fn backend(&self) -> &'static str {
+        "cpu"
+    }
+}
+
+#[cfg(test)]
+mod tests;

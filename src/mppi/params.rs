@@ -1,0 +1,118 @@
+//! MPPI parameters (paper Table I) and their validation.
+
+use serde::{Deserialize, Serialize};
+
+use crate::model::LANES;
+
+/// Standard deviations of the sampling noise, N/s, in the collective / roll / pitch / yaw basis.
+///
+/// Independent per-rotor noise mostly produces torque (three of its four directions), which
+/// tumbles the drone long before it explores useful thrust; drawing collective and differential
+/// noise separately lets the collective explore widely while attitude noise stays small.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct NoiseSigma {
+    /// Same rate on all four rotors.
+    pub collective: f32,
+    /// Roll-producing differential rate.
+    pub roll: f32,
+    /// Pitch-producing differential rate.
+    pub pitch: f32,
+    /// Yaw-producing differential rate.
+    pub yaw: f32,
+}
+
+impl Default for NoiseSigma {
+    fn default() -> Self {
+        Self { collective: 20.0, roll: 3.0, pitch: 3.0, yaw: 3.0 }
+    }
+}
+
+impl NoiseSigma {
+    /// `[collective, roll, pitch, yaw]`.
+    #[must_use]
+    pub fn as_array(&self) -> [f32; 4] {
+        [self.collective, self.roll, self.pitch, self.yaw]
+    }
+}
+
+/// Parameters of the sampling optimiser.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MppiParams {
+    /// Number of sampled input sequences `M`.
+    pub samples: usize,
+    /// Prediction steps `K`.
+    pub horizon: usize,
+    /// Prediction step `Δt`, s.
+    pub dt_s: f64,
+    /// Softmax temperature `λ`, in the objective's cost units.
+    pub lambda: f64,
+    /// Sampling noise.
+    pub sigma: NoiseSigma,
+    /// Seed of the noise.
+    pub seed: u64,
+}
+
+impl Default for MppiParams {
+    fn default() -> Self {
+        Self {
+            samples: 8192,
+            horizon: 20,
+            dt_s: 0.03,
+            lambda: 1.0,
+            sigma: NoiseSigma::default(),
+            seed: 1,
+        }
+    }
+}
+
+/// A parameter outside its valid range.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{name} = {value}: {reason}")]
+pub struct ParamError {
+    /// The parameter.
+    pub name: &'static str,
+    /// Its value as given.
+    pub value: String,
+    /// What it must be.
+    pub reason: &'static str,
+}
+
+impl MppiParams {
+    /// Checks every parameter.
+    ///
+    /// # Errors
+    /// The first parameter out of range.
+    pub fn validate(&self) -> Result<(), ParamError> {
+        let err = |name, value: String, reason| Err(ParamError { name, value, reason });
+        if self.samples == 0 || self.samples > 1 << 22 {
+            return err("samples", self.samples.to_string(), "must be in 1..=4194304");
+        }
+        if self.horizon == 0 || self.horizon > 1000 {
+            return err("horizon", self.horizon.to_string(), "must be in 1..=1000");
+        }
+        if !(self.dt_s.is_finite() && self.dt_s > 0.0) {
+            return err("dt", self.dt_s.to_string(), "must be a positive number of seconds");
+        }
+        if !(self.lambda.is_finite() && self.lambda > 0.0) {
+            return err("lambda", self.lambda.to_string(), "must be a positive number");
+        }
+        if !self.sigma.as_array().iter().all(|s| s.is_finite() && *s >= 0.0) {
+            return err("sigma", format!("{:?}", self.sigma), "must be finite and ≥ 0");
+        }
+        Ok(())
+    }
+
+    /// Samples rounded up to whole lane blocks (the extra samples are rolled out but unweighted).
+    #[must_use]
+    pub fn padded_samples(&self) -> usize {
+        self.samples.div_ceil(LANES) * LANES
+    }
+
+    /// The seed folded to the 32 bits the noise hash takes.
+    #[must_use]
+    pub fn seed_u32(&self) -> u32 {
+        (self.seed ^ (self.seed >> 32)) as u32
+    }
+}

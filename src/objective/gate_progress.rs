@@ -1,0 +1,182 @@
+//! The reference-free gate-progress objective (paper eqs. 7–8).
+//!
+//! Each step of a rollout is charged the change of its squared distance to its target gate, so
+//! moving toward the gate is negative cost. A predicted state that flies through its target gate
+//! switches that rollout's target to the next gate — but only if the previous iteration's nominal
+//! trajectory was still in front of the gate at the same time (the paper's temporal rule, which
+//! keeps the predicted crossing time from chattering between iterations).
+//!
+//! Beyond the paper, and each switchable: the crossing offset from the gate's centre is charged
+//! (this is what the waypoint-distance metric measures), crossing the target gate's plane beside
+//! its opening is charged like a miss, and `Q_near` can act on the lateral offset from the gate's
+//! axis with a weight fading to zero at the threshold, so that entering the near zone or passing
+//! the gate is never more expensive than waiting in front of it.
+
+use glam::DVec3;
+use serde::{Deserialize, Serialize};
+
+use super::{IterationContext, Objective, Rollout};
+use crate::model::P;
+use crate::track::{Crossing, GateFrame};
+
+/// How the `Q_near` term measures nearness to the current gate.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+pub enum QNearMode {
+    /// The paper's form: `Q_near ‖p − p_gate‖²` for states within the threshold.
+    Distance,
+    /// `Q_near (1 − d²/r²) ‖lateral offset from the gate axis‖²` for states within the threshold
+    /// `r` that have not passed the gate: continuous at the threshold and zero on the axis.
+    Lateral,
+}
+
+/// Parameters of the gate-progress objective.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GateProgressParams {
+    /// Weight of the near-gate term `Q_near`.
+    pub q_near: f64,
+    /// Distance from the gate centre within which `Q_near` acts, m.
+    pub near_threshold_m: f64,
+    /// Form of the near-gate term.
+    pub q_near_mode: QNearMode,
+    /// Register a predicted gate pass only if the previous nominal was still in front of it.
+    pub temporal_rule: bool,
+    /// Cost per m² of crossing offset from the gate centre when a rollout flies through its target.
+    pub center_weight: f64,
+    /// Cost of a rollout crossing its target gate's plane beside the opening (a miss).
+    pub miss_penalty: f64,
+}
+
+impl Default for GateProgressParams {
+    fn default() -> Self {
+        Self {
+            q_near: 5.0,
+            near_threshold_m: 2.0,
+            q_near_mode: QNearMode::Lateral,
+            temporal_rule: true,
+            center_weight: 20.0,
+            miss_penalty: 1.0e3,
+        }
+    }
+}
+
+/// The gate-progress objective with its gate bookkeeping.
+#[derive(Clone, Debug)]
+pub struct GateProgress {
+    params: GateProgressParams,
+    frames: Vec<GateFrame>,
+    /// Gates passed so far by the real quadrotor; the target is `passed % gates`.
+    passed: usize,
+    last_position: Option<DVec3>,
+    /// Previous nominal trajectory: its start time and positions at its steps.
+    previous: Option<(f64, Vec<DVec3>)>,
+    /// The previous nominal's positions at this iteration's step times (empty: no rule).
+    previous_at_steps: Vec<DVec3>,
+}
+
+impl GateProgress {
+    /// The objective for a race through `frames`.
+    #[must_use]
+    pub fn new(params: GateProgressParams, frames: Vec<GateFrame>) -> Self {
+        Self {
+            params,
+            frames,
+            passed: 0,
+            last_position: None,
+            previous: None,
+            previous_at_steps: Vec::new(),
+        }
+    }
+
+    fn frame(&self, passes: usize) -> &GateFrame {
+        &self.frames[passes % self.frames.len()]
+    }
+
+    fn near_cost(&self, frame: &GateFrame, p: DVec3) -> f64 {
+        let r = self.params.near_threshold_m;
+        let d = p - frame.center;
+        let d2 = d.length_squared();
+        if self.params.q_near == 0.0 || d2 >= r * r {
+            return 0.0;
+        }
+        match self.params.q_near_mode {
+            QNearMode::Distance => self.params.q_near * d2,
+            QNearMode::Lateral => {
+                let axial = frame.normal.dot(d);
+                if axial >= 0.0 {
+                    return 0.0;
+                }
+                let lateral2 = d2 - axial * axial;
+                self.params.q_near * (1.0 - d2 / (r * r)) * lateral2
+            }
+        }
+    }
+
+    /// Whether a predicted crossing of gate `frame` arriving at step `k` may switch the target.
+    fn registers(&self, frame: &GateFrame, k: usize) -> bool {
+        if !self.params.temporal_rule || self.previous_at_steps.is_empty() {
+            return true;
+        }
+        let previous = self.previous_at_steps[k.min(self.previous_at_steps.len() - 1)];
+        frame.signed_distance(previous) < 0.0
+    }
+}
+
+impl Objective for GateProgress {
+    fn name(&self) -> &'static str {
+        "gate"
+    }
+
+    fn begin_iteration(&mut self, ctx: &IterationContext<'_>) {
+        let here = DVec3::new(ctx.state[P], ctx.state[P + 1], ctx.state[P + 2]);
+        if let Some(before) = self.last_position
+            && matches!(self.frame(self.passed).classify(before, here), Crossing::Through { .. })
+        {
+            self.passed += 1;
+        }
+        self.last_position = Some(here);
+
+        self.previous_at_steps.clear();
+        if let Some((t0, positions)) = &self.previous {
+            for k in 0..=ctx.horizon {
+                let s = ((ctx.time_s + k as f64 * ctx.dt_s - t0) / ctx.dt_s).max(0.0);
+                let i = (s.floor() as usize).min(positions.len() - 1);
+                let j = (i + 1).min(positions.len() - 1);
+                self.previous_at_steps.push(positions[i].lerp(positions[j], s - i as f64));
+            }
+        }
+    }
+
+    fn cost(&self, rollout: &Rollout<'_>) -> f64 {
+        let mut passes = self.passed;
+        let mut cost = 0.0;
+        let mut a = rollout.position(0);
+        for k in 1..rollout.states.len() {
+            let b = rollout.position(k);
+            let frame = self.frame(passes);
+            cost += b.distance_squared(frame.center) - a.distance_squared(frame.center);
+            cost += self.near_cost(frame, a);
+            match frame.classify(a, b) {
+                Crossing::Through { offset_m, .. } => {
+                    cost += self.params.center_weight * offset_m * offset_m;
+                    if self.registers(frame, k) {
+                        passes += 1;
+                    }
+                }
+                Crossing::Beside | Crossing::WrongWay => cost += self.params.miss_penalty,
+                Crossing::Clear | Crossing::Frame => {}
+            }
+            a = b;
+        }
+        cost
+    }
+
+    fn end_iteration(&mut self, ctx: &IterationContext<'_>, nominal: &Rollout<'_>) {
+        let positions = (0..nominal.states.len()).map(|k| nominal.position(k)).collect();
+        self.previous = Some((ctx.time_s, positions));
+    }
+
+    fn target_gate(&self) -> Option<usize> {
+        Some(self.passed % self.frames.len())
+    }
+}

@@ -1,0 +1,65 @@
+//! Objectives: what a rollout costs. The optimiser calls them through [`Objective`] and never
+//! asks which one it runs; switching objective is choosing another implementation.
+//!
+//! Every objective's task cost is added to the shared [`Feasibility`] cost, which keeps rollouts
+//! inside the model's limits and out of the ground and the gate frames.
+
+mod feasibility;
+mod gate_progress;
+
+pub use feasibility::{Feasibility, FeasibilityParams};
+pub use gate_progress::{GateProgress, GateProgressParams, QNearMode};
+
+use glam::DVec3;
+
+use crate::model::{Input, P, State};
+
+/// What an objective knows about the current MPPI iteration.
+#[derive(Clone, Copy, Debug)]
+pub struct IterationContext<'a> {
+    /// Time of the measured state, s.
+    pub time_s: f64,
+    /// The measured state the rollouts start from.
+    pub state: &'a State<f64>,
+    /// Prediction step, s.
+    pub dt_s: f64,
+    /// Prediction steps.
+    pub horizon: usize,
+}
+
+/// One predicted trajectory: `states[0..=K]` (the first is the measured state) and the
+/// effective inputs `inputs[0..K]` that produced them.
+#[derive(Clone, Copy, Debug)]
+pub struct Rollout<'a> {
+    /// Predicted states, `K + 1` of them.
+    pub states: &'a [State<f32>],
+    /// Inputs that acted, `K` of them.
+    pub inputs: &'a [Input<f32>],
+}
+
+impl Rollout<'_> {
+    /// Position at step `k`, in `f64` for the geometry.
+    #[must_use]
+    pub fn position(&self, k: usize) -> DVec3 {
+        let s = &self.states[k];
+        DVec3::new(f64::from(s[P]), f64::from(s[P + 1]), f64::from(s[P + 2]))
+    }
+}
+
+/// A task cost over one rollout.
+pub trait Objective: Send + Sync {
+    /// Short name used on the command line and in reports (`gate`, `tracking`, `contouring`).
+    fn name(&self) -> &'static str;
+
+    /// Called once per iteration before any rollout is costed, with the measured state.
+    fn begin_iteration(&mut self, ctx: &IterationContext<'_>);
+
+    /// The task cost of one rollout. Called concurrently for many rollouts.
+    fn cost(&self, rollout: &Rollout<'_>) -> f64;
+
+    /// Called once per iteration with the rollout of the new nominal input sequence.
+    fn end_iteration(&mut self, ctx: &IterationContext<'_>, nominal: &Rollout<'_>);
+
+    /// The gate the objective is currently flying to, if it has that notion.
+    fn target_gate(&self) -> Option<usize>;
+}

@@ -1,0 +1,195 @@
+//! The metrics of one run (paper Table II columns and more), as printed and as JSON.
+
+use serde::Serialize;
+
+use super::{Referee, speed, total_thrust};
+use crate::controller::{Controller, Diagnostics};
+use crate::model::State;
+use crate::track::Track;
+
+/// Time series sampled at every control step.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct Series {
+    /// Time, s.
+    pub time_s: Vec<f64>,
+    /// Total thrust of the rotors, N (the commanded thrust state).
+    pub total_thrust_n: Vec<f64>,
+    /// Speed, m/s.
+    pub speed_m_s: Vec<f64>,
+    /// Lowest sampled cost.
+    pub min_cost: Vec<f64>,
+    /// Effective sample size.
+    pub effective_samples: Vec<f64>,
+}
+
+impl Series {
+    /// Appends one control step.
+    pub fn push(&mut self, t: f64, x: &State<f64>, d: &Diagnostics) {
+        self.time_s.push(t);
+        self.total_thrust_n.push(total_thrust(x));
+        self.speed_m_s.push(speed(x));
+        self.min_cost.push(d.min_cost);
+        self.effective_samples.push(d.effective_samples);
+    }
+}
+
+/// Everything a run reports; `--json` prints it as one object.
+#[derive(Clone, Debug, Serialize)]
+pub struct RunReport {
+    /// Track name.
+    pub track: String,
+    /// Objective name.
+    pub objective: String,
+    /// Solver name.
+    pub solver: String,
+    /// Where the solver ran.
+    pub backend: String,
+    /// Seed of the run (filled in by the caller that knows it).
+    pub seed: u64,
+    /// Laps of the race.
+    pub laps: u32,
+    /// Laps fully flown.
+    pub laps_completed: u32,
+    /// Every gate of every lap passed.
+    pub finished: bool,
+    /// The run ended in a crash.
+    pub crashed: bool,
+    /// What the crash was.
+    pub crash_reason: Option<String>,
+    /// How the run ended: `finished`, `crashed` or `timeout`.
+    pub end: &'static str,
+    /// Gates flown through.
+    pub gates_passed: usize,
+    /// Crossings of a target gate's plane beside its opening.
+    pub gates_missed: usize,
+    /// Start to the last gate of the last lap, s (only for finished runs).
+    pub flight_time_s: Option<f64>,
+    /// Time of each completed lap, s.
+    pub lap_times_s: Vec<f64>,
+    /// Mean over gate passes of the flown path's closest approach to the gate centre, m.
+    pub waypoint_dist_mean_m: Option<f64>,
+    /// Largest of those closest approaches, m.
+    pub waypoint_dist_max_m: Option<f64>,
+    /// Median controller step time, ms.
+    pub solve_ms_median: f64,
+    /// 99th-percentile controller step time, ms.
+    pub solve_ms_p99: f64,
+    /// Wall time of the whole simulation, s.
+    pub sim_wall_s: f64,
+    /// Highest speed, m/s.
+    pub max_speed_m_s: f64,
+    /// Each gate pass.
+    pub passes: Vec<super::GatePass>,
+    /// Per-control-step series (thrust over time, speed, optimiser diagnostics).
+    pub series: Series,
+}
+
+impl RunReport {
+    /// Assembles the report at the end of a run.
+    #[must_use]
+    pub fn new(
+        track: &Track,
+        laps: u32,
+        controller: &dyn Controller,
+        referee: &Referee,
+        series: Series,
+        solve_s: &[f64],
+        sim_wall_s: f64,
+    ) -> Self {
+        let passes = referee.passes().to_vec();
+        let per_lap = track.gates.len();
+        let lap_ends: Vec<f64> =
+            passes.chunks_exact(per_lap).map(|lap| lap[per_lap - 1].time_s).collect();
+        let lap_times_s = lap_ends
+            .iter()
+            .scan(0.0, |prev, &end| {
+                let lap = end - *prev;
+                *prev = end;
+                Some(lap)
+            })
+            .collect();
+        let closest: Vec<f64> = passes.iter().map(|p| p.closest_m).collect();
+        let finished = referee.finished();
+        let crash = referee.crash();
+        let mut solve_ms: Vec<f64> = solve_s.iter().map(|s| s * 1e3).collect();
+        solve_ms.sort_by(f64::total_cmp);
+        Self {
+            track: track.name.clone(),
+            objective: controller.objective().to_owned(),
+            solver: controller.solver().to_owned(),
+            backend: controller.backend().to_owned(),
+            seed: 0,
+            laps,
+            laps_completed: lap_ends.len() as u32,
+            finished,
+            crashed: crash.is_some(),
+            crash_reason: crash.map(|c| c.to_string()),
+            end: if finished {
+                "finished"
+            } else if crash.is_some() {
+                "crashed"
+            } else {
+                "timeout"
+            },
+            gates_passed: passes.len(),
+            gates_missed: referee.misses(),
+            flight_time_s: if finished { passes.last().map(|p| p.time_s) } else { None },
+            lap_times_s,
+            waypoint_dist_mean_m: (!closest.is_empty())
+                .then(|| closest.iter().sum::<f64>() / closest.len() as f64),
+            waypoint_dist_max_m: closest.iter().copied().reduce(f64::max),
+            solve_ms_median: percentile(&solve_ms, 0.5),
+            solve_ms_p99: percentile(&solve_ms, 0.99),
+            sim_wall_s,
+            max_speed_m_s: series.speed_m_s.iter().copied().fold(0.0, f64::max),
+            passes,
+            series,
+        }
+    }
+
+    /// A few human-readable lines.
+    #[must_use]
+    pub fn summary(&self) -> String {
+        let opt = |v: Option<f64>, unit: &str| v.map_or("–".to_owned(), |v| format!("{v:.3} {unit}"));
+        let laps: Vec<String> = self.lap_times_s.iter().map(|t| format!("{t:.2}")).collect();
+        let mut s = format!(
+            "{} · {} / {} ({}) · seed {}\n",
+            self.track, self.objective, self.solver, self.backend, self.seed
+        );
+        s += &format!(
+            "  {}: {}/{} laps, {} gates passed, {} missed{}\n",
+            self.end,
+            self.laps_completed,
+            self.laps,
+            self.gates_passed,
+            self.gates_missed,
+            self.crash_reason.as_ref().map_or(String::new(), |r| format!(" — {r}")),
+        );
+        s += &format!(
+            "  flight time {} (laps {}), top speed {:.1} m/s\n",
+            opt(self.flight_time_s, "s"),
+            if laps.is_empty() { "–".into() } else { laps.join(" / ") },
+            self.max_speed_m_s
+        );
+        s += &format!(
+            "  waypoint distance mean {} max {}\n",
+            opt(self.waypoint_dist_mean_m, "m"),
+            opt(self.waypoint_dist_max_m, "m")
+        );
+        s += &format!(
+            "  solve time median {:.2} ms, p99 {:.2} ms; simulated in {:.1} s wall",
+            self.solve_ms_median, self.solve_ms_p99, self.sim_wall_s
+        );
+        s
+    }
+}
+
+/// The `q`-quantile (0..=1) of sorted `values` by nearest rank; 0 for an empty slice.
+#[must_use]
+pub fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return 0.0;
+    }
+    let rank = (q * sorted.len() as f64).ceil() as usize;
+    sorted[rank.clamp(1, sorted.len()) - 1]
+}

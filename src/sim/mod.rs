@@ -1,0 +1,126 @@
+//! The closed loop: plant (the shared model, RK4 at a fine step), controller at its own period,
+//! referee, and the metrics of the run.
+
+mod metrics;
+mod referee;
+
+pub use metrics::{RunReport, Series, percentile};
+pub use referee::{CrashReason, Event, GatePass, Referee};
+
+use std::time::Instant;
+
+use glam::DVec3;
+use serde::{Deserialize, Serialize};
+
+use crate::controller::Controller;
+use crate::model::{Input, P, QuadParams, State, T, V, rk4_step};
+use crate::track::Track;
+
+/// How the closed loop runs.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SimConfig {
+    /// Plant integration step, s.
+    pub plant_dt_s: f64,
+    /// Controller period, s. 20 ms (50 Hz) by default: the rate the paper's real flights needed,
+    /// and one that the CPU backend sustains in real time at M = 8192 on two cores.
+    pub control_period_s: f64,
+    /// Time after which an unfinished run is stopped, s per lap.
+    pub time_limit_per_lap_s: f64,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        Self { plant_dt_s: 0.001, control_period_s: 0.02, time_limit_per_lap_s: 20.0 }
+    }
+}
+
+/// How far a run has got, for progress bars.
+#[derive(Clone, Copy, Debug)]
+pub struct Progress {
+    /// Simulated time, s.
+    pub time_s: f64,
+    /// Gates passed so far.
+    pub gates_passed: usize,
+    /// Gates in the whole race.
+    pub gates_total: usize,
+}
+
+/// One control step as seen by observers (recording, live views).
+#[derive(Clone, Copy)]
+pub struct StepView<'a> {
+    /// Simulated time, s.
+    pub time_s: f64,
+    /// Measured state.
+    pub state: &'a State<f64>,
+    /// Input the controller chose.
+    pub input: &'a Input<f64>,
+    /// The controller, for its diagnostics.
+    pub controller: &'a dyn Controller,
+}
+
+/// Flies `laps` laps of `track` with `controller` and returns the run's report.
+///
+/// `on_progress` is called about ten times per simulated second; `on_step` after every control
+/// step.
+pub fn run(
+    track: &Track,
+    laps: u32,
+    quad: &QuadParams,
+    controller: &mut dyn Controller,
+    config: &SimConfig,
+    on_progress: &mut dyn FnMut(Progress),
+    on_step: &mut dyn FnMut(StepView<'_>),
+) -> RunReport {
+    let started = Instant::now();
+    let model = quad.constants::<f64>();
+    let mut referee = Referee::new(track.frames(), laps);
+    let mut x = quad.hover_state(track.start.position, track.start.yaw_deg.to_radians());
+    let steps_per_control = ((config.control_period_s / config.plant_dt_s).round() as u64).max(1);
+    let progress_every = ((0.1 / config.plant_dt_s).round() as u64).max(1);
+    let time_limit = config.time_limit_per_lap_s * f64::from(laps);
+    let gates_total = track.gates.len() * laps as usize;
+
+    let mut series = Series::default();
+    let mut solve_s = Vec::new();
+    let mut u = [0.0; 4];
+    let mut step: u64 = 0;
+    loop {
+        let t = step as f64 * config.plant_dt_s;
+        if referee.finished() || referee.crash().is_some() || t >= time_limit {
+            break;
+        }
+        if step % steps_per_control == 0 {
+            u = controller.step(t, &x);
+            let d = controller.diagnostics();
+            solve_s.push(d.solve_s);
+            series.push(t, &x, d);
+            on_step(StepView { time_s: t, state: &x, input: &u, controller: &*controller });
+        }
+        if step % progress_every == 0 {
+            on_progress(Progress { time_s: t, gates_passed: referee.passes().len(), gates_total });
+        }
+        let (next, _) = rk4_step(&model, &x, &u, config.plant_dt_s);
+        referee.observe(t, position(&x), t + config.plant_dt_s, position(&next));
+        x = next;
+        step += 1;
+    }
+    on_progress(Progress { time_s: step as f64 * config.plant_dt_s, gates_passed: referee.passes().len(), gates_total });
+    RunReport::new(track, laps, controller, &referee, series, &solve_s, started.elapsed().as_secs_f64())
+}
+
+fn position(x: &State<f64>) -> DVec3 {
+    DVec3::new(x[P], x[P + 1], x[P + 2])
+}
+
+/// Speed of a state, m/s.
+#[must_use]
+pub fn speed(x: &State<f64>) -> f64 {
+    DVec3::new(x[V], x[V + 1], x[V + 2]).length()
+}
+
+/// Sum of the rotor thrusts of a state, N.
+#[must_use]
+pub fn total_thrust(x: &State<f64>) -> f64 {
+    x[T..T + 4].iter().sum()
+}

@@ -1,0 +1,193 @@
+//! Gate geometry: frames, planes, and how a path segment crosses a gate.
+//!
+//! A gate's traversal direction (its normal) is its local +x after yaw, pitch and roll; its
+//! opening spans local y (width) and z (height). The referee and the objectives classify
+//! segments with the one function [`GateFrame::classify`].
+
+use glam::DVec3;
+
+use super::Gate;
+
+/// How far beside a gate's opening (from its centre, in its plane) a crossing of its plane still
+/// counts as a miss of that gate rather than flying elsewhere, m.
+pub const MISS_RADIUS_M: f64 = 3.0;
+
+/// A gate placed in the world, ready for crossing tests.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GateFrame {
+    /// Centre of the opening in the world frame.
+    pub center: DVec3,
+    /// Traversal direction (unit).
+    pub normal: DVec3,
+    /// Width direction of the opening (unit).
+    pub axis_w: DVec3,
+    /// Height direction of the opening (unit).
+    pub axis_h: DVec3,
+    /// Half the inner width, m.
+    pub half_w: f64,
+    /// Half the inner height, m.
+    pub half_h: f64,
+    /// Width of the solid frame around the opening, m.
+    pub border: f64,
+}
+
+/// What a straight segment from `a` to `b` does with respect to one gate.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Crossing {
+    /// The segment does not cross the gate's plane near the gate.
+    Clear,
+    /// Crossed the plane in the traversal direction inside the opening.
+    Through {
+        /// Distance of the crossing point from the opening's centre, m.
+        offset_m: f64,
+        /// Fraction of the segment at which the plane was crossed.
+        fraction: f64,
+    },
+    /// Crossed the plane through the solid frame (either direction): a collision.
+    Frame,
+    /// Crossed the plane in the traversal direction beside the frame, within [`MISS_RADIUS_M`].
+    Beside,
+    /// Crossed through the opening against the traversal direction.
+    WrongWay,
+}
+
+impl GateFrame {
+    /// Places `gate` in the world.
+    #[must_use]
+    pub fn new(gate: &Gate) -> Self {
+        let (yaw, pitch, roll) = (
+            gate.yaw_deg.to_radians(),
+            gate.pitch_deg.to_radians(),
+            gate.roll_deg.to_radians(),
+        );
+        // R = Rz(yaw) Ry(pitch) Rx(roll); its columns are the gate's axes.
+        let rot = glam::DMat3::from_rotation_z(yaw)
+            * glam::DMat3::from_rotation_y(pitch)
+            * glam::DMat3::from_rotation_x(roll);
+        Self {
+            center: DVec3::from(gate.position),
+            normal: rot.x_axis,
+            axis_w: rot.y_axis,
+            axis_h: rot.z_axis,
+            half_w: gate.size[0] / 2.0,
+            half_h: gate.size[1] / 2.0,
+            border: gate.border_m,
+        }
+    }
+
+    /// Signed distance of `p` from the gate's plane: negative in front (not yet passed).
+    #[must_use]
+    pub fn signed_distance(&self, p: DVec3) -> f64 {
+        self.normal.dot(p - self.center)
+    }
+
+    /// Offset of `p` from the centre within the gate's plane, as (width, height) coordinates.
+    #[must_use]
+    pub fn in_plane(&self, p: DVec3) -> (f64, f64) {
+        let d = p - self.center;
+        (self.axis_w.dot(d), self.axis_h.dot(d))
+    }
+
+    /// Classifies the straight segment from `a` to `b`.
+    #[must_use]
+    pub fn classify(&self, a: DVec3, b: DVec3) -> Crossing {
+        let (sa, sb) = (self.signed_distance(a), self.signed_distance(b));
+        let forward = sa < 0.0 && sb >= 0.0;
+        let backward = sa >= 0.0 && sb < 0.0;
+        if !forward && !backward {
+            return Crossing::Clear;
+        }
+        let fraction = sa / (sa - sb);
+        let hit = a + (b - a) * fraction;
+        let (y, z) = self.in_plane(hit);
+        let inside = y.abs() <= self.half_w && z.abs() <= self.half_h;
+        let in_frame =
+            y.abs() <= self.half_w + self.border && z.abs() <= self.half_h + self.border;
+        match (inside, in_frame, forward) {
+            (true, _, true) => Crossing::Through { offset_m: y.hypot(z), fraction },
+            (true, _, false) => Crossing::WrongWay,
+            (false, true, _) => Crossing::Frame,
+            (false, false, true) if y.hypot(z) <= MISS_RADIUS_M => Crossing::Beside,
+            _ => Crossing::Clear,
+        }
+    }
+
+    /// The four outer and four inner corners of the frame, for drawing.
+    #[must_use]
+    pub fn corners(&self, outer: bool) -> [DVec3; 4] {
+        let grow = if outer { self.border } else { 0.0 };
+        let (w, h) = (self.half_w + grow, self.half_h + grow);
+        [(-w, -h), (w, -h), (w, h), (-w, h)]
+            .map(|(y, z)| self.center + self.axis_w * y + self.axis_h * z)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn gate_facing_x() -> GateFrame {
+        GateFrame::new(&Gate {
+            position: [0.0, 0.0, 2.0],
+            yaw_deg: 0.0,
+            pitch_deg: 0.0,
+            roll_deg: 0.0,
+            size: [1.5, 1.0],
+            border_m: 0.2,
+        })
+    }
+
+    #[test]
+    fn forward_through_the_opening_passes() {
+        let g = gate_facing_x();
+        let c = g.classify(DVec3::new(-0.5, 0.3, 2.1), DVec3::new(0.5, 0.3, 2.1));
+        let Crossing::Through { offset_m, fraction } = c else { panic!("{c:?}") };
+        assert!((offset_m - 0.1f64.hypot(0.3)).abs() < 1e-12);
+        assert!((fraction - 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn backward_through_the_opening_is_wrong_way() {
+        let g = gate_facing_x();
+        let c = g.classify(DVec3::new(0.5, 0.0, 2.0), DVec3::new(-0.5, 0.0, 2.0));
+        assert_eq!(c, Crossing::WrongWay);
+    }
+
+    #[test]
+    fn through_the_border_is_a_collision_both_ways() {
+        let g = gate_facing_x();
+        // Width half 0.75, border to 0.95: y = 0.85 is in the frame.
+        let (a, b) = (DVec3::new(-0.1, 0.85, 2.0), DVec3::new(0.1, 0.85, 2.0));
+        assert_eq!(g.classify(a, b), Crossing::Frame);
+        assert_eq!(g.classify(b, a), Crossing::Frame);
+        // Height half 0.5: z = 2.6 is in the top bar.
+        assert_eq!(g.classify(DVec3::new(-0.1, 0.0, 2.6), DVec3::new(0.1, 0.0, 2.6)), Crossing::Frame);
+    }
+
+    #[test]
+    fn beside_the_frame_is_a_miss_and_far_away_is_clear() {
+        let g = gate_facing_x();
+        assert_eq!(g.classify(DVec3::new(-0.1, 1.5, 2.0), DVec3::new(0.1, 1.5, 2.0)), Crossing::Beside);
+        assert_eq!(g.classify(DVec3::new(-0.1, 5.0, 2.0), DVec3::new(0.1, 5.0, 2.0)), Crossing::Clear);
+        // Beside and backwards: not this gate's business.
+        assert_eq!(g.classify(DVec3::new(0.1, 1.5, 2.0), DVec3::new(-0.1, 1.5, 2.0)), Crossing::Clear);
+    }
+
+    #[test]
+    fn segments_that_do_not_reach_the_plane_are_clear() {
+        let g = gate_facing_x();
+        assert_eq!(g.classify(DVec3::new(-2.0, 0.0, 2.0), DVec3::new(-0.01, 0.0, 2.0)), Crossing::Clear);
+    }
+
+    #[test]
+    fn yaw_turns_the_traversal_direction() {
+        let g = GateFrame::new(&Gate { yaw_deg: 90.0, ..Gate::new([0.0, 0.0, 2.0], 1.5) });
+        assert!((g.normal - DVec3::Y).length() < 1e-12);
+        let c = g.classify(DVec3::new(0.0, -0.2, 2.0), DVec3::new(0.0, 0.2, 2.0));
+        assert!(matches!(c, Crossing::Through { .. }));
+        assert_eq!(
+            g.classify(DVec3::new(-0.2, 0.0, 2.0), DVec3::new(0.2, 0.0, 2.0)),
+            Crossing::Clear
+        );
+    }
+}
