@@ -6,8 +6,8 @@
 //! trajectory was still in front of the gate at the same time (the paper's temporal rule, which
 //! keeps the predicted crossing time from chattering between iterations).
 //!
-//! Beyond the paper, and each switchable: the crossing offset from the gate's centre is charged
-//! (this is what the waypoint-distance metric measures), crossing the target gate's plane beside
+//! Beyond the paper, and each switchable: a pass through the opening is rewarded, more the nearer
+//! the centre (this is what the waypoint-distance metric measures), crossing the target gate's plane beside
 //! its opening is charged like a miss, and `Q_near` can act on the lateral offset from the gate's
 //! axis with a weight fading to zero at the threshold, so that entering the near zone or passing
 //! the gate is never more expensive than waiting in front of it.
@@ -41,11 +41,19 @@ pub struct GateProgressParams {
     pub q_near_mode: QNearMode,
     /// Register a predicted gate pass only if the previous nominal was still in front of it.
     pub temporal_rule: bool,
-    /// Cost per m² of crossing offset from the gate centre when a rollout flies through its target.
+    /// Cost per m² of crossing offset from the gate centre when a rollout flies through its target,
+    /// counted from the opening's corner (so a pass is a reward of up to `center_weight · r²`).
     pub center_weight: f64,
     /// Cost of a rollout crossing its target gate's plane beside the opening (a miss).
     pub miss_penalty: f64,
+    /// Measure progress for states behind the target gate along the way around its frame. The
+    /// paper's distance to the centre has a minimum behind the gate, where a drone that slipped
+    /// past the plane hovers for ever; in front of the gate the two measures are identical.
+    pub detour_behind: bool,
 }
+
+/// How far outside a gate's frame the detour of [`GateProgressParams::detour_behind`] goes, m.
+const DETOUR_CLEARANCE_M: f64 = 0.3;
 
 impl Default for GateProgressParams {
     fn default() -> Self {
@@ -56,6 +64,7 @@ impl Default for GateProgressParams {
             temporal_rule: true,
             center_weight: 20.0,
             miss_penalty: 1.0e3,
+            detour_behind: true,
         }
     }
 }
@@ -90,6 +99,16 @@ impl GateProgress {
 
     fn frame(&self, passes: usize) -> &GateFrame {
         &self.frames[passes % self.frames.len()]
+    }
+
+    /// The squared distance whose decrease is progress (paper eq. 7): to the gate centre, or,
+    /// with `detour_behind`, along the way around the frame for states behind the gate.
+    fn potential(&self, frame: &GateFrame, p: DVec3) -> f64 {
+        if self.params.detour_behind {
+            frame.distance_from_front(p, DETOUR_CLEARANCE_M).powi(2)
+        } else {
+            p.distance_squared(frame.center)
+        }
     }
 
     fn near_cost(&self, frame: &GateFrame, p: DVec3) -> f64 {
@@ -154,11 +173,14 @@ impl Objective for GateProgress {
         for k in 1..rollout.states.len() {
             let b = rollout.position(k);
             let frame = self.frame(passes);
-            cost += b.distance_squared(frame.center) - a.distance_squared(frame.center);
+            cost += self.potential(frame, b) - self.potential(frame, a);
             cost += self.near_cost(frame, a);
             match frame.classify(a, b) {
                 Crossing::Through { offset_m, .. } => {
-                    cost += self.params.center_weight * offset_m * offset_m;
+                    // Measured from the opening's corner: every pass lowers the cost, central
+                    // passes most, so waiting in front of a gate never beats flying through it.
+                    let corner2 = frame.half_w * frame.half_w + frame.half_h * frame.half_h;
+                    cost += self.params.center_weight * (offset_m * offset_m - corner2);
                     if self.registers(frame, k) {
                         passes += 1;
                     }

@@ -4,7 +4,7 @@ use serde::Serialize;
 
 use super::{Referee, speed, total_thrust};
 use crate::controller::{Controller, Diagnostics};
-use crate::model::State;
+use crate::model::{P, State};
 use crate::track::Track;
 
 /// Time series sampled at every control step.
@@ -16,6 +16,8 @@ pub struct Series {
     pub total_thrust_n: Vec<f64>,
     /// Speed, m/s.
     pub speed_m_s: Vec<f64>,
+    /// Position, m.
+    pub position_m: Vec<[f64; 3]>,
     /// Lowest sampled cost.
     pub min_cost: Vec<f64>,
     /// Effective sample size.
@@ -28,6 +30,7 @@ impl Series {
         self.time_s.push(t);
         self.total_thrust_n.push(total_thrust(x));
         self.speed_m_s.push(speed(x));
+        self.position_m.push([x[P], x[P + 1], x[P + 2]]);
         self.min_cost.push(d.min_cost);
         self.effective_samples.push(d.effective_samples);
     }

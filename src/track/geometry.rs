@@ -112,6 +112,32 @@ impl GateFrame {
         }
     }
 
+    /// Length of the shortest path from `p` to the gate centre that reaches it from the front.
+    ///
+    /// In front of the gate's plane this is the straight distance. Behind it, the path must go
+    /// around the frame (kept `clearance_m` away from its outer edge) and back through the plane:
+    /// `|p − e| + |e − c|` with `e` the point on the plane where it passes.
+    #[must_use]
+    pub fn distance_from_front(&self, p: DVec3, clearance_m: f64) -> f64 {
+        let behind = self.signed_distance(p);
+        if behind <= 0.0 {
+            return p.distance(self.center);
+        }
+        let (y, z) = self.in_plane(p);
+        let (outer_w, outer_h) = (
+            self.half_w + self.border + clearance_m,
+            self.half_h + self.border + clearance_m,
+        );
+        let scale = (y.abs() / outer_w).max(z.abs() / outer_h);
+        if scale >= 1.0 {
+            // Already beside the frame: straight back through the plane, then in to the centre.
+            return behind + y.hypot(z);
+        }
+        // Behind the frame: out to its edge, radially from the centre, then around.
+        let (ey, ez) = if scale > 1e-9 { (y / scale, z / scale) } else { (outer_w, 0.0) };
+        behind.hypot((ey - y).hypot(ez - z)) + ey.hypot(ez)
+    }
+
     /// The four outer and four inner corners of the frame, for drawing.
     #[must_use]
     pub fn corners(&self, outer: bool) -> [DVec3; 4] {
@@ -177,6 +203,26 @@ mod tests {
     fn segments_that_do_not_reach_the_plane_are_clear() {
         let g = gate_facing_x();
         assert_eq!(g.classify(DVec3::new(-2.0, 0.0, 2.0), DVec3::new(-0.01, 0.0, 2.0)), Crossing::Clear);
+    }
+
+    #[test]
+    fn distance_from_front_goes_around_the_frame() {
+        let g = gate_facing_x();
+        let c = g.center;
+        // In front: straight distance.
+        let p = c + DVec3::new(-2.0, 0.5, 0.0);
+        assert!((g.distance_from_front(p, 0.3) - p.distance(c)).abs() < 1e-12);
+        // Just behind the centre: out to the edge (0.75 + 0.2 + 0.3 = 1.25 m) and back in.
+        let p = c + DVec3::new(0.1, 0.0, 0.0);
+        let d = g.distance_from_front(p, 0.3);
+        assert!((d - (0.1f64.hypot(1.25) + 1.25)).abs() < 1e-12, "{d}");
+        assert!(d > 2.0 * p.distance(c), "behind the gate is far from its front");
+        // Behind and beside the frame: through the plane and in.
+        let p = c + DVec3::new(0.5, 3.0, 0.0);
+        assert!((g.distance_from_front(p, 0.3) - 3.5).abs() < 1e-12);
+        // Continuous where the plane is crossed beside the frame.
+        let q = c + DVec3::new(1e-9, 3.0, 0.0);
+        assert!((g.distance_from_front(q, 0.3) - (c + DVec3::new(-1e-9, 3.0, 0.0)).distance(c)).abs() < 1e-6);
     }
 
     #[test]
