@@ -11,7 +11,9 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::model::QuadParams;
 use crate::mppi::{Mppi, MppiParams, NoiseSigma};
-use crate::objective::{Feasibility, FeasibilityParams, GateProgress, GateProgressParams, QNearMode};
+use crate::objective::{
+    Feasibility, FeasibilityParams, GateProgress, GateProgressParams, QNearMode,
+};
 use crate::sim::{self, SimConfig};
 use crate::track::Track;
 
@@ -19,7 +21,11 @@ use crate::track::Track;
 pub const EXIT_BAD_INPUT: u8 = 2;
 
 #[derive(Parser, Debug)]
-#[command(name = "mppi-racing", version, about = "Drone racing with MPPI control")]
+#[command(
+    name = "mppi-racing",
+    version,
+    about = "Drone racing with MPPI control"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -40,7 +46,7 @@ enum ObjectiveKind {
 
 #[derive(Args, Debug)]
 struct FlyArgs {
-    /// Track: a built-in name (circle, figure8, split_s), `tracks/<name>.ron`, or a path.
+    /// Track: a built-in name (`circle`, `figure8`, `split_s`), `tracks/<name>.ron`, or a path.
     #[arg(long, default_value = "split_s")]
     track: String,
     /// Control objective.
@@ -59,10 +65,10 @@ struct FlyArgs {
     #[arg(long, default_value_t = 20, value_parser = positive_usize)]
     horizon: usize,
     /// Prediction step Δt, s.
-    #[arg(long, default_value_t = 0.03, value_parser = positive_f64)]
+    #[arg(long, default_value_t = 0.03, value_parser = positive_f64, allow_negative_numbers = true)]
     dt: f64,
     /// Softmax temperature λ (in cost units, m²).
-    #[arg(long, default_value_t = MppiParams::default().lambda, value_parser = positive_f64)]
+    #[arg(long, default_value_t = MppiParams::default().lambda, value_parser = positive_f64, allow_negative_numbers = true)]
     lambda: f64,
     /// Noise σ of the collective thrust rate, N/s.
     #[arg(long, default_value_t = NoiseSigma::default().collective, value_parser = non_negative_f32)]
@@ -70,10 +76,10 @@ struct FlyArgs {
     /// Noise σ of the roll / pitch / yaw differential thrust rates, N/s.
     #[arg(long, default_value_t = NoiseSigma::default().roll, value_parser = non_negative_f32)]
     sigma_differential: f32,
-    /// Weight Q_near of the near-gate term.
+    /// Weight `Q_near` of the near-gate term.
     #[arg(long, default_value_t = GateProgressParams::default().q_near, value_parser = non_negative_f64)]
     q_near: f64,
-    /// Distance from the gate within which Q_near acts, m.
+    /// Distance from the gate within which `Q_near` acts, m.
     #[arg(long, default_value_t = GateProgressParams::default().near_threshold_m, value_parser = positive_f64)]
     q_near_threshold: f64,
     /// Form of the near-gate term.
@@ -105,8 +111,14 @@ fn positive_usize(s: &str) -> Result<usize, String> {
 }
 
 fn parse_f64(s: &str, ok: impl Fn(f64) -> bool, what: &str) -> Result<f64, String> {
-    let v: f64 = s.parse().map_err(|e: std::num::ParseFloatError| e.to_string())?;
-    if v.is_finite() && ok(v) { Ok(v) } else { Err(format!("must be {what}, got {s}")) }
+    let v: f64 = s
+        .parse()
+        .map_err(|e: std::num::ParseFloatError| e.to_string())?;
+    if v.is_finite() && ok(v) {
+        Ok(v)
+    } else {
+        Err(format!("must be {what}, got {s}"))
+    }
 }
 
 fn positive_f64(s: &str) -> Result<f64, String> {
@@ -189,9 +201,12 @@ fn fly(args: &FlyArgs) -> Result<(), CliError> {
         )),
     };
     let feasibility = Feasibility::new(FeasibilityParams::default(), &quad, track.frames());
-    let mut controller = Mppi::new(params, quad.clone(), objective, feasibility)
+    let mut controller = Mppi::new(params, &quad, objective, feasibility)
         .map_err(|e| CliError::BadInput(e.to_string()))?;
-    let config = SimConfig { control_period_s: args.period_ms * 1e-3, ..SimConfig::default() };
+    let config = SimConfig {
+        control_period_s: args.period_ms * 1e-3,
+        ..SimConfig::default()
+    };
 
     let bar = if args.quiet {
         ProgressBar::hidden()
@@ -199,9 +214,11 @@ fn fly(args: &FlyArgs) -> Result<(), CliError> {
         let total = (track.gates.len() * laps as usize) as u64;
         let bar = ProgressBar::new(total);
         bar.set_style(
-            ProgressStyle::with_template("{spinner} {msg} [{bar:30}] {pos}/{len} gates ({elapsed})")
-                .map_err(|e| CliError::Failed(e.into()))?
-                .progress_chars("=> "),
+            ProgressStyle::with_template(
+                "{spinner} {msg} [{bar:30}] {pos}/{len} gates ({elapsed})",
+            )
+            .map_err(|e| CliError::Failed(e.into()))?
+            .progress_chars("=> "),
         );
         bar.set_message(format!("{} t = 0.0 s", track.name));
         bar
@@ -223,7 +240,9 @@ fn fly(args: &FlyArgs) -> Result<(), CliError> {
 
     let mut out = std::io::stdout().lock();
     let written = if args.json {
-        serde_json::to_writer(&mut out, &report).map_err(std::io::Error::from).and_then(|()| writeln!(out))
+        serde_json::to_writer(&mut out, &report)
+            .map_err(std::io::Error::from)
+            .and_then(|()| writeln!(out))
     } else {
         writeln!(out, "{}", report.summary())
     };

@@ -106,7 +106,11 @@ impl QuadParams {
             j: [S::cst(jx), S::cst(jy), S::cst(jz)],
             inv_j: [S::cst(1.0 / jx), S::cst(1.0 / jy), S::cst(1.0 / jz)],
             gravity: S::cst(GRAVITY),
-            drag: self.drag.iter().any(|&d| d != 0.0).then(|| self.drag.map(S::cst)),
+            drag: self
+                .drag
+                .iter()
+                .any(|&d| d != 0.0)
+                .then(|| self.drag.map(S::cst)),
             thrust_min: S::cst(self.thrust_min_n),
             thrust_max: S::cst(self.thrust_max_n),
             rate_max: S::cst(self.thrust_rate_max_n_per_s),

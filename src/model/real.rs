@@ -90,11 +90,7 @@ impl Lanes {
     #[inline(always)]
     #[must_use]
     pub fn zip(self, o: Self, f: impl Fn(f32, f32) -> f32) -> Self {
-        let mut out = [0.0; LANES];
-        for i in 0..LANES {
-            out[i] = f(self.0[i], o.0[i]);
-        }
-        Self(out)
+        Self(std::array::from_fn(|i| f(self.0[i], o.0[i])))
     }
 }
 

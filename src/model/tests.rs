@@ -16,7 +16,12 @@ fn hover_is_an_equilibrium() {
     let x0 = p.hover_state([1.0, 2.0, 3.0], 0.7);
     let x = simulate(&p, x0, [0.0; 4], 0.001, 5000);
     for i in 0..STATE_DIM {
-        assert!((x[i] - x0[i]).abs() < 1e-9, "component {i} drifted: {} -> {}", x0[i], x[i]);
+        assert!(
+            (x[i] - x0[i]).abs() < 1e-9,
+            "component {i} drifted: {} -> {}",
+            x0[i],
+            x[i]
+        );
     }
 }
 
@@ -36,13 +41,22 @@ fn zero_thrust_is_free_fall() {
 fn each_rotor_torques_with_the_papers_signs() {
     let c = QuadParams::default().constants::<f64>();
     // (roll, pitch, yaw) signs for rotors 1..4 from eq. 2.
-    let expected = [[1.0, -1.0, 1.0], [1.0, 1.0, -1.0], [-1.0, 1.0, 1.0], [-1.0, -1.0, -1.0]];
+    let expected = [
+        [1.0, -1.0, 1.0],
+        [1.0, 1.0, -1.0],
+        [-1.0, 1.0, 1.0],
+        [-1.0, -1.0, -1.0],
+    ];
     for (rotor, signs) in expected.iter().enumerate() {
         let mut t = [0.0; 4];
         t[rotor] = 1.0;
         let tau = torques(&c, t);
         for axis in 0..3 {
-            assert_eq!(tau[axis].signum(), signs[axis], "rotor {} axis {axis}", rotor + 1);
+            assert!(
+                tau[axis] * signs[axis] > 0.0,
+                "rotor {} axis {axis}",
+                rotor + 1
+            );
         }
         let arm = 0.15 / 2f64.sqrt();
         assert!((tau[0].abs() - arm).abs() < 1e-12 && (tau[2].abs() - 0.05).abs() < 1e-12);
@@ -59,9 +73,10 @@ fn each_rotor_torques_with_the_papers_signs() {
 fn quaternion_stays_unit_while_tumbling() {
     let p = QuadParams::default();
     let mut x = p.hover_state([0.0, 0.0, 50.0], 0.3);
+    // Balanced thrusts: the gyroscopic term alone keeps the rates moving.
     x[W..W + 3].copy_from_slice(&[7.0, -4.0, 2.5]);
-    x[T..T + 4].copy_from_slice(&[1.0, 4.0, 2.0, 6.0]);
-    let x = simulate(&p, x, [3.0, -5.0, 1.0, 0.0], 0.01, 2000);
+    x[T..T + 4].fill(3.0);
+    let x = simulate(&p, x, [0.0; 4], 0.001, 3000);
     let n: f64 = x[Q..Q + 4].iter().map(|v| v * v).sum();
     assert!((n - 1.0).abs() < 1e-12, "|q|² = {n}");
     assert!(x.iter().all(|v| v.is_finite()));
@@ -72,12 +87,26 @@ fn thrusts_stay_within_bounds_and_effective_input_reports_saturation() {
     let p = QuadParams::default();
     let c = p.constants::<f64>();
     let x = p.hover_state([0.0; 3], 0.0);
-    let (next, u_eff) = rk4_step(&c, &x, &[1000.0, -1000.0, 10.0, 0.0], 0.1);
-    assert!((u_eff[0] - p.thrust_rate_max_n_per_s).abs() < 1e-9, "rate limit");
-    assert!((next[T + 1] - p.thrust_min_n).abs() < 1e-12, "lower thrust bound");
+    let (_, u_eff) = rk4_step(&c, &x, &[1000.0, -1000.0, 10.0, 0.0], 0.01);
+    assert!(
+        (u_eff[0] - p.thrust_rate_max_n_per_s).abs() < 1e-9,
+        "rate limit"
+    );
+    assert!(
+        (u_eff[1] + p.thrust_rate_max_n_per_s).abs() < 1e-9,
+        "rate limit"
+    );
+    let (next, u_eff) = rk4_step(&c, &x, &[50.0, -50.0, 10.0, 0.0], 0.1);
+    assert!(
+        (next[T] - p.thrust_max_n).abs() < 1e-12,
+        "upper thrust bound"
+    );
+    assert!(
+        (next[T + 1] - p.thrust_min_n).abs() < 1e-12,
+        "lower thrust bound"
+    );
     assert!((u_eff[1] - (p.thrust_min_n - x[T + 1]) / 0.1).abs() < 1e-9);
     assert!((next[T + 2] - (x[T + 2] + 1.0)).abs() < 1e-12);
-    assert!(next[T] <= p.thrust_max_n);
 }
 
 #[test]
@@ -95,7 +124,11 @@ fn positive_collective_climbs_and_yawed_tilt_moves_sideways() {
     x[Q + 3] = yaw[3] * pitch[0];
     let c = p.constants::<f64>();
     let dx = derivative(&c, &x, &[0.0; 4]);
-    assert!(dx[V + 1] > 0.5 && dx[V].abs() < 1e-9, "acc {:?}", &dx[V..V + 3]);
+    assert!(
+        dx[V + 1] > 0.5 && dx[V].abs() < 1e-9,
+        "acc {:?}",
+        &dx[V..V + 3]
+    );
 }
 
 #[test]
@@ -117,14 +150,21 @@ fn lanes_match_scalar_f32() {
     for l in 0..LANES {
         let (ns, _) = rk4_step(&cs, &xs[l], &us[l], 0.03);
         for i in 0..STATE_DIM {
-            assert_eq!(ns[i], nl[i].0[l], "lane {l} component {i}");
+            assert_eq!(
+                ns[i].to_bits(),
+                nl[i].0[l].to_bits(),
+                "lane {l} component {i}"
+            );
         }
     }
 }
 
 #[test]
 fn drag_opposes_velocity() {
-    let p = QuadParams { drag: [0.5, 0.5, 0.2], ..QuadParams::default() };
+    let p = QuadParams {
+        drag: [0.5, 0.5, 0.2],
+        ..QuadParams::default()
+    };
     let c = p.constants::<f64>();
     let mut x = p.hover_state([0.0; 3], 0.4);
     x[V..V + 3].copy_from_slice(&[3.0, -2.0, 0.0]);

@@ -26,7 +26,11 @@ use crate::objective::{Feasibility, IterationContext, Objective, Rollout};
 
 /// Rotor signs of the roll, pitch and yaw noise directions (the torque map of paper eq. 2), so
 /// noise drawn in the collective/roll/pitch/yaw basis becomes rotor-thrust rates.
-const MIX: [[f32; 4]; 3] = [[1.0, 1.0, -1.0, -1.0], [-1.0, 1.0, 1.0, -1.0], [1.0, -1.0, 1.0, -1.0]];
+const MIX: [[f32; 4]; 3] = [
+    [1.0, 1.0, -1.0, -1.0],
+    [-1.0, 1.0, 1.0, -1.0],
+    [1.0, -1.0, 1.0, -1.0],
+];
 
 /// The MPPI controller on the CPU.
 pub struct Mppi {
@@ -52,7 +56,7 @@ impl Mppi {
     /// [`ParamError`] if the parameters are out of range.
     pub fn new(
         params: MppiParams,
-        quad: QuadParams,
+        quad: &QuadParams,
         objective: Box<dyn Objective>,
         feasibility: Feasibility,
     ) -> Result<Self, ParamError> {
@@ -112,8 +116,12 @@ impl Mppi {
         let sigma = self.params.sigma.as_array();
         let seed = self.params.seed_u32();
         let iteration = self.iteration;
-        let (model, objective, feasibility, nominal) =
-            (&self.lanes_model, &*self.objective, &self.feasibility, &self.nominal);
+        let (model, objective, feasibility, nominal) = (
+            &self.lanes_model,
+            &*self.objective,
+            &self.feasibility,
+            &self.nominal,
+        );
         let x0_lanes: State<Lanes> = x0.map(Lanes::splat);
 
         self.sampled
@@ -121,7 +129,12 @@ impl Mppi {
             .zip(self.costs.par_chunks_mut(LANES))
             .enumerate()
             .for_each_init(
-                || (vec![[Lanes::splat(0.0); STATE_DIM]; k_len + 1], vec![[0f32; STATE_DIM]; k_len + 1]),
+                || {
+                    (
+                        vec![[Lanes::splat(0.0); STATE_DIM]; k_len + 1],
+                        vec![[0f32; STATE_DIM]; k_len + 1],
+                    )
+                },
                 |(lane_states, states), (block, (inputs, costs))| {
                     let first = (block * LANES) as u32;
                     lane_states[0] = x0_lanes;
@@ -148,8 +161,10 @@ impl Mppi {
                         for (s, ls) in states.iter_mut().zip(lane_states.iter()) {
                             *s = std::array::from_fn(|i| ls[i].0[l]);
                         }
-                        let rollout =
-                            Rollout { states, inputs: &inputs[l * k_len..(l + 1) * k_len] };
+                        let rollout = Rollout {
+                            states,
+                            inputs: &inputs[l * k_len..(l + 1) * k_len],
+                        };
                         costs[l] = feasibility.cost(&rollout) + objective.cost(&rollout);
                     }
                 },
@@ -169,7 +184,11 @@ impl Mppi {
             .fold(
                 || (0.0f64, 0.0f64, vec![[0.0f64; INPUT_DIM]; k_len]),
                 |(mut s, mut s2, mut acc), (&c, seq)| {
-                    let w = if c.is_finite() { (-(c - min_cost) * inv_lambda).exp() } else { 0.0 };
+                    let w = if c.is_finite() {
+                        (-(c - min_cost) * inv_lambda).exp()
+                    } else {
+                        0.0
+                    };
                     s += w;
                     s2 += w * w;
                     for (a, u) in acc.iter_mut().zip(seq) {
@@ -197,7 +216,11 @@ impl Mppi {
             }
         }
         self.diagnostics.min_cost = min_cost;
-        self.diagnostics.effective_samples = if sum_sq > 0.0 { sum * sum / sum_sq } else { 0.0 };
+        self.diagnostics.effective_samples = if sum_sq > 0.0 {
+            sum * sum / sum_sq
+        } else {
+            0.0
+        };
     }
 
     /// Rolls out the nominal sequence from `x0` (scalar), returning states and acted inputs.
@@ -230,14 +253,21 @@ impl Controller for Mppi {
         self.objective.begin_iteration(&ctx);
         let here = DVec3::new(state[P], state[P + 1], state[P + 2]);
         // Farther than any rollout can fly in the horizon at 40 m/s.
-        self.feasibility.prepare(here, 40.0 * self.params.dt_s * self.params.horizon as f64);
+        self.feasibility
+            .prepare(here, 40.0 * self.params.dt_s * self.params.horizon as f64);
 
         let x0 = state.map(|v| v as f32);
         self.evaluate_samples(&x0);
         self.update_nominal();
 
         let (states, inputs) = self.nominal_rollout(&x0);
-        self.objective.end_iteration(&ctx, &Rollout { states: &states, inputs: &inputs });
+        self.objective.end_iteration(
+            &ctx,
+            &Rollout {
+                states: &states,
+                inputs: &inputs,
+            },
+        );
         self.iteration = self.iteration.wrapping_add(1);
 
         let d = &mut self.diagnostics;

@@ -41,7 +41,7 @@ fn unit(x: u32) -> f32 {
 #[inline(always)]
 fn ln(x: f32) -> f32 {
     let bits = x.to_bits();
-    let mut exponent = ((bits >> 23) & 0xff) as i32 - 127;
+    let mut exponent = ((bits >> 23) & 0xff) as u8 as i32 - 127;
     let mut m = f32::from_bits((bits & 0x007f_ffff) | 0x3f80_0000); // in [1, 2)
     if m > std::f32::consts::SQRT_2 {
         m *= 0.5;
@@ -58,8 +58,12 @@ fn ln(x: f32) -> f32 {
 fn cos_sin(a: f32) -> (f32, f32) {
     let h = 0.5 * a;
     let h2 = h * h;
-    let s = h * (1.0 - h2 / 6.0 * (1.0 - h2 / 20.0 * (1.0 - h2 / 42.0 * (1.0 - h2 / 72.0))));
-    let c = 1.0 - h2 / 2.0 * (1.0 - h2 / 12.0 * (1.0 - h2 / 30.0 * (1.0 - h2 / 56.0 * (1.0 - h2 / 90.0))));
+    let s = h
+        * (1.0
+            - h2 / 6.0
+                * (1.0 - h2 / 20.0 * (1.0 - h2 / 42.0 * (1.0 - h2 / 72.0 * (1.0 - h2 / 110.0)))));
+    let c = 1.0
+        - h2 / 2.0 * (1.0 - h2 / 12.0 * (1.0 - h2 / 30.0 * (1.0 - h2 / 56.0 * (1.0 - h2 / 90.0))));
     (1.0 - 2.0 * s * s, 2.0 * s * c)
 }
 
@@ -90,10 +94,16 @@ mod tests {
     fn approximations_are_accurate() {
         for i in 1..1000 {
             let x = i as f32 / 1000.0;
-            assert!((ln(x) - x.ln()).abs() < 1e-6 * x.ln().abs().max(1.0), "ln {x}");
+            assert!(
+                (ln(x) - x.ln()).abs() < 1e-6 * x.ln().abs().max(1.0),
+                "ln {x}"
+            );
             let a = std::f32::consts::PI * (2.0 * x - 1.0);
             let (c, s) = cos_sin(a);
-            assert!((c - a.cos()).abs() < 2e-6 && (s - a.sin()).abs() < 2e-6, "sincos {a}");
+            assert!(
+                (c - a.cos()).abs() < 2e-6 && (s - a.sin()).abs() < 2e-6,
+                "sincos {a}"
+            );
         }
     }
 

@@ -24,7 +24,12 @@ pub struct NoiseSigma {
 
 impl Default for NoiseSigma {
     fn default() -> Self {
-        Self { collective: 20.0, roll: 3.0, pitch: 3.0, yaw: 3.0 }
+        Self {
+            collective: 20.0,
+            roll: 3.0,
+            pitch: 3.0,
+            yaw: 3.0,
+        }
     }
 }
 
@@ -85,21 +90,48 @@ impl MppiParams {
     /// # Errors
     /// The first parameter out of range.
     pub fn validate(&self) -> Result<(), ParamError> {
-        let err = |name, value: String, reason| Err(ParamError { name, value, reason });
+        let err = |name, value: String, reason| {
+            Err(ParamError {
+                name,
+                value,
+                reason,
+            })
+        };
         if self.samples == 0 || self.samples > 1 << 22 {
-            return err("samples", self.samples.to_string(), "must be in 1..=4194304");
+            return err(
+                "samples",
+                self.samples.to_string(),
+                "must be in 1..=4194304",
+            );
         }
         if self.horizon == 0 || self.horizon > 1000 {
             return err("horizon", self.horizon.to_string(), "must be in 1..=1000");
         }
         if !(self.dt_s.is_finite() && self.dt_s > 0.0) {
-            return err("dt", self.dt_s.to_string(), "must be a positive number of seconds");
+            return err(
+                "dt",
+                self.dt_s.to_string(),
+                "must be a positive number of seconds",
+            );
         }
         if !(self.lambda.is_finite() && self.lambda > 0.0) {
-            return err("lambda", self.lambda.to_string(), "must be a positive number");
+            return err(
+                "lambda",
+                self.lambda.to_string(),
+                "must be a positive number",
+            );
         }
-        if !self.sigma.as_array().iter().all(|s| s.is_finite() && *s >= 0.0) {
-            return err("sigma", format!("{:?}", self.sigma), "must be finite and ≥ 0");
+        if !self
+            .sigma
+            .as_array()
+            .iter()
+            .all(|s| s.is_finite() && *s >= 0.0)
+        {
+            return err(
+                "sigma",
+                format!("{:?}", self.sigma),
+                "must be finite and ≥ 0",
+            );
         }
         Ok(())
     }

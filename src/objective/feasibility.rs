@@ -27,7 +27,12 @@ pub struct FeasibilityParams {
 
 impl Default for FeasibilityParams {
     fn default() -> Self {
-        Self { body_rate_weight: 10.0, ground_margin_m: 0.3, ground_weight: 200.0, crash_penalty: 1.0e4 }
+        Self {
+            body_rate_weight: 10.0,
+            ground_margin_m: 0.3,
+            ground_weight: 200.0,
+            crash_penalty: 1.0e4,
+        }
     }
 }
 
@@ -45,7 +50,12 @@ impl Feasibility {
     /// Feasibility costs for `quad` racing through `frames`.
     #[must_use]
     pub fn new(params: FeasibilityParams, quad: &QuadParams, frames: Vec<GateFrame>) -> Self {
-        Self { params, body_rate_max: quad.body_rate_max_rad_s, frames, nearby: Vec::new() }
+        Self {
+            params,
+            body_rate_max: quad.body_rate_max_rad_s,
+            frames,
+            nearby: Vec::new(),
+        }
     }
 
     /// Selects the gates within `reach_m` of `position` for this iteration's frame checks.
@@ -81,6 +91,10 @@ impl Feasibility {
                 .any(|&g| self.frames[g].classify(a, b) == Crossing::Frame);
             a = b;
         }
-        if crashed { cost + p.crash_penalty } else { cost }
+        if crashed {
+            cost + p.crash_penalty
+        } else {
+            cost
+        }
     }
 }

@@ -131,42 +131,9 @@ impl GateProgress {
         }
     }
 
-    /// Whether a predicted crossing of gate `frame` arriving at step `k` may switch the target.
-    fn registers(&self, frame: &GateFrame, k: usize) -> bool {
-        if !self.params.temporal_rule || self.previous_at_steps.is_empty() {
-            return true;
-        }
-        let previous = self.previous_at_steps[k.min(self.previous_at_steps.len() - 1)];
-        frame.signed_distance(previous) < 0.0
-    }
-}
-
-impl Objective for GateProgress {
-    fn name(&self) -> &'static str {
-        "gate"
-    }
-
-    fn begin_iteration(&mut self, ctx: &IterationContext<'_>) {
-        let here = DVec3::new(ctx.state[P], ctx.state[P + 1], ctx.state[P + 2]);
-        if let Some(before) = self.last_position
-            && matches!(self.frame(self.passed).classify(before, here), Crossing::Through { .. })
-        {
-            self.passed += 1;
-        }
-        self.last_position = Some(here);
-
-        self.previous_at_steps.clear();
-        if let Some((t0, positions)) = &self.previous {
-            for k in 0..=ctx.horizon {
-                let s = ((ctx.time_s + k as f64 * ctx.dt_s - t0) / ctx.dt_s).max(0.0);
-                let i = (s.floor() as usize).min(positions.len() - 1);
-                let j = (i + 1).min(positions.len() - 1);
-                self.previous_at_steps.push(positions[i].lerp(positions[j], s - i as f64));
-            }
-        }
-    }
-
-    fn cost(&self, rollout: &Rollout<'_>) -> f64 {
+    /// The cost of a rollout and the number of gates it passes (with its target switches).
+    #[must_use]
+    pub fn evaluate(&self, rollout: &Rollout<'_>) -> (f64, usize) {
         let mut passes = self.passed;
         let mut cost = 0.0;
         let mut a = rollout.position(0);
@@ -190,15 +157,228 @@ impl Objective for GateProgress {
             }
             a = b;
         }
-        cost
+        (cost, passes - self.passed)
+    }
+
+    /// Whether a predicted crossing of gate `frame` arriving at step `k` may switch the target.
+    fn registers(&self, frame: &GateFrame, k: usize) -> bool {
+        if !self.params.temporal_rule || self.previous_at_steps.is_empty() {
+            return true;
+        }
+        let previous = self.previous_at_steps[k.min(self.previous_at_steps.len() - 1)];
+        frame.signed_distance(previous) < 0.0
+    }
+}
+
+impl Objective for GateProgress {
+    fn name(&self) -> &'static str {
+        "gate"
+    }
+
+    fn begin_iteration(&mut self, ctx: &IterationContext<'_>) {
+        let here = DVec3::new(ctx.state[P], ctx.state[P + 1], ctx.state[P + 2]);
+        if let Some(before) = self.last_position
+            && matches!(
+                self.frame(self.passed).classify(before, here),
+                Crossing::Through { .. }
+            )
+        {
+            self.passed += 1;
+        }
+        self.last_position = Some(here);
+
+        self.previous_at_steps.clear();
+        if let Some((t0, positions)) = &self.previous {
+            for k in 0..=ctx.horizon {
+                let s = ((ctx.time_s + k as f64 * ctx.dt_s - t0) / ctx.dt_s).max(0.0);
+                let i = (s.floor() as usize).min(positions.len() - 1);
+                let j = (i + 1).min(positions.len() - 1);
+                self.previous_at_steps
+                    .push(positions[i].lerp(positions[j], s - i as f64));
+            }
+        }
+    }
+
+    fn cost(&self, rollout: &Rollout<'_>) -> f64 {
+        self.evaluate(rollout).0
     }
 
     fn end_iteration(&mut self, ctx: &IterationContext<'_>, nominal: &Rollout<'_>) {
-        let positions = (0..nominal.states.len()).map(|k| nominal.position(k)).collect();
+        let positions = (0..nominal.states.len())
+            .map(|k| nominal.position(k))
+            .collect();
         self.previous = Some((ctx.time_s, positions));
     }
 
     fn target_gate(&self) -> Option<usize> {
         Some(self.passed % self.frames.len())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::{STATE_DIM, State};
+    use crate::track::Gate;
+
+    /// Two gates facing +x at x = 0 and x = 4.
+    fn objective(params: GateProgressParams) -> GateProgress {
+        let gates = [
+            Gate::new([0.0, 0.0, 2.0], 1.5),
+            Gate::new([4.0, 0.0, 2.0], 1.5),
+        ];
+        GateProgress::new(params, gates.iter().map(GateFrame::new).collect())
+    }
+
+    /// States moving along +x through `xs` at y = `y`, z = 2.
+    fn states(xs: &[f64], y: f64) -> Vec<State<f32>> {
+        xs.iter()
+            .map(|&x| {
+                let mut s = [0f32; STATE_DIM];
+                s[P..P + 3].copy_from_slice(&[x as f32, y as f32, 2.0]);
+                s
+            })
+            .collect()
+    }
+
+    fn evaluate(o: &GateProgress, xs: &[f64], y: f64) -> (f64, usize) {
+        let states = states(xs, y);
+        o.evaluate(&Rollout {
+            states: &states,
+            inputs: &[],
+        })
+    }
+
+    fn context(state: &State<f64>, time_s: f64) -> IterationContext<'_> {
+        IterationContext {
+            time_s,
+            state,
+            dt_s: 0.1,
+            horizon: 4,
+        }
+    }
+
+    #[test]
+    fn passing_switches_the_target_to_the_next_gate() {
+        let o = objective(GateProgressParams::default());
+        let (through, passes) = evaluate(&o, &[-1.0, -0.5, 0.5, 1.5, 2.5], 0.0);
+        assert_eq!(passes, 1);
+        // Without the switch, moving away from gate 0 after the pass would be charged; with it,
+        // the rollout keeps gaining toward gate 1, so it beats stopping short of gate 0.
+        let (stopped, _) = evaluate(&o, &[-1.0, -0.5, -0.2, -0.1, -0.05], 0.0);
+        assert!(through < stopped, "{through} vs {stopped}");
+    }
+
+    #[test]
+    fn passes_beside_or_backwards_do_not_switch_and_cost_a_miss() {
+        let o = objective(GateProgressParams::default());
+        let (beside, passes) = evaluate(&o, &[-1.0, -0.5, 0.5, 1.5], 1.5);
+        assert_eq!(passes, 0);
+        let (through, _) = evaluate(&o, &[-1.0, -0.5, 0.5, 1.5], 0.0);
+        assert!(beside > through + 500.0);
+        let (_, passes) = evaluate(&o, &[1.0, 0.5, -0.5, -1.0], 0.0);
+        assert_eq!(passes, 0, "wrong way");
+    }
+
+    #[test]
+    fn central_passes_are_cheaper_than_passes_near_the_frame() {
+        let o = objective(GateProgressParams::default());
+        let (center, _) = evaluate(&o, &[-1.0, 0.5, 1.0], 0.0);
+        let (edge, _) = evaluate(&o, &[-1.0, 0.5, 1.0], 0.7);
+        assert!(center < edge);
+    }
+
+    #[test]
+    fn temporal_rule_registers_only_passes_the_previous_plan_had_not_made() {
+        let mut o = objective(GateProgressParams::default());
+        let x0 = [0f64; STATE_DIM];
+        // Previous nominal (planned at t = 0, steps of 0.1 s) crossed gate 0 by its step 1.
+        o.begin_iteration(&context(&x0, 0.0));
+        let previous = states(&[-0.5, 0.5, 1.0, 1.5, 2.0], 0.0);
+        o.end_iteration(
+            &context(&x0, 0.0),
+            &Rollout {
+                states: &previous,
+                inputs: &[],
+            },
+        );
+        // Next iteration, same time grid: a rollout that crosses only at step 3 is later than
+        // the plan, when the previous plan was already behind the gate: not registered.
+        o.begin_iteration(&context(&x0, 0.0));
+        let late = [-2.0, -1.5, -1.0, 0.5, 1.0];
+        assert_eq!(evaluate(&o, &late, 0.0).1, 0);
+        // Against a plan that crosses only at step 4, a rollout arriving behind the gate at
+        // step 2 (the plan still in front then) registers.
+        let early = states(&[-0.8, -0.2, 0.5, 1.0, 1.5], 0.0);
+        let mut o2 = objective(GateProgressParams::default());
+        o2.begin_iteration(&context(&x0, 0.0));
+        let plan = states(&[-2.0, -1.5, -1.0, -0.5, 0.5], 0.0);
+        o2.end_iteration(
+            &context(&x0, 0.0),
+            &Rollout {
+                states: &plan,
+                inputs: &[],
+            },
+        );
+        o2.begin_iteration(&context(&x0, 0.0));
+        assert_eq!(
+            o2.evaluate(&Rollout {
+                states: &early,
+                inputs: &[]
+            })
+            .1,
+            1
+        );
+        // Without the rule every geometric pass registers.
+        let mut free = objective(GateProgressParams {
+            temporal_rule: false,
+            ..Default::default()
+        });
+        free.begin_iteration(&context(&x0, 0.0));
+        free.end_iteration(
+            &context(&x0, 0.0),
+            &Rollout {
+                states: &previous,
+                inputs: &[],
+            },
+        );
+        free.begin_iteration(&context(&x0, 0.0));
+        assert_eq!(evaluate(&free, &late, 0.0).1, 1);
+    }
+
+    #[test]
+    fn the_real_pass_advances_the_target() {
+        let mut o = objective(GateProgressParams::default());
+        let mut x = [0f64; STATE_DIM];
+        x[P..P + 3].copy_from_slice(&[-0.1, 0.0, 2.0]);
+        o.begin_iteration(&context(&x, 0.0));
+        assert_eq!(o.target_gate(), Some(0));
+        x[P] = 0.1;
+        o.begin_iteration(&context(&x, 0.02));
+        assert_eq!(o.target_gate(), Some(1));
+    }
+
+    #[test]
+    fn behind_the_gate_progress_leads_around_the_frame() {
+        let o = objective(GateProgressParams::default());
+        // Just behind gate 0 (x = 0.3): moving further behind toward its centre line is not
+        // progress; moving out sideways beyond the frame is.
+        let (toward_center, _) = evaluate(&o, &[0.3, 0.2], 0.3);
+        let states_out: Vec<State<f32>> = [(0.3, 0.3), (0.3, 0.9)]
+            .iter()
+            .map(|&(x, y)| {
+                let mut s = [0f32; STATE_DIM];
+                s[P..P + 3].copy_from_slice(&[x, y, 2.0]);
+                s
+            })
+            .collect();
+        let (sideways, _) = o.evaluate(&Rollout {
+            states: &states_out,
+            inputs: &[],
+        });
+        assert!(
+            sideways < 0.0 && sideways < toward_center,
+            "{sideways} {toward_center}"
+        );
     }
 }

@@ -101,8 +101,10 @@ impl RunReport {
     ) -> Self {
         let passes = referee.passes().to_vec();
         let per_lap = track.gates.len();
-        let lap_ends: Vec<f64> =
-            passes.chunks_exact(per_lap).map(|lap| lap[per_lap - 1].time_s).collect();
+        let lap_ends: Vec<f64> = passes
+            .chunks_exact(per_lap)
+            .map(|lap| lap[per_lap - 1].time_s)
+            .collect();
         let lap_times_s = lap_ends
             .iter()
             .scan(0.0, |prev, &end| {
@@ -136,7 +138,11 @@ impl RunReport {
             },
             gates_passed: passes.len(),
             gates_missed: referee.misses(),
-            flight_time_s: if finished { passes.last().map(|p| p.time_s) } else { None },
+            flight_time_s: if finished {
+                passes.last().map(|p| p.time_s)
+            } else {
+                None
+            },
             lap_times_s,
             waypoint_dist_mean_m: (!closest.is_empty())
                 .then(|| closest.iter().sum::<f64>() / closest.len() as f64),
@@ -153,37 +159,46 @@ impl RunReport {
     /// A few human-readable lines.
     #[must_use]
     pub fn summary(&self) -> String {
-        let opt = |v: Option<f64>, unit: &str| v.map_or("–".to_owned(), |v| format!("{v:.3} {unit}"));
+        let opt =
+            |v: Option<f64>, unit: &str| v.map_or("–".to_owned(), |v| format!("{v:.3} {unit}"));
         let laps: Vec<String> = self.lap_times_s.iter().map(|t| format!("{t:.2}")).collect();
-        let mut s = format!(
-            "{} · {} / {} ({}) · seed {}\n",
-            self.track, self.objective, self.solver, self.backend, self.seed
-        );
-        s += &format!(
-            "  {}: {}/{} laps, {} gates passed, {} missed{}\n",
-            self.end,
-            self.laps_completed,
-            self.laps,
-            self.gates_passed,
-            self.gates_missed,
-            self.crash_reason.as_ref().map_or(String::new(), |r| format!(" — {r}")),
-        );
-        s += &format!(
-            "  flight time {} (laps {}), top speed {:.1} m/s\n",
-            opt(self.flight_time_s, "s"),
-            if laps.is_empty() { "–".into() } else { laps.join(" / ") },
-            self.max_speed_m_s
-        );
-        s += &format!(
-            "  waypoint distance mean {} max {}\n",
-            opt(self.waypoint_dist_mean_m, "m"),
-            opt(self.waypoint_dist_max_m, "m")
-        );
-        s += &format!(
-            "  solve time median {:.2} ms, p99 {:.2} ms; simulated in {:.1} s wall",
-            self.solve_ms_median, self.solve_ms_p99, self.sim_wall_s
-        );
-        s
+        [
+            format!(
+                "{} · {} / {} ({}) · seed {}",
+                self.track, self.objective, self.solver, self.backend, self.seed
+            ),
+            format!(
+                "  {}: {}/{} laps, {} gates passed, {} missed{}",
+                self.end,
+                self.laps_completed,
+                self.laps,
+                self.gates_passed,
+                self.gates_missed,
+                self.crash_reason
+                    .as_ref()
+                    .map_or(String::new(), |r| format!(" — {r}")),
+            ),
+            format!(
+                "  flight time {} (laps {}), top speed {:.1} m/s",
+                opt(self.flight_time_s, "s"),
+                if laps.is_empty() {
+                    "–".into()
+                } else {
+                    laps.join(" / ")
+                },
+                self.max_speed_m_s
+            ),
+            format!(
+                "  waypoint distance mean {} max {}",
+                opt(self.waypoint_dist_mean_m, "m"),
+                opt(self.waypoint_dist_max_m, "m")
+            ),
+            format!(
+                "  solve time median {:.2} ms, p99 {:.2} ms; simulated in {:.1} s wall",
+                self.solve_ms_median, self.solve_ms_p99, self.sim_wall_s
+            ),
+        ]
+        .join("\n")
     }
 }
 

@@ -31,7 +31,11 @@ pub struct SimConfig {
 
 impl Default for SimConfig {
     fn default() -> Self {
-        Self { plant_dt_s: 0.001, control_period_s: 0.02, time_limit_per_lap_s: 20.0 }
+        Self {
+            plant_dt_s: 0.001,
+            control_period_s: 0.02,
+            time_limit_per_lap_s: 20.0,
+        }
     }
 }
 
@@ -95,18 +99,39 @@ pub fn run(
             let d = controller.diagnostics();
             solve_s.push(d.solve_s);
             series.push(t, &x, d);
-            on_step(StepView { time_s: t, state: &x, input: &u, controller: &*controller });
+            on_step(StepView {
+                time_s: t,
+                state: &x,
+                input: &u,
+                controller: &*controller,
+            });
         }
         if step % progress_every == 0 {
-            on_progress(Progress { time_s: t, gates_passed: referee.passes().len(), gates_total });
+            on_progress(Progress {
+                time_s: t,
+                gates_passed: referee.passes().len(),
+                gates_total,
+            });
         }
         let (next, _) = rk4_step(&model, &x, &u, config.plant_dt_s);
         referee.observe(t, position(&x), t + config.plant_dt_s, position(&next));
         x = next;
         step += 1;
     }
-    on_progress(Progress { time_s: step as f64 * config.plant_dt_s, gates_passed: referee.passes().len(), gates_total });
-    RunReport::new(track, laps, controller, &referee, series, &solve_s, started.elapsed().as_secs_f64())
+    on_progress(Progress {
+        time_s: step as f64 * config.plant_dt_s,
+        gates_passed: referee.passes().len(),
+        gates_total,
+    });
+    RunReport::new(
+        track,
+        laps,
+        controller,
+        &referee,
+        series,
+        &solve_s,
+        started.elapsed().as_secs_f64(),
+    )
 }
 
 fn position(x: &State<f64>) -> DVec3 {

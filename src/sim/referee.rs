@@ -130,9 +130,13 @@ impl Referee {
         let target = self.target();
         // The last passed gate keeps collecting its closest approach until the next pass.
         if let Some(last) = self.passes.last_mut() {
-            last.closest_m = last.closest_m.min(self.frames[last.gate].center.distance(b));
+            last.closest_m = last
+                .closest_m
+                .min(self.frames[last.gate].center.distance(b));
         }
-        self.closest_to_target = self.closest_to_target.min(self.frames[target].center.distance(b));
+        self.closest_to_target = self
+            .closest_to_target
+            .min(self.frames[target].center.distance(b));
         let mut event = None;
         for (gate, frame) in self.frames.iter().enumerate() {
             match frame.classify(a, b) {
@@ -186,8 +190,15 @@ mod tests {
         let d1 = DVec3::new(-0.866, 0.5, 0.0);
         assert_eq!(r.observe(0.0, g1 - d1 * 0.1, 0.01, g1 + d1 * 0.1), None);
         // Gate 0 at (4, 0) facing +y.
-        let e = r.observe(1.0, DVec3::new(4.2, -0.1, 1.5), 1.01, DVec3::new(4.2, 0.1, 1.5));
-        let Some(Event::Passed(p)) = e else { panic!("{e:?}") };
+        let e = r.observe(
+            1.0,
+            DVec3::new(4.2, -0.1, 1.5),
+            1.01,
+            DVec3::new(4.2, 0.1, 1.5),
+        );
+        let Some(Event::Passed(p)) = e else {
+            panic!("{e:?}")
+        };
         assert_eq!((p.gate, p.lap), (0, 0));
         assert!((p.time_s - 1.005).abs() < 1e-9 && (p.offset_m - 0.2).abs() < 1e-9);
         assert_eq!(r.target(), 1);
@@ -196,9 +207,19 @@ mod tests {
     #[test]
     fn wrong_way_does_not_count_and_beside_is_a_miss() {
         let mut r = referee();
-        let e = r.observe(0.0, DVec3::new(4.0, 0.1, 1.5), 0.01, DVec3::new(4.0, -0.1, 1.5));
+        let e = r.observe(
+            0.0,
+            DVec3::new(4.0, 0.1, 1.5),
+            0.01,
+            DVec3::new(4.0, -0.1, 1.5),
+        );
         assert_eq!(e, None);
-        let e = r.observe(0.0, DVec3::new(5.5, -0.1, 1.5), 0.01, DVec3::new(5.5, 0.1, 1.5));
+        let e = r.observe(
+            0.0,
+            DVec3::new(5.5, -0.1, 1.5),
+            0.01,
+            DVec3::new(5.5, 0.1, 1.5),
+        );
         assert_eq!(e, Some(Event::Missed { gate: 0 }));
         assert_eq!((r.misses(), r.target(), r.passes().len()), (1, 0, 0));
     }
@@ -206,11 +227,25 @@ mod tests {
     #[test]
     fn frames_and_ground_crash() {
         let mut r = referee();
-        let e = r.observe(0.0, DVec3::new(4.85, -0.1, 1.5), 0.01, DVec3::new(4.85, 0.1, 1.5));
+        let e = r.observe(
+            0.0,
+            DVec3::new(4.85, -0.1, 1.5),
+            0.01,
+            DVec3::new(4.85, 0.1, 1.5),
+        );
         assert_eq!(e, Some(Event::Crashed(CrashReason::GateFrame { gate: 0 })));
-        assert_eq!(r.observe(0.0, DVec3::ZERO, 0.0, DVec3::ZERO), None, "over after a crash");
+        assert_eq!(
+            r.observe(0.0, DVec3::ZERO, 0.0, DVec3::ZERO),
+            None,
+            "over after a crash"
+        );
         let mut r = referee();
-        let e = r.observe(0.0, DVec3::new(0.0, 0.0, 0.01), 0.01, DVec3::new(0.0, 0.0, -0.01));
+        let e = r.observe(
+            0.0,
+            DVec3::new(0.0, 0.0, 0.01),
+            0.01,
+            DVec3::new(0.0, 0.0, -0.01),
+        );
         assert_eq!(e, Some(Event::Crashed(CrashReason::Ground)));
     }
 
@@ -221,8 +256,18 @@ mod tests {
         for (i, frame) in track.frames().iter().enumerate() {
             let side = frame.axis_w * 0.3;
             let t = i as f64;
-            r.observe(t, frame.center + side - frame.normal * 0.5, t, frame.center + side - frame.normal * 0.01);
-            let e = r.observe(t, frame.center + side - frame.normal * 0.01, t + 0.01, frame.center + side + frame.normal * 0.01);
+            r.observe(
+                t,
+                frame.center + side - frame.normal * 0.5,
+                t,
+                frame.center + side - frame.normal * 0.01,
+            );
+            let e = r.observe(
+                t,
+                frame.center + side - frame.normal * 0.01,
+                t + 0.01,
+                frame.center + side + frame.normal * 0.01,
+            );
             assert!(matches!(e, Some(Event::Passed(_))), "gate {i}: {e:?}");
         }
         assert!(r.finished());

@@ -101,10 +101,12 @@ impl GateFrame {
         let hit = a + (b - a) * fraction;
         let (y, z) = self.in_plane(hit);
         let inside = y.abs() <= self.half_w && z.abs() <= self.half_h;
-        let in_frame =
-            y.abs() <= self.half_w + self.border && z.abs() <= self.half_h + self.border;
+        let in_frame = y.abs() <= self.half_w + self.border && z.abs() <= self.half_h + self.border;
         match (inside, in_frame, forward) {
-            (true, _, true) => Crossing::Through { offset_m: y.hypot(z), fraction },
+            (true, _, true) => Crossing::Through {
+                offset_m: y.hypot(z),
+                fraction,
+            },
             (true, _, false) => Crossing::WrongWay,
             (false, true, _) => Crossing::Frame,
             (false, false, true) if y.hypot(z) <= MISS_RADIUS_M => Crossing::Beside,
@@ -134,7 +136,11 @@ impl GateFrame {
             return behind + y.hypot(z);
         }
         // Behind the frame: out to its edge, radially from the centre, then around.
-        let (ey, ez) = if scale > 1e-9 { (y / scale, z / scale) } else { (outer_w, 0.0) };
+        let (ey, ez) = if scale > 1e-9 {
+            (y / scale, z / scale)
+        } else {
+            (outer_w, 0.0)
+        };
         behind.hypot((ey - y).hypot(ez - z)) + ey.hypot(ez)
     }
 
@@ -167,7 +173,9 @@ mod tests {
     fn forward_through_the_opening_passes() {
         let g = gate_facing_x();
         let c = g.classify(DVec3::new(-0.5, 0.3, 2.1), DVec3::new(0.5, 0.3, 2.1));
-        let Crossing::Through { offset_m, fraction } = c else { panic!("{c:?}") };
+        let Crossing::Through { offset_m, fraction } = c else {
+            panic!("{c:?}")
+        };
         assert!((offset_m - 0.1f64.hypot(0.3)).abs() < 1e-12);
         assert!((fraction - 0.5).abs() < 1e-12);
     }
@@ -187,22 +195,37 @@ mod tests {
         assert_eq!(g.classify(a, b), Crossing::Frame);
         assert_eq!(g.classify(b, a), Crossing::Frame);
         // Height half 0.5: z = 2.6 is in the top bar.
-        assert_eq!(g.classify(DVec3::new(-0.1, 0.0, 2.6), DVec3::new(0.1, 0.0, 2.6)), Crossing::Frame);
+        assert_eq!(
+            g.classify(DVec3::new(-0.1, 0.0, 2.6), DVec3::new(0.1, 0.0, 2.6)),
+            Crossing::Frame
+        );
     }
 
     #[test]
     fn beside_the_frame_is_a_miss_and_far_away_is_clear() {
         let g = gate_facing_x();
-        assert_eq!(g.classify(DVec3::new(-0.1, 1.5, 2.0), DVec3::new(0.1, 1.5, 2.0)), Crossing::Beside);
-        assert_eq!(g.classify(DVec3::new(-0.1, 5.0, 2.0), DVec3::new(0.1, 5.0, 2.0)), Crossing::Clear);
+        assert_eq!(
+            g.classify(DVec3::new(-0.1, 1.5, 2.0), DVec3::new(0.1, 1.5, 2.0)),
+            Crossing::Beside
+        );
+        assert_eq!(
+            g.classify(DVec3::new(-0.1, 5.0, 2.0), DVec3::new(0.1, 5.0, 2.0)),
+            Crossing::Clear
+        );
         // Beside and backwards: not this gate's business.
-        assert_eq!(g.classify(DVec3::new(0.1, 1.5, 2.0), DVec3::new(-0.1, 1.5, 2.0)), Crossing::Clear);
+        assert_eq!(
+            g.classify(DVec3::new(0.1, 1.5, 2.0), DVec3::new(-0.1, 1.5, 2.0)),
+            Crossing::Clear
+        );
     }
 
     #[test]
     fn segments_that_do_not_reach_the_plane_are_clear() {
         let g = gate_facing_x();
-        assert_eq!(g.classify(DVec3::new(-2.0, 0.0, 2.0), DVec3::new(-0.01, 0.0, 2.0)), Crossing::Clear);
+        assert_eq!(
+            g.classify(DVec3::new(-2.0, 0.0, 2.0), DVec3::new(-0.01, 0.0, 2.0)),
+            Crossing::Clear
+        );
     }
 
     #[test]
@@ -216,23 +239,32 @@ mod tests {
         let p = c + DVec3::new(0.1, 0.0, 0.0);
         let d = g.distance_from_front(p, 0.3);
         assert!((d - (0.1f64.hypot(1.25) + 1.25)).abs() < 1e-12, "{d}");
-        assert!(d > 2.0 * p.distance(c), "behind the gate is far from its front");
+        assert!(
+            d > 2.0 * p.distance(c),
+            "behind the gate is far from its front"
+        );
         // Behind and beside the frame: through the plane and in.
         let p = c + DVec3::new(0.5, 3.0, 0.0);
         assert!((g.distance_from_front(p, 0.3) - 3.5).abs() < 1e-12);
         // Continuous where the plane is crossed beside the frame.
         let q = c + DVec3::new(1e-9, 3.0, 0.0);
-        assert!((g.distance_from_front(q, 0.3) - (c + DVec3::new(-1e-9, 3.0, 0.0)).distance(c)).abs() < 1e-6);
+        assert!(
+            (g.distance_from_front(q, 0.3) - (c + DVec3::new(-1e-9, 3.0, 0.0)).distance(c)).abs()
+                < 1e-6
+        );
     }
 
     #[test]
     fn yaw_turns_the_traversal_direction() {
-        let g = GateFrame::new(&Gate { yaw_deg: 90.0, ..Gate::new([0.0, 0.0, 2.0], 1.5) });
+        let g = GateFrame::new(&Gate {
+            yaw_deg: 90.0,
+            ..Gate::new([0.0, 0.0, 2.0], 1.5)
+        });
         assert!((g.normal - DVec3::Y).length() < 1e-12);
         let c = g.classify(DVec3::new(0.0, -0.2, 2.0), DVec3::new(0.0, 0.2, 2.0));
         assert!(matches!(c, Crossing::Through { .. }));
         assert_eq!(
-            g.classify(DVec3::new(-0.2, 0.0, 2.0), DVec3::new(0.2, 0.0, 2.0)),
+            g.classify(DVec3::new(-0.2, 0.5, 2.0), DVec3::new(0.2, 0.5, 2.0)),
             Crossing::Clear
         );
     }

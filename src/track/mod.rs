@@ -69,12 +69,20 @@ pub struct Gate {
     pub border_m: f64,
 }
 
+#[expect(
+    clippy::trivially_copy_pass_by_ref,
+    reason = "serde's skip_serializing_if passes a reference"
+)]
 fn is_zero(x: &f64) -> bool {
     *x == 0.0
 }
 fn default_border() -> f64 {
     DEFAULT_BORDER_M
 }
+#[expect(
+    clippy::trivially_copy_pass_by_ref,
+    reason = "serde's skip_serializing_if passes a reference"
+)]
 fn is_default_border(x: &f64) -> bool {
     *x == DEFAULT_BORDER_M
 }
@@ -130,7 +138,9 @@ pub enum TrackError {
         message: String,
     },
     /// Neither a file nor a built-in track has this name.
-    #[error("unknown track '{name}': no file {tried} and no built-in track of that name (built-in: {known})")]
+    #[error(
+        "unknown track '{name}': no file {tried} and no built-in track of that name (built-in: {known})"
+    )]
     Unknown {
         /// What was asked for.
         name: String,
@@ -153,12 +163,14 @@ impl Track {
             column: e.position.col,
             message: e.code.to_string(),
         })?;
-        track.validate().map_err(|(field, item, message)| TrackError::Invalid {
-            path: path.to_owned(),
-            line: locate(text, &field, item),
-            field,
-            message,
-        })?;
+        track
+            .validate()
+            .map_err(|(field, item, message)| TrackError::Invalid {
+                path: path.to_owned(),
+                line: locate(text, &field, item),
+                field,
+                message,
+            })?;
         Ok(track)
     }
 
@@ -167,8 +179,10 @@ impl Track {
     /// # Errors
     /// Unreadable, malformed or invalid files, with their path.
     pub fn load(path: &Path) -> Result<Self, TrackError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| TrackError::Io { path: path.to_owned(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| TrackError::Io {
+            path: path.to_owned(),
+            source,
+        })?;
         Self::from_ron(&text, path)
     }
 
@@ -179,7 +193,10 @@ impl Track {
     /// [`TrackError::Unknown`] when nothing matches, or the file's own errors.
     pub fn resolve(name_or_path: &str) -> Result<Self, TrackError> {
         let as_path = Path::new(name_or_path);
-        let looks_like_path = name_or_path.contains(['/', '\\']) || name_or_path.ends_with(".ron");
+        let looks_like_path = name_or_path.contains(['/', '\\'])
+            || as_path
+                .extension()
+                .is_some_and(|e| e.eq_ignore_ascii_case("ron"));
         if looks_like_path || as_path.is_file() {
             return Self::load(as_path);
         }
@@ -203,7 +220,9 @@ impl Track {
     /// Never: a `Track` always serialises.
     #[must_use]
     pub fn to_ron(&self) -> String {
-        let config = ron::ser::PrettyConfig::new().struct_names(true).depth_limit(3);
+        let config = ron::ser::PrettyConfig::new()
+            .struct_names(true)
+            .depth_limit(3);
         ron::ser::to_string_pretty(self, config).expect("a Track always serialises")
     }
 
@@ -212,14 +231,17 @@ impl Track {
     /// # Errors
     /// [`TrackError::Invalid`] if the track would not load back, or the file system's error.
     pub fn save(&self, path: &Path) -> Result<(), TrackError> {
-        self.validate().map_err(|(field, _, message)| TrackError::Invalid {
+        self.validate()
+            .map_err(|(field, _, message)| TrackError::Invalid {
+                path: path.to_owned(),
+                line: 0,
+                field,
+                message,
+            })?;
+        fsutil::write_atomic(path, self.to_ron().as_bytes()).map_err(|source| TrackError::Io {
             path: path.to_owned(),
-            line: 0,
-            field,
-            message,
-        })?;
-        fsutil::write_atomic(path, self.to_ron().as_bytes())
-            .map_err(|source| TrackError::Io { path: path.to_owned(), source })
+            source,
+        })
     }
 
     /// The gates placed in the world.
@@ -230,7 +252,8 @@ impl Track {
 
     /// Checks every field. On failure returns (field path, index of the gate or 0, reason).
     fn validate(&self) -> Result<(), (String, usize, String)> {
-        let bad = |field: String, item: usize, message: &str| Err((field, item, message.to_owned()));
+        let bad =
+            |field: String, item: usize, message: &str| Err((field, item, message.to_owned()));
         if self.laps < 1 {
             return bad("laps".into(), 0, "a race needs at least 1 lap");
         }
@@ -238,14 +261,25 @@ impl Track {
             return bad("gates".into(), 0, "a track needs at least 2 gates");
         }
         if !finite(&self.start.position) || !self.start.yaw_deg.is_finite() {
-            return bad("start".into(), 0, "position and yaw_deg must be finite numbers");
+            return bad(
+                "start".into(),
+                0,
+                "position and yaw_deg must be finite numbers",
+            );
         }
         for (i, g) in self.gates.iter().enumerate() {
             if !finite(&g.position) {
                 return bad(format!("gates[{i}].position"), i, "must be finite numbers");
             }
-            if ![g.yaw_deg, g.pitch_deg, g.roll_deg].iter().all(|a| a.is_finite()) {
-                return bad(format!("gates[{i}].yaw_deg"), i, "angles must be finite numbers");
+            if ![g.yaw_deg, g.pitch_deg, g.roll_deg]
+                .iter()
+                .all(|a| a.is_finite())
+            {
+                return bad(
+                    format!("gates[{i}].yaw_deg"),
+                    i,
+                    "angles must be finite numbers",
+                );
             }
             if !finite(&g.size) || g.size.iter().any(|&s| s <= 0.0) {
                 let msg = format!("width and height must be positive, got {:?}", g.size);
@@ -308,7 +342,9 @@ mod tests {
     #[test]
     fn syntax_errors_name_line_and_column() {
         let text = "Track(\n  name: \"x\",\n  laps: 3,\n  start: Pose(position: (0, 0, 1), yaw_deg: 0.0),\n  gates: [Gate(position: (1.0, 0.0), yaw_deg: 0.0, size: (1.0, 1.0))],\n)";
-        let err = Track::from_ron(text, Path::new("bad.ron")).unwrap_err().to_string();
+        let err = Track::from_ron(text, Path::new("bad.ron"))
+            .unwrap_err()
+            .to_string();
         assert!(err.starts_with("bad.ron:5:"), "{err}");
     }
 
@@ -316,17 +352,29 @@ mod tests {
     fn invalid_values_name_the_field_and_line() {
         let base = BUILTIN[0].1;
         let nan = base.replacen("size: (1.5, 1.5)", "size: (NaN, 1.5)", 3);
-        let err = Track::from_ron(&nan, Path::new("t.ron")).unwrap_err().to_string();
+        let err = Track::from_ron(&nan, Path::new("t.ron"))
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("gates[0].size"), "{err}");
         let line = base.lines().position(|l| l.contains("Gate(")).unwrap() + 1;
         assert!(err.starts_with(&format!("t.ron:{line}:")), "{err}");
 
         let neg = base.replacen("size: (1.5, 1.5)", "size: (-1.5, 1.5)", 1);
-        let err = Track::from_ron(&neg, Path::new("t.ron")).unwrap_err().to_string();
-        assert!(err.contains("gates[0].size") && err.contains("positive"), "{err}");
+        let err = Track::from_ron(&neg, Path::new("t.ron"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("gates[0].size") && err.contains("positive"),
+            "{err}"
+        );
 
         let laps = base.replacen("laps: 3", "laps: 0", 1);
-        assert!(Track::from_ron(&laps, Path::new("t.ron")).unwrap_err().to_string().contains("laps"));
+        assert!(
+            Track::from_ron(&laps, Path::new("t.ron"))
+                .unwrap_err()
+                .to_string()
+                .contains("laps")
+        );
     }
 
     #[test]

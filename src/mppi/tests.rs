@@ -1,0 +1,104 @@
+//! The optimiser on its own: it must lower a cost it is given and be reproducible.
+
+use super::*;
+use crate::objective::FeasibilityParams;
+use crate::track::Track;
+
+/// Toy objective: squared distance of the rollout's end from a point 1 m above and 0.3 m ahead.
+struct ReachPoint;
+
+impl Objective for ReachPoint {
+    fn name(&self) -> &'static str {
+        "reach"
+    }
+    fn begin_iteration(&mut self, _: &IterationContext<'_>) {}
+    fn cost(&self, rollout: &Rollout<'_>) -> f64 {
+        let end = rollout.position(rollout.states.len() - 1);
+        end.distance_squared(DVec3::new(0.3, 0.0, 3.0))
+    }
+    fn end_iteration(&mut self, _: &IterationContext<'_>, _: &Rollout<'_>) {}
+    fn target_gate(&self) -> Option<usize> {
+        None
+    }
+}
+
+fn controller(seed: u64) -> Mppi {
+    let quad = QuadParams::default();
+    let frames = Track::resolve("circle").unwrap().frames();
+    let params = MppiParams {
+        samples: 1024,
+        seed,
+        ..MppiParams::default()
+    };
+    let feasibility = Feasibility::new(FeasibilityParams::default(), &quad, frames);
+    Mppi::new(params, &quad, Box::new(ReachPoint), feasibility).unwrap()
+}
+
+#[test]
+fn iterations_lower_the_cost_of_the_nominal() {
+    let mut mppi = controller(3);
+    let x = QuadParams::default().hover_state([0.0, 0.0, 2.0], 0.0);
+    mppi.step(0.0, &x);
+    let first = mppi.costs()[0];
+    for _ in 0..30 {
+        // Same time: no warm-start shift, so each call refines the same problem.
+        mppi.step(0.0, &x);
+    }
+    let last = mppi.costs()[0];
+    assert!(last < 0.2 * first, "nominal cost {first} -> {last}");
+    assert!(mppi.diagnostics().effective_samples >= 1.0);
+}
+
+#[test]
+fn same_seed_same_inputs_other_seed_other_inputs() {
+    let x = QuadParams::default().hover_state([0.0, 0.0, 2.0], 0.0);
+    let run = |seed| {
+        let mut mppi = controller(seed);
+        (0..3)
+            .map(|i| mppi.step(0.02 * f64::from(i), &x))
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(run(5), run(5));
+    assert_ne!(run(5), run(6));
+}
+
+#[test]
+fn warm_start_shifts_by_the_elapsed_time() {
+    let mut mppi = controller(1);
+    mppi.nominal = (0..mppi.params.horizon).map(|k| [k as f32; 4]).collect();
+    mppi.warm_start(1.5 * mppi.params.dt_s);
+    assert!((mppi.nominal[0][0] - 1.5).abs() < 1e-5);
+    assert!((mppi.nominal[3][2] - 4.5).abs() < 1e-5);
+    let k = mppi.params.horizon;
+    assert!(
+        (mppi.nominal[k - 2][0] - 0.5 * (k - 1) as f32).abs() < 1e-4,
+        "tail fades to zero"
+    );
+    assert!(mppi.nominal[k - 1].iter().all(|&u| u == 0.0));
+}
+
+#[test]
+fn rejects_invalid_parameters() {
+    let quad = QuadParams::default();
+    let feas = || Feasibility::new(FeasibilityParams::default(), &quad, Vec::new());
+    for params in [
+        MppiParams {
+            samples: 0,
+            ..MppiParams::default()
+        },
+        MppiParams {
+            lambda: 0.0,
+            ..MppiParams::default()
+        },
+        MppiParams {
+            lambda: f64::NAN,
+            ..MppiParams::default()
+        },
+        MppiParams {
+            dt_s: -0.1,
+            ..MppiParams::default()
+        },
+    ] {
+        assert!(Mppi::new(params, &quad, Box::new(ReachPoint), feas()).is_err());
+    }
+}

@@ -1,0 +1,128 @@
+//! The command line as a user meets it: bad input gives a clear message and exit code 2.
+
+use std::process::{Command, Output};
+
+fn mppi(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_mppi-racing"))
+        .args(args)
+        .output()
+        .expect("binary runs")
+}
+
+fn assert_bad_input(out: &Output, needles: &[&str]) {
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "stderr: {stderr}");
+    for needle in needles {
+        assert!(stderr.contains(needle), "{needle:?} not in: {stderr}");
+    }
+    assert!(!stderr.contains("panicked"), "{stderr}");
+}
+
+fn temp_track(name: &str, text: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("mppi-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join(name);
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+const CIRCLE: &str = include_str!("../tracks/circle.ron");
+
+#[test]
+fn malformed_track_names_file_and_line() {
+    let path = temp_track(
+        "broken.ron",
+        &CIRCLE.replacen("gates: [", "gates: [ Gate(position: (1.0,)),", 1),
+    );
+    let out = mppi(&["fly", "--track", path.to_str().unwrap(), "--quiet"]);
+    let line = CIRCLE.lines().position(|l| l.contains("gates: [")).unwrap() + 1;
+    assert_bad_input(&out, &[&format!("broken.ron:{line}:")]);
+}
+
+#[test]
+fn nan_and_negative_sizes_name_the_field() {
+    let nan = temp_track(
+        "nan.ron",
+        &CIRCLE.replacen("(4.0, 0.0, 1.5)", "(NaN, 0.0, 1.5)", 1),
+    );
+    assert_bad_input(
+        &mppi(&["fly", "--track", nan.to_str().unwrap()]),
+        &["gates[0].position", "finite"],
+    );
+    let neg = temp_track(
+        "neg.ron",
+        &CIRCLE.replacen("size: (1.5, 1.5)", "size: (1.5, -1.0)", 2),
+    );
+    let out = mppi(&["fly", "--track", neg.to_str().unwrap()]);
+    assert_bad_input(&out, &["neg.ron:", "gates[0].size", "positive"]);
+}
+
+#[test]
+fn unknown_track_lists_the_builtin_ones() {
+    assert_bad_input(
+        &mppi(&["fly", "--track", "nurburgring"]),
+        &["nurburgring", "circle, figure8, split_s"],
+    );
+    assert_bad_input(
+        &mppi(&["fly", "--track", "missing/file.ron"]),
+        &["missing/file.ron"],
+    );
+}
+
+#[test]
+fn non_positive_lambda_and_zero_samples_are_refused() {
+    assert_bad_input(&mppi(&["fly", "--lambda", "0"]), &["--lambda", "positive"]);
+    assert_bad_input(&mppi(&["fly", "--lambda", "-1"]), &["--lambda"]);
+    assert_bad_input(&mppi(&["fly", "--lambda", "nan"]), &["--lambda"]);
+    assert_bad_input(
+        &mppi(&["fly", "--samples", "0"]),
+        &["--samples", "at least 1"],
+    );
+    assert_bad_input(&mppi(&["fly", "--laps", "0"]), &["--laps"]);
+}
+
+#[test]
+fn json_report_has_the_documented_fields() {
+    let out = mppi(&[
+        "fly",
+        "--track",
+        "circle",
+        "--laps",
+        "1",
+        "--samples",
+        "1024",
+        "--json",
+        "--quiet",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    for key in [
+        "track",
+        "objective",
+        "solver",
+        "backend",
+        "seed",
+        "laps_completed",
+        "finished",
+        "crashed",
+        "crash_reason",
+        "gates_passed",
+        "gates_missed",
+        "flight_time_s",
+        "lap_times_s",
+        "waypoint_dist_mean_m",
+        "waypoint_dist_max_m",
+        "solve_ms_median",
+        "solve_ms_p99",
+        "sim_wall_s",
+    ] {
+        assert!(report.get(key).is_some(), "missing {key}");
+    }
+    assert_eq!(report["track"], "circle");
+    assert_eq!(report["objective"], "gate");
+    assert_eq!(report["laps_completed"], 1, "{report}");
+}

@@ -1,0 +1,60 @@
+//! Closed-loop flights through the library: laps get completed, and a seed fixes the run.
+
+use mppi_racing::{
+    Feasibility, FeasibilityParams, GateProgress, GateProgressParams, Mppi, MppiParams, QuadParams,
+    RunReport, SimConfig, Track, sim,
+};
+
+fn fly(track: &str, laps: u32, samples: usize, seed: u64) -> RunReport {
+    let track = Track::resolve(track).unwrap();
+    let quad = QuadParams::default();
+    let objective = GateProgress::new(GateProgressParams::default(), track.frames());
+    let feasibility = Feasibility::new(FeasibilityParams::default(), &quad, track.frames());
+    let params = MppiParams {
+        samples,
+        seed,
+        ..MppiParams::default()
+    };
+    let mut mppi = Mppi::new(params, &quad, Box::new(objective), feasibility).unwrap();
+    sim::run(
+        &track,
+        laps,
+        &quad,
+        &mut mppi,
+        &SimConfig::default(),
+        &mut |_| {},
+        &mut |_| {},
+    )
+}
+
+#[test]
+fn gate_progress_flies_three_laps_of_the_circle() {
+    let r = fly("circle", 3, 4096, 1);
+    assert!(r.finished && !r.crashed, "{}", r.summary());
+    assert_eq!(
+        (r.laps_completed, r.gates_passed, r.gates_missed),
+        (3, 18, 0),
+        "{}",
+        r.summary()
+    );
+    assert!(r.waypoint_dist_mean_m.unwrap() <= 0.4, "{}", r.summary());
+    assert_eq!(r.lap_times_s.len(), 3);
+    let total: f64 = r.lap_times_s.iter().sum();
+    assert!((total - r.flight_time_s.unwrap()).abs() < 1e-9);
+}
+
+#[test]
+fn gate_progress_flies_a_lap_of_split_s() {
+    let r = fly("split_s", 1, 4096, 2);
+    assert!(r.finished && r.gates_missed == 0, "{}", r.summary());
+}
+
+#[test]
+fn a_seed_fixes_the_run() {
+    let a = fly("figure8", 1, 512, 4);
+    let b = fly("figure8", 1, 512, 4);
+    let c = fly("figure8", 1, 512, 5);
+    assert_eq!(a.passes, b.passes);
+    assert_eq!(a.series.total_thrust_n, b.series.total_thrust_n);
+    assert_ne!(a.series.total_thrust_n, c.series.total_thrust_n);
+}
