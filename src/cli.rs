@@ -12,7 +12,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use crate::model::QuadParams;
 use crate::mppi::{Mppi, MppiParams, NoiseSigma};
 use crate::objective::{
-    Feasibility, FeasibilityParams, GateProgress, GateProgressParams, QNearMode,
+    Feasibility, FeasibilityParams, GateProgress, GateProgressParams, QNearMode, TemporalRule,
 };
 use crate::sim::{self, SimConfig};
 use crate::track::Track;
@@ -76,6 +76,9 @@ struct FlyArgs {
     /// Noise σ of the roll / pitch / yaw differential thrust rates, N/s.
     #[arg(long, default_value_t = NoiseSigma::default().roll, value_parser = non_negative_f32)]
     sigma_differential: f32,
+    /// Steps each noise draw is held for (1: white noise).
+    #[arg(long, default_value_t = MppiParams::default().noise_hold_steps, value_parser = positive_usize)]
+    noise_hold: usize,
     /// Weight `Q_near` of the near-gate term.
     #[arg(long, default_value_t = GateProgressParams::default().q_near, value_parser = non_negative_f64)]
     q_near: f64,
@@ -88,9 +91,9 @@ struct FlyArgs {
     /// Weight of the crossing offset from the gate centre, per m².
     #[arg(long, default_value_t = GateProgressParams::default().center_weight, value_parser = non_negative_f64)]
     center_weight: f64,
-    /// Register predicted gate passes without the paper's temporal rule.
-    #[arg(long)]
-    no_temporal_rule: bool,
+    /// The temporal condition on predicted gate passes.
+    #[arg(long, value_enum, default_value_t = GateProgressParams::default().temporal_rule)]
+    temporal_rule: TemporalRule,
     /// Controller period, ms.
     #[arg(long, default_value_t = SimConfig::default().control_period_s * 1e3, value_parser = positive_f64)]
     period_ms: f64,
@@ -186,6 +189,7 @@ fn fly(args: &FlyArgs) -> Result<(), CliError> {
         lambda: args.lambda,
         sigma,
         seed: args.seed,
+        noise_hold_steps: args.noise_hold,
     };
     let objective = match args.objective {
         ObjectiveKind::Gate => Box::new(GateProgress::new(
@@ -193,7 +197,7 @@ fn fly(args: &FlyArgs) -> Result<(), CliError> {
                 q_near: args.q_near,
                 near_threshold_m: args.q_near_threshold,
                 q_near_mode: args.q_near_mode,
-                temporal_rule: !args.no_temporal_rule,
+                temporal_rule: args.temporal_rule,
                 center_weight: args.center_weight,
                 ..GateProgressParams::default()
             },

@@ -116,6 +116,7 @@ impl Mppi {
         let sigma = self.params.sigma.as_array();
         let seed = self.params.seed_u32();
         let iteration = self.iteration;
+        let hold = self.params.noise_hold_steps;
         let (model, objective, feasibility, nominal) = (
             &self.lanes_model,
             &*self.objective,
@@ -139,7 +140,7 @@ impl Mppi {
                     let first = (block * LANES) as u32;
                     lane_states[0] = x0_lanes;
                     for k in 0..k_len {
-                        let n = normals(seed, iteration, first, k as u32);
+                        let n = normals(seed, iteration, first, (k / hold) as u32);
                         let u: Input<Lanes> = std::array::from_fn(|r| {
                             let noise = n[0] * Lanes::splat(sigma[0])
                                 + n[1] * Lanes::splat(sigma[1] * MIX[0][r])

@@ -57,6 +57,8 @@ pub struct MppiParams {
     pub sigma: NoiseSigma,
     /// Seed of the noise.
     pub seed: u64,
+    /// Steps each noise draw is held for (1: white noise).
+    pub noise_hold_steps: usize,
 }
 
 impl Default for MppiParams {
@@ -68,6 +70,7 @@ impl Default for MppiParams {
             lambda: 1.0,
             sigma: NoiseSigma::default(),
             seed: 1,
+            noise_hold_steps: 1,
         }
     }
 }
@@ -106,6 +109,9 @@ impl MppiParams {
         }
         if self.horizon == 0 || self.horizon > 1000 {
             return err("horizon", self.horizon.to_string(), "must be in 1..=1000");
+        }
+        if self.noise_hold_steps == 0 {
+            return err("noise_hold_steps", "0".into(), "must be at least 1");
         }
         if !(self.dt_s.is_finite() && self.dt_s > 0.0) {
             return err(

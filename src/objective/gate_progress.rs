@@ -29,6 +29,19 @@ pub enum QNearMode {
     Lateral,
 }
 
+/// When a predicted state that flew through its target gate may switch to the next gate.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+pub enum TemporalRule {
+    /// Every geometric pass switches.
+    Off,
+    /// Only if the previous iteration's nominal state at the same step index was still in front
+    /// of the gate (the paper's rule, read literally).
+    SameStep,
+    /// Only if the previous iteration's nominal was still in front of the gate at the same time
+    /// (its trajectory interpolated to this iteration's step times).
+    SameTime,
+}
+
 /// Parameters of the gate-progress objective.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -39,13 +52,17 @@ pub struct GateProgressParams {
     pub near_threshold_m: f64,
     /// Form of the near-gate term.
     pub q_near_mode: QNearMode,
-    /// Register a predicted gate pass only if the previous nominal was still in front of it.
-    pub temporal_rule: bool,
+    /// The paper's temporal condition on predicted gate passes.
+    pub temporal_rule: TemporalRule,
     /// Cost per m² of crossing offset from the gate centre when a rollout flies through its target,
     /// counted from the opening's corner (so a pass is a reward of up to `center_weight · r²`).
     pub center_weight: f64,
     /// Cost of a rollout crossing its target gate's plane beside the opening (a miss).
     pub miss_penalty: f64,
+    /// How far from the gate centre a rollout's crossing of the target plane is charged as a
+    /// miss, m. Far wider than the referee's miss radius: a drone that slips past the plane
+    /// anywhere ends up behind the gate, and a myopic objective cannot find its way back.
+    pub miss_radius_m: f64,
     /// Measure progress for states behind the target gate along the way around its frame. The
     /// paper's distance to the centre has a minimum behind the gate, where a drone that slipped
     /// past the plane hovers for ever; in front of the gate the two measures are identical.
@@ -61,9 +78,10 @@ impl Default for GateProgressParams {
             q_near: 5.0,
             near_threshold_m: 2.0,
             q_near_mode: QNearMode::Lateral,
-            temporal_rule: true,
+            temporal_rule: TemporalRule::SameStep,
             center_weight: 20.0,
             miss_penalty: 1.0e3,
+            miss_radius_m: 50.0,
             detour_behind: true,
         }
     }
@@ -152,7 +170,11 @@ impl GateProgress {
                         passes += 1;
                     }
                 }
-                Crossing::Beside | Crossing::WrongWay => cost += self.params.miss_penalty,
+                Crossing::Beside { offset_m } if offset_m <= self.params.miss_radius_m => {
+                    cost += self.params.miss_penalty;
+                }
+                Crossing::WrongWay => cost += self.params.miss_penalty,
+                Crossing::Beside { .. } => {}
                 Crossing::Clear | Crossing::Frame => {}
             }
             a = b;
@@ -162,7 +184,7 @@ impl GateProgress {
 
     /// Whether a predicted crossing of gate `frame` arriving at step `k` may switch the target.
     fn registers(&self, frame: &GateFrame, k: usize) -> bool {
-        if !self.params.temporal_rule || self.previous_at_steps.is_empty() {
+        if self.params.temporal_rule == TemporalRule::Off || self.previous_at_steps.is_empty() {
             return true;
         }
         let previous = self.previous_at_steps[k.min(self.previous_at_steps.len() - 1)];
@@ -189,8 +211,12 @@ impl Objective for GateProgress {
 
         self.previous_at_steps.clear();
         if let Some((t0, positions)) = &self.previous {
+            let shift = match self.params.temporal_rule {
+                TemporalRule::SameTime => ((ctx.time_s - t0) / ctx.dt_s).max(0.0),
+                TemporalRule::SameStep | TemporalRule::Off => 0.0,
+            };
             for k in 0..=ctx.horizon {
-                let s = ((ctx.time_s + k as f64 * ctx.dt_s - t0) / ctx.dt_s).max(0.0);
+                let s = shift + k as f64;
                 let i = (s.floor() as usize).min(positions.len() - 1);
                 let j = (i + 1).min(positions.len() - 1);
                 self.previous_at_steps
@@ -331,7 +357,7 @@ mod tests {
         );
         // Without the rule every geometric pass registers.
         let mut free = objective(GateProgressParams {
-            temporal_rule: false,
+            temporal_rule: TemporalRule::Off,
             ..Default::default()
         });
         free.begin_iteration(&context(&x0, 0.0));

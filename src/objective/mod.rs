@@ -8,7 +8,7 @@ mod feasibility;
 mod gate_progress;
 
 pub use feasibility::{Feasibility, FeasibilityParams};
-pub use gate_progress::{GateProgress, GateProgressParams, QNearMode};
+pub use gate_progress::{GateProgress, GateProgressParams, QNearMode, TemporalRule};
 
 use glam::DVec3;
 

@@ -4,7 +4,7 @@ use serde::Serialize;
 
 use super::{Referee, speed, total_thrust};
 use crate::controller::{Controller, Diagnostics};
-use crate::model::{P, State};
+use crate::model::{P, Q, State, W};
 use crate::track::Track;
 
 /// Time series sampled at every control step.
@@ -18,6 +18,10 @@ pub struct Series {
     pub speed_m_s: Vec<f64>,
     /// Position, m.
     pub position_m: Vec<[f64; 3]>,
+    /// Angle between body z and world z, degrees.
+    pub tilt_deg: Vec<f64>,
+    /// Body-rate magnitude, rad/s.
+    pub body_rate_rad_s: Vec<f64>,
     /// Lowest sampled cost.
     pub min_cost: Vec<f64>,
     /// Effective sample size.
@@ -31,6 +35,10 @@ impl Series {
         self.total_thrust_n.push(total_thrust(x));
         self.speed_m_s.push(speed(x));
         self.position_m.push([x[P], x[P + 1], x[P + 2]]);
+        // z of the body z-axis in the world: 1 − 2(qx² + qy²).
+        let up = 1.0 - 2.0 * (x[Q + 1] * x[Q + 1] + x[Q + 2] * x[Q + 2]);
+        self.tilt_deg.push(up.clamp(-1.0, 1.0).acos().to_degrees());
+        self.body_rate_rad_s.push((x[W] * x[W] + x[W + 1] * x[W + 1] + x[W + 2] * x[W + 2]).sqrt());
         self.min_cost.push(d.min_cost);
         self.effective_samples.push(d.effective_samples);
     }

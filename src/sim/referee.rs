@@ -3,7 +3,7 @@
 use glam::DVec3;
 use serde::Serialize;
 
-use crate::track::{Crossing, GateFrame};
+use crate::track::{Crossing, GateFrame, MISS_RADIUS_M};
 
 /// Why a run ended early.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -151,7 +151,9 @@ impl Referee {
                     };
                     event = Some(Event::Passed(pass));
                 }
-                Crossing::Beside if gate == target => event = Some(Event::Missed { gate }),
+                Crossing::Beside { offset_m } if gate == target && offset_m <= MISS_RADIUS_M => {
+                    event = Some(Event::Missed { gate });
+                }
                 _ => {}
             }
         }
@@ -222,6 +224,9 @@ mod tests {
         );
         assert_eq!(e, Some(Event::Missed { gate: 0 }));
         assert_eq!((r.misses(), r.target(), r.passes().len()), (1, 0, 0));
+        // Far beside the gate is flying elsewhere, not a miss.
+        let e = r.observe(0.0, DVec3::new(9.0, -0.1, 1.5), 0.01, DVec3::new(9.0, 0.1, 1.5));
+        assert_eq!((e, r.misses()), (None, 1));
     }
 
     #[test]

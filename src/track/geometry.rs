@@ -45,8 +45,11 @@ pub enum Crossing {
     },
     /// Crossed the plane through the solid frame (either direction): a collision.
     Frame,
-    /// Crossed the plane in the traversal direction beside the frame, within [`MISS_RADIUS_M`].
-    Beside,
+    /// Crossed the plane in the traversal direction beside the frame.
+    Beside {
+        /// Distance of the crossing point from the opening's centre, m.
+        offset_m: f64,
+    },
     /// Crossed through the opening against the traversal direction.
     WrongWay,
 }
@@ -109,8 +112,8 @@ impl GateFrame {
             },
             (true, _, false) => Crossing::WrongWay,
             (false, true, _) => Crossing::Frame,
-            (false, false, true) if y.hypot(z) <= MISS_RADIUS_M => Crossing::Beside,
-            _ => Crossing::Clear,
+            (false, false, true) => Crossing::Beside { offset_m: y.hypot(z) },
+            (false, false, false) => Crossing::Clear,
         }
     }
 
@@ -202,15 +205,11 @@ mod tests {
     }
 
     #[test]
-    fn beside_the_frame_is_a_miss_and_far_away_is_clear() {
+    fn beside_the_frame_reports_the_offset() {
         let g = gate_facing_x();
         assert_eq!(
             g.classify(DVec3::new(-0.1, 1.5, 2.0), DVec3::new(0.1, 1.5, 2.0)),
-            Crossing::Beside
-        );
-        assert_eq!(
-            g.classify(DVec3::new(-0.1, 5.0, 2.0), DVec3::new(0.1, 5.0, 2.0)),
-            Crossing::Clear
+            Crossing::Beside { offset_m: 1.5 }
         );
         // Beside and backwards: not this gate's business.
         assert_eq!(
