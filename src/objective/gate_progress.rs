@@ -75,11 +75,11 @@ const DETOUR_CLEARANCE_M: f64 = 0.3;
 impl Default for GateProgressParams {
     fn default() -> Self {
         Self {
-            q_near: 5.0,
+            q_near: 1.0,
             near_threshold_m: 2.0,
             q_near_mode: QNearMode::Lateral,
             temporal_rule: TemporalRule::SameStep,
-            center_weight: 20.0,
+            center_weight: 80.0,
             miss_penalty: 1.0e3,
             miss_radius_m: 50.0,
             detour_behind: true,
