@@ -4,7 +4,11 @@
 //! 2 for bad input (arguments, track files), 1 for anything else.
 
 use std::io::Write;
+use std::ops::ControlFlow;
+use std::path::PathBuf;
 use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -14,6 +18,7 @@ use crate::mppi::{Mppi, MppiParams, NoiseSigma};
 use crate::objective::{
     Feasibility, FeasibilityParams, GateProgress, GateProgressParams, QNearMode, TemporalRule,
 };
+use crate::record::{self, Recorder, Sink};
 use crate::sim::{self, SimConfig};
 use crate::track::Track;
 
@@ -45,6 +50,10 @@ enum ObjectiveKind {
 }
 
 #[derive(Args, Debug)]
+#[expect(
+    clippy::struct_excessive_bools,
+    reason = "independent command-line switches"
+)]
 struct FlyArgs {
     /// Track: a built-in name (`circle`, `figure8`, `split_s`), `tracks/<name>.ron`, or a path.
     #[arg(long, default_value = "split_s")]
@@ -97,6 +106,26 @@ struct FlyArgs {
     /// Controller period, ms.
     #[arg(long, default_value_t = SimConfig::default().control_period_s * 1e3, value_parser = positive_f64)]
     period_ms: f64,
+    /// Record the run for Rerun: to a running viewer (no value; see --record-url) or to an
+    /// `.rrd` file (a path).
+    #[arg(long, value_name = "FILE.rrd", num_args = 0..=1)]
+    #[expect(
+        clippy::option_option,
+        reason = "clap's form of a flag with an optional value"
+    )]
+    record: Option<Option<PathBuf>>,
+    /// Address of the viewer for --record without a file.
+    #[arg(long, value_name = "URL", default_value = record::DEFAULT_VIEWER_URL)]
+    record_url: String,
+    /// Start a Rerun viewer (`rerun` on PATH) and stream the run to it.
+    #[arg(long)]
+    spawn_viewer: bool,
+    /// Sampled trajectories logged per MPPI iteration (the lowest-cost ones).
+    #[arg(long, default_value_t = 64)]
+    record_samples: usize,
+    /// Fly anyway, without recording, when the viewer cannot be reached.
+    #[arg(long)]
+    record_best_effort: bool,
     /// Print one JSON object on stdout instead of the summary.
     #[arg(long)]
     json: bool,
@@ -211,6 +240,15 @@ fn fly(args: &FlyArgs) -> Result<(), CliError> {
         control_period_s: args.period_ms * 1e-3,
         ..SimConfig::default()
     };
+    let mut recorder = open_recorder(args)?;
+    if let Some(r) = recorder.as_mut() {
+        r.log_setup(
+            &track,
+            &quad,
+            &metadata_markdown(&track, laps, controller.params(), args),
+        );
+    }
+    let stop = interrupt_flag();
 
     let bar = if args.quiet {
         ProgressBar::hidden()
@@ -237,10 +275,22 @@ fn fly(args: &FlyArgs) -> Result<(), CliError> {
             bar.set_position(p.gates_passed as u64);
             bar.set_message(format!("{} t = {:.1} s", track.name, p.time_s));
         },
-        &mut |_| {},
+        &mut |view| {
+            if let Some(r) = recorder.as_mut() {
+                r.log_step(&view);
+            }
+            if stop.load(Ordering::Relaxed) {
+                ControlFlow::Break(())
+            } else {
+                ControlFlow::Continue(())
+            }
+        },
     );
     bar.finish_and_clear();
     report.seed = args.seed;
+    if let Some(r) = recorder {
+        r.finish(&report).map_err(|e| CliError::Failed(e.into()))?;
+    }
 
     let mut out = std::io::stdout().lock();
     let written = if args.json {
@@ -251,4 +301,73 @@ fn fly(args: &FlyArgs) -> Result<(), CliError> {
         writeln!(out, "{}", report.summary())
     };
     written.map_err(|e| CliError::Failed(e.into()))
+}
+
+/// Opens the recording the arguments ask for, before anything flies.
+fn open_recorder(args: &FlyArgs) -> Result<Option<Recorder>, CliError> {
+    let sink = match (&args.record, args.spawn_viewer) {
+        (_, true) => Sink::Spawn,
+        (Some(Some(path)), false) => Sink::File(path.clone()),
+        (Some(None), false) => Sink::Viewer(args.record_url.clone()),
+        (None, false) => return Ok(None),
+    };
+    match Recorder::open(&sink, args.record_samples) {
+        Ok(r) => Ok(Some(r)),
+        Err(e @ record::RecordError::Unreachable { .. }) if args.record_best_effort => {
+            eprintln!("warning: {e}; flying without recording (--record-best-effort)");
+            Ok(None)
+        }
+        Err(e @ record::RecordError::Unwritable { .. }) => Err(CliError::BadInput(e.to_string())),
+        Err(e) => Err(CliError::Failed(e.into())),
+    }
+}
+
+/// The run's parameters as Markdown, for the recording's metadata.
+fn metadata_markdown(track: &Track, laps: u32, params: &MppiParams, args: &FlyArgs) -> String {
+    let rows = [
+        (
+            "track",
+            format!("{} ({} gates, {laps} laps)", track.name, track.gates.len()),
+        ),
+        ("objective", format!("{:?}", args.objective)),
+        ("solver", "mppi (cpu)".to_owned()),
+        ("seed", params.seed.to_string()),
+        ("samples M", params.samples.to_string()),
+        ("horizon K", params.horizon.to_string()),
+        ("Δt", format!("{} s", params.dt_s)),
+        ("λ", params.lambda.to_string()),
+        (
+            "σ collective, roll, pitch, yaw",
+            format!("{:?} N/s", params.sigma.as_array()),
+        ),
+        (
+            "Q_near",
+            format!(
+                "{} within {} m ({:?})",
+                args.q_near, args.q_near_threshold, args.q_near_mode
+            ),
+        ),
+        ("centre weight", args.center_weight.to_string()),
+        ("temporal rule", format!("{:?}", args.temporal_rule)),
+        ("control period", format!("{} ms", args.period_ms)),
+    ];
+    let table = rows.map(|(k, v)| format!("| {k} | {v} |\n")).join("");
+    format!("# mppi-racing run\n\n| parameter | value |\n|---|---|\n{table}")
+}
+
+/// A flag set by the first Ctrl-C, so the run ends cleanly (report printed, recording closed);
+/// a second Ctrl-C exits at once.
+fn interrupt_flag() -> Arc<AtomicBool> {
+    let flag = Arc::new(AtomicBool::new(false));
+    let handler_flag = Arc::clone(&flag);
+    let installed = ctrlc::set_handler(move || {
+        if handler_flag.swap(true, Ordering::Relaxed) {
+            std::process::exit(130);
+        }
+    });
+    if let Err(e) = installed {
+        // Only one handler per process can be installed; without it Ctrl-C simply exits.
+        eprintln!("warning: Ctrl-C handler not installed: {e}");
+    }
+    flag
 }

@@ -37,4 +37,10 @@ pub trait Controller: Send {
 
     /// Where the computation runs (`cpu`, `gpu`).
     fn backend(&self) -> &'static str;
+
+    /// The `n` lowest-cost sampled trajectories of the last step as (cost, positions), best
+    /// first; empty for controllers that do not sample.
+    fn sampled_paths(&self, _n: usize) -> Vec<(f64, Vec<DVec3>)> {
+        Vec::new()
+    }
 }

@@ -13,7 +13,7 @@
 //!                   ▼
 //!             sim (plant = model + RK4, referee: passes / misses / crashes / laps) ─► metrics
 //!                   ▼
-//!             cli (`fly`, human summary or `--json`)
+//!             cli (`fly`, human summary or `--json`)   record (`--record`: Rerun viewer / .rrd)
 //! ```
 //! One quadrotor model ([`model`]) written over a scalar trait serves the plant (`f64`), the
 //! MPPI rollouts (lanes of `f32`) and any later gradient-based solver.
@@ -24,6 +24,7 @@ pub mod fsutil;
 pub mod model;
 pub mod mppi;
 pub mod objective;
+pub mod record;
 pub mod sim;
 pub mod track;
 

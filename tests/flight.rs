@@ -1,5 +1,7 @@
 //! Closed-loop flights through the library: laps get completed, and a seed fixes the run.
 
+use std::ops::ControlFlow;
+
 use mppi_racing::{
     Feasibility, FeasibilityParams, GateProgress, GateProgressParams, Mppi, MppiParams, QuadParams,
     RunReport, SimConfig, Track, sim,
@@ -23,7 +25,7 @@ fn fly(track: &str, laps: u32, samples: usize, seed: u64) -> RunReport {
         &mut mppi,
         &SimConfig::default(),
         &mut |_| {},
-        &mut |_| {},
+        &mut |_| ControlFlow::Continue(()),
     )
 }
 

@@ -46,6 +46,8 @@ pub struct Mppi {
     costs: Vec<f64>,
     iteration: u32,
     last_time_s: Option<f64>,
+    /// State the last iteration's rollouts started from.
+    last_x0: State<f32>,
     diagnostics: Diagnostics,
 }
 
@@ -72,6 +74,7 @@ impl Mppi {
             costs: vec![0.0; m],
             iteration: 0,
             last_time_s: None,
+            last_x0: [0.0; STATE_DIM],
             diagnostics: Diagnostics::default(),
             params,
         })
@@ -224,17 +227,21 @@ impl Mppi {
         };
     }
 
-    /// Rolls out the nominal sequence from `x0` (scalar), returning states and acted inputs.
-    fn nominal_rollout(&self, x0: &State<f32>) -> (Vec<State<f32>>, Vec<Input<f32>>) {
+    /// Rolls `inputs` out from `x0` (scalar), returning states and acted inputs.
+    fn rollout(
+        &self,
+        x0: &State<f32>,
+        inputs: &[Input<f32>],
+    ) -> (Vec<State<f32>>, Vec<Input<f32>>) {
         let dt = self.params.dt_s as f32;
         let mut states = vec![*x0];
-        let mut inputs = Vec::with_capacity(self.nominal.len());
-        for u in &self.nominal {
+        let mut acted_inputs = Vec::with_capacity(inputs.len());
+        for u in inputs {
             let (next, acted) = rk4_step(&self.scalar_model, states.last().unwrap_or(x0), u, dt);
             states.push(next);
-            inputs.push(acted);
+            acted_inputs.push(acted);
         }
-        (states, inputs)
+        (states, acted_inputs)
     }
 }
 
@@ -261,7 +268,8 @@ impl Controller for Mppi {
         self.evaluate_samples(&x0);
         self.update_nominal();
 
-        let (states, inputs) = self.nominal_rollout(&x0);
+        let (states, inputs) = self.rollout(&x0, &self.nominal);
+        self.last_x0 = x0;
         self.objective.end_iteration(
             &ctx,
             &Rollout {
@@ -273,10 +281,7 @@ impl Controller for Mppi {
 
         let d = &mut self.diagnostics;
         d.target_gate = self.objective.target_gate();
-        d.predicted = states
-            .iter()
-            .map(|s| DVec3::new(f64::from(s[P]), f64::from(s[P + 1]), f64::from(s[P + 2])))
-            .collect();
+        d.predicted = states.iter().map(position_of).collect();
         d.solve_s = started.elapsed().as_secs_f64();
         self.nominal[0].map(f64::from)
     }
@@ -296,6 +301,32 @@ impl Controller for Mppi {
     fn backend(&self) -> &'static str {
         "cpu"
     }
+
+    fn sampled_paths(&self, n: usize) -> Vec<(f64, Vec<DVec3>)> {
+        let k_len = self.params.horizon;
+        let mut order: Vec<usize> = (0..self.params.samples).collect();
+        let n = n.min(order.len());
+        if n == 0 {
+            return Vec::new();
+        }
+        order.select_nth_unstable_by(n - 1, |&a, &b| self.costs[a].total_cmp(&self.costs[b]));
+        order.truncate(n);
+        order.sort_by(|&a, &b| self.costs[a].total_cmp(&self.costs[b]));
+        order
+            .into_iter()
+            .map(|m| {
+                let (states, _) =
+                    self.rollout(&self.last_x0, &self.sampled[m * k_len..(m + 1) * k_len]);
+                let path = states.iter().map(position_of).collect();
+                (self.costs[m], path)
+            })
+            .collect()
+    }
+}
+
+/// Position of an `f32` state in `f64`.
+fn position_of(s: &State<f32>) -> DVec3 {
+    DVec3::new(f64::from(s[P]), f64::from(s[P + 1]), f64::from(s[P + 2]))
 }
 
 #[cfg(test)]

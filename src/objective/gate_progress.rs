@@ -174,8 +174,7 @@ impl GateProgress {
                     cost += self.params.miss_penalty;
                 }
                 Crossing::WrongWay => cost += self.params.miss_penalty,
-                Crossing::Beside { .. } => {}
-                Crossing::Clear | Crossing::Frame => {}
+                Crossing::Beside { .. } | Crossing::Clear | Crossing::Frame => {}
             }
             a = b;
         }

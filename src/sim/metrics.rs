@@ -38,7 +38,8 @@ impl Series {
         // z of the body z-axis in the world: 1 − 2(qx² + qy²).
         let up = 1.0 - 2.0 * (x[Q + 1] * x[Q + 1] + x[Q + 2] * x[Q + 2]);
         self.tilt_deg.push(up.clamp(-1.0, 1.0).acos().to_degrees());
-        self.body_rate_rad_s.push((x[W] * x[W] + x[W + 1] * x[W + 1] + x[W + 2] * x[W + 2]).sqrt());
+        self.body_rate_rad_s
+            .push((x[W] * x[W] + x[W + 1] * x[W + 1] + x[W + 2] * x[W + 2]).sqrt());
         self.min_cost.push(d.min_cost);
         self.effective_samples.push(d.effective_samples);
     }
@@ -67,7 +68,7 @@ pub struct RunReport {
     pub crashed: bool,
     /// What the crash was.
     pub crash_reason: Option<String>,
-    /// How the run ended: `finished`, `crashed` or `timeout`.
+    /// How the run ended: `finished`, `crashed`, `timeout` or `interrupted`.
     pub end: &'static str,
     /// Gates flown through.
     pub gates_passed: usize,

@@ -7,6 +7,7 @@ mod referee;
 pub use metrics::{RunReport, Series, percentile};
 pub use referee::{CrashReason, Event, GatePass, Referee};
 
+use std::ops::ControlFlow;
 use std::time::Instant;
 
 use glam::DVec3;
@@ -61,12 +62,14 @@ pub struct StepView<'a> {
     pub input: &'a Input<f64>,
     /// The controller, for its diagnostics.
     pub controller: &'a dyn Controller,
+    /// Lap being flown (0-based).
+    pub lap: u32,
 }
 
 /// Flies `laps` laps of `track` with `controller` and returns the run's report.
 ///
 /// `on_progress` is called about ten times per simulated second; `on_step` after every control
-/// step.
+/// step, and may stop the run early (it then ends as `interrupted`).
 pub fn run(
     track: &Track,
     laps: u32,
@@ -74,7 +77,7 @@ pub fn run(
     controller: &mut dyn Controller,
     config: &SimConfig,
     on_progress: &mut dyn FnMut(Progress),
-    on_step: &mut dyn FnMut(StepView<'_>),
+    on_step: &mut dyn FnMut(StepView<'_>) -> ControlFlow<()>,
 ) -> RunReport {
     let started = Instant::now();
     let model = quad.constants::<f64>();
@@ -89,6 +92,7 @@ pub fn run(
     let mut solve_s = Vec::new();
     let mut u = [0.0; 4];
     let mut step: u64 = 0;
+    let mut interrupted = false;
     loop {
         let t = step as f64 * config.plant_dt_s;
         if referee.finished() || referee.crash().is_some() || t >= time_limit {
@@ -99,12 +103,18 @@ pub fn run(
             let d = controller.diagnostics();
             solve_s.push(d.solve_s);
             series.push(t, &x, d);
-            on_step(StepView {
+            let lap = (referee.passes().len() / track.gates.len()) as u32;
+            let view = StepView {
                 time_s: t,
                 state: &x,
                 input: &u,
                 controller: &*controller,
-            });
+                lap,
+            };
+            if on_step(view).is_break() {
+                interrupted = true;
+                break;
+            }
         }
         if step % progress_every == 0 {
             on_progress(Progress {
@@ -123,15 +133,12 @@ pub fn run(
         gates_passed: referee.passes().len(),
         gates_total,
     });
-    RunReport::new(
-        track,
-        laps,
-        controller,
-        &referee,
-        series,
-        &solve_s,
-        started.elapsed().as_secs_f64(),
-    )
+    let wall_s = started.elapsed().as_secs_f64();
+    let mut report = RunReport::new(track, laps, controller, &referee, series, &solve_s, wall_s);
+    if interrupted {
+        report.end = "interrupted";
+    }
+    report
 }
 
 fn position(x: &State<f64>) -> DVec3 {

@@ -225,7 +225,12 @@ mod tests {
         assert_eq!(e, Some(Event::Missed { gate: 0 }));
         assert_eq!((r.misses(), r.target(), r.passes().len()), (1, 0, 0));
         // Far beside the gate is flying elsewhere, not a miss.
-        let e = r.observe(0.0, DVec3::new(9.0, -0.1, 1.5), 0.01, DVec3::new(9.0, 0.1, 1.5));
+        let e = r.observe(
+            0.0,
+            DVec3::new(9.0, -0.1, 1.5),
+            0.01,
+            DVec3::new(9.0, 0.1, 1.5),
+        );
         assert_eq!((e, r.misses()), (None, 1));
     }
 

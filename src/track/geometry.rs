@@ -112,7 +112,9 @@ impl GateFrame {
             },
             (true, _, false) => Crossing::WrongWay,
             (false, true, _) => Crossing::Frame,
-            (false, false, true) => Crossing::Beside { offset_m: y.hypot(z) },
+            (false, false, true) => Crossing::Beside {
+                offset_m: y.hypot(z),
+            },
             (false, false, false) => Crossing::Clear,
         }
     }

@@ -1,0 +1,316 @@
+//! `--record`: a run streamed to a Rerun viewer or written to an `.rrd` file.
+//!
+//! Entities (all in metres, world frame z up), on a `sim_time` duration timeline and a `step`
+//! sequence (one per control step):
+//! - `world/gates/<i>` (static): each gate's opening and outer frame as line loops, labelled;
+//!   `world/start` (static): the start position;
+//! - `world/drone`: the body pose (`Transform3D`), with a static X-frame body and rotors below it;
+//! - `world/trail`: the flown path so far; `world/predicted`: the optimal predicted trajectory;
+//!   `world/samples`: the N lowest-cost sampled trajectories of the iteration, best brightest;
+//! - `plots/…`: speed, total thrust, the four rotor thrusts (one multi-series entity), solve
+//!   time, minimum cost, effective samples;
+//!   `race/gate`, `race/lap`: the current target gate and lap;
+//! - `run/metadata` (static): track, objective, solver, seed and parameters; `run/result`: the
+//!   final metrics.
+
+use std::net::{TcpStream, ToSocketAddrs};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use rerun::{
+    Color, LineStrips3D, Points3D, Quaternion, RecordingStream, Scalars, TextDocument, Transform3D,
+};
+
+use crate::model::{P, Q, QuadParams, T};
+use crate::sim::{RunReport, StepView, speed, total_thrust};
+use crate::track::Track;
+
+/// Where a recording goes.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Sink {
+    /// An `.rrd` file.
+    File(PathBuf),
+    /// A running viewer at this gRPC URL (`rerun+http://host:port/proxy`).
+    Viewer(String),
+    /// A viewer started for this run (`rerun` must be on `PATH`).
+    Spawn,
+}
+
+/// The URL a stock viewer listens on.
+pub const DEFAULT_VIEWER_URL: &str = "rerun+http://127.0.0.1:9876/proxy";
+
+/// Why a recording could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    /// The `.rrd` file cannot be created.
+    #[error("cannot write recording {path}: {reason}")]
+    Unwritable {
+        /// The file asked for.
+        path: PathBuf,
+        /// What went wrong.
+        reason: String,
+    },
+    /// Nothing listens at the viewer's address.
+    #[error(
+        "no Rerun viewer reachable at {url} ({reason}); start one with `rerun` \
+         (pip install rerun-sdk==0.36.3), pass --spawn-viewer, or record to a file with --record out.rrd"
+    )]
+    Unreachable {
+        /// The URL tried.
+        url: String,
+        /// What the connection attempt said.
+        reason: String,
+    },
+    /// The Rerun SDK refused.
+    #[error("rerun: {0}")]
+    Rerun(#[from] rerun::RecordingStreamError),
+}
+
+/// A run being recorded.
+pub struct Recorder {
+    rec: RecordingStream,
+    best_samples: usize,
+    trail: Vec<[f32; 3]>,
+    step: i64,
+    /// The first logging error, reported once at the end instead of on every step.
+    first_error: Option<rerun::RecordingStreamError>,
+}
+
+impl Recorder {
+    /// Opens `sink`; a file is created (and a viewer's address probed) before anything flies.
+    ///
+    /// # Errors
+    /// [`RecordError`] naming the file or address.
+    pub fn open(sink: &Sink, best_samples: usize) -> Result<Self, RecordError> {
+        let builder = rerun::RecordingStreamBuilder::new("mppi-racing");
+        let rec = match sink {
+            Sink::File(path) => {
+                check_writable(path)?;
+                builder.save(path).map_err(|e| RecordError::Unwritable {
+                    path: path.clone(),
+                    reason: e.to_string(),
+                })?
+            }
+            Sink::Viewer(url) => {
+                probe(url)?;
+                builder.connect_grpc_opts(url.clone())?
+            }
+            Sink::Spawn => builder.spawn()?,
+        };
+        Ok(Self {
+            rec,
+            best_samples,
+            trail: Vec::new(),
+            step: 0,
+            first_error: None,
+        })
+    }
+
+    fn keep<E: Into<rerun::RecordingStreamError>>(&mut self, result: Result<(), E>) {
+        if let Err(e) = result
+            && self.first_error.is_none()
+        {
+            self.first_error = Some(e.into());
+        }
+    }
+
+    /// Logs the static scene (gates, start, drone body) and the run's metadata.
+    pub fn log_setup(&mut self, track: &Track, quad: &QuadParams, metadata_markdown: &str) {
+        for (i, frame) in track.frames().iter().enumerate() {
+            let loops = [frame.corners(false), frame.corners(true)].map(|c| {
+                let mut strip: Vec<[f32; 3]> = c.iter().map(|p| p.as_vec3().to_array()).collect();
+                strip.push(strip[0]);
+                strip
+            });
+            let gate = LineStrips3D::new(loops)
+                .with_colors([Color::from_rgb(255, 140, 0), Color::from_rgb(120, 120, 120)])
+                .with_radii([0.03, 0.05])
+                .with_labels([format!("gate {i}"), String::new()]);
+            let r = self.rec.log_static(format!("world/gates/{i}"), &gate);
+            self.keep(r);
+        }
+        let start = Points3D::new([track.start.position.map(|v| v as f32)])
+            .with_labels(["start"])
+            .with_radii([0.1]);
+        let r = self.rec.log_static("world/start", &start);
+        self.keep(r);
+        // X frame: arms on the diagonals, rotors at their ends (body frame, so the pose moves it).
+        let a = (quad.arm_m / std::f64::consts::SQRT_2) as f32;
+        let rotors = [[a, -a, 0.0], [a, a, 0.0], [-a, a, 0.0], [-a, -a, 0.0]];
+        let arms = LineStrips3D::new([[rotors[0], rotors[2]], [rotors[1], rotors[3]]])
+            .with_radii([0.015])
+            .with_colors([Color::from_rgb(40, 40, 40)]);
+        let r = self.rec.log_static("world/drone/body", &arms);
+        self.keep(r);
+        let discs = Points3D::new(rotors).with_radii([0.06]).with_colors([
+            Color::from_rgb(220, 40, 40),
+            Color::from_rgb(220, 40, 40),
+            Color::from_rgb(40, 120, 220),
+            Color::from_rgb(40, 120, 220),
+        ]);
+        let r = self.rec.log_static("world/drone/rotors", &discs);
+        self.keep(r);
+        let r = self.rec.log_static(
+            "run/metadata",
+            &TextDocument::from_markdown(metadata_markdown),
+        );
+        self.keep(r);
+    }
+
+    /// Logs one control step.
+    pub fn log_step(&mut self, view: &StepView<'_>) {
+        let x = view.state;
+        self.rec
+            .set_time("sim_time", Duration::from_secs_f64(view.time_s.max(0.0)));
+        self.rec.set_time_sequence("step", self.step);
+        self.step += 1;
+
+        let position = [x[P] as f32, x[P + 1] as f32, x[P + 2] as f32];
+        let q = Quaternion::from_wxyz([
+            x[Q] as f32,
+            x[Q + 1] as f32,
+            x[Q + 2] as f32,
+            x[Q + 3] as f32,
+        ]);
+        let r = self.rec.log(
+            "world/drone",
+            &Transform3D::from_translation_rotation(position, q),
+        );
+        self.keep(r);
+        self.trail.push(position);
+        let trail = LineStrips3D::new([self.trail.clone()])
+            .with_radii([0.02])
+            .with_colors([Color::from_rgb(30, 144, 255)]);
+        let r = self.rec.log("world/trail", &trail);
+        self.keep(r);
+
+        let d = view.controller.diagnostics();
+        let predicted: Vec<[f32; 3]> = d.predicted.iter().map(|p| p.as_vec3().to_array()).collect();
+        let r = self.rec.log(
+            "world/predicted",
+            &LineStrips3D::new([predicted])
+                .with_radii([0.025])
+                .with_colors([Color::from_rgb(50, 205, 50)]),
+        );
+        self.keep(r);
+        let samples = view.controller.sampled_paths(self.best_samples);
+        if !samples.is_empty() {
+            let n = samples.len() as f32;
+            let colors: Vec<Color> = (0..samples.len())
+                .map(|rank| {
+                    let bright = 1.0 - 0.8 * rank as f32 / n;
+                    Color::from_unmultiplied_rgba(
+                        255,
+                        (200.0 * bright) as u8,
+                        0,
+                        (40.0 + 160.0 * bright) as u8,
+                    )
+                })
+                .collect();
+            let strips = samples.iter().map(|(_, path)| {
+                path.iter()
+                    .map(|p| p.as_vec3().to_array())
+                    .collect::<Vec<_>>()
+            });
+            let r = self.rec.log(
+                "world/samples",
+                &LineStrips3D::new(strips)
+                    .with_colors(colors)
+                    .with_radii([0.005]),
+            );
+            self.keep(r);
+        }
+
+        // The four rotors as one multi-series entity: one plot with four lines.
+        let r = self
+            .rec
+            .log("plots/thrust_n/rotors", &Scalars::new(x[T..T + 4].to_vec()));
+        self.keep(r);
+        let scalars: [(&str, f64); 7] = [
+            ("plots/speed_m_s", speed(x)),
+            ("plots/thrust_n/total", total_thrust(x)),
+            ("plots/solve_ms", d.solve_s * 1e3),
+            ("plots/min_cost", d.min_cost),
+            ("plots/effective_samples", d.effective_samples),
+            ("race/gate", d.target_gate.map_or(-1.0, |g| g as f64)),
+            ("race/lap", view.lap as f64),
+        ];
+        for (path, value) in scalars {
+            let r = self.rec.log(path, &Scalars::single(value));
+            self.keep(r);
+        }
+    }
+
+    /// Logs the final metrics, flushes and closes the recording.
+    ///
+    /// # Errors
+    /// The first error met while logging or flushing.
+    pub fn finish(mut self, report: &RunReport) -> Result<(), RecordError> {
+        let summary = format!("```\n{}\n```", report.summary());
+        let r = self
+            .rec
+            .log_static("run/result", &TextDocument::from_markdown(summary));
+        self.keep(r);
+        let flushed = self.rec.flush_blocking();
+        if let Err(e) = flushed
+            && self.first_error.is_none()
+        {
+            return Err(RecordError::Unwritable {
+                path: PathBuf::from("<recording>"),
+                reason: e.to_string(),
+            });
+        }
+        // Dropping the last handle writes the file's footer.
+        drop(self.rec);
+        self.first_error.map_or(Ok(()), |e| Err(e.into()))
+    }
+}
+
+/// Fails early for a file that cannot be created, without leaving one behind.
+fn check_writable(path: &Path) -> Result<(), RecordError> {
+    let unwritable = |reason: String| RecordError::Unwritable {
+        path: path.to_owned(),
+        reason,
+    };
+    if path.is_dir() {
+        return Err(unwritable("is a directory".into()));
+    }
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    if !dir.is_dir() {
+        return Err(unwritable(format!(
+            "directory {} does not exist",
+            dir.display()
+        )));
+    }
+    Ok(())
+}
+
+/// Checks that something accepts TCP connections at the viewer URL's host and port. The SDK
+/// itself connects lazily and would buffer, then block, with no viewer there.
+fn probe(url: &str) -> Result<(), RecordError> {
+    let unreachable = |reason: String| RecordError::Unreachable {
+        url: url.to_owned(),
+        reason,
+    };
+    let authority = url
+        .split_once("://")
+        .map_or(url, |(_, rest)| rest)
+        .split('/')
+        .next()
+        .unwrap_or_default();
+    let addrs: Vec<_> = authority
+        .to_socket_addrs()
+        .map_err(|e| unreachable(format!("cannot resolve '{authority}': {e}")))?
+        .collect();
+    let mut last = String::from("no address");
+    for addr in addrs {
+        match TcpStream::connect_timeout(&addr, Duration::from_millis(500)) {
+            Ok(_) => return Ok(()),
+            Err(e) => last = e.to_string(),
+        }
+    }
+    Err(unreachable(last))
+}

@@ -1,0 +1,169 @@
+//! `--record`: a short flight recorded to an .rrd and read back with Rerun's own decoder.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufReader;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use rerun::external::re_log_encoding::DecoderApp;
+use rerun::log::{Chunk, LogMsg};
+
+fn mppi() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_mppi-racing"))
+}
+
+fn temp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("mppi-record-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+/// Rows per entity path in the recording (not the blueprint), and the number of decoded messages.
+fn rows_per_entity(path: &Path) -> BTreeMap<String, usize> {
+    let mut rows = BTreeMap::new();
+    for msg in DecoderApp::decode_lazy(BufReader::new(File::open(path).unwrap())) {
+        if let LogMsg::ArrowMsg(store, arrow) = msg.expect("decodable message")
+            && store.is_recording()
+        {
+            let chunk = Chunk::from_arrow_msg(&arrow).unwrap();
+            *rows.entry(chunk.entity_path().to_string()).or_default() += chunk.num_rows();
+        }
+    }
+    rows
+}
+
+#[test]
+fn a_recorded_flight_has_the_scene_and_one_pose_per_step() {
+    let path = temp("flight.rrd");
+    let out = mppi()
+        .args([
+            "fly",
+            "--track",
+            "circle",
+            "--laps",
+            "1",
+            "--samples",
+            "512",
+            "--quiet",
+            "--json",
+        ])
+        .args(["--record-samples", "16", "--record"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let steps = report["series"]["time_s"].as_array().unwrap().len();
+
+    let rows = rows_per_entity(&path);
+    for entity in [
+        "/world/gates/0",
+        "/world/gates/5",
+        "/world/start",
+        "/world/drone/body",
+        "/world/trail",
+        "/world/predicted",
+        "/world/samples",
+        "/plots/speed_m_s",
+        "/plots/thrust_n/total",
+        "/plots/thrust_n/rotors",
+        "/plots/solve_ms",
+        "/plots/effective_samples",
+        "/race/gate",
+        "/race/lap",
+        "/run/metadata",
+        "/run/result",
+    ] {
+        assert!(
+            rows.contains_key(entity),
+            "{entity} missing from {:?}",
+            rows.keys()
+        );
+    }
+    assert_eq!(
+        rows["/world/drone"], steps,
+        "one drone pose per control step"
+    );
+    assert_eq!(rows["/plots/speed_m_s"], steps);
+}
+
+#[test]
+fn an_unwritable_path_fails_before_flying() {
+    let out = mppi()
+        .args(["fly", "--record", "/nonexistent-dir/x.rrd", "--quiet"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("/nonexistent-dir/x.rrd") && stderr.contains("does not exist"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn an_unreachable_viewer_is_named_and_best_effort_flies_on() {
+    // Port 9 (discard) is closed on a test machine.
+    let url = "rerun+http://127.0.0.1:9/proxy";
+    let out = mppi()
+        .args(["fly", "--record", "--record-url", url, "--quiet"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("no Rerun viewer reachable at") && stderr.contains(url),
+        "{stderr}"
+    );
+
+    let out = mppi()
+        .args([
+            "fly",
+            "--track",
+            "circle",
+            "--laps",
+            "1",
+            "--samples",
+            "256",
+            "--quiet",
+        ])
+        .args(["--record", "--record-url", url, "--record-best-effort"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.success() && stderr.contains("flying without recording"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn an_interrupted_run_leaves_a_readable_file() {
+    let path = temp("interrupted.rrd");
+    let child = mppi()
+        .args(["fly", "--track", "split_s", "--quiet", "--record"])
+        .arg(&path)
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    let killed = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "exit {:?}", out.status);
+    assert!(String::from_utf8_lossy(&out.stdout).contains("interrupted"));
+    let rows = rows_per_entity(&path);
+    assert!(
+        rows.get("/world/drone").copied().unwrap_or(0) > 10,
+        "{rows:?}"
+    );
+    assert!(rows.contains_key("/run/result"));
+}
