@@ -7,9 +7,9 @@
 //! - `world/drone`: the body pose (`Transform3D`), with a static X-frame body and rotors below it;
 //! - `world/trail`: the flown path so far; `world/predicted`: the optimal predicted trajectory;
 //!   `world/samples`: the N lowest-cost sampled trajectories of the iteration, best brightest;
-//! - `plots/…`: speed, total thrust, the four rotor thrusts (one multi-series entity), solve
-//!   time, minimum cost, effective samples;
-//!   `race/gate`, `race/lap`: the current target gate and lap;
+//! - `plots/speed_m_s`; `plots/thrust_n` (series: total, rotor 1..4); `plots/solve_ms`;
+//!   `plots/optimizer` (series: minimum cost, effective sample size); `race` (series: target
+//!   gate, lap);
 //! - `run/metadata` (static): track, objective, solver, seed and parameters; `run/result`: the
 //!   final metrics.
 
@@ -18,7 +18,8 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use rerun::{
-    Color, LineStrips3D, Points3D, Quaternion, RecordingStream, Scalars, TextDocument, Transform3D,
+    Color, LineStrips3D, Points3D, Quaternion, RecordingStream, Scalars, SeriesLines, TextDocument,
+    Transform3D,
 };
 
 use crate::model::{P, Q, QuadParams, T};
@@ -150,6 +151,19 @@ impl Recorder {
         ]);
         let r = self.rec.log_static("world/drone/rotors", &discs);
         self.keep(r);
+        let series: [(&str, &[&str]); 3] = [
+            (
+                "plots/thrust_n",
+                &["total", "rotor 1", "rotor 2", "rotor 3", "rotor 4"],
+            ),
+            ("plots/optimizer", &["min cost", "effective samples"]),
+            ("race", &["target gate", "lap"]),
+        ];
+        for (path, names) in series {
+            let lines = SeriesLines::new().with_names(names.iter().copied());
+            let r = self.rec.log_static(path, &lines);
+            self.keep(r);
+        }
         let r = self.rec.log_static(
             "run/metadata",
             &TextDocument::from_markdown(metadata_markdown),
@@ -221,22 +235,18 @@ impl Recorder {
             self.keep(r);
         }
 
-        // The four rotors as one multi-series entity: one plot with four lines.
-        let r = self
-            .rec
-            .log("plots/thrust_n/rotors", &Scalars::new(x[T..T + 4].to_vec()));
-        self.keep(r);
-        let scalars: [(&str, f64); 7] = [
-            ("plots/speed_m_s", speed(x)),
-            ("plots/thrust_n/total", total_thrust(x)),
-            ("plots/solve_ms", d.solve_s * 1e3),
-            ("plots/min_cost", d.min_cost),
-            ("plots/effective_samples", d.effective_samples),
-            ("race/gate", d.target_gate.map_or(-1.0, |g| g as f64)),
-            ("race/lap", view.lap as f64),
+        // Series that share a unit share an entity, so the viewer draws them in one plot.
+        let thrust = [total_thrust(x), x[T], x[T + 1], x[T + 2], x[T + 3]];
+        let gate = d.target_gate.map_or(-1.0, |g| g as f64);
+        let scalars: [(&str, &[f64]); 5] = [
+            ("plots/speed_m_s", &[speed(x)]),
+            ("plots/thrust_n", &thrust),
+            ("plots/solve_ms", &[d.solve_s * 1e3]),
+            ("plots/optimizer", &[d.min_cost, d.effective_samples]),
+            ("race", &[gate, f64::from(view.lap)]),
         ];
-        for (path, value) in scalars {
-            let r = self.rec.log(path, &Scalars::single(value));
+        for (path, values) in scalars {
+            let r = self.rec.log(path, &Scalars::new(values.iter().copied()));
             self.keep(r);
         }
     }
