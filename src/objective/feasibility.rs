@@ -75,26 +75,31 @@ impl Feasibility {
         let p = &self.params;
         let mut cost = 0.0;
         let mut crashed = false;
-        let mut a = rollout.position(0);
         for (k, s) in rollout.states.iter().enumerate().skip(1) {
-            let b = rollout.position(k);
             for &rate in &s[W..W + 3] {
                 let excess = (f64::from(rate).abs() - self.body_rate_max).max(0.0);
                 cost += p.body_rate_weight * excess * excess;
             }
-            let below = (p.ground_margin_m - b.z).max(0.0);
+            let z = rollout.position(k).z;
+            let below = (p.ground_margin_m - z).max(0.0);
             cost += p.ground_weight * below * below;
-            crashed |= b.z < 0.0;
-            crashed |= self
-                .nearby
-                .iter()
-                .any(|&g| self.frames[g].classify(a, b) == Crossing::Frame);
-            a = b;
+            crashed |= z < 0.0;
         }
-        if crashed {
-            cost + p.crash_penalty
-        } else {
-            cost
+        // Gate by gate, carrying each point's signed distance to the next segment: the full
+        // crossing test runs only where the path changes side of a gate's plane.
+        for &g in &self.nearby {
+            let frame = &self.frames[g];
+            let mut a = rollout.position(0);
+            let mut sa = frame.signed_distance(a);
+            for k in 1..rollout.states.len() {
+                let b = rollout.position(k);
+                let sb = frame.signed_distance(b);
+                if (sa < 0.0) != (sb < 0.0) {
+                    crashed |= frame.classify_signed(a, b, sa, sb) == Crossing::Frame;
+                }
+                (a, sa) = (b, sb);
+            }
         }
+        if crashed { cost + p.crash_penalty } else { cost }
     }
 }

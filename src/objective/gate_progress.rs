@@ -154,29 +154,38 @@ impl GateProgress {
     pub fn evaluate(&self, rollout: &Rollout<'_>) -> (f64, usize) {
         let mut passes = self.passed;
         let mut cost = 0.0;
+        let mut frame = self.frame(passes);
         let mut a = rollout.position(0);
+        // Carried from one step to the next: the point's signed distance and potential.
+        let mut sa = frame.signed_distance(a);
+        let mut potential_a = self.potential(frame, a);
         for k in 1..rollout.states.len() {
             let b = rollout.position(k);
-            let frame = self.frame(passes);
-            cost += self.potential(frame, b) - self.potential(frame, a);
-            cost += self.near_cost(frame, a);
-            match frame.classify(a, b) {
-                Crossing::Through { offset_m, .. } => {
-                    // Measured from the opening's corner: every pass lowers the cost, central
-                    // passes most, so waiting in front of a gate never beats flying through it.
-                    let corner2 = frame.half_w * frame.half_w + frame.half_h * frame.half_h;
-                    cost += self.params.center_weight * (offset_m * offset_m - corner2);
-                    if self.registers(frame, k) {
-                        passes += 1;
+            let mut sb = frame.signed_distance(b);
+            let mut potential_b = self.potential(frame, b);
+            cost += potential_b - potential_a + self.near_cost(frame, a);
+            if (sa < 0.0) != (sb < 0.0) {
+                match frame.classify_signed(a, b, sa, sb) {
+                    Crossing::Through { offset_m, .. } => {
+                        // Measured from the opening's corner: every pass lowers the cost, central
+                        // passes most, so waiting in front of a gate never beats flying through.
+                        let corner2 = frame.half_w * frame.half_w + frame.half_h * frame.half_h;
+                        cost += self.params.center_weight * (offset_m * offset_m - corner2);
+                        if self.registers(frame, k) {
+                            passes += 1;
+                            frame = self.frame(passes);
+                            sb = frame.signed_distance(b);
+                            potential_b = self.potential(frame, b);
+                        }
                     }
+                    Crossing::Beside { offset_m } if offset_m <= self.params.miss_radius_m => {
+                        cost += self.params.miss_penalty;
+                    }
+                    Crossing::WrongWay => cost += self.params.miss_penalty,
+                    Crossing::Beside { .. } | Crossing::Clear | Crossing::Frame => {}
                 }
-                Crossing::Beside { offset_m } if offset_m <= self.params.miss_radius_m => {
-                    cost += self.params.miss_penalty;
-                }
-                Crossing::WrongWay => cost += self.params.miss_penalty,
-                Crossing::Beside { .. } | Crossing::Clear | Crossing::Frame => {}
             }
-            a = b;
+            (a, sa, potential_a) = (b, sb, potential_b);
         }
         (cost, passes - self.passed)
     }

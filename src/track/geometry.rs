@@ -94,7 +94,14 @@ impl GateFrame {
     /// Classifies the straight segment from `a` to `b`.
     #[must_use]
     pub fn classify(&self, a: DVec3, b: DVec3) -> Crossing {
-        let (sa, sb) = (self.signed_distance(a), self.signed_distance(b));
+        self.classify_signed(a, b, self.signed_distance(a), self.signed_distance(b))
+    }
+
+    /// [`GateFrame::classify`] given the ends' signed distances `sa`, `sb`, for loops that
+    /// carry them from one segment to the next.
+    #[inline]
+    #[must_use]
+    pub fn classify_signed(&self, a: DVec3, b: DVec3, sa: f64, sb: f64) -> Crossing {
         let forward = sa < 0.0 && sb >= 0.0;
         let backward = sa >= 0.0 && sb < 0.0;
         if !forward && !backward {
@@ -107,13 +114,13 @@ impl GateFrame {
         let in_frame = y.abs() <= self.half_w + self.border && z.abs() <= self.half_h + self.border;
         match (inside, in_frame, forward) {
             (true, _, true) => Crossing::Through {
-                offset_m: y.hypot(z),
+                offset_m: norm(y, z),
                 fraction,
             },
             (true, _, false) => Crossing::WrongWay,
             (false, true, _) => Crossing::Frame,
             (false, false, true) => Crossing::Beside {
-                offset_m: y.hypot(z),
+                offset_m: norm(y, z),
             },
             (false, false, false) => Crossing::Clear,
         }
@@ -138,7 +145,7 @@ impl GateFrame {
         let scale = (y.abs() / outer_w).max(z.abs() / outer_h);
         if scale >= 1.0 {
             // Already beside the frame: straight back through the plane, then in to the centre.
-            return behind + y.hypot(z);
+            return behind + norm(y, z);
         }
         // Behind the frame: out to its edge, radially from the centre, then around.
         let (ey, ez) = if scale > 1e-9 {
@@ -146,7 +153,7 @@ impl GateFrame {
         } else {
             (outer_w, 0.0)
         };
-        behind.hypot((ey - y).hypot(ez - z)) + ey.hypot(ez)
+        norm(behind, norm(ey - y, ez - z)) + norm(ey, ez)
     }
 
     /// The four outer and four inner corners of the frame, for drawing.
@@ -157,6 +164,12 @@ impl GateFrame {
         [(-w, -h), (w, -h), (w, h), (-w, h)]
             .map(|(y, z)| self.center + self.axis_w * y + self.axis_h * z)
     }
+}
+
+/// `√(a² + b²)`; `f64::hypot` guards against overflow at a cost the hot loops do not need.
+#[inline]
+fn norm(a: f64, b: f64) -> f64 {
+    (a * a + b * b).sqrt()
 }
 
 #[cfg(test)]
