@@ -13,11 +13,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 
+use crate::controller::Controller;
 use crate::model::QuadParams;
 use crate::mppi::{Mppi, MppiParams, NoiseSigma};
-use crate::objective::{
-    Feasibility, FeasibilityParams, GateProgress, GateProgressParams, QNearMode, TemporalRule,
-};
+use crate::objective::{GateProgress, GateProgressParams, QNearMode, TemporalRule};
 use crate::record::{self, Recorder, Sink};
 use crate::sim::{self, SimConfig};
 use crate::track::Track;
@@ -40,6 +39,34 @@ struct Cli {
 enum Command {
     /// Fly a race in the simulator and report its metrics.
     Fly(FlyArgs),
+    /// Time full MPPI iterations (sampling, rollouts, costs, weights, update) on Split-S.
+    BenchSolver(BenchSolverArgs),
+}
+
+/// Where MPPI runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum Backend {
+    /// Rayon over sample blocks, vectorised lanes.
+    Cpu,
+}
+
+#[derive(Args, Debug)]
+struct BenchSolverArgs {
+    /// Where MPPI runs.
+    #[arg(long, value_enum, default_value_t = Backend::Cpu)]
+    backend: Backend,
+    /// Number of samples M.
+    #[arg(long, default_value_t = 8192, value_parser = positive_usize)]
+    samples: usize,
+    /// Horizon K in steps.
+    #[arg(long, default_value_t = 20, value_parser = positive_usize)]
+    horizon: usize,
+    /// Timed iterations (after 10 untimed warm-up iterations).
+    #[arg(long, default_value_t = 200, value_parser = positive_usize)]
+    iters: usize,
+    /// Print one JSON object instead of a line of text.
+    #[arg(long)]
+    json: bool,
 }
 
 /// Control objectives.
@@ -178,6 +205,7 @@ pub fn main() -> ExitCode {
     };
     let result = match cli.command {
         Command::Fly(args) => fly(&args),
+        Command::BenchSolver(args) => bench_solver(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -233,8 +261,7 @@ fn fly(args: &FlyArgs) -> Result<(), CliError> {
             track.frames(),
         )),
     };
-    let feasibility = Feasibility::new(FeasibilityParams::default(), &quad, track.frames());
-    let mut controller = Mppi::new(params, &quad, objective, feasibility)
+    let mut controller = Mppi::for_track(&track, &quad, params, objective)
         .map_err(|e| CliError::BadInput(e.to_string()))?;
     let config = SimConfig {
         control_period_s: args.period_ms * 1e-3,
@@ -370,4 +397,73 @@ fn interrupt_flag() -> Arc<AtomicBool> {
         eprintln!("warning: Ctrl-C handler not installed: {e}");
     }
     flag
+}
+
+/// One controller step per call from a fixed flight state, timed; median and spread.
+fn bench_solver(args: &BenchSolverArgs) -> Result<(), CliError> {
+    let Backend::Cpu = args.backend;
+    let track = Track::resolve("split_s").map_err(|e| CliError::Failed(e.into()))?;
+    let quad = QuadParams::default();
+    let params = MppiParams {
+        samples: args.samples,
+        horizon: args.horizon,
+        ..MppiParams::default()
+    };
+    let objective = Box::new(GateProgress::new(
+        GateProgressParams::default(),
+        track.frames(),
+    ));
+    let mut mppi = Mppi::for_track(&track, &quad, params, objective)
+        .map_err(|e| CliError::BadInput(e.to_string()))?;
+    // Cruising at 8 m/s toward the first gate: rollouts cross gate planes as in a race.
+    let mut x = quad.hover_state(track.start.position, 0.0);
+    x[crate::model::V..crate::model::V + 3].copy_from_slice(&[3.0, -7.0, 2.0]);
+    let period = SimConfig::default().control_period_s;
+    let mut ms = Vec::with_capacity(args.iters);
+    for i in 0..10 + args.iters {
+        let started = std::time::Instant::now();
+        std::hint::black_box(mppi.step(i as f64 * period, &x));
+        if i >= 10 {
+            ms.push(started.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    ms.sort_by(f64::total_cmp);
+    let adapter = format!("{} ({} threads)", cpu_name(), rayon::current_num_threads());
+    let result = serde_json::json!({
+        "backend": "cpu",
+        "adapter": adapter,
+        "samples": args.samples,
+        "horizon": args.horizon,
+        "iters": args.iters,
+        "ms_median": sim::percentile(&ms, 0.5),
+        "ms_p10": sim::percentile(&ms, 0.1),
+        "ms_p90": sim::percentile(&ms, 0.9),
+    });
+    let line = if args.json {
+        result.to_string()
+    } else {
+        format!(
+            "cpu · {adapter} · M {} K {}: median {:.3} ms (p10 {:.3}, p90 {:.3}) over {} iterations",
+            args.samples,
+            args.horizon,
+            result["ms_median"],
+            result["ms_p10"],
+            result["ms_p90"],
+            args.iters
+        )
+    };
+    writeln!(std::io::stdout(), "{line}").map_err(|e| CliError::Failed(e.into()))
+}
+
+/// The processor's name from `/proc/cpuinfo`, or `cpu` where there is none.
+fn cpu_name() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|info| {
+            info.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split_once(':'))
+                .map(|(_, name)| name.trim().to_owned())
+        })
+        .unwrap_or_else(|| "cpu".to_owned())
 }

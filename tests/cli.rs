@@ -126,3 +126,37 @@ fn json_report_has_the_documented_fields() {
     assert_eq!(report["objective"], "gate");
     assert_eq!(report["laps_completed"], 1, "{report}");
 }
+
+#[test]
+fn bench_solver_reports_iteration_times() {
+    let out = mppi(&["bench-solver", "--samples", "256", "--iters", "5", "--json"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    for key in [
+        "backend",
+        "adapter",
+        "samples",
+        "horizon",
+        "iters",
+        "ms_median",
+        "ms_p10",
+        "ms_p90",
+    ] {
+        assert!(r.get(key).is_some(), "missing {key}");
+    }
+    assert_eq!(
+        (r["samples"].as_u64(), r["iters"].as_u64()),
+        (Some(256), Some(5))
+    );
+    let (p10, p50, p90) = (
+        r["ms_p10"].as_f64().unwrap(),
+        r["ms_median"].as_f64().unwrap(),
+        r["ms_p90"].as_f64().unwrap(),
+    );
+    assert!(0.0 < p10 && p10 <= p50 && p50 <= p90, "{r}");
+    assert_bad_input(&mppi(&["bench-solver", "--samples", "0"]), &["--samples"]);
+}

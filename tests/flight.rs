@@ -3,21 +3,20 @@
 use std::ops::ControlFlow;
 
 use mppi_racing::{
-    Feasibility, FeasibilityParams, GateProgress, GateProgressParams, Mppi, MppiParams, QuadParams,
-    RunReport, SimConfig, Track, sim,
+    GateProgress, GateProgressParams, Mppi, MppiParams, QuadParams, RunReport, SimConfig, Track,
+    sim,
 };
 
 fn fly(track: &str, laps: u32, samples: usize, seed: u64) -> RunReport {
     let track = Track::resolve(track).unwrap();
     let quad = QuadParams::default();
     let objective = GateProgress::new(GateProgressParams::default(), track.frames());
-    let feasibility = Feasibility::new(FeasibilityParams::default(), &quad, track.frames());
     let params = MppiParams {
         samples,
         seed,
         ..MppiParams::default()
     };
-    let mut mppi = Mppi::new(params, &quad, Box::new(objective), feasibility).unwrap();
+    let mut mppi = Mppi::for_track(&track, &quad, params, Box::new(objective)).unwrap();
     sim::run(
         &track,
         laps,

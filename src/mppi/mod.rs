@@ -22,7 +22,8 @@ use crate::controller::{Controller, Diagnostics};
 use crate::model::{
     Constants, INPUT_DIM, Input, LANES, Lanes, P, QuadParams, STATE_DIM, State, rk4_step,
 };
-use crate::objective::{Feasibility, IterationContext, Objective, Rollout};
+use crate::objective::{Feasibility, FeasibilityParams, IterationContext, Objective, Rollout};
+use crate::track::Track;
 
 /// Rotor signs of the roll, pitch and yaw noise directions (the torque map of paper eq. 2), so
 /// noise drawn in the collective/roll/pitch/yaw basis becomes rotor-thrust rates.
@@ -78,6 +79,20 @@ impl Mppi {
             diagnostics: Diagnostics::default(),
             params,
         })
+    }
+
+    /// An MPPI controller racing `track` with `objective` and the default feasibility costs.
+    ///
+    /// # Errors
+    /// [`ParamError`] if the parameters are out of range.
+    pub fn for_track(
+        track: &Track,
+        quad: &QuadParams,
+        params: MppiParams,
+        objective: Box<dyn Objective>,
+    ) -> Result<Self, ParamError> {
+        let feasibility = Feasibility::new(FeasibilityParams::default(), quad, track.frames());
+        Self::new(params, quad, objective, feasibility)
     }
 
     /// The parameters in use.

@@ -100,6 +100,10 @@ impl Feasibility {
                 (a, sa) = (b, sb);
             }
         }
-        if crashed { cost + p.crash_penalty } else { cost }
+        if crashed {
+            cost + p.crash_penalty
+        } else {
+            cost
+        }
     }
 }
