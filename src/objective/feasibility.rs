@@ -62,8 +62,7 @@ impl Feasibility {
     pub fn prepare(&mut self, position: DVec3, reach_m: f64) {
         self.nearby.clear();
         for (i, f) in self.frames.iter().enumerate() {
-            let extent = f.half_w.hypot(f.half_h) + f.border;
-            if f.center.distance(position) <= reach_m + extent {
+            if f.center.distance(position) <= reach_m + f.outer_radius2().sqrt() {
                 self.nearby.push(i);
             }
         }
@@ -75,20 +74,26 @@ impl Feasibility {
         let p = &self.params;
         let mut cost = 0.0;
         let mut crashed = false;
+        let (mut lo, mut hi) = (rollout.position(0), rollout.position(0));
         for (k, s) in rollout.states.iter().enumerate().skip(1) {
             for &rate in &s[W..W + 3] {
                 let excess = (f64::from(rate).abs() - self.body_rate_max).max(0.0);
                 cost += p.body_rate_weight * excess * excess;
             }
-            let z = rollout.position(k).z;
-            let below = (p.ground_margin_m - z).max(0.0);
+            let b = rollout.position(k);
+            (lo, hi) = (lo.min(b), hi.max(b));
+            let below = (p.ground_margin_m - b.z).max(0.0);
             cost += p.ground_weight * below * below;
-            crashed |= z < 0.0;
+            crashed |= b.z < 0.0;
         }
         // Gate by gate, carrying each point's signed distance to the next segment: the full
-        // crossing test runs only where the path changes side of a gate's plane.
+        // crossing test runs only where the path changes side of a gate's plane. A path inside
+        // its bounding box cannot touch a frame whose bounding sphere misses that box.
         for &g in &self.nearby {
             let frame = &self.frames[g];
+            if frame.center.clamp(lo, hi).distance_squared(frame.center) > frame.outer_radius2() {
+                continue;
+            }
             let mut a = rollout.position(0);
             let mut sa = frame.signed_distance(a);
             for k in 1..rollout.states.len() {

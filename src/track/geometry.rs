@@ -78,6 +78,13 @@ impl GateFrame {
         }
     }
 
+    /// Squared radius of the sphere around the centre that holds the whole frame, m².
+    #[must_use]
+    pub fn outer_radius2(&self) -> f64 {
+        let (w, h) = (self.half_w + self.border, self.half_h + self.border);
+        w * w + h * h
+    }
+
     /// Signed distance of `p` from the gate's plane: negative in front (not yet passed).
     #[must_use]
     pub fn signed_distance(&self, p: DVec3) -> f64 {
