@@ -130,6 +130,9 @@ struct FlyArgs {
     /// The temporal condition on predicted gate passes.
     #[arg(long, value_enum, default_value_t = GateProgressParams::default().temporal_rule)]
     temporal_rule: TemporalRule,
+    /// Largest rotor-thrust rate of the quadrotor, N/s.
+    #[arg(long, default_value_t = QuadParams::default().thrust_rate_max_n_per_s, value_parser = positive_f64)]
+    thrust_rate_max: f64,
     /// Controller period, ms.
     #[arg(long, default_value_t = SimConfig::default().control_period_s * 1e3, value_parser = positive_f64)]
     period_ms: f64,
@@ -232,7 +235,10 @@ enum CliError {
 fn fly(args: &FlyArgs) -> Result<(), CliError> {
     let track = Track::resolve(&args.track).map_err(|e| CliError::BadInput(e.to_string()))?;
     let laps = args.laps.unwrap_or(track.laps);
-    let quad = QuadParams::default();
+    let quad = QuadParams {
+        thrust_rate_max_n_per_s: args.thrust_rate_max,
+        ..QuadParams::default()
+    };
     let sigma = NoiseSigma {
         collective: args.sigma_collective,
         roll: args.sigma_differential,
