@@ -148,7 +148,7 @@ struct FlyArgs {
     #[arg(long, value_name = "URL", default_value = record::DEFAULT_VIEWER_URL)]
     record_url: String,
     /// Start a Rerun viewer (`rerun` on PATH) and stream the run to it.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "record")]
     spawn_viewer: bool,
     /// Sampled trajectories logged per MPPI iteration (the lowest-cost ones).
     #[arg(long, default_value_t = 64)]
@@ -239,40 +239,14 @@ fn fly(args: &FlyArgs) -> Result<(), CliError> {
         thrust_rate_max_n_per_s: args.thrust_rate_max,
         ..QuadParams::default()
     };
-    let sigma = NoiseSigma {
-        collective: args.sigma_collective,
-        roll: args.sigma_differential,
-        pitch: args.sigma_differential,
-        yaw: args.sigma_differential,
-    };
-    let params = MppiParams {
-        samples: args.samples,
-        horizon: args.horizon,
-        dt_s: args.dt,
-        lambda: args.lambda,
-        sigma,
-        seed: args.seed,
-        noise_hold_steps: args.noise_hold,
-    };
-    let objective = match args.objective {
-        ObjectiveKind::Gate => Box::new(GateProgress::new(
-            GateProgressParams {
-                q_near: args.q_near,
-                near_threshold_m: args.q_near_threshold,
-                q_near_mode: args.q_near_mode,
-                temporal_rule: args.temporal_rule,
-                center_weight: args.center_weight,
-                ..GateProgressParams::default()
-            },
-            track.frames(),
-        )),
-    };
-    let mut controller = Mppi::for_track(&track, &quad, params, objective)
-        .map_err(|e| CliError::BadInput(e.to_string()))?;
+    let mut controller = controller(args, &track, &quad)?;
     let config = SimConfig {
         control_period_s: args.period_ms * 1e-3,
         ..SimConfig::default()
     };
+    config
+        .validate()
+        .map_err(|e| CliError::BadInput(format!("--period-ms: {e}")))?;
     let mut recorder = open_recorder(args)?;
     if let Some(r) = recorder.as_mut() {
         r.log_setup(
@@ -336,6 +310,39 @@ fn fly(args: &FlyArgs) -> Result<(), CliError> {
     written.map_err(|e| CliError::Failed(e.into()))
 }
 
+/// The MPPI controller the `fly` arguments describe.
+fn controller(args: &FlyArgs, track: &Track, quad: &QuadParams) -> Result<Mppi, CliError> {
+    let sigma = NoiseSigma {
+        collective: args.sigma_collective,
+        roll: args.sigma_differential,
+        pitch: args.sigma_differential,
+        yaw: args.sigma_differential,
+    };
+    let params = MppiParams {
+        samples: args.samples,
+        horizon: args.horizon,
+        dt_s: args.dt,
+        lambda: args.lambda,
+        sigma,
+        seed: args.seed,
+        noise_hold_steps: args.noise_hold,
+    };
+    let objective = match args.objective {
+        ObjectiveKind::Gate => Box::new(GateProgress::new(
+            GateProgressParams {
+                q_near: args.q_near,
+                near_threshold_m: args.q_near_threshold,
+                q_near_mode: args.q_near_mode,
+                temporal_rule: args.temporal_rule,
+                center_weight: args.center_weight,
+                ..GateProgressParams::default()
+            },
+            track.frames(),
+        )),
+    };
+    Mppi::for_track(track, quad, params, objective).map_err(|e| CliError::BadInput(e.to_string()))
+}
+
 /// Opens the recording the arguments ask for, before anything flies.
 fn open_recorder(args: &FlyArgs) -> Result<Option<Recorder>, CliError> {
     let sink = match (&args.record, args.spawn_viewer) {
@@ -382,6 +389,8 @@ fn metadata_markdown(track: &Track, laps: u32, params: &MppiParams, args: &FlyAr
         ),
         ("centre weight", args.center_weight.to_string()),
         ("temporal rule", format!("{:?}", args.temporal_rule)),
+        ("noise hold", format!("{} steps", params.noise_hold_steps)),
+        ("thrust-rate limit", format!("{} N/s", args.thrust_rate_max)),
         ("control period", format!("{} ms", args.period_ms)),
     ];
     let table = rows.map(|(k, v)| format!("| {k} | {v} |\n")).join("");
@@ -435,27 +444,27 @@ fn bench_solver(args: &BenchSolverArgs) -> Result<(), CliError> {
     }
     ms.sort_by(f64::total_cmp);
     let adapter = format!("{} ({} threads)", cpu_name(), rayon::current_num_threads());
-    let result = serde_json::json!({
-        "backend": "cpu",
-        "adapter": adapter,
-        "samples": args.samples,
-        "horizon": args.horizon,
-        "iters": args.iters,
-        "ms_median": sim::percentile(&ms, 0.5),
-        "ms_p10": sim::percentile(&ms, 0.1),
-        "ms_p90": sim::percentile(&ms, 0.9),
-    });
+    let (median, p10, p90) = (
+        sim::percentile(&ms, 0.5),
+        sim::percentile(&ms, 0.1),
+        sim::percentile(&ms, 0.9),
+    );
     let line = if args.json {
-        result.to_string()
+        serde_json::json!({
+            "backend": "cpu",
+            "adapter": adapter,
+            "samples": args.samples,
+            "horizon": args.horizon,
+            "iters": args.iters,
+            "ms_median": median,
+            "ms_p10": p10,
+            "ms_p90": p90,
+        })
+        .to_string()
     } else {
         format!(
-            "cpu · {adapter} · M {} K {}: median {:.3} ms (p10 {:.3}, p90 {:.3}) over {} iterations",
-            args.samples,
-            args.horizon,
-            result["ms_median"],
-            result["ms_p10"],
-            result["ms_p90"],
-            args.iters
+            "cpu · {adapter} · M {} K {}: median {median:.3} ms (p10 {p10:.3}, p90 {p90:.3}) over {} iterations",
+            args.samples, args.horizon, args.iters
         )
     };
     writeln!(std::io::stdout(), "{line}").map_err(|e| CliError::Failed(e.into()))

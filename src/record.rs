@@ -5,7 +5,7 @@
 //! - `world/gates/<i>` (static): each gate's opening and outer frame as line loops, labelled;
 //!   `world/start` (static): the start position;
 //! - `world/drone`: the body pose (`Transform3D`), with a static X-frame body and rotors below it;
-//! - `world/trail`: the flown path so far; `world/predicted`: the optimal predicted trajectory;
+//! - `world/trail`: the flown path so far (updated every 10 steps and at the end); `world/predicted`: the optimal predicted trajectory;
 //!   `world/samples`: the N lowest-cost sampled trajectories of the iteration, best brightest;
 //! - `plots/speed_m_s`; `plots/thrust_n` (series: total, rotor 1..4); `plots/solve_ms`;
 //!   `plots/optimizer` (series: minimum cost, effective sample size); `race` (series: target
@@ -37,6 +37,9 @@ pub enum Sink {
     Spawn,
 }
 
+/// Control steps between two updates of the logged trail.
+const TRAIL_EVERY_STEPS: i64 = 10;
+
 /// The URL a stock viewer listens on.
 pub const DEFAULT_VIEWER_URL: &str = "rerun+http://127.0.0.1:9876/proxy";
 
@@ -62,6 +65,9 @@ pub enum RecordError {
         /// What the connection attempt said.
         reason: String,
     },
+    /// Buffered data could not be written out at the end.
+    #[error("recording could not be flushed: {0}")]
+    Flush(String),
     /// The Rerun SDK refused.
     #[error("rerun: {0}")]
     Rerun(#[from] rerun::RecordingStreamError),
@@ -137,18 +143,18 @@ impl Recorder {
         self.keep(r);
         // X frame: arms on the diagonals, rotors at their ends (body frame, so the pose moves it).
         let a = (quad.arm_m / std::f64::consts::SQRT_2) as f32;
-        let rotors = [[a, -a, 0.0], [a, a, 0.0], [-a, a, 0.0], [-a, -a, 0.0]];
+        // Rotor i at the corner whose torque signs match `model::torques`: 1 front-left, 2
+        // rear-left, 3 rear-right, 4 front-right (body x forward, y left).
+        let rotors = [[a, a, 0.0], [-a, a, 0.0], [-a, -a, 0.0], [a, -a, 0.0]];
         let arms = LineStrips3D::new([[rotors[0], rotors[2]], [rotors[1], rotors[3]]])
             .with_radii([0.015])
             .with_colors([Color::from_rgb(40, 40, 40)]);
         let r = self.rec.log_static("world/drone/body", &arms);
         self.keep(r);
-        let discs = Points3D::new(rotors).with_radii([0.06]).with_colors([
-            Color::from_rgb(220, 40, 40),
-            Color::from_rgb(220, 40, 40),
-            Color::from_rgb(40, 120, 220),
-            Color::from_rgb(40, 120, 220),
-        ]);
+        let (front, rear) = (Color::from_rgb(220, 40, 40), Color::from_rgb(40, 120, 220));
+        let discs = Points3D::new(rotors)
+            .with_radii([0.06])
+            .with_colors([front, rear, rear, front]);
         let r = self.rec.log_static("world/drone/rotors", &discs);
         self.keep(r);
         let series: [(&str, &[&str]); 3] = [
@@ -192,11 +198,11 @@ impl Recorder {
         );
         self.keep(r);
         self.trail.push(position);
-        let trail = LineStrips3D::new([self.trail.clone()])
-            .with_radii([0.02])
-            .with_colors([Color::from_rgb(30, 144, 255)]);
-        let r = self.rec.log("world/trail", &trail);
-        self.keep(r);
+        // The whole trail is one strip; re-logged every few steps (not every step) so that the
+        // file grows linearly rather than quadratically with the flight.
+        if self.step % TRAIL_EVERY_STEPS == 1 {
+            self.log_trail();
+        }
 
         let d = view.controller.diagnostics();
         let predicted: Vec<[f32; 3]> = d.predicted.iter().map(|p| p.as_vec3().to_array()).collect();
@@ -251,11 +257,20 @@ impl Recorder {
         }
     }
 
+    fn log_trail(&mut self) {
+        let trail = LineStrips3D::new([self.trail.clone()])
+            .with_radii([0.02])
+            .with_colors([Color::from_rgb(30, 144, 255)]);
+        let r = self.rec.log("world/trail", &trail);
+        self.keep(r);
+    }
+
     /// Logs the final metrics, flushes and closes the recording.
     ///
     /// # Errors
     /// The first error met while logging or flushing.
     pub fn finish(mut self, report: &RunReport) -> Result<(), RecordError> {
+        self.log_trail();
         let summary = format!("```\n{}\n```", report.summary());
         let r = self
             .rec
@@ -265,10 +280,7 @@ impl Recorder {
         if let Err(e) = flushed
             && self.first_error.is_none()
         {
-            return Err(RecordError::Unwritable {
-                path: PathBuf::from("<recording>"),
-                reason: e.to_string(),
-            });
+            return Err(RecordError::Flush(e.to_string()));
         }
         // Dropping the last handle writes the file's footer.
         drop(self.rec);
@@ -285,10 +297,7 @@ fn check_writable(path: &Path) -> Result<(), RecordError> {
     if path.is_dir() {
         return Err(unwritable("is a directory".into()));
     }
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
+    let dir = crate::fsutil::parent_dir(path);
     if !dir.is_dir() {
         return Err(unwritable(format!(
             "directory {} does not exist",

@@ -79,6 +79,10 @@ fn non_positive_lambda_and_zero_samples_are_refused() {
         &["--samples", "at least 1"],
     );
     assert_bad_input(&mppi(&["fly", "--laps", "0"]), &["--laps"]);
+    assert_bad_input(
+        &mppi(&["fly", "--period-ms", "2.5"]),
+        &["--period-ms", "whole multiple"],
+    );
 }
 
 #[test]

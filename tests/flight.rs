@@ -59,3 +59,17 @@ fn a_seed_fixes_the_run() {
     assert_eq!(a.series.total_thrust_n, b.series.total_thrust_n);
     assert_ne!(a.series.total_thrust_n, c.series.total_thrust_n);
 }
+
+#[test]
+fn the_thread_count_does_not_change_the_run() {
+    let with = |threads| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| fly("circle", 1, 1024, 7))
+    };
+    let (one, three) = (with(1), with(3));
+    assert_eq!(one.passes, three.passes);
+    assert_eq!(one.series.total_thrust_n, three.series.total_thrust_n);
+}

@@ -20,10 +20,13 @@ use rayon::prelude::*;
 
 use crate::controller::{Controller, Diagnostics};
 use crate::model::{
-    Constants, INPUT_DIM, Input, LANES, Lanes, P, QuadParams, STATE_DIM, State, rk4_step,
+    Constants, INPUT_DIM, Input, LANES, Lanes, P, QuadParams, STATE_DIM, State, V, rk4_step,
 };
 use crate::objective::{Feasibility, FeasibilityParams, IterationContext, Objective, Rollout};
 use crate::track::Track;
+
+/// Samples per partial sum of the weighted update (fixed, for a thread-independent result).
+const REDUCE_CHUNK: usize = 256;
 
 /// Rotor signs of the roll, pitch and yaw noise directions (the torque map of paper eq. 2), so
 /// noise drawn in the collective/roll/pitch/yaw basis becomes rotor-thrust rates.
@@ -49,6 +52,8 @@ pub struct Mppi {
     last_time_s: Option<f64>,
     /// State the last iteration's rollouts started from.
     last_x0: State<f32>,
+    /// Largest acceleration the quadrotor can reach (full thrust plus gravity), m/s².
+    max_accel_m_s2: f64,
     diagnostics: Diagnostics,
 }
 
@@ -76,6 +81,7 @@ impl Mppi {
             iteration: 0,
             last_time_s: None,
             last_x0: [0.0; STATE_DIM],
+            max_accel_m_s2: 4.0 * quad.thrust_max_n / quad.mass_kg + crate::model::GRAVITY,
             diagnostics: Diagnostics::default(),
             params,
         })
@@ -101,22 +107,17 @@ impl Mppi {
         &self.params
     }
 
-    /// The current nominal input sequence.
-    #[must_use]
-    pub fn nominal(&self) -> &[Input<f32>] {
-        &self.nominal
-    }
-
     /// Sampled costs of the last iteration (sample 0 is the unperturbed nominal).
     #[must_use]
     pub fn costs(&self) -> &[f64] {
-        &self.costs
+        &self.costs[..self.params.samples]
     }
 
     /// Shifts the nominal forward by `elapsed_s`, interpolating between steps; inputs past the
     /// end of the old horizon are zero (hold the thrusts).
     fn warm_start(&mut self, elapsed_s: f64) {
-        let shift = (elapsed_s / self.params.dt_s).max(0.0);
+        // Clamped: past the horizon every input is zero anyway.
+        let shift = (elapsed_s / self.params.dt_s).clamp(0.0, self.params.horizon as f64);
         let old = self.nominal.clone();
         let at = |i: usize| old.get(i).copied().unwrap_or([0.0; INPUT_DIM]);
         let whole = shift.floor() as usize;
@@ -197,12 +198,14 @@ impl Mppi {
         let costs = &self.costs[..m];
         let min_cost = costs.iter().copied().fold(f64::INFINITY, f64::min);
         let inv_lambda = 1.0 / self.params.lambda;
-        let (sum, sum_sq, weighted) = costs
-            .par_iter()
-            .zip(self.sampled.par_chunks(k_len))
-            .fold(
-                || (0.0f64, 0.0f64, vec![[0.0f64; INPUT_DIM]; k_len]),
-                |(mut s, mut s2, mut acc), (&c, seq)| {
+        // Partial sums over fixed chunks, added in order: the result does not depend on how
+        // rayon splits the work, so a seed fixes the run whatever the thread count.
+        let partials: Vec<(f64, f64, Vec<Input<f64>>)> = costs
+            .par_chunks(REDUCE_CHUNK)
+            .zip(self.sampled.par_chunks(REDUCE_CHUNK * k_len))
+            .map(|(chunk_costs, chunk_inputs)| {
+                let (mut s, mut s2, mut acc) = (0.0f64, 0.0f64, vec![[0.0f64; INPUT_DIM]; k_len]);
+                for (&c, seq) in chunk_costs.iter().zip(chunk_inputs.chunks(k_len)) {
                     let w = if c.is_finite() {
                         (-(c - min_cost) * inv_lambda).exp()
                     } else {
@@ -215,20 +218,20 @@ impl Mppi {
                             a[i] += w * f64::from(u[i]);
                         }
                     }
-                    (s, s2, acc)
-                },
-            )
-            .reduce(
-                || (0.0, 0.0, vec![[0.0; INPUT_DIM]; k_len]),
-                |(s, s2, mut acc), (t, t2, other)| {
-                    for (a, b) in acc.iter_mut().zip(&other) {
-                        for i in 0..INPUT_DIM {
-                            a[i] += b[i];
-                        }
-                    }
-                    (s + t, s2 + t2, acc)
-                },
-            );
+                }
+                (s, s2, acc)
+            })
+            .collect();
+        let (mut sum, mut sum_sq, mut weighted) = (0.0, 0.0, vec![[0.0f64; INPUT_DIM]; k_len]);
+        for (s, s2, acc) in &partials {
+            sum += s;
+            sum_sq += s2;
+            for (a, b) in weighted.iter_mut().zip(acc) {
+                for i in 0..INPUT_DIM {
+                    a[i] += b[i];
+                }
+            }
+        }
         if sum > 0.0 && min_cost.is_finite() {
             for (u, a) in self.nominal.iter_mut().zip(&weighted) {
                 *u = a.map(|v| (v / sum) as f32);
@@ -275,9 +278,11 @@ impl Controller for Mppi {
         };
         self.objective.begin_iteration(&ctx);
         let here = DVec3::new(state[P], state[P + 1], state[P + 2]);
-        // Farther than any rollout can fly in the horizon at 40 m/s.
-        self.feasibility
-            .prepare(here, 40.0 * self.params.dt_s * self.params.horizon as f64);
+        // As far as any rollout can fly: current speed plus full acceleration over the horizon.
+        let horizon_s = self.params.dt_s * self.params.horizon as f64;
+        let speed = DVec3::new(state[V], state[V + 1], state[V + 2]).length();
+        let reach = speed * horizon_s + 0.5 * self.max_accel_m_s2 * horizon_s * horizon_s;
+        self.feasibility.prepare(here, reach);
 
         let x0 = state.map(|v| v as f32);
         self.evaluate_samples(&x0);

@@ -148,9 +148,13 @@ impl MppiParams {
         self.samples.div_ceil(LANES) * LANES
     }
 
-    /// The seed folded to the 32 bits the noise hash takes.
+    /// The seed mixed down to the 32 bits the noise hash takes (splitmix64's finaliser, so
+    /// that distinct seeds differ in every bit rather than folding onto each other).
     #[must_use]
     pub fn seed_u32(&self) -> u32 {
-        (self.seed ^ (self.seed >> 32)) as u32
+        let mut z = self.seed.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        (z ^ (z >> 31)) as u32
     }
 }

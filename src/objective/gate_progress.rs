@@ -3,14 +3,15 @@
 //! Each step of a rollout is charged the change of its squared distance to its target gate, so
 //! moving toward the gate is negative cost. A predicted state that flies through its target gate
 //! switches that rollout's target to the next gate — but only if the previous iteration's nominal
-//! trajectory was still in front of the gate at the same time (the paper's temporal rule, which
-//! keeps the predicted crossing time from chattering between iterations).
+//! trajectory was still in front of the gate at the corresponding step (the paper's temporal
+//! rule, which keeps the predicted crossing time from chattering between iterations).
 //!
 //! Beyond the paper, and each switchable: a pass through the opening is rewarded, more the nearer
-//! the centre (this is what the waypoint-distance metric measures), crossing the target gate's plane beside
-//! its opening is charged like a miss, and `Q_near` can act on the lateral offset from the gate's
-//! axis with a weight fading to zero at the threshold, so that entering the near zone or passing
-//! the gate is never more expensive than waiting in front of it.
+//! the centre (this is what the waypoint-distance metric measures); crossing the target gate's
+//! plane beside its opening, or its opening the wrong way, is charged like a miss; progress for
+//! states behind the target gate is measured around its frame; and `Q_near` can act on the
+//! lateral offset from the gate's axis with a weight fading to zero at the threshold, so that
+//! entering the near zone or passing the gate is never more expensive than waiting in front of it.
 
 use glam::DVec3;
 use serde::{Deserialize, Serialize};
@@ -169,8 +170,8 @@ impl GateProgress {
                     Crossing::Through { offset_m, .. } => {
                         // Measured from the opening's corner: every pass lowers the cost, central
                         // passes most, so waiting in front of a gate never beats flying through.
-                        let corner2 = frame.half_w * frame.half_w + frame.half_h * frame.half_h;
-                        cost += self.params.center_weight * (offset_m * offset_m - corner2);
+                        cost += self.params.center_weight
+                            * (offset_m * offset_m - frame.corner_radius2());
                         if self.registers(frame, k) {
                             passes += 1;
                             frame = self.frame(passes);
@@ -207,11 +208,15 @@ impl Objective for GateProgress {
 
     fn begin_iteration(&mut self, ctx: &IterationContext<'_>) {
         let here = DVec3::new(ctx.state[P], ctx.state[P + 1], ctx.state[P + 2]);
+        // The straight line between control steps only approximates the flown path; a forward
+        // crossing within the frame's outer edge is a pass (a real frame hit has ended the race),
+        // so this count cannot fall behind the referee's at the opening's edge.
         if let Some(before) = self.last_position
             && matches!(
                 self.frame(self.passed).classify(before, here),
-                Crossing::Through { .. }
+                Crossing::Through { .. } | Crossing::Frame
             )
+            && self.frame(self.passed).signed_distance(here) >= 0.0
         {
             self.passed += 1;
         }

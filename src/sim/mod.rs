@@ -40,6 +40,34 @@ impl Default for SimConfig {
     }
 }
 
+impl SimConfig {
+    /// Checks the configuration.
+    ///
+    /// # Errors
+    /// A sentence naming the field that is out of range.
+    pub fn validate(&self) -> Result<(), String> {
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        if !positive(self.plant_dt_s) {
+            return Err(format!("plant step {} s must be positive", self.plant_dt_s));
+        }
+        if !positive(self.time_limit_per_lap_s) {
+            return Err(format!(
+                "time limit {} s per lap must be positive",
+                self.time_limit_per_lap_s
+            ));
+        }
+        let ratio = self.control_period_s / self.plant_dt_s;
+        if !positive(self.control_period_s) || ratio < 0.5 || (ratio - ratio.round()).abs() > 1e-6 {
+            return Err(format!(
+                "control period {} ms must be a positive whole multiple of the {} ms plant step",
+                self.control_period_s * 1e3,
+                self.plant_dt_s * 1e3
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// How far a run has got, for progress bars.
 #[derive(Clone, Copy, Debug)]
 pub struct Progress {
@@ -70,6 +98,10 @@ pub struct StepView<'a> {
 ///
 /// `on_progress` is called about ten times per simulated second; `on_step` after every control
 /// step, and may stop the run early (it then ends as `interrupted`).
+///
+/// # Panics
+/// If `track` has no gates or `config` fails [`SimConfig::validate`] (loaded tracks and the CLI's
+/// configurations always pass).
 pub fn run(
     track: &Track,
     laps: u32,
@@ -79,6 +111,10 @@ pub fn run(
     on_progress: &mut dyn FnMut(Progress),
     on_step: &mut dyn FnMut(StepView<'_>) -> ControlFlow<()>,
 ) -> RunReport {
+    assert!(!track.gates.is_empty(), "a race needs gates");
+    if let Err(e) = config.validate() {
+        panic!("invalid simulation configuration: {e}");
+    }
     let started = Instant::now();
     let model = quad.constants::<f64>();
     let mut referee = Referee::new(track.frames(), laps);

@@ -78,6 +78,12 @@ impl GateFrame {
         }
     }
 
+    /// Squared distance from the centre to a corner of the opening, m².
+    #[must_use]
+    pub fn corner_radius2(&self) -> f64 {
+        self.half_w * self.half_w + self.half_h * self.half_h
+    }
+
     /// Squared radius of the sphere around the centre that holds the whole frame, m².
     #[must_use]
     pub fn outer_radius2(&self) -> f64 {
@@ -133,10 +139,10 @@ impl GateFrame {
         }
     }
 
-    /// Length of the shortest path from `p` to the gate centre that reaches it from the front.
+    /// Length of a path from `p` to the gate centre that reaches it from the front.
     ///
-    /// In front of the gate's plane this is the straight distance. Behind it, the path must go
-    /// around the frame (kept `clearance_m` away from its outer edge) and back through the plane:
+    /// In front of the gate's plane this is the straight distance. Behind it, the path goes
+    /// radially out and around the frame (kept `clearance_m` away from its outer edge) and back through the plane:
     /// `|p − e| + |e − c|` with `e` the point on the plane where it passes.
     #[must_use]
     pub fn distance_from_front(&self, p: DVec3, clearance_m: f64) -> f64 {

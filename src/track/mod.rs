@@ -271,15 +271,13 @@ impl Track {
             if !finite(&g.position) {
                 return bad(format!("gates[{i}].position"), i, "must be finite numbers");
             }
-            if ![g.yaw_deg, g.pitch_deg, g.roll_deg]
-                .iter()
-                .all(|a| a.is_finite())
-            {
-                return bad(
-                    format!("gates[{i}].yaw_deg"),
-                    i,
-                    "angles must be finite numbers",
-                );
+            let angles = [
+                ("yaw_deg", g.yaw_deg),
+                ("pitch_deg", g.pitch_deg),
+                ("roll_deg", g.roll_deg),
+            ];
+            if let Some((name, _)) = angles.iter().find(|(_, a)| !a.is_finite()) {
+                return bad(format!("gates[{i}].{name}"), i, "must be a finite number");
             }
             if !finite(&g.size) || g.size.iter().any(|&s| s <= 0.0) {
                 let msg = format!("width and height must be positive, got {:?}", g.size);
