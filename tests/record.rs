@@ -9,6 +9,9 @@ use std::process::Command;
 use rerun::external::re_log_encoding::DecoderApp;
 use rerun::log::{Chunk, LogMsg};
 
+/// A short flight: one lap of the circle, no progress bar.
+const ONE_LAP: [&str; 6] = ["fly", "--track", "circle", "--laps", "1", "--quiet"];
+
 fn mppi() -> Command {
     Command::new(env!("CARGO_BIN_EXE_mppi-racing"))
 }
@@ -37,17 +40,8 @@ fn rows_per_entity(path: &Path) -> BTreeMap<String, usize> {
 fn a_recorded_flight_has_the_scene_and_one_pose_per_step() {
     let path = temp("flight.rrd");
     let out = mppi()
-        .args([
-            "fly",
-            "--track",
-            "circle",
-            "--laps",
-            "1",
-            "--samples",
-            "512",
-            "--quiet",
-            "--json",
-        ])
+        .args(ONE_LAP)
+        .args(["--samples", "512", "--json"])
         .args(["--record-samples", "16", "--record"])
         .arg(&path)
         .output()
@@ -120,16 +114,8 @@ fn an_unreachable_viewer_is_named_and_best_effort_flies_on() {
     );
 
     let out = mppi()
-        .args([
-            "fly",
-            "--track",
-            "circle",
-            "--laps",
-            "1",
-            "--samples",
-            "256",
-            "--quiet",
-        ])
+        .args(ONE_LAP)
+        .args(["--samples", "256"])
         .args(["--record", "--record-url", url, "--record-best-effort"])
         .output()
         .unwrap();
