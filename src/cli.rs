@@ -16,7 +16,9 @@ use indicatif::{ProgressBar, ProgressStyle};
 use crate::controller::Controller;
 use crate::model::QuadParams;
 use crate::mppi::{Mppi, MppiParams, NoiseSigma};
-use crate::objective::{GateProgress, GateProgressParams, QNearMode, TemporalRule};
+use crate::objective::{
+    GateProgress, GateProgressParams, ProgressMeasure, QNearMode, TemporalRule,
+};
 use crate::record::{self, Recorder, Sink};
 use crate::sim::{self, SimConfig};
 use crate::track::Track;
@@ -115,6 +117,12 @@ struct FlyArgs {
     /// Steps each noise draw is held for (1: white noise).
     #[arg(long, default_value_t = MppiParams::default().noise_hold_steps, value_parser = positive_usize)]
     noise_hold: usize,
+    /// How progress toward the target gate is measured (`squared`: the paper's eq. 7).
+    #[arg(long, value_enum, default_value_t = GateProgressParams::default().progress)]
+    progress: ProgressMeasure,
+    /// Cost per metre of progress with `--progress linear`.
+    #[arg(long, default_value_t = GateProgressParams::default().linear_progress_weight, value_parser = positive_f64)]
+    progress_weight: f64,
     /// Weight `Q_near` of the near-gate term.
     #[arg(long, default_value_t = GateProgressParams::default().q_near, value_parser = non_negative_f64)]
     q_near: f64,
@@ -330,6 +338,8 @@ fn controller(args: &FlyArgs, track: &Track, quad: &QuadParams) -> Result<Mppi, 
     let objective = match args.objective {
         ObjectiveKind::Gate => Box::new(GateProgress::new(
             GateProgressParams {
+                progress: args.progress,
+                linear_progress_weight: args.progress_weight,
                 q_near: args.q_near,
                 near_threshold_m: args.q_near_threshold,
                 q_near_mode: args.q_near_mode,
@@ -385,6 +395,13 @@ fn metadata_markdown(track: &Track, laps: u32, params: &MppiParams, args: &FlyAr
             format!(
                 "{} within {} m ({:?})",
                 args.q_near, args.q_near_threshold, args.q_near_mode
+            ),
+        ),
+        (
+            "progress",
+            format!(
+                "{:?} (weight {} per m if linear)",
+                args.progress, args.progress_weight
             ),
         ),
         ("centre weight", args.center_weight.to_string()),

@@ -1,7 +1,7 @@
 //! The reference-free gate-progress objective (paper eqs. 7–8).
 //!
-//! Each step of a rollout is charged the change of its squared distance to its target gate, so
-//! moving toward the gate is negative cost. A predicted state that flies through its target gate
+//! Each step of a rollout is charged the change of its distance to its target gate (squared, as
+//! in the paper, or linear and scaled — the default), so moving toward the gate is negative cost. A predicted state that flies through its target gate
 //! switches that rollout's target to the next gate — but only if the previous iteration's nominal
 //! trajectory was still in front of the gate at the corresponding step (the paper's temporal
 //! rule, which keeps the predicted crossing time from chattering between iterations).
@@ -43,10 +43,25 @@ pub enum TemporalRule {
     SameTime,
 }
 
+/// How progress toward the target gate is measured.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+pub enum ProgressMeasure {
+    /// The paper's eq. 7: the change of the squared distance, m².
+    Squared,
+    /// The change of the distance times `linear_progress_weight`: a metre of progress is worth
+    /// the same far from the gate and near it (squared, it is worth `2d`: ten times more 5 m away
+    /// than 0.5 m away, so the drone rushes toward each gate and dawdles at it).
+    Linear,
+}
+
 /// Parameters of the gate-progress objective.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct GateProgressParams {
+    /// How progress is measured.
+    pub progress: ProgressMeasure,
+    /// Cost per metre of progress with [`ProgressMeasure::Linear`].
+    pub linear_progress_weight: f64,
     /// Weight of the near-gate term `Q_near`.
     pub q_near: f64,
     /// Distance from the gate centre within which `Q_near` acts, m.
@@ -76,6 +91,8 @@ const DETOUR_CLEARANCE_M: f64 = 0.3;
 impl Default for GateProgressParams {
     fn default() -> Self {
         Self {
+            progress: ProgressMeasure::Linear,
+            linear_progress_weight: 10.0,
             q_near: 1.0,
             near_threshold_m: 2.0,
             q_near_mode: QNearMode::Lateral,
@@ -120,13 +137,18 @@ impl GateProgress {
         &self.frames[passes % self.frames.len()]
     }
 
-    /// The squared distance whose decrease is progress (paper eq. 7): to the gate centre, or,
-    /// with `detour_behind`, along the way around the frame for states behind the gate.
+    /// The potential whose decrease is progress: (squared, as in paper eq. 7, or scaled) distance
+    /// to the gate centre, or, with `detour_behind`, along the way around the frame for states
+    /// behind the gate.
     fn potential(&self, frame: &GateFrame, p: DVec3) -> f64 {
-        if self.params.detour_behind {
-            frame.distance_from_front(p, DETOUR_CLEARANCE_M).powi(2)
+        let distance = if self.params.detour_behind {
+            frame.distance_from_front(p, DETOUR_CLEARANCE_M)
         } else {
-            p.distance_squared(frame.center)
+            p.distance(frame.center)
+        };
+        match self.params.progress {
+            ProgressMeasure::Squared => distance * distance,
+            ProgressMeasure::Linear => self.params.linear_progress_weight * distance,
         }
     }
 

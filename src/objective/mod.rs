@@ -8,7 +8,9 @@ mod feasibility;
 mod gate_progress;
 
 pub use feasibility::{Feasibility, FeasibilityParams};
-pub use gate_progress::{GateProgress, GateProgressParams, QNearMode, TemporalRule};
+pub use gate_progress::{
+    GateProgress, GateProgressParams, ProgressMeasure, QNearMode, TemporalRule,
+};
 
 use glam::DVec3;
 
