@@ -134,7 +134,7 @@ pub fn run(
         if referee.finished() || referee.crash().is_some() || t >= time_limit {
             break;
         }
-        if step % steps_per_control == 0 {
+        if step.is_multiple_of(steps_per_control) {
             u = controller.step(t, &x);
             let d = controller.diagnostics();
             solve_s.push(d.solve_s);
@@ -152,7 +152,7 @@ pub fn run(
                 break;
             }
         }
-        if step % progress_every == 0 {
+        if step.is_multiple_of(progress_every) {
             on_progress(Progress {
                 time_s: t,
                 gates_passed: referee.passes().len(),
