@@ -22,7 +22,7 @@ use rerun::{
     Transform3D,
 };
 
-use crate::model::{P, Q, QuadParams, T};
+use crate::model::{Q, QuadParams, T, position_of};
 use crate::sim::{RunReport, StepView, speed, total_thrust};
 use crate::track::Track;
 
@@ -185,7 +185,7 @@ impl Recorder {
         self.rec.set_time_sequence("step", self.step);
         self.step += 1;
 
-        let position = [x[P] as f32, x[P + 1] as f32, x[P + 2] as f32];
+        let position = position_of(x).as_vec3().to_array();
         let q = Quaternion::from_wxyz([
             x[Q] as f32,
             x[Q + 1] as f32,

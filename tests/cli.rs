@@ -18,6 +18,13 @@ fn assert_bad_input(out: &Output, needles: &[&str]) {
     assert!(!stderr.contains("panicked"), "{stderr}");
 }
 
+/// Asserts that `value` has every one of `keys`.
+fn assert_keys(value: &serde_json::Value, keys: &[&str]) {
+    for key in keys {
+        assert!(value.get(key).is_some(), "missing {key} in {value}");
+    }
+}
+
 fn temp_track(name: &str, text: &str) -> std::path::PathBuf {
     let dir = std::env::temp_dir().join(format!("mppi-cli-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
@@ -104,28 +111,29 @@ fn json_report_has_the_documented_fields() {
         String::from_utf8_lossy(&out.stderr)
     );
     let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
-    for key in [
-        "track",
-        "objective",
-        "solver",
-        "backend",
-        "seed",
-        "laps_completed",
-        "finished",
-        "crashed",
-        "crash_reason",
-        "gates_passed",
-        "gates_missed",
-        "flight_time_s",
-        "lap_times_s",
-        "waypoint_dist_mean_m",
-        "waypoint_dist_max_m",
-        "solve_ms_median",
-        "solve_ms_p99",
-        "sim_wall_s",
-    ] {
-        assert!(report.get(key).is_some(), "missing {key}");
-    }
+    assert_keys(
+        &report,
+        &[
+            "track",
+            "objective",
+            "solver",
+            "backend",
+            "seed",
+            "laps_completed",
+            "finished",
+            "crashed",
+            "crash_reason",
+            "gates_passed",
+            "gates_missed",
+            "flight_time_s",
+            "lap_times_s",
+            "waypoint_dist_mean_m",
+            "waypoint_dist_max_m",
+            "solve_ms_median",
+            "solve_ms_p99",
+            "sim_wall_s",
+        ],
+    );
     assert_eq!(report["track"], "circle");
     assert_eq!(report["objective"], "gate");
     assert_eq!(report["laps_completed"], 1, "{report}");
@@ -140,18 +148,19 @@ fn bench_solver_reports_iteration_times() {
         String::from_utf8_lossy(&out.stderr)
     );
     let r: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
-    for key in [
-        "backend",
-        "adapter",
-        "samples",
-        "horizon",
-        "iters",
-        "ms_median",
-        "ms_p10",
-        "ms_p90",
-    ] {
-        assert!(r.get(key).is_some(), "missing {key}");
-    }
+    assert_keys(
+        &r,
+        &[
+            "backend",
+            "adapter",
+            "samples",
+            "horizon",
+            "iters",
+            "ms_median",
+            "ms_p10",
+            "ms_p90",
+        ],
+    );
     assert_eq!(
         (r["samples"].as_u64(), r["iters"].as_u64()),
         (Some(256), Some(5))

@@ -9,6 +9,7 @@ mod real;
 
 pub use real::{LANES, Lanes, Real};
 
+use glam::DVec3;
 use serde::{Deserialize, Serialize};
 
 /// Number of state components.
@@ -33,6 +34,12 @@ pub const GRAVITY: f64 = 9.81;
 pub type State<S> = [S; STATE_DIM];
 /// An input vector: rotor-thrust rates in N/s.
 pub type Input<S> = [S; INPUT_DIM];
+
+/// Position of a state as a world-frame vector in `f64`, for geometry, metrics and drawing.
+#[must_use]
+pub fn position_of<S: Copy + Into<f64>>(x: &State<S>) -> DVec3 {
+    DVec3::new(x[P].into(), x[P + 1].into(), x[P + 2].into())
+}
 
 /// Physical parameters of the quadrotor. Defaults are the CPC quadrotor of Foehn et al. (2021)
 /// used by the paper (Table I).

@@ -20,7 +20,8 @@ use rayon::prelude::*;
 
 use crate::controller::{Controller, Diagnostics};
 use crate::model::{
-    Constants, INPUT_DIM, Input, LANES, Lanes, P, QuadParams, STATE_DIM, State, V, rk4_step,
+    Constants, INPUT_DIM, Input, LANES, Lanes, QuadParams, STATE_DIM, State, V, position_of,
+    rk4_step,
 };
 use crate::objective::{Feasibility, FeasibilityParams, IterationContext, Objective, Rollout};
 use crate::track::Track;
@@ -277,7 +278,7 @@ impl Controller for Mppi {
             horizon: self.params.horizon,
         };
         self.objective.begin_iteration(&ctx);
-        let here = DVec3::new(state[P], state[P + 1], state[P + 2]);
+        let here = position_of(state);
         // As far as any rollout can fly: current speed plus full acceleration over the horizon.
         let horizon_s = self.params.dt_s * self.params.horizon as f64;
         let speed = DVec3::new(state[V], state[V + 1], state[V + 2]).length();
@@ -342,11 +343,6 @@ impl Controller for Mppi {
             })
             .collect()
     }
-}
-
-/// Position of an `f32` state in `f64`.
-fn position_of(s: &State<f32>) -> DVec3 {
-    DVec3::new(f64::from(s[P]), f64::from(s[P + 1]), f64::from(s[P + 2]))
 }
 
 #[cfg(test)]

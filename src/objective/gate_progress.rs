@@ -17,7 +17,7 @@ use glam::DVec3;
 use serde::{Deserialize, Serialize};
 
 use super::{IterationContext, Objective, Rollout};
-use crate::model::P;
+use crate::model::position_of;
 use crate::track::{Crossing, GateFrame};
 
 /// How the `Q_near` term measures nearness to the current gate.
@@ -229,7 +229,7 @@ impl Objective for GateProgress {
     }
 
     fn begin_iteration(&mut self, ctx: &IterationContext<'_>) {
-        let here = DVec3::new(ctx.state[P], ctx.state[P + 1], ctx.state[P + 2]);
+        let here = position_of(ctx.state);
         // The straight line between control steps only approximates the flown path; a forward
         // crossing within the frame's outer edge is a pass (a real frame hit has ended the race),
         // so this count cannot fall behind the referee's at the opening's edge.
@@ -279,7 +279,7 @@ impl Objective for GateProgress {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::{STATE_DIM, State};
+    use crate::model::{P, STATE_DIM, State};
     use crate::track::Gate;
 
     /// Two gates facing +x at x = 0 and x = 4.
@@ -291,10 +291,11 @@ mod tests {
         GateProgress::new(params, gates.iter().map(GateFrame::new).collect())
     }
 
-    /// States moving along +x through `xs` at y = `y`, z = 2.
-    fn states(xs: &[f64], y: f64) -> Vec<State<f32>> {
-        xs.iter()
-            .map(|&x| {
+    /// States at the (x, y) `points`, z = 2.
+    fn states_at(points: &[(f64, f64)]) -> Vec<State<f32>> {
+        points
+            .iter()
+            .map(|&(x, y)| {
                 let mut s = [0f32; STATE_DIM];
                 s[P..P + 3].copy_from_slice(&[x as f32, y as f32, 2.0]);
                 s
@@ -302,12 +303,36 @@ mod tests {
             .collect()
     }
 
-    fn evaluate(o: &GateProgress, xs: &[f64], y: f64) -> (f64, usize) {
-        let states = states(xs, y);
+    /// Cost and passes of a rollout through the (x, y) `points`.
+    fn evaluate_at(o: &GateProgress, points: &[(f64, f64)]) -> (f64, usize) {
+        let states = states_at(points);
         o.evaluate(&Rollout {
             states: &states,
             inputs: &[],
         })
+    }
+
+    /// Cost and passes of a rollout moving along +x through `xs` at y = `y`.
+    fn evaluate(o: &GateProgress, xs: &[f64], y: f64) -> (f64, usize) {
+        evaluate_at(o, &xs.iter().map(|&x| (x, y)).collect::<Vec<_>>())
+    }
+
+    /// An objective whose previous iteration planned the path along +x through `plan_xs`
+    /// (steps of 0.1 s from t = 0), at the start of the next iteration on the same time grid.
+    fn after_plan(params: GateProgressParams, plan_xs: &[f64]) -> GateProgress {
+        let mut o = objective(params);
+        let x0 = [0f64; STATE_DIM];
+        o.begin_iteration(&context(&x0, 0.0));
+        let plan = states_at(&plan_xs.iter().map(|&x| (x, 0.0)).collect::<Vec<_>>());
+        o.end_iteration(
+            &context(&x0, 0.0),
+            &Rollout {
+                states: &plan,
+                inputs: &[],
+            },
+        );
+        o.begin_iteration(&context(&x0, 0.0));
+        o
     }
 
     fn context(state: &State<f64>, time_s: f64) -> IterationContext<'_> {
@@ -351,60 +376,28 @@ mod tests {
 
     #[test]
     fn temporal_rule_registers_only_passes_the_previous_plan_had_not_made() {
-        let mut o = objective(GateProgressParams::default());
-        let x0 = [0f64; STATE_DIM];
-        // Previous nominal (planned at t = 0, steps of 0.1 s) crossed gate 0 by its step 1.
-        o.begin_iteration(&context(&x0, 0.0));
-        let previous = states(&[-0.5, 0.5, 1.0, 1.5, 2.0], 0.0);
-        o.end_iteration(
-            &context(&x0, 0.0),
-            &Rollout {
-                states: &previous,
-                inputs: &[],
-            },
-        );
-        // Next iteration, same time grid: a rollout that crosses only at step 3 is later than
-        // the plan, when the previous plan was already behind the gate: not registered.
-        o.begin_iteration(&context(&x0, 0.0));
+        let rule_off = GateProgressParams {
+            temporal_rule: TemporalRule::Off,
+            ..Default::default()
+        };
+        // The previous plan crossed gate 0 by its step 1; a rollout crossing only at step 3 is
+        // later than the plan, when the plan was already behind the gate: not registered.
+        let crossed_early = [-0.5, 0.5, 1.0, 1.5, 2.0];
         let late = [-2.0, -1.5, -1.0, 0.5, 1.0];
+        let o = after_plan(GateProgressParams::default(), &crossed_early);
         assert_eq!(evaluate(&o, &late, 0.0).1, 0);
         // Against a plan that crosses only at step 4, a rollout arriving behind the gate at
         // step 2 (the plan still in front then) registers.
-        let early = states(&[-0.8, -0.2, 0.5, 1.0, 1.5], 0.0);
-        let mut o2 = objective(GateProgressParams::default());
-        o2.begin_iteration(&context(&x0, 0.0));
-        let plan = states(&[-2.0, -1.5, -1.0, -0.5, 0.5], 0.0);
-        o2.end_iteration(
-            &context(&x0, 0.0),
-            &Rollout {
-                states: &plan,
-                inputs: &[],
-            },
+        let o = after_plan(
+            GateProgressParams::default(),
+            &[-2.0, -1.5, -1.0, -0.5, 0.5],
         );
-        o2.begin_iteration(&context(&x0, 0.0));
+        assert_eq!(evaluate(&o, &[-0.8, -0.2, 0.5, 1.0, 1.5], 0.0).1, 1);
+        // Without the rule every geometric pass registers.
         assert_eq!(
-            o2.evaluate(&Rollout {
-                states: &early,
-                inputs: &[]
-            })
-            .1,
+            evaluate(&after_plan(rule_off, &crossed_early), &late, 0.0).1,
             1
         );
-        // Without the rule every geometric pass registers.
-        let mut free = objective(GateProgressParams {
-            temporal_rule: TemporalRule::Off,
-            ..Default::default()
-        });
-        free.begin_iteration(&context(&x0, 0.0));
-        free.end_iteration(
-            &context(&x0, 0.0),
-            &Rollout {
-                states: &previous,
-                inputs: &[],
-            },
-        );
-        free.begin_iteration(&context(&x0, 0.0));
-        assert_eq!(evaluate(&free, &late, 0.0).1, 1);
     }
 
     #[test]
@@ -425,18 +418,7 @@ mod tests {
         // Just behind gate 0 (x = 0.3): moving further behind toward its centre line is not
         // progress; moving out sideways beyond the frame is.
         let (toward_center, _) = evaluate(&o, &[0.3, 0.2], 0.3);
-        let states_out: Vec<State<f32>> = [(0.3, 0.3), (0.3, 0.9)]
-            .iter()
-            .map(|&(x, y)| {
-                let mut s = [0f32; STATE_DIM];
-                s[P..P + 3].copy_from_slice(&[x, y, 2.0]);
-                s
-            })
-            .collect();
-        let (sideways, _) = o.evaluate(&Rollout {
-            states: &states_out,
-            inputs: &[],
-        });
+        let (sideways, _) = evaluate_at(&o, &[(0.3, 0.3), (0.3, 0.9)]);
         assert!(
             sideways < 0.0 && sideways < toward_center,
             "{sideways} {toward_center}"

@@ -14,7 +14,7 @@ pub use gate_progress::{
 
 use glam::DVec3;
 
-use crate::model::{Input, P, State};
+use crate::model::{Input, State, position_of};
 
 /// What an objective knows about the current MPPI iteration.
 #[derive(Clone, Copy, Debug)]
@@ -43,8 +43,7 @@ impl Rollout<'_> {
     /// Position at step `k`, in `f64` for the geometry.
     #[must_use]
     pub fn position(&self, k: usize) -> DVec3 {
-        let s = &self.states[k];
-        DVec3::new(f64::from(s[P]), f64::from(s[P + 1]), f64::from(s[P + 2]))
+        position_of(&self.states[k])
     }
 }
 

@@ -4,7 +4,7 @@ use serde::Serialize;
 
 use super::{Referee, speed, total_thrust};
 use crate::controller::{Controller, Diagnostics};
-use crate::model::{P, Q, State, W};
+use crate::model::{Q, State, W, position_of};
 use crate::track::Track;
 
 /// Time series sampled at every control step.
@@ -34,7 +34,7 @@ impl Series {
         self.time_s.push(t);
         self.total_thrust_n.push(total_thrust(x));
         self.speed_m_s.push(speed(x));
-        self.position_m.push([x[P], x[P + 1], x[P + 2]]);
+        self.position_m.push(position_of(x).to_array());
         // z of the body z-axis in the world: 1 − 2(qx² + qy²).
         let up = 1.0 - 2.0 * (x[Q + 1] * x[Q + 1] + x[Q + 2] * x[Q + 2]);
         self.tilt_deg.push(up.clamp(-1.0, 1.0).acos().to_degrees());

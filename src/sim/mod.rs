@@ -14,7 +14,7 @@ use glam::DVec3;
 use serde::{Deserialize, Serialize};
 
 use crate::controller::Controller;
-use crate::model::{Input, P, QuadParams, State, T, V, rk4_step};
+use crate::model::{Input, QuadParams, State, T, V, position_of, rk4_step};
 use crate::track::Track;
 
 /// How the closed loop runs.
@@ -160,7 +160,12 @@ pub fn run(
             });
         }
         let (next, _) = rk4_step(&model, &x, &u, config.plant_dt_s);
-        referee.observe(t, position(&x), t + config.plant_dt_s, position(&next));
+        referee.observe(
+            t,
+            position_of(&x),
+            t + config.plant_dt_s,
+            position_of(&next),
+        );
         x = next;
         step += 1;
     }
@@ -175,10 +180,6 @@ pub fn run(
         report.end = "interrupted";
     }
     report
-}
-
-fn position(x: &State<f64>) -> DVec3 {
-    DVec3::new(x[P], x[P + 1], x[P + 2])
 }
 
 /// Speed of a state, m/s.
