@@ -15,7 +15,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::controller::Controller;
 use crate::model::QuadParams;
-use crate::mppi::{Mppi, MppiParams, NoiseSigma};
+use crate::mppi::{BackendChoice, Mppi, MppiParams, NoiseSigma, make_backend};
 use crate::objective::{
     GateProgress, GateProgressParams, ProgressMeasure, QNearMode, TemporalRule,
 };
@@ -45,18 +45,11 @@ enum Command {
     BenchSolver(BenchSolverArgs),
 }
 
-/// Where MPPI runs.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-enum Backend {
-    /// Rayon over sample blocks, vectorised lanes.
-    Cpu,
-}
-
 #[derive(Args, Debug)]
 struct BenchSolverArgs {
     /// Where MPPI runs.
-    #[arg(long, value_enum, default_value_t = Backend::Cpu)]
-    backend: Backend,
+    #[arg(long, value_enum, default_value_t = BackendChoice::Cpu)]
+    backend: BackendChoice,
     /// Number of samples M.
     #[arg(long, default_value_t = 8192, value_parser = positive_usize)]
     samples: usize,
@@ -90,6 +83,9 @@ struct FlyArgs {
     /// Control objective.
     #[arg(long, value_enum, default_value_t = ObjectiveKind::Gate)]
     objective: ObjectiveKind,
+    /// Where MPPI runs (`auto`: a hardware GPU if there is one, otherwise the CPU).
+    #[arg(long, value_enum, default_value_t = BackendChoice::Auto)]
+    backend: BackendChoice,
     /// Laps to fly (default: the track's own).
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
     laps: Option<u32>,
@@ -260,7 +256,13 @@ fn fly(args: &FlyArgs) -> Result<(), CliError> {
         r.log_setup(
             &track,
             &quad,
-            &metadata_markdown(&track, laps, controller.params(), args),
+            &metadata_markdown(
+                &track,
+                laps,
+                controller.params(),
+                controller.backend(),
+                args,
+            ),
         );
     }
     let stop = interrupt_flag();
@@ -290,9 +292,9 @@ fn fly(args: &FlyArgs) -> Result<(), CliError> {
             bar.set_position(p.gates_passed as u64);
             bar.set_message(format!("{} t = {:.1} s", track.name, p.time_s));
         },
-        &mut |view| {
+        &mut |mut view| {
             if let Some(r) = recorder.as_mut() {
-                r.log_step(&view);
+                r.log_step(&mut view);
             }
             if stop.load(Ordering::Relaxed) {
                 ControlFlow::Break(())
@@ -315,7 +317,13 @@ fn fly(args: &FlyArgs) -> Result<(), CliError> {
     } else {
         writeln!(out, "{}", report.summary())
     };
-    written.map_err(|e| CliError::Failed(e.into()))
+    written.map_err(|e| CliError::Failed(e.into()))?;
+    match report.error {
+        Some(e) => Err(CliError::Failed(anyhow::anyhow!(
+            "the controller failed: {e}"
+        ))),
+        None => Ok(()),
+    }
 }
 
 /// The MPPI controller the `fly` arguments describe.
@@ -350,7 +358,28 @@ fn controller(args: &FlyArgs, track: &Track, quad: &QuadParams) -> Result<Mppi, 
             track.frames(),
         )),
     };
-    Mppi::for_track(track, quad, params, objective).map_err(|e| CliError::BadInput(e.to_string()))
+    on_backend(args.backend, track, quad, params, objective)
+}
+
+/// An MPPI controller for `track` on the backend `choice` names; prints `auto`'s notice.
+fn on_backend(
+    choice: BackendChoice,
+    track: &Track,
+    quad: &QuadParams,
+    params: MppiParams,
+    objective: Box<dyn crate::objective::Objective>,
+) -> Result<Mppi, CliError> {
+    params
+        .validate()
+        .map_err(|e| CliError::BadInput(e.to_string()))?;
+    let (backend, notice) = make_backend(choice, quad, &params, &*objective)
+        .map_err(|e| CliError::Failed(anyhow::anyhow!("--backend gpu: {e}")))?;
+    if let Some(notice) = notice {
+        eprintln!("{notice}");
+    }
+    Mppi::for_track(track, quad, params, objective)
+        .map(|m| m.on_backend(backend, choice == BackendChoice::Auto))
+        .map_err(|e| CliError::BadInput(e.to_string()))
 }
 
 /// Opens the recording the arguments ask for, before anything flies.
@@ -373,14 +402,20 @@ fn open_recorder(args: &FlyArgs) -> Result<Option<Recorder>, CliError> {
 }
 
 /// The run's parameters as Markdown, for the recording's metadata.
-fn metadata_markdown(track: &Track, laps: u32, params: &MppiParams, args: &FlyArgs) -> String {
+fn metadata_markdown(
+    track: &Track,
+    laps: u32,
+    params: &MppiParams,
+    backend: &str,
+    args: &FlyArgs,
+) -> String {
     let rows = [
         (
             "track",
             format!("{} ({} gates, {laps} laps)", track.name, track.gates.len()),
         ),
         ("objective", format!("{:?}", args.objective)),
-        ("solver", "mppi (cpu)".to_owned()),
+        ("solver", format!("mppi ({backend})")),
         ("seed", params.seed.to_string()),
         ("samples M", params.samples.to_string()),
         ("horizon K", params.horizon.to_string()),
@@ -433,7 +468,6 @@ fn interrupt_flag() -> Arc<AtomicBool> {
 
 /// One controller step per call from a fixed flight state, timed; median and spread.
 fn bench_solver(args: &BenchSolverArgs) -> Result<(), CliError> {
-    let Backend::Cpu = args.backend;
     let track = Track::resolve("split_s").map_err(|e| CliError::Failed(e.into()))?;
     let quad = QuadParams::default();
     let params = MppiParams {
@@ -445,8 +479,7 @@ fn bench_solver(args: &BenchSolverArgs) -> Result<(), CliError> {
         GateProgressParams::default(),
         track.frames(),
     ));
-    let mut mppi = Mppi::for_track(&track, &quad, params, objective)
-        .map_err(|e| CliError::BadInput(e.to_string()))?;
+    let mut mppi = on_backend(args.backend, &track, &quad, params, objective)?;
     // Cruising at 8 m/s toward the first gate: rollouts cross gate planes as in a race.
     let mut x = quad.hover_state(track.start.position, 0.0);
     x[crate::model::V..crate::model::V + 3].copy_from_slice(&[3.0, -7.0, 2.0]);
@@ -454,13 +487,21 @@ fn bench_solver(args: &BenchSolverArgs) -> Result<(), CliError> {
     let mut ms = Vec::with_capacity(args.iters);
     for i in 0..10 + args.iters {
         let started = std::time::Instant::now();
-        std::hint::black_box(mppi.step(i as f64 * period, &x));
+        let u = mppi
+            .step(i as f64 * period, &x)
+            .map_err(|e| CliError::Failed(e.into()))?;
+        std::hint::black_box(u);
         if i >= 10 {
             ms.push(started.elapsed().as_secs_f64() * 1e3);
         }
     }
     ms.sort_by(f64::total_cmp);
-    let adapter = format!("{} ({} threads)", cpu_name(), rayon::current_num_threads());
+    let backend = mppi.backend();
+    let adapter = if backend == "cpu" {
+        format!("{} ({})", cpu_name(), mppi.adapter())
+    } else {
+        mppi.adapter()
+    };
     let (median, p10, p90) = (
         sim::percentile(&ms, 0.5),
         sim::percentile(&ms, 0.1),
@@ -468,7 +509,7 @@ fn bench_solver(args: &BenchSolverArgs) -> Result<(), CliError> {
     );
     let line = if args.json {
         serde_json::json!({
-            "backend": "cpu",
+            "backend": backend,
             "adapter": adapter,
             "samples": args.samples,
             "horizon": args.horizon,
@@ -480,7 +521,7 @@ fn bench_solver(args: &BenchSolverArgs) -> Result<(), CliError> {
         .to_string()
     } else {
         format!(
-            "cpu · {adapter} · M {} K {}: median {median:.3} ms (p10 {p10:.3}, p90 {p90:.3}) over {} iterations",
+            "{backend} · {adapter} · M {} K {}: median {median:.3} ms (p10 {p10:.3}, p90 {p90:.3}) over {} iterations",
             args.samples, args.horizon, args.iters
         )
     };

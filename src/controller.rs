@@ -21,10 +21,21 @@ pub struct Diagnostics {
     pub predicted: Vec<DVec3>,
 }
 
+/// Why a controller could not compute an input.
+#[derive(Debug, Clone, thiserror::Error)]
+pub enum ControlError {
+    /// The GPU backend failed and no fallback was asked for.
+    #[error(transparent)]
+    Gpu(#[from] crate::gpu::GpuError),
+}
+
 /// A feedback controller: from the measured state to the rotor-thrust rates to apply.
 pub trait Controller: Send {
     /// Computes the input to apply from `time_s` on, given the measured `state`.
-    fn step(&mut self, time_s: f64, state: &State<f64>) -> Input<f64>;
+    ///
+    /// # Errors
+    /// The controller cannot produce an input (its device failed); never a silent wrong input.
+    fn step(&mut self, time_s: f64, state: &State<f64>) -> Result<Input<f64>, ControlError>;
 
     /// What the last step found.
     fn diagnostics(&self) -> &Diagnostics;
@@ -40,7 +51,7 @@ pub trait Controller: Send {
 
     /// The `n` lowest-cost sampled trajectories of the last step as (cost, positions), best
     /// first; empty for controllers that do not sample.
-    fn sampled_paths(&self, _n: usize) -> Vec<(f64, Vec<DVec3>)> {
+    fn sampled_paths(&mut self, _n: usize) -> Vec<(f64, Vec<DVec3>)> {
         Vec::new()
     }
 }

@@ -8,7 +8,8 @@
 //! ```text
 //! tracks/*.ron ─► track (gates, start, gate-crossing geometry)
 //!                   ▼
-//!             controller ── mppi (sampling, rollouts, softmax update; CPU backend)
+//!             controller ── mppi (sampling, rollouts, softmax update on a backend:
+//!                   │        CPU lanes + rayon, or WGSL kernels on the shared `gpu` device)
 //!                   │        objective: gate progress (+ shared feasibility costs)
 //!                   ▼
 //!             sim (plant = model + RK4, referee: passes / misses / crashes / laps) ─► metrics
@@ -21,6 +22,7 @@
 pub mod cli;
 pub mod controller;
 pub mod fsutil;
+pub mod gpu;
 pub mod model;
 pub mod mppi;
 pub mod objective;

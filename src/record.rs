@@ -178,7 +178,7 @@ impl Recorder {
     }
 
     /// Logs one control step.
-    pub fn log_step(&mut self, view: &StepView<'_>) {
+    pub fn log_step(&mut self, view: &mut StepView<'_>) {
         let x = view.state;
         self.rec
             .set_time("sim_time", Duration::from_secs_f64(view.time_s.max(0.0)));
@@ -204,6 +204,8 @@ impl Recorder {
             self.log_trail();
         }
 
+        // Read before the diagnostics are borrowed: on the GPU this maps the sample buffers.
+        let samples = view.controller.sampled_paths(self.best_samples);
         let d = view.controller.diagnostics();
         let predicted: Vec<[f32; 3]> = d.predicted.iter().map(|p| p.as_vec3().to_array()).collect();
         let r = self.rec.log(
@@ -213,7 +215,6 @@ impl Recorder {
                 .with_colors([Color::from_rgb(50, 205, 50)]),
         );
         self.keep(r);
-        let samples = view.controller.sampled_paths(self.best_samples);
         if !samples.is_empty() {
             let n = samples.len() as f32;
             let colors: Vec<Color> = (0..samples.len())

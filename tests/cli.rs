@@ -173,3 +173,48 @@ fn bench_solver_reports_iteration_times() {
     assert!(0.0 < p10 && p10 <= p50 && p50 <= p90, "{r}");
     assert_bad_input(&mppi(&["bench-solver", "--samples", "0"]), &["--samples"]);
 }
+
+/// `mppi-racing` with `WGPU_ADAPTER_NAME` set to a name no adapter has.
+fn mppi_without_matching_adapter(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_mppi-racing"))
+        .args(args)
+        .env("WGPU_ADAPTER_NAME", "no-such-adapter-xyz")
+        .output()
+        .expect("binary runs")
+}
+
+#[test]
+fn backend_gpu_without_an_adapter_fails_with_a_clear_message() {
+    let out =
+        mppi_without_matching_adapter(&["fly", "--track", "circle", "--backend", "gpu", "--quiet"]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("no GPU adapter"), "{stderr}");
+    assert!(stderr.contains("no-such-adapter-xyz"), "{stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+}
+
+#[test]
+fn backend_auto_without_an_adapter_flies_on_the_cpu_with_a_notice() {
+    let out = mppi_without_matching_adapter(&[
+        "fly",
+        "--track",
+        "circle",
+        "--laps",
+        "1",
+        "--samples",
+        "1024",
+        "--json",
+        "--quiet",
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(0), "{stderr}");
+    let notices: Vec<&str> = stderr
+        .lines()
+        .filter(|l| l.contains("using the CPU backend"))
+        .collect();
+    assert_eq!(notices.len(), 1, "one line of notice: {stderr}");
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(report["backend"], "cpu");
+    assert_eq!(report["end"], "finished");
+}

@@ -128,17 +128,17 @@ impl QuadParams {
 /// [`QuadParams`] in the scalar type of a computation.
 #[derive(Clone, Copy, Debug)]
 pub struct Constants<S> {
-    inv_mass: S,
-    arm_diag: S,
-    c_tau: S,
-    j: [S; 3],
-    inv_j: [S; 3],
-    gravity: S,
+    pub(crate) inv_mass: S,
+    pub(crate) arm_diag: S,
+    pub(crate) c_tau: S,
+    pub(crate) j: [S; 3],
+    pub(crate) inv_j: [S; 3],
+    pub(crate) gravity: S,
     /// `None` when there is no drag, so the common case skips the two rotations.
-    drag: Option<[S; 3]>,
-    thrust_min: S,
-    thrust_max: S,
-    rate_max: S,
+    pub(crate) drag: Option<[S; 3]>,
+    pub(crate) thrust_min: S,
+    pub(crate) thrust_max: S,
+    pub(crate) rate_max: S,
 }
 
 /// Body torques from the four rotor thrusts (X configuration, arms on the diagonals).

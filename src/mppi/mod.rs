@@ -1,33 +1,35 @@
-//! Model Predictive Path Integral control (paper eqs. 3–5, Algorithm 1), CPU backend.
+//! Model Predictive Path Integral control (paper eqs. 3–5, Algorithm 1).
 //!
 //! Each iteration draws `M` input sequences around the warm-started nominal, rolls them out with
 //! the shared RK4 model, costs them with the objective plus the feasibility terms, and replaces
-//! the nominal by the softmax-weighted average of the inputs that acted. Samples are advanced
-//! `LANES` at a time in structure-of-arrays form (vectorised by the compiler) and blocks of lanes
-//! run in parallel with rayon. Noise is a pure function of (seed, iteration, sample, step), so a
-//! run is reproducible whatever the thread count.
+//! the nominal by the softmax-weighted average of the inputs that acted. [`Mppi`] owns the
+//! iteration (warm start, objective bookkeeping, the nominal's rollout) and hands the sampling,
+//! rollouts, costs and update to a [`Backend`]: [`CpuBackend`] (SIMD lanes and rayon) or
+//! [`GpuBackend`] (WGSL compute kernels). Noise is a pure function of (seed, iteration, sample,
+//! step) on both, so a run is reproducible whatever the thread count, and the two backends draw
+//! the same samples.
 
+mod cpu;
+mod gpu;
 mod noise;
 mod params;
 
+pub use cpu::CpuBackend;
+pub use gpu::GpuBackend;
 pub use noise::{normals, pcg4d};
 pub use params::{MppiParams, NoiseSigma, ParamError};
 
 use std::time::Instant;
 
 use glam::DVec3;
-use rayon::prelude::*;
 
-use crate::controller::{Controller, Diagnostics};
+use crate::controller::{ControlError, Controller, Diagnostics};
+use crate::gpu::{GpuContext, GpuError};
 use crate::model::{
-    Constants, INPUT_DIM, Input, LANES, Lanes, QuadParams, STATE_DIM, State, V, position_of,
-    rk4_step,
+    Constants, INPUT_DIM, Input, QuadParams, STATE_DIM, State, V, position_of, rk4_step,
 };
 use crate::objective::{Feasibility, FeasibilityParams, IterationContext, Objective, Rollout};
 use crate::track::Track;
-
-/// Samples per partial sum of the weighted update (fixed, for a thread-independent result).
-const REDUCE_CHUNK: usize = 256;
 
 /// Rotor signs of the roll, pitch and yaw noise directions (the torque map of paper eq. 2), so
 /// noise drawn in the collective/roll/pitch/yaw basis becomes rotor-thrust rates.
@@ -37,18 +39,118 @@ const MIX: [[f32; 4]; 3] = [
     [1.0, -1.0, 1.0, -1.0],
 ];
 
-/// The MPPI controller on the CPU.
+/// What a backend needs for one iteration.
+pub struct Job<'a> {
+    /// The measured state the rollouts start from.
+    pub x0: &'a State<f32>,
+    /// Iteration counter (a noise key).
+    pub iteration: u32,
+    /// The optimiser's parameters.
+    pub params: &'a MppiParams,
+    /// The task cost, already prepared for this iteration.
+    pub objective: &'a dyn Objective,
+    /// The feasibility costs, already prepared for this iteration.
+    pub feasibility: &'a Feasibility,
+}
+
+/// Diagnostics of one iteration.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Stats {
+    /// Lowest sampled cost.
+    pub min_cost: f64,
+    /// Effective sample size `(Σw)² / Σw²`.
+    pub effective_samples: f64,
+}
+
+/// Every sample of the last iteration, for recording and tests.
+#[derive(Clone, Debug, Default)]
+pub struct Samples {
+    /// Total cost of each sample (sample 0 is the nominal).
+    pub costs: Vec<f64>,
+    /// Inputs that acted, sample-major: `M × K`.
+    pub inputs: Vec<Input<f32>>,
+}
+
+/// Where an iteration's samples are drawn, rolled out, costed and averaged.
+pub trait Backend: Send {
+    /// `cpu` or `gpu`, as reports name it.
+    fn name(&self) -> &'static str;
+
+    /// What it runs on, in words.
+    fn adapter(&self) -> String;
+
+    /// One iteration around `nominal`, which is replaced by the weighted average.
+    ///
+    /// # Errors
+    /// A GPU fault; the CPU backend does not fail.
+    fn iterate(&mut self, job: &Job<'_>, nominal: &mut [Input<f32>]) -> Result<Stats, GpuError>;
+
+    /// The costs and acted inputs of the last iteration's first `samples` samples.
+    ///
+    /// # Errors
+    /// A GPU fault.
+    fn samples(&mut self, samples: usize, horizon: usize) -> Result<Samples, GpuError>;
+}
+
+/// Which backend runs the samples.
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum,
+)]
+pub enum BackendChoice {
+    /// The GPU when a hardware adapter exists, otherwise the CPU (with a one-line notice); a GPU
+    /// that fails during a run hands over to the CPU.
+    Auto,
+    /// SIMD lanes and rayon on the CPU.
+    Cpu,
+    /// WGSL compute kernels on any compute-capable adapter, software ones (lavapipe) included.
+    Gpu,
+}
+
+/// The backend `choice` asks for, and a notice for the user when `auto` settled for the CPU.
+///
+/// # Errors
+/// With `gpu`: no adapter, or the kernels failed to build.
+pub fn make_backend(
+    choice: BackendChoice,
+    quad: &QuadParams,
+    params: &MppiParams,
+    objective: &dyn Objective,
+) -> Result<(Box<dyn Backend>, Option<String>), GpuError> {
+    let gpu = || -> Result<GpuBackend, GpuError> {
+        let ctx = GpuContext::new()?;
+        if choice == BackendChoice::Auto && ctx.is_software() {
+            return Err(GpuError::NoAdapter(format!(
+                " in hardware (only the software adapter {})",
+                ctx.adapter_name()
+            )));
+        }
+        GpuBackend::new(ctx, quad, params, objective)
+    };
+    match choice {
+        BackendChoice::Cpu => Ok((Box::new(CpuBackend::new(quad)), None)),
+        BackendChoice::Gpu => Ok((Box::new(gpu()?), None)),
+        BackendChoice::Auto => match gpu() {
+            Ok(backend) => Ok((Box::new(backend), None)),
+            Err(e) => Ok((
+                Box::new(CpuBackend::new(quad)),
+                Some(format!("note: {e}; using the CPU backend")),
+            )),
+        },
+    }
+}
+
+/// The MPPI controller.
 pub struct Mppi {
     params: MppiParams,
-    lanes_model: Constants<Lanes>,
+    quad: QuadParams,
     scalar_model: Constants<f32>,
     objective: Box<dyn Objective>,
     feasibility: Feasibility,
+    backend: Box<dyn Backend>,
+    /// Hand over to the CPU backend if the GPU fails (`--backend auto`).
+    fall_back: bool,
     /// Nominal input sequence, `K` rotor-rate vectors.
     nominal: Vec<Input<f32>>,
-    /// Effective inputs of every sample, sample-major: `M × K`.
-    sampled: Vec<Input<f32>>,
-    costs: Vec<f64>,
     iteration: u32,
     last_time_s: Option<f64>,
     /// State the last iteration's rollouts started from.
@@ -59,7 +161,7 @@ pub struct Mppi {
 }
 
 impl Mppi {
-    /// An MPPI controller for `quad` minimising `objective` plus `feasibility`.
+    /// An MPPI controller for `quad` minimising `objective` plus `feasibility` on the CPU.
     ///
     /// # Errors
     /// [`ParamError`] if the parameters are out of range.
@@ -69,16 +171,35 @@ impl Mppi {
         objective: Box<dyn Objective>,
         feasibility: Feasibility,
     ) -> Result<Self, ParamError> {
+        Self::with_backend(
+            params,
+            quad,
+            objective,
+            feasibility,
+            Box::new(CpuBackend::new(quad)),
+        )
+    }
+
+    /// An MPPI controller whose samples run on `backend`.
+    ///
+    /// # Errors
+    /// [`ParamError`] if the parameters are out of range.
+    pub fn with_backend(
+        params: MppiParams,
+        quad: &QuadParams,
+        objective: Box<dyn Objective>,
+        feasibility: Feasibility,
+        backend: Box<dyn Backend>,
+    ) -> Result<Self, ParamError> {
         params.validate()?;
-        let (m, k) = (params.padded_samples(), params.horizon);
         Ok(Self {
-            lanes_model: quad.constants(),
+            quad: quad.clone(),
             scalar_model: quad.constants(),
             objective,
             feasibility,
-            nominal: vec![[0.0; INPUT_DIM]; k],
-            sampled: vec![[0.0; INPUT_DIM]; m * k],
-            costs: vec![0.0; m],
+            backend,
+            fall_back: false,
+            nominal: vec![[0.0; INPUT_DIM]; params.horizon],
             iteration: 0,
             last_time_s: None,
             last_x0: [0.0; STATE_DIM],
@@ -102,16 +223,75 @@ impl Mppi {
         Self::new(params, quad, objective, feasibility)
     }
 
+    /// Replaces the backend; with `fall_back`, a failing GPU backend hands over to the CPU.
+    #[must_use]
+    pub fn on_backend(mut self, backend: Box<dyn Backend>, fall_back: bool) -> Self {
+        self.backend = backend;
+        self.fall_back = fall_back;
+        self
+    }
+
     /// The parameters in use.
     #[must_use]
     pub fn params(&self) -> &MppiParams {
         &self.params
     }
 
-    /// Sampled costs of the last iteration (sample 0 is the unperturbed nominal).
+    /// What the backend runs on, in words.
     #[must_use]
-    pub fn costs(&self) -> &[f64] {
-        &self.costs[..self.params.samples]
+    pub fn adapter(&self) -> String {
+        self.backend.adapter()
+    }
+
+    /// The nominal input sequence after the last update.
+    #[must_use]
+    pub fn nominal(&self) -> &[Input<f32>] {
+        &self.nominal
+    }
+
+    /// Replaces the nominal input sequence (a reset, or a warm start from another plan); the
+    /// length must be the horizon.
+    ///
+    /// # Panics
+    /// If `nominal` does not have `K` entries.
+    pub fn set_nominal(&mut self, nominal: &[Input<f32>]) {
+        assert_eq!(
+            nominal.len(),
+            self.params.horizon,
+            "one input per horizon step"
+        );
+        self.nominal.copy_from_slice(nominal);
+    }
+
+    /// Every sample of the last iteration (sample 0 is the unperturbed nominal).
+    ///
+    /// # Errors
+    /// A GPU fault while reading them back.
+    pub fn samples(&mut self) -> Result<Samples, GpuError> {
+        self.backend
+            .samples(self.params.samples, self.params.horizon)
+    }
+
+    /// One backend iteration; a GPU that fails with `fall_back` set is replaced by the CPU.
+    fn iterate(&mut self, x0: &State<f32>) -> Result<Stats, GpuError> {
+        let job = Job {
+            x0,
+            iteration: self.iteration,
+            params: &self.params,
+            objective: &*self.objective,
+            feasibility: &self.feasibility,
+        };
+        let before = self.nominal.clone();
+        match self.backend.iterate(&job, &mut self.nominal) {
+            Err(e) if self.fall_back => {
+                eprintln!("warning: {e}; continuing on the CPU backend");
+                self.backend = Box::new(CpuBackend::new(&self.quad));
+                self.fall_back = false;
+                self.nominal = before;
+                self.backend.iterate(&job, &mut self.nominal)
+            }
+            other => other,
+        }
     }
 
     /// Shifts the nominal forward by `elapsed_s`, interpolating between steps; inputs past the
@@ -127,123 +307,6 @@ impl Mppi {
             let (a, b) = (at(k + whole), at(k + whole + 1));
             *u = std::array::from_fn(|i| a[i] + (b[i] - a[i]) * frac);
         }
-    }
-
-    /// Rolls out every sample and costs it; fills `self.sampled` and `self.costs`.
-    fn evaluate_samples(&mut self, x0: &State<f32>) {
-        let k_len = self.params.horizon;
-        let dt = Lanes::splat(self.params.dt_s as f32);
-        let sigma = self.params.sigma.as_array();
-        let seed = self.params.seed_u32();
-        let iteration = self.iteration;
-        let hold = self.params.noise_hold_steps;
-        let (model, objective, feasibility, nominal) = (
-            &self.lanes_model,
-            &*self.objective,
-            &self.feasibility,
-            &self.nominal,
-        );
-        let x0_lanes: State<Lanes> = x0.map(Lanes::splat);
-
-        self.sampled
-            .par_chunks_mut(LANES * k_len)
-            .zip(self.costs.par_chunks_mut(LANES))
-            .enumerate()
-            .for_each_init(
-                || {
-                    (
-                        vec![[Lanes::splat(0.0); STATE_DIM]; k_len + 1],
-                        vec![[0f32; STATE_DIM]; k_len + 1],
-                    )
-                },
-                |(lane_states, states), (block, (inputs, costs))| {
-                    let first = (block * LANES) as u32;
-                    lane_states[0] = x0_lanes;
-                    for k in 0..k_len {
-                        let n = normals(seed, iteration, first, (k / hold) as u32);
-                        let u: Input<Lanes> = std::array::from_fn(|r| {
-                            let noise = n[0] * Lanes::splat(sigma[0])
-                                + n[1] * Lanes::splat(sigma[1] * MIX[0][r])
-                                + n[2] * Lanes::splat(sigma[2] * MIX[1][r])
-                                + n[3] * Lanes::splat(sigma[3] * MIX[2][r]);
-                            let mut v = Lanes::splat(nominal[k][r]) + noise;
-                            if first == 0 {
-                                v.0[0] = nominal[k][r]; // sample 0 is the nominal itself
-                            }
-                            v
-                        });
-                        let (next, acted) = rk4_step(model, &lane_states[k], &u, dt);
-                        lane_states[k + 1] = next;
-                        for l in 0..LANES {
-                            inputs[l * k_len + k] = std::array::from_fn(|r| acted[r].0[l]);
-                        }
-                    }
-                    for l in 0..LANES {
-                        for (s, ls) in states.iter_mut().zip(lane_states.iter()) {
-                            *s = std::array::from_fn(|i| ls[i].0[l]);
-                        }
-                        let rollout = Rollout {
-                            states,
-                            inputs: &inputs[l * k_len..(l + 1) * k_len],
-                        };
-                        costs[l] = feasibility.cost(&rollout) + objective.cost(&rollout);
-                    }
-                },
-            );
-    }
-
-    /// Softmax weights of the sampled costs at temperature λ, and the weighted-average update.
-    fn update_nominal(&mut self) {
-        let k_len = self.params.horizon;
-        let m = self.params.samples;
-        let costs = &self.costs[..m];
-        let min_cost = costs.iter().copied().fold(f64::INFINITY, f64::min);
-        let inv_lambda = 1.0 / self.params.lambda;
-        // Partial sums over fixed chunks, added in order: the result does not depend on how
-        // rayon splits the work, so a seed fixes the run whatever the thread count.
-        let partials: Vec<(f64, f64, Vec<Input<f64>>)> = costs
-            .par_chunks(REDUCE_CHUNK)
-            .zip(self.sampled.par_chunks(REDUCE_CHUNK * k_len))
-            .map(|(chunk_costs, chunk_inputs)| {
-                let (mut s, mut s2, mut acc) = (0.0f64, 0.0f64, vec![[0.0f64; INPUT_DIM]; k_len]);
-                for (&c, seq) in chunk_costs.iter().zip(chunk_inputs.chunks(k_len)) {
-                    let w = if c.is_finite() {
-                        (-(c - min_cost) * inv_lambda).exp()
-                    } else {
-                        0.0
-                    };
-                    s += w;
-                    s2 += w * w;
-                    for (a, u) in acc.iter_mut().zip(seq) {
-                        for i in 0..INPUT_DIM {
-                            a[i] += w * f64::from(u[i]);
-                        }
-                    }
-                }
-                (s, s2, acc)
-            })
-            .collect();
-        let (mut sum, mut sum_sq, mut weighted) = (0.0, 0.0, vec![[0.0f64; INPUT_DIM]; k_len]);
-        for (s, s2, acc) in &partials {
-            sum += s;
-            sum_sq += s2;
-            for (a, b) in weighted.iter_mut().zip(acc) {
-                for i in 0..INPUT_DIM {
-                    a[i] += b[i];
-                }
-            }
-        }
-        if sum > 0.0 && min_cost.is_finite() {
-            for (u, a) in self.nominal.iter_mut().zip(&weighted) {
-                *u = a.map(|v| (v / sum) as f32);
-            }
-        }
-        self.diagnostics.min_cost = min_cost;
-        self.diagnostics.effective_samples = if sum_sq > 0.0 {
-            sum * sum / sum_sq
-        } else {
-            0.0
-        };
     }
 
     /// Rolls `inputs` out from `x0` (scalar), returning states and acted inputs.
@@ -265,7 +328,7 @@ impl Mppi {
 }
 
 impl Controller for Mppi {
-    fn step(&mut self, time_s: f64, state: &State<f64>) -> Input<f64> {
+    fn step(&mut self, time_s: f64, state: &State<f64>) -> Result<Input<f64>, ControlError> {
         let started = Instant::now();
         if let Some(last) = self.last_time_s {
             self.warm_start(time_s - last);
@@ -286,8 +349,7 @@ impl Controller for Mppi {
         self.feasibility.prepare(here, reach);
 
         let x0 = state.map(|v| v as f32);
-        self.evaluate_samples(&x0);
-        self.update_nominal();
+        let stats = self.iterate(&x0)?;
 
         let (states, inputs) = self.rollout(&x0, &self.nominal);
         self.last_x0 = x0;
@@ -301,10 +363,12 @@ impl Controller for Mppi {
         self.iteration = self.iteration.wrapping_add(1);
 
         let d = &mut self.diagnostics;
+        d.min_cost = stats.min_cost;
+        d.effective_samples = stats.effective_samples;
         d.target_gate = self.objective.target_gate();
         d.predicted = states.iter().map(position_of).collect();
         d.solve_s = started.elapsed().as_secs_f64();
-        self.nominal[0].map(f64::from)
+        Ok(self.nominal[0].map(f64::from))
     }
 
     fn diagnostics(&self) -> &Diagnostics {
@@ -320,26 +384,36 @@ impl Controller for Mppi {
     }
 
     fn backend(&self) -> &'static str {
-        "cpu"
+        self.backend.name()
     }
 
-    fn sampled_paths(&self, n: usize) -> Vec<(f64, Vec<DVec3>)> {
+    fn sampled_paths(&mut self, n: usize) -> Vec<(f64, Vec<DVec3>)> {
+        if n == 0 {
+            return Vec::new();
+        }
         let k_len = self.params.horizon;
-        let mut order: Vec<usize> = (0..self.params.samples).collect();
+        let samples = match self.samples() {
+            Ok(samples) => samples,
+            Err(e) => {
+                eprintln!("warning: sampled trajectories not available: {e}");
+                return Vec::new();
+            }
+        };
+        let costs = &samples.costs;
+        let mut order: Vec<usize> = (0..costs.len()).collect();
         let n = n.min(order.len());
         if n == 0 {
             return Vec::new();
         }
-        order.select_nth_unstable_by(n - 1, |&a, &b| self.costs[a].total_cmp(&self.costs[b]));
+        order.select_nth_unstable_by(n - 1, |&a, &b| costs[a].total_cmp(&costs[b]));
         order.truncate(n);
-        order.sort_by(|&a, &b| self.costs[a].total_cmp(&self.costs[b]));
+        order.sort_by(|&a, &b| costs[a].total_cmp(&costs[b]));
         order
             .into_iter()
             .map(|m| {
                 let (states, _) =
-                    self.rollout(&self.last_x0, &self.sampled[m * k_len..(m + 1) * k_len]);
-                let path = states.iter().map(position_of).collect();
-                (self.costs[m], path)
+                    self.rollout(&self.last_x0, &samples.inputs[m * k_len..(m + 1) * k_len]);
+                (costs[m], states.iter().map(position_of).collect())
             })
             .collect()
     }

@@ -46,13 +46,13 @@ fn iterations_lower_the_cost_of_the_nominal() {
 fn lowers_the_cost(seed: u64) {
     let mut mppi = controller(seed);
     let x = QuadParams::default().hover_state([0.0, 0.0, 2.0], 0.0);
-    mppi.step(0.0, &x);
-    let first = mppi.costs()[0];
+    mppi.step(0.0, &x).unwrap();
+    let first = mppi.samples().unwrap().costs[0];
     for _ in 0..40 {
         // Same time: no warm-start shift, so each call refines the same problem.
-        mppi.step(0.0, &x);
+        mppi.step(0.0, &x).unwrap();
     }
-    let last = mppi.costs()[0];
+    let last = mppi.samples().unwrap().costs[0];
     assert!(
         last < 0.5 * first,
         "seed {seed}: nominal cost {first} -> {last}"
@@ -66,7 +66,7 @@ fn same_seed_same_inputs_other_seed_other_inputs() {
     let run = |seed| {
         let mut mppi = controller(seed);
         (0..3)
-            .map(|i| mppi.step(0.02 * f64::from(i), &x))
+            .map(|i| mppi.step(0.02 * f64::from(i), &x).unwrap())
             .collect::<Vec<_>>()
     };
     assert_eq!(run(5), run(5));

@@ -68,6 +68,27 @@ impl Feasibility {
         }
     }
 
+    /// Appends this iteration's parameters of the WGSL twin (`shaders/feasibility.wgsl`).
+    pub fn gpu_params(&self, out: &mut Vec<f32>) {
+        let p = &self.params;
+        out.extend(
+            [
+                self.body_rate_max,
+                p.body_rate_weight,
+                p.ground_margin_m,
+                p.ground_weight,
+                p.crash_penalty,
+                self.nearby.len() as f64,
+                0.0,
+                0.0,
+            ]
+            .map(|v| v as f32),
+        );
+        for &g in &self.nearby {
+            self.frames[g].push_gpu_words(out);
+        }
+    }
+
     /// The feasibility cost of one rollout.
     #[must_use]
     pub fn cost(&self, rollout: &Rollout<'_>) -> f64 {

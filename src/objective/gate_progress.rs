@@ -274,6 +274,47 @@ impl Objective for GateProgress {
     fn target_gate(&self) -> Option<usize> {
         Some(self.passed % self.frames.len())
     }
+
+    fn wgsl(&self) -> Option<&'static str> {
+        Some(include_str!("../../shaders/gate_progress.wgsl"))
+    }
+
+    fn gpu_params(&self, out: &mut Vec<f32>) {
+        let p = &self.params;
+        // The header of shaders/gate_progress.wgsl (GP_* offsets), then the frames, then the
+        // previous nominal's positions (none: the temporal rule does not apply).
+        let previous = if p.temporal_rule == TemporalRule::Off {
+            0
+        } else {
+            self.previous_at_steps.len()
+        };
+        let flag = |b: bool| if b { 1.0 } else { 0.0 };
+        let header = [
+            self.frames.len() as f64,
+            (self.passed % self.frames.len()) as f64,
+            previous as f64,
+            flag(p.progress == ProgressMeasure::Linear),
+            p.linear_progress_weight,
+            p.q_near,
+            p.near_threshold_m,
+            flag(p.q_near_mode == QNearMode::Lateral),
+            p.center_weight,
+            p.miss_penalty,
+            p.miss_radius_m,
+            flag(p.detour_behind),
+            DETOUR_CLEARANCE_M,
+            0.0,
+            0.0,
+            0.0,
+        ];
+        out.extend(header.map(|v| v as f32));
+        for frame in &self.frames {
+            frame.push_gpu_words(out);
+        }
+        for q in &self.previous_at_steps[..previous] {
+            out.extend([q.x as f32, q.y as f32, q.z as f32, 0.0]);
+        }
+    }
 }
 
 #[cfg(test)]

@@ -63,4 +63,13 @@ pub trait Objective: Send + Sync {
 
     /// The gate the objective is currently flying to, if it has that notion.
     fn target_gate(&self) -> Option<usize>;
+
+    /// The objective's WGSL twin for the GPU backend: a module implementing the objective
+    /// interface described in `shaders/gate_progress.wgsl`. `None`: CPU only.
+    fn wgsl(&self) -> Option<&'static str> {
+        None
+    }
+
+    /// Appends this iteration's parameters of the WGSL twin (called after `begin_iteration`).
+    fn gpu_params(&self, _out: &mut Vec<f32>) {}
 }

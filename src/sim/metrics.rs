@@ -68,8 +68,11 @@ pub struct RunReport {
     pub crashed: bool,
     /// What the crash was.
     pub crash_reason: Option<String>,
-    /// How the run ended: `finished`, `crashed`, `timeout` or `interrupted`.
+    /// How the run ended: `finished`, `crashed`, `timeout`, `interrupted` or
+    /// `controller_failed`.
     pub end: &'static str,
+    /// Why the controller failed, when it did.
+    pub error: Option<String>,
     /// Gates flown through.
     pub gates_passed: usize,
     /// Crossings of a target gate's plane beside its opening.
@@ -145,6 +148,7 @@ impl RunReport {
             } else {
                 "timeout"
             },
+            error: None,
             gates_passed: passes.len(),
             gates_missed: referee.misses(),
             flight_time_s: if finished {
@@ -185,6 +189,7 @@ impl RunReport {
                 self.gates_missed,
                 self.crash_reason
                     .as_ref()
+                    .or(self.error.as_ref())
                     .map_or(String::new(), |r| format!(" — {r}")),
             ),
             format!(

@@ -80,7 +80,6 @@ pub struct Progress {
 }
 
 /// One control step as seen by observers (recording, live views).
-#[derive(Clone, Copy)]
 pub struct StepView<'a> {
     /// Simulated time, s.
     pub time_s: f64,
@@ -88,8 +87,8 @@ pub struct StepView<'a> {
     pub state: &'a State<f64>,
     /// Input the controller chose.
     pub input: &'a Input<f64>,
-    /// The controller, for its diagnostics.
-    pub controller: &'a dyn Controller,
+    /// The controller, for its diagnostics (mutable: reading GPU samples back maps buffers).
+    pub controller: &'a mut dyn Controller,
     /// Lap being flown (0-based).
     pub lap: u32,
 }
@@ -129,13 +128,20 @@ pub fn run(
     let mut u = [0.0; 4];
     let mut step: u64 = 0;
     let mut interrupted = false;
+    let mut failure = None;
     loop {
         let t = step as f64 * config.plant_dt_s;
         if referee.finished() || referee.crash().is_some() || t >= time_limit {
             break;
         }
         if step.is_multiple_of(steps_per_control) {
-            u = controller.step(t, &x);
+            u = match controller.step(t, &x) {
+                Ok(u) => u,
+                Err(e) => {
+                    failure = Some(e.to_string());
+                    break;
+                }
+            };
             let d = controller.diagnostics();
             solve_s.push(d.solve_s);
             series.push(t, &x, d);
@@ -144,7 +150,7 @@ pub fn run(
                 time_s: t,
                 state: &x,
                 input: &u,
-                controller: &*controller,
+                controller: &mut *controller,
                 lap,
             };
             if on_step(view).is_break() {
@@ -178,6 +184,10 @@ pub fn run(
     let mut report = RunReport::new(track, laps, controller, &referee, series, &solve_s, wall_s);
     if interrupted {
         report.end = "interrupted";
+    }
+    if failure.is_some() {
+        report.end = "controller_failed";
+        report.error = failure;
     }
     report
 }

@@ -169,6 +169,19 @@ impl GateFrame {
         norm(behind, norm(ey - y, ez - z)) + norm(ey, ez)
     }
 
+    /// Appends the frame in the layout of `Frame` in `shaders/gate_geometry.wgsl` (16 words).
+    pub fn push_gpu_words(&self, out: &mut Vec<f32>) {
+        for v in [self.center, self.normal, self.axis_w, self.axis_h] {
+            out.extend(v.to_array().map(|c| c as f32));
+        }
+        out.extend([
+            self.half_w as f32,
+            self.half_h as f32,
+            self.border as f32,
+            0.0,
+        ]);
+    }
+
     /// The four outer and four inner corners of the frame, for drawing.
     #[must_use]
     pub fn corners(&self, outer: bool) -> [DVec3; 4] {

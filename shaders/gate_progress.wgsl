@@ -1,0 +1,152 @@
+// WGSL twin of src/objective/gate_progress.rs: the reference-free gate-progress objective
+// (paper eqs. 6-8) with temporally consistent gate switching and the Q_near term.
+//
+// Objective interface (every objective twin provides it; the rollout kernel calls it):
+//   struct ObjectiveCarry                   what the cost carries from one step to the next
+//   fn objective_start(x0: State) -> ObjectiveCarry
+//   fn objective_step(c: ptr<function, ObjectiveCarry>, k: u32, x: State, u: vec4f)
+//   fn objective_cost(c: ObjectiveCarry) -> f32
+// and reads its parameters with `objective_param(i)` (written by `GateProgress::gpu_params`).
+
+const GP_GATES: u32 = 0u;
+const GP_PASSED: u32 = 1u;
+const GP_PREVIOUS: u32 = 2u;
+const GP_LINEAR: u32 = 3u;
+const GP_LINEAR_WEIGHT: u32 = 4u;
+const GP_Q_NEAR: u32 = 5u;
+const GP_NEAR_RADIUS: u32 = 6u;
+const GP_LATERAL: u32 = 7u;
+const GP_CENTER_WEIGHT: u32 = 8u;
+const GP_MISS_PENALTY: u32 = 9u;
+const GP_MISS_RADIUS: u32 = 10u;
+const GP_DETOUR: u32 = 11u;
+const GP_CLEARANCE: u32 = 12u;
+const GP_FRAMES: u32 = 16u;
+
+// The scalar parameters, loaded once per sample (buffer loads are slow on lavapipe).
+struct GpParams {
+    gates: u32,
+    previous: u32,
+    linear: bool,
+    linear_weight: f32,
+    q_near: f32,
+    near_radius: f32,
+    lateral: bool,
+    center_weight: f32,
+    miss_penalty: f32,
+    miss_radius: f32,
+    detour: bool,
+    clearance: f32,
+}
+
+fn gp_params() -> GpParams {
+    return GpParams(
+        u32(objective_param(GP_GATES)),
+        u32(objective_param(GP_PREVIOUS)),
+        objective_param(GP_LINEAR) != 0.0,
+        objective_param(GP_LINEAR_WEIGHT),
+        objective_param(GP_Q_NEAR),
+        objective_param(GP_NEAR_RADIUS),
+        objective_param(GP_LATERAL) != 0.0,
+        objective_param(GP_CENTER_WEIGHT),
+        objective_param(GP_MISS_PENALTY),
+        objective_param(GP_MISS_RADIUS),
+        objective_param(GP_DETOUR) != 0.0,
+        objective_param(GP_CLEARANCE),
+    );
+}
+
+struct ObjectiveCarry {
+    p: GpParams,
+    passes: u32,
+    frame: Frame,
+    a: vec3f,
+    sa: f32,
+    potential_a: f32,
+    cost: f32,
+}
+
+fn gp_frame(gp: GpParams, passes: u32) -> Frame {
+    return load_objective_frame(GP_FRAMES + (passes % gp.gates) * FRAME_WORDS);
+}
+
+fn gp_potential(gp: GpParams, f: Frame, p: vec3f) -> f32 {
+    var d: f32;
+    if gp.detour {
+        d = distance_from_front(f, p, gp.clearance);
+    } else {
+        d = distance(p, f.center);
+    }
+    if gp.linear {
+        return gp.linear_weight * d;
+    }
+    return d * d;
+}
+
+fn gp_near_cost(gp: GpParams, f: Frame, p: vec3f) -> f32 {
+    let q_near = gp.q_near;
+    let r = gp.near_radius;
+    let d = p - f.center;
+    let d2 = dot(d, d);
+    if q_near == 0.0 || d2 >= r * r {
+        return 0.0;
+    }
+    if !gp.lateral {
+        return q_near * d2;
+    }
+    let axial = dot(f.normal, d);
+    if axial >= 0.0 {
+        return 0.0;
+    }
+    return q_near * (1.0 - d2 / (r * r)) * (d2 - axial * axial);
+}
+
+// The temporal rule: a pass at step k switches only if the previous nominal was still in front
+// of the gate at that step (no previous plan, or the rule off: always).
+fn gp_registers(gp: GpParams, f: Frame, k: u32) -> bool {
+    let n = gp.previous;
+    if n == 0u {
+        return true;
+    }
+    let base = GP_FRAMES + gp.gates * FRAME_WORDS + min(k, n - 1u) * 4u;
+    let previous = vec3f(objective_param(base), objective_param(base + 1u), objective_param(base + 2u));
+    return signed_distance(f, previous) < 0.0;
+}
+
+fn objective_start(x0: State) -> ObjectiveCarry {
+    let gp = gp_params();
+    let passes = u32(objective_param(GP_PASSED));
+    let f = gp_frame(gp, passes);
+    return ObjectiveCarry(gp, passes, f, x0.p, signed_distance(f, x0.p), gp_potential(gp, f, x0.p), 0.0);
+}
+
+fn objective_step(c: ptr<function, ObjectiveCarry>, k: u32, x: State, u: vec4f) {
+    let b = x.p;
+    let gp = (*c).p;
+    let f = (*c).frame;
+    var sb = signed_distance(f, b);
+    var potential_b = gp_potential(gp, f, b);
+    (*c).cost += potential_b - (*c).potential_a + gp_near_cost(gp, f, (*c).a);
+    if ((*c).sa < 0.0) != (sb < 0.0) {
+        let crossing = classify_signed(f, (*c).a, b, (*c).sa, sb);
+        if crossing.kind == CROSS_THROUGH {
+            (*c).cost += gp.center_weight * (crossing.offset * crossing.offset - corner_radius2(f));
+            if gp_registers(gp, f, k) {
+                (*c).passes += 1u;
+                (*c).frame = gp_frame(gp, (*c).passes);
+                sb = signed_distance((*c).frame, b);
+                potential_b = gp_potential(gp, (*c).frame, b);
+            }
+        } else if (crossing.kind == CROSS_BESIDE && crossing.offset <= gp.miss_radius)
+            || crossing.kind == CROSS_WRONG_WAY {
+            (*c).cost += gp.miss_penalty;
+        }
+    }
+    (*c).a = b;
+    (*c).sa = sb;
+    (*c).potential_a = potential_b;
+}
+
+fn objective_cost(c: ObjectiveCarry) -> f32 {
+    return c.cost;
+}

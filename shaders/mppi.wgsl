@@ -1,0 +1,213 @@
+// MPPI iteration on the GPU (paper eqs. 3-5): sampling and rollout, then the softmax weights and
+// the weighted average, in four dispatches of one submit.
+//
+// Written for lavapipe as much as for GPUs: parameters are read from buffers once per thread
+// (every buffer load is a bounds-checked gather there), the iteration block is a storage buffer
+// rather than a uniform (lavapipe recompiles a shader whose uniforms change), and the weighted
+// sums use no barriers. Assembled by src/mppi/gpu.rs with
+// model.wgsl, noise.wgsl, gate_geometry.wgsl, feasibility.wgsl and the objective's twin.
+
+struct Iteration {
+    x0_p: vec4f,
+    x0_v: vec4f,
+    x0_q: vec4f,
+    x0_w: vec4f,
+    x0_t: vec4f,
+    sigma: vec4f, // collective, roll, pitch, yaw (N/s)
+    model: Model,
+    samples: u32,
+    horizon: u32,
+    seed: u32,
+    iteration: u32,
+    hold_steps: u32,
+    objective_offset: u32,
+    inv_lambda: f32,
+    dt: f32,
+}
+
+@group(0) @binding(0) var<storage, read> it: Iteration;
+// Nominal input sequence, K rotor-rate vectors.
+@group(0) @binding(1) var<storage, read> nominal: array<vec4f>;
+// Feasibility parameters, then the objective's from `it.objective_offset`.
+@group(0) @binding(2) var<storage, read> params: array<f32>;
+// Per-sample total cost.
+@group(0) @binding(3) var<storage, read_write> costs: array<f32>;
+// Inputs that acted, sample-major: [m * K + k] (a thread's steps of the reduction are adjacent).
+@group(0) @binding(4) var<storage, read_write> inputs: array<vec4f>;
+// Sampled positions, sample-major: [m * (K + 1) + k] (xyz, w = 1); the renderer's vertex buffer.
+@group(0) @binding(5) var<storage, read_write> paths: array<vec4f>;
+// Reduction scratch: [0] minimum cost, then per chunk (sum w, sum w², K weighted inputs).
+@group(0) @binding(6) var<storage, read_write> scratch: array<f32>;
+// Read back: K new nominal inputs, then (minimum cost, effective sample size, sum of weights).
+@group(0) @binding(7) var<storage, read_write> result: array<vec4f>;
+
+// Costs at or above this are treated as infinite (weight zero), as the CPU does non-finite ones.
+const COST_INFINITE: f32 = 1e30;
+// Threads of the minimum's workgroup; samples per partial sum.
+const REDUCE_WG: u32 = 256u;
+const REDUCE_CHUNK: u32 = 64u;
+
+// Noise directions of roll, pitch and yaw on the four rotors (the torque map's signs).
+const MIX_ROLL = vec4f(1.0, 1.0, -1.0, -1.0);
+const MIX_PITCH = vec4f(-1.0, 1.0, 1.0, -1.0);
+const MIX_YAW = vec4f(1.0, -1.0, 1.0, -1.0);
+
+fn feasibility_param(i: u32) -> f32 {
+    return params[i];
+}
+
+fn objective_param(i: u32) -> f32 {
+    return params[it.objective_offset + i];
+}
+
+fn load_frame(base: u32) -> Frame {
+    return Frame(
+        vec3f(params[base], params[base + 1u], params[base + 2u]),
+        vec3f(params[base + 3u], params[base + 4u], params[base + 5u]),
+        vec3f(params[base + 6u], params[base + 7u], params[base + 8u]),
+        vec3f(params[base + 9u], params[base + 10u], params[base + 11u]),
+        params[base + 12u], params[base + 13u], params[base + 14u],
+    );
+}
+
+fn load_feasibility_frame(base: u32) -> Frame {
+    return load_frame(base);
+}
+
+fn load_objective_frame(base: u32) -> Frame {
+    return load_frame(it.objective_offset + base);
+}
+
+// One thread per sample: draw its inputs around the nominal, roll it out, cost it.
+@compute @workgroup_size(64)
+fn rollout(@builtin(global_invocation_id) gid: vec3u) {
+    let m = gid.x;
+    if m >= it.samples {
+        return;
+    }
+    let h = it.dt;
+    let s = it.sigma;
+    let mix_roll = s.y * MIX_ROLL;
+    let mix_pitch = s.z * MIX_PITCH;
+    let mix_yaw = s.w * MIX_YAW;
+    let model = it.model;
+    let horizon = it.horizon;
+    let samples = it.samples;
+    let seed = it.seed;
+    let iteration = it.iteration;
+    let hold = it.hold_steps;
+    var x = State(it.x0_p.xyz, it.x0_v.xyz, it.x0_q, it.x0_w.xyz, it.x0_t);
+    var objective = objective_start(x);
+    var feasibility = feasibility_start(x);
+    let stride = horizon + 1u;
+    paths[m * stride] = vec4f(x.p, 1.0);
+    for (var k = 0u; k < horizon; k++) {
+        var u = nominal[k];
+        if m != 0u { // sample 0 is the nominal itself
+            let n = normals(seed, iteration, m, k / hold);
+            let noise = vec4f(n.x * s.x) + n.y * mix_roll + n.z * mix_pitch + n.w * mix_yaw;
+            u = u + noise;
+        }
+        let step = rk4_step(model, x, u, h);
+        x = step.next;
+        inputs[m * horizon + k] = step.acted;
+        paths[m * stride + k + 1u] = vec4f(x.p, 1.0);
+        feasibility_step(&feasibility, x);
+        objective_step(&objective, k + 1u, x, step.acted);
+    }
+    let cost = feasibility_cost(feasibility, m * stride, horizon) + objective_cost(objective);
+    // NaN fails the comparison too, so it also becomes "infinite".
+    costs[m] = select(COST_INFINITE, cost, cost < COST_INFINITE);
+}
+
+var<workgroup> shared_min: array<f32, REDUCE_WG>;
+
+// One workgroup: the minimum cost into scratch[0].
+@compute @workgroup_size(256)
+fn reduce_min(@builtin(local_invocation_index) t: u32) {
+    var lowest = COST_INFINITE;
+    for (var m = t; m < it.samples; m += REDUCE_WG) {
+        lowest = min(lowest, costs[m]);
+    }
+    shared_min[t] = lowest;
+    workgroupBarrier();
+    for (var width = REDUCE_WG / 2u; width > 0u; width /= 2u) {
+        if t < width {
+            shared_min[t] = min(shared_min[t], shared_min[t + width]);
+        }
+        workgroupBarrier();
+    }
+    if t == 0u {
+        scratch[0] = shared_min[0];
+    }
+}
+
+// Words of one workgroup's partial sums in `scratch`.
+fn partial_words() -> u32 {
+    return 2u + 4u * it.horizon;
+}
+
+fn weight(cost: f32, lowest: f32, inv_lambda: f32) -> f32 {
+    return select(0.0, exp(-(cost - lowest) * inv_lambda), cost < COST_INFINITE);
+}
+
+// One workgroup per REDUCE_CHUNK samples: thread k sums step k's inputs weighted by
+// exp(-(c - min)/λ) over the chunk, in sample order; the thread of step 0 also sums w and w².
+// No barriers and no shared memory: on lavapipe a barrier costs more than this whole kernel.
+@compute @workgroup_size(64)
+fn reduce_partial(@builtin(workgroup_id) wg: vec3u, @builtin(local_invocation_index) t: u32) {
+    let first = wg.x * REDUCE_CHUNK;
+    let samples = it.samples;
+    let count = min(REDUCE_CHUNK, samples - first);
+    let lowest = scratch[0];
+    let inv_lambda = it.inv_lambda;
+    let base = 1u + wg.x * partial_words();
+    let horizon = it.horizon;
+    for (var k = t; k < horizon; k += 64u) {
+        var acc = vec4f(0.0);
+        var sum = 0.0;
+        var sum_sq = 0.0;
+        for (var j = 0u; j < count; j++) {
+            let w = weight(costs[first + j], lowest, inv_lambda);
+            acc += w * inputs[(first + j) * horizon + k];
+            sum += w;
+            sum_sq += w * w;
+        }
+        scratch[base + 2u + 4u * k] = acc.x;
+        scratch[base + 3u + 4u * k] = acc.y;
+        scratch[base + 4u + 4u * k] = acc.z;
+        scratch[base + 5u + 4u * k] = acc.w;
+        if k == 0u {
+            scratch[base] = sum;
+            scratch[base + 1u] = sum_sq;
+        }
+    }
+}
+
+// One workgroup: adds the partial sums in workgroup order and writes the new nominal and the
+// diagnostics. If no sample has a finite cost the nominal is kept.
+@compute @workgroup_size(64)
+fn reduce_final(@builtin(local_invocation_index) t: u32) {
+    let groups = (it.samples + REDUCE_CHUNK - 1u) / REDUCE_CHUNK;
+    let words = partial_words();
+    var sum = 0.0;
+    for (var g = 0u; g < groups; g++) {
+        sum += scratch[1u + g * words];
+    }
+    for (var k = t; k < it.horizon; k += 64u) {
+        var acc = vec4f(0.0);
+        for (var g = 0u; g < groups; g++) {
+            let base = 1u + g * words + 2u + 4u * k;
+            acc += vec4f(scratch[base], scratch[base + 1u], scratch[base + 2u], scratch[base + 3u]);
+        }
+        result[k] = select(nominal[k], acc / sum, sum > 0.0);
+    }
+    if t == 0u {
+        var sum_sq = 0.0;
+        for (var g = 0u; g < groups; g++) {
+            sum_sq += scratch[2u + g * words];
+        }
+        let ess = select(0.0, sum * sum / sum_sq, sum_sq > 0.0);
+        result[it.horizon] = vec4f(scratch[0], ess, sum, 0.0);
+    }
+}

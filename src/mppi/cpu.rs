@@ -1,0 +1,175 @@
+//! The CPU backend: samples advanced `LANES` at a time in structure-of-arrays form (vectorised
+//! by the compiler), blocks of lanes in parallel with rayon, and a weighted update summed over
+//! fixed chunks so the result does not depend on the thread count.
+
+use rayon::prelude::*;
+
+use super::{Backend, Job, MIX, Samples, Stats};
+use crate::gpu::GpuError;
+use crate::model::{Constants, INPUT_DIM, Input, LANES, Lanes, QuadParams, STATE_DIM, rk4_step};
+use crate::mppi::normals;
+use crate::objective::Rollout;
+
+/// Samples per partial sum of the weighted update (fixed, for a thread-independent result).
+const REDUCE_CHUNK: usize = 256;
+
+/// MPPI sampling, rollouts and update on the CPU.
+pub struct CpuBackend {
+    model: Constants<Lanes>,
+    /// Effective inputs of every sample, sample-major: `M × K`.
+    sampled: Vec<Input<f32>>,
+    costs: Vec<f64>,
+}
+
+impl CpuBackend {
+    /// A backend for `quad`.
+    #[must_use]
+    pub fn new(quad: &QuadParams) -> Self {
+        Self {
+            model: quad.constants(),
+            sampled: Vec::new(),
+            costs: Vec::new(),
+        }
+    }
+
+    /// Rolls out every sample and costs it; fills `self.sampled` and `self.costs`.
+    fn evaluate_samples(&mut self, job: &Job<'_>, nominal: &[Input<f32>]) {
+        let params = job.params;
+        let k_len = params.horizon;
+        let m = params.padded_samples();
+        self.sampled.resize(m * k_len, [0.0; INPUT_DIM]);
+        self.costs.resize(m, 0.0);
+        let dt = Lanes::splat(params.dt_s as f32);
+        let sigma = params.sigma.as_array();
+        let seed = params.seed_u32();
+        let (iteration, hold) = (job.iteration, params.noise_hold_steps);
+        let (model, objective, feasibility) = (&self.model, job.objective, job.feasibility);
+        let x0_lanes: crate::model::State<Lanes> = job.x0.map(Lanes::splat);
+
+        self.sampled
+            .par_chunks_mut(LANES * k_len)
+            .zip(self.costs.par_chunks_mut(LANES))
+            .enumerate()
+            .for_each_init(
+                || {
+                    (
+                        vec![[Lanes::splat(0.0); STATE_DIM]; k_len + 1],
+                        vec![[0f32; STATE_DIM]; k_len + 1],
+                    )
+                },
+                |(lane_states, states), (block, (inputs, costs))| {
+                    let first = (block * LANES) as u32;
+                    lane_states[0] = x0_lanes;
+                    for k in 0..k_len {
+                        let n = normals(seed, iteration, first, (k / hold) as u32);
+                        let u: Input<Lanes> = std::array::from_fn(|r| {
+                            let noise = n[0] * Lanes::splat(sigma[0])
+                                + n[1] * Lanes::splat(sigma[1] * MIX[0][r])
+                                + n[2] * Lanes::splat(sigma[2] * MIX[1][r])
+                                + n[3] * Lanes::splat(sigma[3] * MIX[2][r]);
+                            let mut v = Lanes::splat(nominal[k][r]) + noise;
+                            if first == 0 {
+                                v.0[0] = nominal[k][r]; // sample 0 is the nominal itself
+                            }
+                            v
+                        });
+                        let (next, acted) = rk4_step(model, &lane_states[k], &u, dt);
+                        lane_states[k + 1] = next;
+                        for l in 0..LANES {
+                            inputs[l * k_len + k] = std::array::from_fn(|r| acted[r].0[l]);
+                        }
+                    }
+                    for l in 0..LANES {
+                        for (s, ls) in states.iter_mut().zip(lane_states.iter()) {
+                            *s = std::array::from_fn(|i| ls[i].0[l]);
+                        }
+                        let rollout = Rollout {
+                            states,
+                            inputs: &inputs[l * k_len..(l + 1) * k_len],
+                        };
+                        costs[l] = feasibility.cost(&rollout) + objective.cost(&rollout);
+                    }
+                },
+            );
+    }
+
+    /// Softmax weights of the sampled costs at temperature λ, and the weighted-average update.
+    fn update_nominal(&self, job: &Job<'_>, nominal: &mut [Input<f32>]) -> Stats {
+        let k_len = job.params.horizon;
+        let costs = &self.costs[..job.params.samples];
+        let min_cost = costs.iter().copied().fold(f64::INFINITY, f64::min);
+        let inv_lambda = 1.0 / job.params.lambda;
+        // Partial sums over fixed chunks, added in order: the result does not depend on how
+        // rayon splits the work, so a seed fixes the run whatever the thread count.
+        let partials: Vec<(f64, f64, Vec<Input<f64>>)> = costs
+            .par_chunks(REDUCE_CHUNK)
+            .zip(self.sampled.par_chunks(REDUCE_CHUNK * k_len))
+            .map(|(chunk_costs, chunk_inputs)| {
+                let (mut s, mut s2, mut acc) = (0.0f64, 0.0f64, vec![[0.0f64; INPUT_DIM]; k_len]);
+                for (&c, seq) in chunk_costs.iter().zip(chunk_inputs.chunks(k_len)) {
+                    let w = if c.is_finite() {
+                        (-(c - min_cost) * inv_lambda).exp()
+                    } else {
+                        0.0
+                    };
+                    s += w;
+                    s2 += w * w;
+                    for (a, u) in acc.iter_mut().zip(seq) {
+                        for i in 0..INPUT_DIM {
+                            a[i] += w * f64::from(u[i]);
+                        }
+                    }
+                }
+                (s, s2, acc)
+            })
+            .collect();
+        let (mut sum, mut sum_sq, mut weighted) = (0.0, 0.0, vec![[0.0f64; INPUT_DIM]; k_len]);
+        for (s, s2, acc) in &partials {
+            sum += s;
+            sum_sq += s2;
+            for (a, b) in weighted.iter_mut().zip(acc) {
+                for i in 0..INPUT_DIM {
+                    a[i] += b[i];
+                }
+            }
+        }
+        if sum > 0.0 && min_cost.is_finite() {
+            for (u, a) in nominal.iter_mut().zip(&weighted) {
+                *u = a.map(|v| (v / sum) as f32);
+            }
+        }
+        Stats {
+            min_cost,
+            effective_samples: if sum_sq > 0.0 {
+                sum * sum / sum_sq
+            } else {
+                0.0
+            },
+        }
+    }
+}
+
+impl Backend for CpuBackend {
+    fn name(&self) -> &'static str {
+        "cpu"
+    }
+
+    fn adapter(&self) -> String {
+        format!(
+            "{} threads, {LANES} lanes of f32",
+            rayon::current_num_threads()
+        )
+    }
+
+    fn iterate(&mut self, job: &Job<'_>, nominal: &mut [Input<f32>]) -> Result<Stats, GpuError> {
+        self.evaluate_samples(job, nominal);
+        Ok(self.update_nominal(job, nominal))
+    }
+
+    fn samples(&mut self, samples: usize, horizon: usize) -> Result<Samples, GpuError> {
+        Ok(Samples {
+            costs: self.costs[..samples.min(self.costs.len())].to_vec(),
+            inputs: self.sampled[..(samples * horizon).min(self.sampled.len())].to_vec(),
+        })
+    }
+}

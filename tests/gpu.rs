@@ -1,0 +1,277 @@
+//! The GPU backend against the CPU backend, and flights on it.
+//!
+//! These run on any compute-capable adapter, lavapipe included (as in CI). Without an adapter
+//! they skip with a notice, unless `MPPI_RACING_REQUIRE_GPU=1` (set by `.ci/run`): then a missing
+//! adapter fails them.
+
+use std::sync::Arc;
+
+use mppi_racing::controller::{ControlError, Controller};
+use mppi_racing::gpu::{GpuContext, GpuError};
+use mppi_racing::model::{QuadParams, State, V};
+use mppi_racing::mppi::{Backend, CpuBackend, GpuBackend, Mppi, MppiParams};
+use mppi_racing::objective::{
+    GateProgress, GateProgressParams, IterationContext, Objective, Rollout,
+};
+use mppi_racing::sim::{self, SimConfig};
+use mppi_racing::track::Track;
+
+/// The shared device, or `None` (test skipped) when there is none and none is required.
+fn gpu() -> Option<Arc<GpuContext>> {
+    match GpuContext::new() {
+        Ok(ctx) => Some(ctx),
+        Err(e) if std::env::var("MPPI_RACING_REQUIRE_GPU").as_deref() == Ok("1") => {
+            panic!("MPPI_RACING_REQUIRE_GPU=1 but {e}")
+        }
+        Err(e) => {
+            eprintln!("skipped: {e}");
+            None
+        }
+    }
+}
+
+fn gate_objective(track: &Track) -> Box<dyn Objective> {
+    Box::new(GateProgress::new(
+        GateProgressParams::default(),
+        track.frames(),
+    ))
+}
+
+/// MPPI on `backend` (or the CPU) for `track` with the default parameters but `samples`.
+fn controller(ctx: Option<&Arc<GpuContext>>, track: &Track, samples: usize) -> Mppi {
+    let quad = QuadParams::default();
+    let params = MppiParams {
+        samples,
+        ..MppiParams::default()
+    };
+    let objective = gate_objective(track);
+    let backend: Box<dyn Backend> = match ctx {
+        Some(ctx) => {
+            Box::new(GpuBackend::new(Arc::clone(ctx), &quad, &params, &*objective).unwrap())
+        }
+        None => Box::new(CpuBackend::new(&quad)),
+    };
+    Mppi::for_track(track, &quad, params, objective)
+        .unwrap()
+        .on_backend(backend, false)
+}
+
+/// A state `before_m` in front of gate `gate`, flying at it at `speed` m/s.
+fn approaching(track: &Track, gate: usize, before_m: f64, speed: f64) -> State<f64> {
+    let frame = track.frames()[gate];
+    let p = frame.center - frame.normal * before_m;
+    let mut x = QuadParams::default().hover_state(p.to_array(), 0.0);
+    x[V..V + 3].copy_from_slice(&(frame.normal * speed).to_array());
+    x
+}
+
+/// Relative difference, measured against at least ten cost units. A gate-progress cost is a
+/// telescoping sum of potentials of 10–100 units (10 per metre to the gate) that the GPU adds in
+/// `f32`, so its rounding scales with those terms, not with the net cost, which passes through
+/// zero.
+fn relative(a: f64, b: f64) -> f64 {
+    (a - b).abs() / a.abs().max(b.abs()).max(10.0)
+}
+
+/// Runs both backends from the same state for a few iterations (warm start, gate bookkeeping,
+/// temporal rule), each iteration from the same nominal (the CPU's), and compares every
+/// sample's cost and the updated nominal.
+fn assert_parity(track: &Track, start: &State<f64>) {
+    let Some(ctx) = gpu() else { return };
+    let mut cpu = controller(None, track, 8192);
+    let mut gpu = controller(Some(&ctx), track, 8192);
+    for i in 0..4 {
+        let t = 0.02 * f64::from(i);
+        let nominal = cpu.nominal().to_vec();
+        gpu.set_nominal(&nominal);
+        let u_cpu = cpu.step(t, start).unwrap();
+        let u_gpu = gpu.step(t, start).unwrap();
+        let (a, b) = (cpu.samples().unwrap(), gpu.samples().unwrap());
+        assert_eq!(a.costs.len(), b.costs.len());
+        let (worst, at) = a
+            .costs
+            .iter()
+            .zip(&b.costs)
+            .map(|(&x, &y)| {
+                // Both infinite: the same crash or NaN on both; one infinite: a mismatch.
+                if x.is_infinite() && y.is_infinite() {
+                    0.0
+                } else {
+                    relative(x, y)
+                }
+            })
+            .zip(0..)
+            .fold(
+                (0.0, 0),
+                |best, (r, m)| if r > best.0 { (r, m) } else { best },
+            );
+        assert!(
+            worst <= 1e-4,
+            "iteration {i}: sample {at} costs {} (CPU) and {} (GPU), relative {worst:e}",
+            a.costs[at],
+            b.costs[at]
+        );
+        for (k, (x, y)) in cpu.nominal().iter().zip(gpu.nominal()).enumerate() {
+            for r in 0..4 {
+                assert!(
+                    (x[r] - y[r]).abs() <= 1e-3 * (1.0 + x[r].abs()),
+                    "iteration {i}: nominal step {k} rotor {r}: {} vs {}",
+                    x[r],
+                    y[r]
+                );
+            }
+        }
+        for r in 0..4 {
+            assert!((u_cpu[r] - u_gpu[r]).abs() <= 1e-3 * (1.0 + u_cpu[r].abs()));
+        }
+        let (dc, dg) = (cpu.diagnostics(), gpu.diagnostics());
+        assert!(relative(dc.min_cost, dg.min_cost) <= 1e-4);
+        assert!((dc.effective_samples - dg.effective_samples).abs() <= 1e-3 * dc.effective_samples);
+    }
+}
+
+#[test]
+fn costs_and_update_agree_with_the_cpu_cruising_at_speed() {
+    let track = Track::resolve("split_s").unwrap();
+    let mut x = QuadParams::default().hover_state(track.start.position, 0.0);
+    x[V..V + 3].copy_from_slice(&[3.0, -7.0, 2.0]);
+    assert_parity(&track, &x);
+}
+
+#[test]
+fn costs_and_update_agree_with_the_cpu_through_a_gate() {
+    // Rollouts pass gate 2 and switch to gate 3 within the horizon: the pass reward, the temporal
+    // rule, Q_near and the frame checks all act.
+    let track = Track::resolve("circle").unwrap();
+    assert_parity(&track, &approaching(&track, 2, 1.5, 6.0));
+}
+
+#[test]
+fn the_fan_buffer_holds_every_sampled_path() {
+    let Some(ctx) = gpu() else { return };
+    let track = Track::resolve("circle").unwrap();
+    let quad = QuadParams::default();
+    let params = MppiParams {
+        samples: 256,
+        ..MppiParams::default()
+    };
+    let objective = gate_objective(&track);
+    let backend = GpuBackend::new(Arc::clone(&ctx), &quad, &params, &*objective).unwrap();
+    let usage = backend.paths_buffer().usage();
+    assert!(usage.contains(wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::VERTEX));
+    assert_eq!(
+        backend.paths_buffer().size(),
+        (256 * (params.horizon + 1) * 16) as u64,
+        "M × (K + 1) vec4 positions"
+    );
+}
+
+/// Flies the track's laps on the GPU backend and checks the acceptance.
+fn flies_on_the_gpu(name: &str) {
+    let Some(ctx) = gpu() else { return };
+    let track = Track::resolve(name).unwrap();
+    let mut mppi = controller(Some(&ctx), &track, 8192);
+    let report = sim::run(
+        &track,
+        track.laps,
+        &QuadParams::default(),
+        &mut mppi,
+        &SimConfig::default(),
+        &mut |_| {},
+        &mut |_| std::ops::ControlFlow::Continue(()),
+    );
+    assert_eq!(report.backend, "gpu");
+    assert!(
+        report.finished && report.gates_missed == 0,
+        "{name}: {}",
+        report.summary()
+    );
+    assert!(
+        report.waypoint_dist_mean_m.unwrap() <= 0.40,
+        "{}",
+        report.summary()
+    );
+}
+
+#[test]
+fn three_laps_of_circle_on_the_gpu() {
+    flies_on_the_gpu("circle");
+}
+
+#[test]
+fn three_laps_of_figure8_on_the_gpu() {
+    flies_on_the_gpu("figure8");
+}
+
+#[test]
+fn three_laps_of_split_s_on_the_gpu() {
+    flies_on_the_gpu("split_s");
+}
+
+/// An objective whose WGSL twin does not compile.
+struct BrokenTwin;
+
+impl Objective for BrokenTwin {
+    fn name(&self) -> &'static str {
+        "broken"
+    }
+    fn begin_iteration(&mut self, _: &IterationContext<'_>) {}
+    fn cost(&self, _: &Rollout<'_>) -> f64 {
+        0.0
+    }
+    fn end_iteration(&mut self, _: &IterationContext<'_>, _: &Rollout<'_>) {}
+    fn target_gate(&self) -> Option<usize> {
+        None
+    }
+    fn wgsl(&self) -> Option<&'static str> {
+        Some("fn objective_start(x0: State) -> ObjectiveCarry { return 1.0; }")
+    }
+}
+
+#[test]
+fn a_shader_that_fails_to_compile_is_an_error_naming_it() {
+    let Some(ctx) = gpu() else { return };
+    let quad = QuadParams::default();
+    let Err(e) = GpuBackend::new(ctx, &quad, &MppiParams::default(), &BrokenTwin) else {
+        panic!("a broken WGSL twin must not build");
+    };
+    let message = e.to_string();
+    assert!(matches!(e, GpuError::Shader { .. }), "{message}");
+    assert!(message.contains("broken objective"), "{message}");
+}
+
+#[test]
+fn a_lost_device_fails_the_step_or_falls_back_to_the_cpu() {
+    if gpu().is_none() {
+        return;
+    }
+    let track = Track::resolve("circle").unwrap();
+    let x = approaching(&track, 0, 3.0, 2.0);
+    for fall_back in [false, true] {
+        // A device of its own: destroying it must not disturb the other tests.
+        let ctx = GpuContext::new().unwrap();
+        let quad = QuadParams::default();
+        let params = MppiParams {
+            samples: 512,
+            ..MppiParams::default()
+        };
+        let objective = gate_objective(&track);
+        let backend = GpuBackend::new(Arc::clone(&ctx), &quad, &params, &*objective).unwrap();
+        let mut mppi = Mppi::for_track(&track, &quad, params, objective)
+            .unwrap()
+            .on_backend(Box::new(backend), fall_back);
+        mppi.step(0.0, &x).unwrap();
+        ctx.device.destroy();
+        let second = mppi.step(0.02, &x);
+        if fall_back {
+            assert!(second.is_ok(), "{second:?}");
+            assert_eq!(mppi.backend(), "cpu", "handed over to the CPU backend");
+            assert!(mppi.step(0.04, &x).is_ok());
+        } else {
+            let Err(ControlError::Gpu(e)) = second else {
+                panic!("a lost device must fail the step, got {second:?}");
+            };
+            assert!(e.to_string().contains("GPU"), "{e}");
+        }
+    }
+}
