@@ -15,7 +15,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::controller::Controller;
 use crate::model::QuadParams;
-use crate::mppi::{BackendChoice, Mppi, MppiParams, NoiseSigma, make_backend};
+use crate::mppi::{BackendChoice, Mppi, MppiParams, NoiseSigma, benchmark_state, make_backend};
 use crate::objective::{
     GateProgress, GateProgressParams, ProgressMeasure, QNearMode, TemporalRule,
 };
@@ -480,9 +480,7 @@ fn bench_solver(args: &BenchSolverArgs) -> Result<(), CliError> {
         track.frames(),
     ));
     let mut mppi = on_backend(args.backend, &track, &quad, params, objective)?;
-    // Cruising at 8 m/s toward the first gate: rollouts cross gate planes as in a race.
-    let mut x = quad.hover_state(track.start.position, 0.0);
-    x[crate::model::V..crate::model::V + 3].copy_from_slice(&[3.0, -7.0, 2.0]);
+    let x = benchmark_state(&track, &quad);
     let period = SimConfig::default().control_period_s;
     let mut ms = Vec::with_capacity(args.iters);
     for i in 0..10 + args.iters {

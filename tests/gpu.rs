@@ -9,7 +9,7 @@ use std::sync::Arc;
 use mppi_racing::controller::{ControlError, Controller};
 use mppi_racing::gpu::{GpuContext, GpuError};
 use mppi_racing::model::{QuadParams, State, V};
-use mppi_racing::mppi::{Backend, CpuBackend, GpuBackend, Mppi, MppiParams};
+use mppi_racing::mppi::{Backend, CpuBackend, GpuBackend, Mppi, MppiParams, benchmark_state};
 use mppi_racing::objective::{
     GateProgress, GateProgressParams, IterationContext, Objective, Rollout,
 };
@@ -133,9 +133,7 @@ fn assert_parity(track: &Track, start: &State<f64>) {
 #[test]
 fn costs_and_update_agree_with_the_cpu_cruising_at_speed() {
     let track = Track::resolve("split_s").unwrap();
-    let mut x = QuadParams::default().hover_state(track.start.position, 0.0);
-    x[V..V + 3].copy_from_slice(&[3.0, -7.0, 2.0]);
-    assert_parity(&track, &x);
+    assert_parity(&track, &benchmark_state(&track, &QuadParams::default()));
 }
 
 #[test]

@@ -139,6 +139,15 @@ pub fn make_backend(
     }
 }
 
+/// The state solver benchmarks time iterations from: Split-S's start, cruising at 8 m/s toward
+/// the first gate, so rollouts cross gate planes as in a race.
+#[must_use]
+pub fn benchmark_state(track: &Track, quad: &QuadParams) -> State<f64> {
+    let mut x = quad.hover_state(track.start.position, 0.0);
+    x[V..V + 3].copy_from_slice(&[3.0, -7.0, 2.0]);
+    x
+}
+
 /// The MPPI controller.
 pub struct Mppi {
     params: MppiParams,
