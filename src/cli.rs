@@ -22,6 +22,7 @@ use crate::objective::{
 use crate::record::{self, Recorder, Sink};
 use crate::sim::{self, SimConfig};
 use crate::track::Track;
+use crate::viewer;
 
 /// Exit code for bad input.
 pub const EXIT_BAD_INPUT: u8 = 2;
@@ -43,6 +44,38 @@ enum Command {
     Fly(FlyArgs),
     /// Time full MPPI iterations (sampling, rollouts, costs, weights, update) on Split-S.
     BenchSolver(BenchSolverArgs),
+    /// Fly on the GPU backend and render the race offscreen on the same device: drone, gates,
+    /// trail, prediction and the fan of sampled trajectories. (The interactive window is not
+    /// built yet; `--screenshot` writes the frame a window would show.)
+    Gui(GuiArgs),
+}
+
+#[derive(Args, Debug)]
+struct GuiArgs {
+    /// Track: a built-in name, `tracks/<name>.ron`, or a path.
+    #[arg(long, default_value = "split_s")]
+    track: String,
+    /// Write the last rendered frame to this PNG.
+    #[arg(long, value_name = "FILE.png", required = true)]
+    screenshot: PathBuf,
+    /// Control steps to fly (one frame each) before the picture is taken.
+    #[arg(long, default_value_t = 120, value_parser = positive_usize)]
+    frames: usize,
+    /// Image width, pixels.
+    #[arg(long, default_value_t = 1280, value_parser = clap::value_parser!(u32).range(16..=8192))]
+    width: u32,
+    /// Image height, pixels.
+    #[arg(long, default_value_t = 720, value_parser = clap::value_parser!(u32).range(16..=8192))]
+    height: u32,
+    /// Number of samples M.
+    #[arg(long, default_value_t = 8192, value_parser = positive_usize)]
+    samples: usize,
+    /// Draw every N-th sampled trajectory (1: all M).
+    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u32).range(1..))]
+    fan_stride: u32,
+    /// Seed of the sampling noise.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
 }
 
 #[derive(Args, Debug)]
@@ -213,6 +246,7 @@ pub fn main() -> ExitCode {
     let result = match cli.command {
         Command::Fly(args) => fly(&args),
         Command::BenchSolver(args) => bench_solver(&args),
+        Command::Gui(args) => gui(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -524,6 +558,49 @@ fn bench_solver(args: &BenchSolverArgs) -> Result<(), CliError> {
         )
     };
     writeln!(std::io::stdout(), "{line}").map_err(|e| CliError::Failed(e.into()))
+}
+
+/// `gui --screenshot`: fly, render offscreen, write the PNG, print one line.
+fn gui(args: &GuiArgs) -> Result<(), CliError> {
+    let track = Track::resolve(&args.track).map_err(|e| CliError::BadInput(e.to_string()))?;
+    let dir = crate::fsutil::parent_dir(&args.screenshot);
+    if !dir.is_dir() {
+        return Err(CliError::BadInput(format!(
+            "--screenshot {}: directory {} does not exist",
+            args.screenshot.display(),
+            dir.display()
+        )));
+    }
+    let params = MppiParams {
+        samples: args.samples,
+        seed: args.seed,
+        ..MppiParams::default()
+    };
+    params
+        .validate()
+        .map_err(|e| CliError::BadInput(e.to_string()))?;
+    let request = viewer::ScreenshotRequest {
+        frames: args.frames,
+        width: args.width,
+        height: args.height,
+        fan_stride: args.fan_stride,
+        params,
+    };
+    let report = viewer::screenshot(&track, &request, &args.screenshot).map_err(|e| match e {
+        viewer::ScreenshotError::Input(msg) => CliError::BadInput(msg),
+        other => CliError::Failed(other.into()),
+    })?;
+    writeln!(
+        std::io::stdout(),
+        "{}: {} frames of {} on {}, {} sampled paths in the fan, {:.1} ms per frame (median)",
+        args.screenshot.display(),
+        report.frames,
+        track.name,
+        report.adapter,
+        report.fan_paths,
+        report.frame_ms_median
+    )
+    .map_err(|e| CliError::Failed(e.into()))
 }
 
 /// The processor's name from `/proc/cpuinfo`, or `cpu` where there is none.

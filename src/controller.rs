@@ -49,6 +49,12 @@ pub trait Controller: Send {
     /// Where the computation runs (`cpu`, `gpu`).
     fn backend(&self) -> &'static str;
 
+    /// The last step's sampled trajectories on the GPU, for drawing them without a copy; `None`
+    /// when they are not on the GPU.
+    fn fan(&self) -> Option<crate::render::FanSource<'_>> {
+        None
+    }
+
     /// The `n` lowest-cost sampled trajectories of the last step as (cost, positions), best
     /// first; empty for controllers that do not sample.
     fn sampled_paths(&mut self, _n: usize) -> Vec<(f64, Vec<DVec3>)> {

@@ -27,8 +27,10 @@ pub mod model;
 pub mod mppi;
 pub mod objective;
 pub mod record;
+pub mod render;
 pub mod sim;
 pub mod track;
+pub mod viewer;
 
 pub use controller::{Controller, Diagnostics};
 pub use model::{QuadParams, State};

@@ -16,6 +16,7 @@ use crate::gpu::{GpuContext, GpuError};
 use crate::model::{Input, P, Q, QuadParams, T, V, W};
 use crate::mppi::MppiParams;
 use crate::objective::Objective;
+use crate::render::FanSource;
 
 /// Threads per workgroup of the rollout kernel (`@workgroup_size` in `shaders/mppi.wgsl`).
 const ROLLOUT_WG: u32 = 64;
@@ -98,6 +99,8 @@ pub struct GpuBackend {
     bind_group: wgpu::BindGroup,
     /// Reused for the cost parameters of each iteration.
     words: Vec<f32>,
+    /// λ of the last iteration, for colouring the fan by weight.
+    lambda: f32,
 }
 
 impl GpuBackend {
@@ -175,6 +178,7 @@ impl GpuBackend {
             buffers,
             bind_group,
             words: Vec::new(),
+            lambda: params.lambda as f32,
             ctx,
         })
     }
@@ -326,6 +330,7 @@ impl Backend for GpuBackend {
 
     fn iterate(&mut self, job: &Job<'_>, nominal: &mut [Input<f32>]) -> Result<Stats, GpuError> {
         self.ctx.check()?;
+        self.lambda = job.params.lambda as f32;
         self.words.clear();
         job.feasibility.gpu_params(&mut self.words);
         let objective_offset = self.words.len();
@@ -380,6 +385,17 @@ impl Backend for GpuBackend {
         Ok(Stats {
             min_cost: f64::from(min_cost),
             effective_samples: f64::from(effective_samples),
+        })
+    }
+
+    fn fan(&self) -> Option<FanSource<'_>> {
+        Some(FanSource {
+            paths: &self.buffers.paths,
+            costs: &self.buffers.costs,
+            min_cost: &self.buffers.scratch,
+            samples: self.samples,
+            horizon: self.horizon,
+            lambda: self.lambda,
         })
     }
 

@@ -29,6 +29,7 @@ use crate::model::{
     Constants, INPUT_DIM, Input, QuadParams, STATE_DIM, State, V, position_of, rk4_step,
 };
 use crate::objective::{Feasibility, FeasibilityParams, IterationContext, Objective, Rollout};
+use crate::render::FanSource;
 use crate::track::Track;
 
 /// Rotor signs of the roll, pitch and yaw noise directions (the torque map of paper eq. 2), so
@@ -84,6 +85,12 @@ pub trait Backend: Send {
     /// # Errors
     /// A GPU fault; the CPU backend does not fail.
     fn iterate(&mut self, job: &Job<'_>, nominal: &mut [Input<f32>]) -> Result<Stats, GpuError>;
+
+    /// The last iteration's sampled trajectories where they live on the GPU, for drawing the
+    /// fan without a copy; `None` on the CPU.
+    fn fan(&self) -> Option<FanSource<'_>> {
+        None
+    }
 
     /// The costs and acted inputs of the last iteration's first `samples` samples.
     ///
@@ -394,6 +401,10 @@ impl Controller for Mppi {
 
     fn backend(&self) -> &'static str {
         self.backend.name()
+    }
+
+    fn fan(&self) -> Option<FanSource<'_>> {
+        self.backend.fan()
     }
 
     fn sampled_paths(&mut self, n: usize) -> Vec<(f64, Vec<DVec3>)> {

@@ -1,0 +1,207 @@
+//! The race viewer: what a frame shows, assembled from the simulation, and `gui --screenshot`,
+//! which flies a race on the GPU backend and renders it offscreen with the same device.
+
+use std::ops::ControlFlow;
+use std::path::Path;
+use std::sync::Arc;
+
+use glam::DVec3;
+
+use crate::gpu::{GpuContext, GpuError};
+use crate::model::{QuadParams, position_of};
+use crate::mppi::{GpuBackend, Mppi, MppiParams};
+use crate::objective::{GateProgress, GateProgressParams};
+use crate::render::{Camera, Offscreen, SceneLines, SceneRenderer, write_png};
+use crate::sim::{self, SimConfig, StepView};
+use crate::track::{GateFrame, Track};
+
+/// Speed at which the trail turns fully red, m/s.
+const TRAIL_TOP_SPEED: f64 = 20.0;
+
+/// The flown path so far, with the speed at each point.
+#[derive(Clone, Debug, Default)]
+pub struct Trail {
+    /// Positions at the control steps.
+    pub points: Vec<DVec3>,
+    /// Speeds there, m/s.
+    pub speeds: Vec<f64>,
+}
+
+impl Trail {
+    /// Adds the state of a control step.
+    pub fn push(&mut self, view: &StepView<'_>) {
+        self.points.push(position_of(view.state));
+        self.speeds.push(sim::speed(view.state));
+    }
+}
+
+/// The line geometry of one frame: floor, gates (the controller's target highlighted), trail,
+/// predicted path and drone.
+#[must_use]
+pub fn scene_lines(
+    frames: &[GateFrame],
+    quad: &QuadParams,
+    view: &StepView<'_>,
+    trail: &Trail,
+) -> SceneLines {
+    let mut lines = SceneLines::new();
+    let (lo, hi) = frames.iter().fold(
+        (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY)),
+        |(lo, hi), f| (lo.min(f.center), hi.max(f.center)),
+    );
+    lines.grid(lo - DVec3::splat(3.0), hi + DVec3::splat(3.0));
+    let diagnostics = view.controller.diagnostics();
+    for (i, frame) in frames.iter().enumerate() {
+        lines.gate(frame, diagnostics.target_gate == Some(i));
+    }
+    lines.trail(&trail.points, &trail.speeds, TRAIL_TOP_SPEED);
+    lines.predicted(&diagnostics.predicted);
+    lines.drone(view.state, quad);
+    lines
+}
+
+/// What `gui --screenshot` renders.
+#[derive(Clone, Debug)]
+pub struct ScreenshotRequest {
+    /// Control steps flown (and frames rendered) before the picture is taken.
+    pub frames: usize,
+    /// Image size, pixels.
+    pub width: u32,
+    /// Image height, pixels.
+    pub height: u32,
+    /// Every `fan_stride`-th sampled trajectory is drawn (1: all M).
+    pub fan_stride: u32,
+    /// The optimiser's parameters.
+    pub params: MppiParams,
+}
+
+/// What the screenshot showed, for the command's report.
+#[derive(Clone, Debug)]
+pub struct ScreenshotReport {
+    /// The adapter that ran the kernels and drew the frames.
+    pub adapter: String,
+    /// Frames rendered.
+    pub frames: usize,
+    /// Sampled trajectories drawn in the last frame.
+    pub fan_paths: u32,
+    /// Median wall time of a frame (MPPI iteration + rendering), ms.
+    pub frame_ms_median: f64,
+}
+
+/// Flies `track` on the GPU backend for `request.frames` control steps, rendering every step
+/// offscreen on the same device, and writes the last frame to `path` as a PNG.
+///
+/// # Errors
+/// No adapter, a GPU fault, or the file cannot be written.
+pub fn screenshot(
+    track: &Track,
+    request: &ScreenshotRequest,
+    path: &Path,
+) -> Result<ScreenshotReport, ScreenshotError> {
+    let ctx = GpuContext::new()?;
+    let quad = QuadParams::default();
+    let frames = track.frames();
+    let objective = Box::new(GateProgress::new(
+        GateProgressParams::default(),
+        frames.clone(),
+    ));
+    let backend = GpuBackend::new(Arc::clone(&ctx), &quad, &request.params, &*objective)?;
+    let mut mppi = Mppi::for_track(track, &quad, request.params.clone(), objective)
+        .map_err(|e| ScreenshotError::Input(e.to_string()))?
+        .on_backend(Box::new(backend), false);
+    let mut renderer = SceneRenderer::new(Arc::clone(&ctx), crate::render::OFFSCREEN_FORMAT)?;
+    let target = Offscreen::new(&ctx, request.width, request.height);
+    let camera = Camera::framing(track);
+    let mut trail = Trail::default();
+    let mut frame_ms = Vec::new();
+    let mut pixels = None;
+    let mut failure = None;
+    let mut last_step = std::time::Instant::now();
+    sim::run(
+        track,
+        track.laps,
+        &quad,
+        &mut mppi,
+        &SimConfig::default(),
+        &mut |_| {},
+        &mut |view| {
+            trail.push(&view);
+            let lines = scene_lines(&frames, &quad, &view, &trail);
+            let fan = view.controller.fan().map(|f| (f, request.fan_stride));
+            let mut encoder = ctx
+                .device
+                .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                    label: Some("frame"),
+                });
+            renderer.draw(
+                &mut encoder,
+                target.view(),
+                target.size(),
+                &camera,
+                &lines,
+                fan,
+            );
+            let done = trail.points.len() >= request.frames;
+            let submitted = if done {
+                target.read(&ctx, encoder).map(|p| pixels = Some(p))
+            } else {
+                ctx.queue.submit([encoder.finish()]);
+                Ok(())
+            };
+            frame_ms.push(last_step.elapsed().as_secs_f64() * 1e3);
+            last_step = std::time::Instant::now();
+            if let Err(e) = submitted {
+                failure = Some(e);
+                return ControlFlow::Break(());
+            }
+            if done {
+                ControlFlow::Break(())
+            } else {
+                ControlFlow::Continue(())
+            }
+        },
+    );
+    if let Some(e) = failure {
+        return Err(e.into());
+    }
+    let pixels = pixels.ok_or_else(|| {
+        ScreenshotError::Input(format!(
+            "the race ended after {} control steps, before frame {}",
+            trail.points.len(),
+            request.frames
+        ))
+    })?;
+    write_png(path, target.size(), &pixels).map_err(|source| ScreenshotError::Write {
+        path: path.display().to_string(),
+        source,
+    })?;
+    frame_ms.sort_by(f64::total_cmp);
+    Ok(ScreenshotReport {
+        adapter: ctx.adapter_name(),
+        frames: trail.points.len(),
+        fan_paths: request
+            .params
+            .samples
+            .div_ceil(request.fan_stride.max(1) as usize) as u32,
+        frame_ms_median: sim::percentile(&frame_ms, 0.5),
+    })
+}
+
+/// Why a screenshot could not be taken.
+#[derive(Debug, thiserror::Error)]
+pub enum ScreenshotError {
+    /// No adapter or a GPU fault.
+    #[error(transparent)]
+    Gpu(#[from] GpuError),
+    /// The request cannot be met.
+    #[error("{0}")]
+    Input(String),
+    /// The image could not be written.
+    #[error("cannot write {path}: {source}")]
+    Write {
+        /// The file.
+        path: String,
+        /// Why.
+        source: std::io::Error,
+    },
+}
