@@ -66,7 +66,7 @@ impl Camera {
         let radius = 0.5 * (hi - lo).length() + 2.0;
         Self {
             target: 0.5 * (lo + hi),
-            distance: radius / (0.5 * fov_y).tan(),
+            distance: 1.15 * radius / (0.5 * fov_y).tan(),
             yaw: -2.2,
             pitch: 0.65,
             fov_y,
