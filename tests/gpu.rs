@@ -273,3 +273,44 @@ fn a_lost_device_fails_the_step_or_falls_back_to_the_cpu() {
         }
     }
 }
+
+#[test]
+fn retuning_takes_effect_at_the_next_step_on_both_backends() {
+    let ctx = gpu();
+    let track = Track::resolve("circle").unwrap();
+    let x = approaching(&track, 0, 3.0, 4.0);
+    let backends: Vec<Option<&Arc<GpuContext>>> = match &ctx {
+        Some(ctx) => vec![None, Some(ctx)],
+        None => vec![None],
+    };
+    for backend in backends {
+        let mut mppi = controller(backend, &track, 1024);
+        mppi.step(0.0, &x).unwrap();
+        let sharp = mppi.diagnostics().effective_samples;
+        // A hotter softmax spreads the weight over many more samples.
+        let mut params = mppi.params().clone();
+        params.lambda = 1000.0;
+        mppi.set_params(params.clone()).unwrap();
+        mppi.step(0.02, &x).unwrap();
+        let flat = mppi.diagnostics().effective_samples;
+        assert!(
+            flat > 4.0 * sharp,
+            "{}: ESS {sharp} -> {flat}",
+            mppi.backend()
+        );
+        // More samples and a longer horizon, without a restart.
+        params.samples = 2048;
+        params.horizon = 25;
+        mppi.set_params(params.clone()).unwrap();
+        mppi.step(0.04, &x).unwrap();
+        assert_eq!(mppi.nominal().len(), 25);
+        let samples = mppi.samples().unwrap();
+        assert_eq!(samples.costs.len(), 2048, "{}", mppi.backend());
+        assert_eq!(samples.inputs.len(), 2048 * 25);
+        assert_eq!(mppi.diagnostics().predicted.len(), 26);
+        // Refused values leave the controller as it was.
+        params.lambda = -1.0;
+        assert!(mppi.set_params(params).is_err());
+        assert!(mppi.params().lambda > 0.0);
+    }
+}

@@ -118,12 +118,8 @@ impl GpuBackend {
             label: objective.name().to_owned(),
             message: "the objective has no WGSL twin; use the CPU backend".into(),
         })?;
-        let samples = u32::try_from(params.samples).map_err(|_| too_many(params.samples))?;
-        let horizon = params.horizon as u32;
+        let (samples, horizon) = problem_size(&ctx, params)?;
         let limits = ctx.device.limits();
-        if samples.div_ceil(ROLLOUT_WG) > limits.max_compute_workgroups_per_dimension {
-            return Err(too_many(params.samples));
-        }
         let device = &ctx.device;
         let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
             label: Some("mppi"),
@@ -239,10 +235,19 @@ impl GpuBackend {
     }
 }
 
-fn too_many(samples: usize) -> GpuError {
-    GpuError::Limits(format!(
-        "{samples} samples exceed the device's dispatch size"
-    ))
+/// `(M, K)` as the kernels take them, checked against the device's dispatch limit.
+fn problem_size(ctx: &GpuContext, params: &MppiParams) -> Result<(u32, u32), GpuError> {
+    let too_many = || {
+        GpuError::Limits(format!(
+            "{} samples exceed the device's dispatch size",
+            params.samples
+        ))
+    };
+    let samples = u32::try_from(params.samples).map_err(|_| too_many())?;
+    if samples.div_ceil(ROLLOUT_WG) > ctx.device.limits().max_compute_workgroups_per_dimension {
+        return Err(too_many());
+    }
+    Ok((samples, params.horizon as u32))
 }
 
 impl Buffers {
@@ -386,6 +391,22 @@ impl Backend for GpuBackend {
             min_cost: f64::from(min_cost),
             effective_samples: f64::from(effective_samples),
         })
+    }
+
+    fn resize(&mut self, params: &MppiParams) -> Result<(), GpuError> {
+        let (samples, horizon) = problem_size(&self.ctx, params)?;
+        let limits = self.ctx.device.limits();
+        let buffers = Buffers::new(
+            &self.ctx,
+            samples,
+            horizon,
+            self.buffers.params_words,
+            &limits,
+        )?;
+        self.bind_group = bind(&self.ctx, &self.layout, &buffers);
+        self.buffers = buffers;
+        (self.samples, self.horizon) = (samples, horizon);
+        Ok(())
     }
 
     fn fan(&self) -> Option<FanSource<'_>> {

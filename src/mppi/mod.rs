@@ -86,6 +86,15 @@ pub trait Backend: Send {
     /// A GPU fault; the CPU backend does not fail.
     fn iterate(&mut self, job: &Job<'_>, nominal: &mut [Input<f32>]) -> Result<Stats, GpuError>;
 
+    /// Prepares for `params` (new M or K) before the next iteration; the CPU backend sizes its
+    /// buffers per iteration and needs nothing.
+    ///
+    /// # Errors
+    /// The GPU cannot hold the new size.
+    fn resize(&mut self, _params: &MppiParams) -> Result<(), GpuError> {
+        Ok(())
+    }
+
     /// The last iteration's sampled trajectories where they live on the GPU, for drawing the
     /// fan without a copy; `None` on the CPU.
     fn fan(&self) -> Option<FanSource<'_>> {
@@ -97,6 +106,17 @@ pub trait Backend: Send {
     /// # Errors
     /// A GPU fault.
     fn samples(&mut self, samples: usize, horizon: usize) -> Result<Samples, GpuError>;
+}
+
+/// Why [`Mppi::set_params`] refused new parameters.
+#[derive(Debug, Clone, thiserror::Error)]
+pub enum RetuneError {
+    /// A parameter out of range.
+    #[error(transparent)]
+    Param(#[from] ParamError),
+    /// The GPU backend cannot be resized.
+    #[error(transparent)]
+    Gpu(#[from] GpuError),
 }
 
 /// Which backend runs the samples.
@@ -245,6 +265,23 @@ impl Mppi {
         self.backend = backend;
         self.fall_back = fall_back;
         self
+    }
+
+    /// Retunes the optimiser from the next step on, without a restart (the viewer's sliders):
+    /// the nominal is kept, cut or padded with zeros when K changes, and the backend is resized
+    /// when M or K change. Invalid parameters are refused and the old ones kept.
+    ///
+    /// # Errors
+    /// [`RetuneError::Param`] for a value out of range, [`RetuneError::Gpu`] if the GPU cannot
+    /// hold the new size (the old parameters stay in force).
+    pub fn set_params(&mut self, params: MppiParams) -> Result<(), RetuneError> {
+        params.validate()?;
+        if (params.samples, params.horizon) != (self.params.samples, self.params.horizon) {
+            self.backend.resize(&params)?;
+        }
+        self.nominal.resize(params.horizon, [0.0; INPUT_DIM]);
+        self.params = params;
+        Ok(())
     }
 
     /// The parameters in use.
