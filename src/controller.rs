@@ -49,6 +49,11 @@ pub trait Controller: Send {
     /// Where the computation runs (`cpu`, `gpu`).
     fn backend(&self) -> &'static str;
 
+    /// What it runs on, in words (the GPU adapter, or the CPU's threads).
+    fn adapter(&self) -> String {
+        String::new()
+    }
+
     /// The last step's sampled trajectories on the GPU, for drawing them without a copy; `None`
     /// when they are not on the GPU.
     fn fan(&self) -> Option<crate::render::FanSource<'_>> {

@@ -35,6 +35,19 @@ fn temp_track(name: &str, text: &str) -> std::path::PathBuf {
 
 const CIRCLE: &str = include_str!("../tracks/circle.ron");
 
+/// One quick lap of the circle with the JSON report.
+const ONE_LAP_JSON: [&str; 9] = [
+    "fly",
+    "--track",
+    "circle",
+    "--laps",
+    "1",
+    "--samples",
+    "1024",
+    "--json",
+    "--quiet",
+];
+
 #[test]
 fn malformed_track_names_file_and_line() {
     let path = temp_track(
@@ -94,17 +107,7 @@ fn non_positive_lambda_and_zero_samples_are_refused() {
 
 #[test]
 fn json_report_has_the_documented_fields() {
-    let out = mppi(&[
-        "fly",
-        "--track",
-        "circle",
-        "--laps",
-        "1",
-        "--samples",
-        "1024",
-        "--json",
-        "--quiet",
-    ]);
+    let out = mppi(&ONE_LAP_JSON);
     assert!(
         out.status.success(),
         "{}",
@@ -118,6 +121,7 @@ fn json_report_has_the_documented_fields() {
             "objective",
             "solver",
             "backend",
+            "adapter",
             "seed",
             "laps_completed",
             "finished",
@@ -196,17 +200,7 @@ fn backend_gpu_without_an_adapter_fails_with_a_clear_message() {
 
 #[test]
 fn backend_auto_without_an_adapter_flies_on_the_cpu_with_a_notice() {
-    let out = mppi_without_matching_adapter(&[
-        "fly",
-        "--track",
-        "circle",
-        "--laps",
-        "1",
-        "--samples",
-        "1024",
-        "--json",
-        "--quiet",
-    ]);
+    let out = mppi_without_matching_adapter(&ONE_LAP_JSON);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(0), "{stderr}");
     let notices: Vec<&str> = stderr

@@ -37,8 +37,18 @@ fn gate_objective(track: &Track) -> Box<dyn Objective> {
     ))
 }
 
-/// MPPI on `backend` (or the CPU) for `track` with the default parameters but `samples`.
+/// MPPI on `ctx`'s GPU (or the CPU) for `track` with the default parameters but `samples`.
 fn controller(ctx: Option<&Arc<GpuContext>>, track: &Track, samples: usize) -> Mppi {
+    controller_falling_back(ctx, track, samples, false)
+}
+
+/// [`controller`], handing over to the CPU on a GPU fault if `fall_back`.
+fn controller_falling_back(
+    ctx: Option<&Arc<GpuContext>>,
+    track: &Track,
+    samples: usize,
+    fall_back: bool,
+) -> Mppi {
     let quad = QuadParams::default();
     let params = MppiParams {
         samples,
@@ -53,7 +63,7 @@ fn controller(ctx: Option<&Arc<GpuContext>>, track: &Track, samples: usize) -> M
     };
     Mppi::for_track(track, &quad, params, objective)
         .unwrap()
-        .on_backend(backend, false)
+        .on_backend(backend, fall_back)
 }
 
 /// A state `before_m` in front of gate `gate`, flying at it at `speed` m/s.
@@ -148,20 +158,17 @@ fn costs_and_update_agree_with_the_cpu_through_a_gate() {
 fn the_fan_buffer_holds_every_sampled_path() {
     let Some(ctx) = gpu() else { return };
     let track = Track::resolve("circle").unwrap();
-    let quad = QuadParams::default();
-    let params = MppiParams {
-        samples: 256,
-        ..MppiParams::default()
-    };
-    let objective = gate_objective(&track);
-    let backend = GpuBackend::new(Arc::clone(&ctx), &quad, &params, &*objective).unwrap();
-    let usage = backend.paths_buffer().usage();
+    let mppi = controller(Some(&ctx), &track, 256);
+    let fan = mppi.fan().expect("the GPU backend exposes its paths");
+    let usage = fan.paths.usage();
     assert!(usage.contains(wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::VERTEX));
+    let horizon = mppi.params().horizon;
     assert_eq!(
-        backend.paths_buffer().size(),
-        (256 * (params.horizon + 1) * 16) as u64,
+        fan.paths.size(),
+        (256 * (horizon + 1) * 16) as u64,
         "M × (K + 1) vec4 positions"
     );
+    assert_eq!((fan.samples, fan.horizon), (256, horizon as u32));
 }
 
 /// Flies the track's laps on the GPU backend and checks the acceptance.
@@ -248,16 +255,7 @@ fn a_lost_device_fails_the_step_or_falls_back_to_the_cpu() {
     for fall_back in [false, true] {
         // A device of its own: destroying it must not disturb the other tests.
         let ctx = GpuContext::new().unwrap();
-        let quad = QuadParams::default();
-        let params = MppiParams {
-            samples: 512,
-            ..MppiParams::default()
-        };
-        let objective = gate_objective(&track);
-        let backend = GpuBackend::new(Arc::clone(&ctx), &quad, &params, &*objective).unwrap();
-        let mut mppi = Mppi::for_track(&track, &quad, params, objective)
-            .unwrap()
-            .on_backend(Box::new(backend), fall_back);
+        let mut mppi = controller_falling_back(Some(&ctx), &track, 512, fall_back);
         mppi.step(0.0, &x).unwrap();
         ctx.device.destroy();
         let second = mppi.step(0.02, &x);

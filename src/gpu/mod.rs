@@ -6,7 +6,7 @@
 //! remembered and turned into a [`GpuError`] at the next [`GpuContext::check`], and every wait on
 //! the GPU is bounded, so a failing GPU ends a run with a message instead of a panic or a hang.
 
-use std::sync::{Arc, Mutex, PoisonError};
+use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 use std::time::Duration;
 
 /// How long one wait on the GPU may take before the work is declared lost. Lavapipe runs an MPPI
@@ -115,16 +115,11 @@ impl GpuContext {
         let faults = Arc::new(Faults::default());
         let lost = Arc::clone(&faults);
         device.set_device_lost_callback(move |reason, message| {
-            *lost.lost.lock().unwrap_or_else(PoisonError::into_inner) =
-                Some(format!("{reason:?}: {message}"));
+            *lock(&lost.lost) = Some(format!("{reason:?}: {message}"));
         });
         let uncaptured = Arc::clone(&faults);
         device.on_uncaptured_error(Arc::new(move |error: wgpu::Error| {
-            let mut slot = uncaptured
-                .uncaptured
-                .lock()
-                .unwrap_or_else(PoisonError::into_inner);
-            slot.get_or_insert_with(|| error.to_string());
+            lock(&uncaptured.uncaptured).get_or_insert_with(|| error.to_string());
         }));
         Ok(Arc::new(Self {
             instance,
@@ -153,22 +148,11 @@ impl GpuContext {
     /// # Errors
     /// [`GpuError::Lost`] or [`GpuError::Uncaptured`].
     pub fn check(&self) -> Result<(), GpuError> {
-        if let Some(reason) = self
-            .faults
-            .lost
-            .lock()
-            .unwrap_or_else(PoisonError::into_inner)
-            .clone()
-        {
+        if let Some(reason) = lock(&self.faults.lost).clone() {
             return Err(GpuError::Lost(reason));
         }
-        if let Some(message) = self
-            .faults
-            .uncaptured
-            .lock()
-            .unwrap_or_else(PoisonError::into_inner)
-            .take()
-        {
+        // Reported once: the error belongs to the work submitted before it.
+        if let Some(message) = lock(&self.faults.uncaptured).take() {
             return Err(GpuError::Uncaptured(message));
         }
         Ok(())
@@ -245,6 +229,11 @@ impl GpuContext {
         buffer.unmap();
         Ok(bytes)
     }
+}
+
+/// A fault slot, usable even if a callback panicked while holding it.
+fn lock(slot: &Mutex<Option<String>>) -> MutexGuard<'_, Option<String>> {
+    slot.lock().unwrap_or_else(PoisonError::into_inner)
 }
 
 /// The adapter `WGPU_ADAPTER_NAME` names, or the most capable compute adapter.

@@ -290,12 +290,6 @@ impl Mppi {
         &self.params
     }
 
-    /// What the backend runs on, in words.
-    #[must_use]
-    pub fn adapter(&self) -> String {
-        self.backend.adapter()
-    }
-
     /// The nominal input sequence after the last update.
     #[must_use]
     pub fn nominal(&self) -> &[Input<f32>] {
@@ -438,6 +432,10 @@ impl Controller for Mppi {
 
     fn backend(&self) -> &'static str {
         self.backend.name()
+    }
+
+    fn adapter(&self) -> String {
+        self.backend.adapter()
     }
 
     fn fan(&self) -> Option<FanSource<'_>> {

@@ -56,6 +56,8 @@ pub struct RunReport {
     pub solver: String,
     /// Where the solver ran.
     pub backend: String,
+    /// What it ran on: the GPU adapter, or the CPU's threads.
+    pub adapter: String,
     /// Seed of the run (filled in by the caller that knows it).
     pub seed: u64,
     /// Laps of the race.
@@ -135,6 +137,7 @@ impl RunReport {
             objective: controller.objective().to_owned(),
             solver: controller.solver().to_owned(),
             backend: controller.backend().to_owned(),
+            adapter: controller.adapter(),
             seed: 0,
             laps,
             laps_completed: lap_ends.len() as u32,
