@@ -7,16 +7,20 @@ use mppi_racing::{
     sim,
 };
 
-fn fly(track: &str, laps: u32, samples: usize, seed: u64) -> RunReport {
-    let track = Track::resolve(track).unwrap();
-    let quad = QuadParams::default();
+fn controller(track: &Track, samples: usize, seed: u64) -> Mppi {
     let objective = GateProgress::new(GateProgressParams::default(), track.frames());
     let params = MppiParams {
         samples,
         seed,
         ..MppiParams::default()
     };
-    let mut mppi = Mppi::for_track(&track, &quad, params, Box::new(objective)).unwrap();
+    Mppi::for_track(track, &QuadParams::default(), params, Box::new(objective)).unwrap()
+}
+
+fn fly(track: &str, laps: u32, samples: usize, seed: u64) -> RunReport {
+    let track = Track::resolve(track).unwrap();
+    let quad = QuadParams::default();
+    let mut mppi = controller(&track, samples, seed);
     sim::run(
         &track,
         laps,
@@ -72,4 +76,27 @@ fn the_thread_count_does_not_change_the_run() {
     let (one, three) = (with(1), with(3));
     assert_eq!(one.passes, three.passes);
     assert_eq!(one.series.total_thrust_n, three.series.total_thrust_n);
+}
+
+#[test]
+fn stepping_a_simulation_by_hand_flies_the_same_race_as_run() {
+    // The viewer advances a `Simulation` one control period per frame; it must be the race
+    // `run` flies, to the last digit.
+    let track = Track::resolve("circle").unwrap();
+    let quad = QuadParams::default();
+    let config = SimConfig::default();
+    let by_run = fly("circle", 1, 1024, 3);
+    let mut mppi = controller(&track, 1024, 3);
+    let mut sim = sim::Simulation::new(&track, 1, &quad, &config);
+    let mut frames = 0;
+    while !sim.over() {
+        sim.control(&mut mppi);
+        sim.advance(&mut |_| {});
+        frames += 1;
+    }
+    let by_hand = sim.report(&mppi, false);
+    assert!(by_run.finished, "{}", by_run.summary());
+    assert_eq!(by_hand.flight_time_s, by_run.flight_time_s);
+    assert_eq!(by_hand.series.position_m, by_run.series.position_m);
+    assert_eq!(frames, by_run.series.time_s.len());
 }

@@ -14,7 +14,7 @@ use glam::DVec3;
 use serde::{Deserialize, Serialize};
 
 use crate::controller::Controller;
-use crate::model::{Input, QuadParams, State, T, V, position_of, rk4_step};
+use crate::model::{Constants, Input, QuadParams, State, T, V, position_of, rk4_step};
 use crate::track::Track;
 
 /// How the closed loop runs.
@@ -93,6 +93,165 @@ pub struct StepView<'a> {
     pub lap: u32,
 }
 
+/// A race in progress, advanced one control period at a time: by [`run`] in a loop, or by a
+/// viewer once per frame.
+pub struct Simulation<'a> {
+    track: &'a Track,
+    laps: u32,
+    config: SimConfig,
+    model: Constants<f64>,
+    referee: Referee,
+    x: State<f64>,
+    /// The input held since the last control step.
+    u: Input<f64>,
+    /// Plant steps taken.
+    step: u64,
+    steps_per_control: u64,
+    progress_every: u64,
+    time_limit_s: f64,
+    series: Series,
+    solve_s: Vec<f64>,
+    started: Instant,
+    failure: Option<String>,
+}
+
+impl<'a> Simulation<'a> {
+    /// The quadrotor hovering at `track`'s start, ready for its first control step.
+    ///
+    /// # Panics
+    /// If `track` has no gates or `config` fails [`SimConfig::validate`] (loaded tracks and the
+    /// CLI's configurations always pass).
+    #[must_use]
+    pub fn new(track: &'a Track, laps: u32, quad: &QuadParams, config: &SimConfig) -> Self {
+        assert!(!track.gates.is_empty(), "a race needs gates");
+        if let Err(e) = config.validate() {
+            panic!("invalid simulation configuration: {e}");
+        }
+        Self {
+            track,
+            laps,
+            config: config.clone(),
+            model: quad.constants::<f64>(),
+            referee: Referee::new(track.frames(), laps),
+            x: quad.hover_state(track.start.position, track.start.yaw_deg.to_radians()),
+            u: [0.0; 4],
+            step: 0,
+            steps_per_control: ((config.control_period_s / config.plant_dt_s).round() as u64)
+                .max(1),
+            progress_every: ((0.1 / config.plant_dt_s).round() as u64).max(1),
+            time_limit_s: config.time_limit_per_lap_s * f64::from(laps),
+            series: Series::default(),
+            solve_s: Vec::new(),
+            started: Instant::now(),
+            failure: None,
+        }
+    }
+
+    /// Simulated time, s.
+    #[must_use]
+    pub fn time_s(&self) -> f64 {
+        self.step as f64 * self.config.plant_dt_s
+    }
+
+    /// The quadrotor's state.
+    #[must_use]
+    pub fn state(&self) -> &State<f64> {
+        &self.x
+    }
+
+    /// The input the controller chose last.
+    #[must_use]
+    pub fn input(&self) -> &Input<f64> {
+        &self.u
+    }
+
+    /// Lap being flown (0-based).
+    #[must_use]
+    pub fn lap(&self) -> u32 {
+        (self.referee.passes().len() / self.track.gates.len()) as u32
+    }
+
+    /// How far the race has got.
+    #[must_use]
+    pub fn progress(&self) -> Progress {
+        Progress {
+            time_s: self.time_s(),
+            gates_passed: self.referee.passes().len(),
+            gates_total: self.track.gates.len() * self.laps as usize,
+        }
+    }
+
+    /// The race is over: finished, crashed, out of time, or its controller failed.
+    #[must_use]
+    pub fn over(&self) -> bool {
+        self.referee.finished()
+            || self.referee.crash().is_some()
+            || self.time_s() >= self.time_limit_s
+            || self.failure.is_some()
+    }
+
+    /// Runs `controller` on the current state and records what it reports. A controller error
+    /// ends the race (it is reported as `controller_failed`).
+    pub fn control(&mut self, controller: &mut dyn Controller) {
+        match controller.step(self.time_s(), &self.x) {
+            Ok(u) => self.u = u,
+            Err(e) => {
+                self.failure = Some(e.to_string());
+                return;
+            }
+        }
+        let d = controller.diagnostics();
+        self.solve_s.push(d.solve_s);
+        self.series.push(self.time_s(), &self.x, d);
+    }
+
+    /// Integrates the plant over one control period with the held input, the referee judging
+    /// every plant step; stops early when the race ends.
+    pub fn advance(&mut self, on_progress: &mut dyn FnMut(Progress)) {
+        for i in 0..self.steps_per_control {
+            if i > 0 && self.over() {
+                return;
+            }
+            if self.step.is_multiple_of(self.progress_every) {
+                on_progress(self.progress());
+            }
+            let t = self.time_s();
+            let (next, _) = rk4_step(&self.model, &self.x, &self.u, self.config.plant_dt_s);
+            self.referee.observe(
+                t,
+                position_of(&self.x),
+                t + self.config.plant_dt_s,
+                position_of(&next),
+            );
+            self.x = next;
+            self.step += 1;
+        }
+    }
+
+    /// The run's report; `interrupted` when an observer stopped it.
+    #[must_use]
+    pub fn report(self, controller: &dyn Controller, interrupted: bool) -> RunReport {
+        let wall_s = self.started.elapsed().as_secs_f64();
+        let mut report = RunReport::new(
+            self.track,
+            self.laps,
+            controller,
+            &self.referee,
+            self.series,
+            &self.solve_s,
+            wall_s,
+        );
+        if interrupted {
+            report.end = "interrupted";
+        }
+        if self.failure.is_some() {
+            report.end = "controller_failed";
+            report.error = self.failure;
+        }
+        report
+    }
+}
+
 /// Flies `laps` laps of `track` with `controller` and returns the run's report.
 ///
 /// `on_progress` is called about ten times per simulated second; `on_step` after every control
@@ -110,86 +269,28 @@ pub fn run(
     on_progress: &mut dyn FnMut(Progress),
     on_step: &mut dyn FnMut(StepView<'_>) -> ControlFlow<()>,
 ) -> RunReport {
-    assert!(!track.gates.is_empty(), "a race needs gates");
-    if let Err(e) = config.validate() {
-        panic!("invalid simulation configuration: {e}");
-    }
-    let started = Instant::now();
-    let model = quad.constants::<f64>();
-    let mut referee = Referee::new(track.frames(), laps);
-    let mut x = quad.hover_state(track.start.position, track.start.yaw_deg.to_radians());
-    let steps_per_control = ((config.control_period_s / config.plant_dt_s).round() as u64).max(1);
-    let progress_every = ((0.1 / config.plant_dt_s).round() as u64).max(1);
-    let time_limit = config.time_limit_per_lap_s * f64::from(laps);
-    let gates_total = track.gates.len() * laps as usize;
-
-    let mut series = Series::default();
-    let mut solve_s = Vec::new();
-    let mut u = [0.0; 4];
-    let mut step: u64 = 0;
+    let mut sim = Simulation::new(track, laps, quad, config);
     let mut interrupted = false;
-    let mut failure = None;
-    loop {
-        let t = step as f64 * config.plant_dt_s;
-        if referee.finished() || referee.crash().is_some() || t >= time_limit {
+    while !sim.over() {
+        sim.control(controller);
+        if sim.over() {
+            break; // the controller failed
+        }
+        let view = StepView {
+            time_s: sim.time_s(),
+            state: &sim.x,
+            input: &sim.u,
+            controller: &mut *controller,
+            lap: sim.lap(),
+        };
+        if on_step(view).is_break() {
+            interrupted = true;
             break;
         }
-        if step.is_multiple_of(steps_per_control) {
-            u = match controller.step(t, &x) {
-                Ok(u) => u,
-                Err(e) => {
-                    failure = Some(e.to_string());
-                    break;
-                }
-            };
-            let d = controller.diagnostics();
-            solve_s.push(d.solve_s);
-            series.push(t, &x, d);
-            let lap = (referee.passes().len() / track.gates.len()) as u32;
-            let view = StepView {
-                time_s: t,
-                state: &x,
-                input: &u,
-                controller: &mut *controller,
-                lap,
-            };
-            if on_step(view).is_break() {
-                interrupted = true;
-                break;
-            }
-        }
-        if step.is_multiple_of(progress_every) {
-            on_progress(Progress {
-                time_s: t,
-                gates_passed: referee.passes().len(),
-                gates_total,
-            });
-        }
-        let (next, _) = rk4_step(&model, &x, &u, config.plant_dt_s);
-        referee.observe(
-            t,
-            position_of(&x),
-            t + config.plant_dt_s,
-            position_of(&next),
-        );
-        x = next;
-        step += 1;
+        sim.advance(on_progress);
     }
-    on_progress(Progress {
-        time_s: step as f64 * config.plant_dt_s,
-        gates_passed: referee.passes().len(),
-        gates_total,
-    });
-    let wall_s = started.elapsed().as_secs_f64();
-    let mut report = RunReport::new(track, laps, controller, &referee, series, &solve_s, wall_s);
-    if interrupted {
-        report.end = "interrupted";
-    }
-    if failure.is_some() {
-        report.end = "controller_failed";
-        report.error = failure;
-    }
-    report
+    on_progress(sim.progress());
+    sim.report(controller, interrupted)
 }
 
 /// Speed of a state, m/s.
