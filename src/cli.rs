@@ -34,8 +34,9 @@ pub const EXIT_BAD_INPUT: u8 = 2;
     about = "Drone racing with MPPI control"
 )]
 struct Cli {
+    /// Without a command: `gui` (the interactive window).
     #[command(subcommand)]
-    command: Command,
+    command: Option<Command>,
 }
 
 #[derive(Subcommand, Debug)]
@@ -44,20 +45,20 @@ enum Command {
     Fly(FlyArgs),
     /// Time full MPPI iterations (sampling, rollouts, costs, weights, update) on Split-S.
     BenchSolver(BenchSolverArgs),
-    /// Fly on the GPU backend and render the race offscreen on the same device: drone, gates,
-    /// trail, prediction and the fan of sampled trajectories. (The interactive window is not
-    /// built yet; `--screenshot` writes the frame a window would show.)
+    /// Watch MPPI fly and retune it live: the race on the GPU backend, drawn on the same device
+    /// (drone, gates, trail, prediction, the fan of sampled trajectories), with a tuning panel.
+    /// `--screenshot` renders offscreen instead and writes a PNG.
     Gui(GuiArgs),
 }
 
-#[derive(Args, Debug)]
+#[derive(Parser, Debug)]
 struct GuiArgs {
     /// Track: a built-in name, `tracks/<name>.ron`, or a path.
     #[arg(long, default_value = "split_s")]
     track: String,
-    /// Write the last rendered frame to this PNG.
-    #[arg(long, value_name = "FILE.png", required = true)]
-    screenshot: PathBuf,
+    /// Render offscreen, without a window, and write the last frame to this PNG.
+    #[arg(long, value_name = "FILE.png")]
+    screenshot: Option<PathBuf>,
     /// Control steps to fly (one frame each) before the picture is taken.
     #[arg(long, default_value_t = 120, value_parser = positive_usize)]
     frames: usize,
@@ -244,9 +245,10 @@ pub fn main() -> ExitCode {
         }
     };
     let result = match cli.command {
-        Command::Fly(args) => fly(&args),
-        Command::BenchSolver(args) => bench_solver(&args),
-        Command::Gui(args) => gui(&args),
+        Some(Command::Fly(args)) => fly(&args),
+        Some(Command::BenchSolver(args)) => bench_solver(&args),
+        Some(Command::Gui(args)) => gui(&args),
+        None => gui(&GuiArgs::parse_from(["gui"])),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -560,17 +562,9 @@ fn bench_solver(args: &BenchSolverArgs) -> Result<(), CliError> {
     writeln!(std::io::stdout(), "{line}").map_err(|e| CliError::Failed(e.into()))
 }
 
-/// `gui --screenshot`: fly, render offscreen, write the PNG, print one line.
+/// `gui`: the window, or with `--screenshot` fly, render offscreen, write the PNG, print a line.
 fn gui(args: &GuiArgs) -> Result<(), CliError> {
     let track = Track::resolve(&args.track).map_err(|e| CliError::BadInput(e.to_string()))?;
-    let dir = crate::fsutil::parent_dir(&args.screenshot);
-    if !dir.is_dir() {
-        return Err(CliError::BadInput(format!(
-            "--screenshot {}: directory {} does not exist",
-            args.screenshot.display(),
-            dir.display()
-        )));
-    }
     let params = MppiParams {
         samples: args.samples,
         seed: args.seed,
@@ -579,6 +573,20 @@ fn gui(args: &GuiArgs) -> Result<(), CliError> {
     params
         .validate()
         .map_err(|e| CliError::BadInput(e.to_string()))?;
+    let Some(screenshot) = &args.screenshot else {
+        return viewer::app::run(&track, params).map_err(|e| match e {
+            viewer::app::AppError::Input(msg) => CliError::BadInput(msg),
+            other => CliError::Failed(other.into()),
+        });
+    };
+    let dir = crate::fsutil::parent_dir(screenshot);
+    if !dir.is_dir() {
+        return Err(CliError::BadInput(format!(
+            "--screenshot {}: directory {} does not exist",
+            screenshot.display(),
+            dir.display()
+        )));
+    }
     let request = viewer::ScreenshotRequest {
         frames: args.frames,
         width: args.width,
@@ -586,14 +594,14 @@ fn gui(args: &GuiArgs) -> Result<(), CliError> {
         fan_stride: args.fan_stride,
         params,
     };
-    let report = viewer::screenshot(&track, &request, &args.screenshot).map_err(|e| match e {
+    let report = viewer::screenshot(&track, &request, screenshot).map_err(|e| match e {
         viewer::ScreenshotError::Input(msg) => CliError::BadInput(msg),
         other => CliError::Failed(other.into()),
     })?;
     writeln!(
         std::io::stdout(),
         "{}: {} frames of {} on {}, {} sampled paths in the fan, {:.1} ms per frame (median)",
-        args.screenshot.display(),
+        screenshot.display(),
         report.frames,
         track.name,
         report.adapter,

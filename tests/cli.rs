@@ -212,3 +212,22 @@ fn backend_auto_without_an_adapter_flies_on_the_cpu_with_a_notice() {
     assert_eq!(report["backend"], "cpu");
     assert_eq!(report["end"], "finished");
 }
+
+#[test]
+fn gui_without_a_display_says_so_and_points_to_fly() {
+    for args in [&["gui"][..], &[][..]] {
+        let out = Command::new(env!("CARGO_BIN_EXE_mppi-racing"))
+            .args(args)
+            .env_remove("DISPLAY")
+            .env_remove("WAYLAND_DISPLAY")
+            .output()
+            .expect("binary runs");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{args:?}: {stderr}");
+        assert_eq!(stderr.lines().count(), 1, "one line: {stderr}");
+        assert!(
+            stderr.contains("no display") && stderr.contains("mppi-racing fly"),
+            "{stderr}"
+        );
+    }
+}

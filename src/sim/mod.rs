@@ -95,8 +95,8 @@ pub struct StepView<'a> {
 
 /// A race in progress, advanced one control period at a time: by [`run`] in a loop, or by a
 /// viewer once per frame.
-pub struct Simulation<'a> {
-    track: &'a Track,
+pub struct Simulation {
+    track: Track,
     laps: u32,
     config: SimConfig,
     model: Constants<f64>,
@@ -115,20 +115,20 @@ pub struct Simulation<'a> {
     failure: Option<String>,
 }
 
-impl<'a> Simulation<'a> {
+impl Simulation {
     /// The quadrotor hovering at `track`'s start, ready for its first control step.
     ///
     /// # Panics
     /// If `track` has no gates or `config` fails [`SimConfig::validate`] (loaded tracks and the
     /// CLI's configurations always pass).
     #[must_use]
-    pub fn new(track: &'a Track, laps: u32, quad: &QuadParams, config: &SimConfig) -> Self {
+    pub fn new(track: &Track, laps: u32, quad: &QuadParams, config: &SimConfig) -> Self {
         assert!(!track.gates.is_empty(), "a race needs gates");
         if let Err(e) = config.validate() {
             panic!("invalid simulation configuration: {e}");
         }
         Self {
-            track,
+            track: track.clone(),
             laps,
             config: config.clone(),
             model: quad.constants::<f64>(),
@@ -228,16 +228,22 @@ impl<'a> Simulation<'a> {
         }
     }
 
+    /// The track being raced.
+    #[must_use]
+    pub fn track(&self) -> &Track {
+        &self.track
+    }
+
     /// The run's report; `interrupted` when an observer stopped it.
     #[must_use]
-    pub fn report(self, controller: &dyn Controller, interrupted: bool) -> RunReport {
+    pub fn report(&self, controller: &dyn Controller, interrupted: bool) -> RunReport {
         let wall_s = self.started.elapsed().as_secs_f64();
         let mut report = RunReport::new(
-            self.track,
+            &self.track,
             self.laps,
             controller,
             &self.referee,
-            self.series,
+            self.series.clone(),
             &self.solve_s,
             wall_s,
         );
@@ -246,7 +252,7 @@ impl<'a> Simulation<'a> {
         }
         if self.failure.is_some() {
             report.end = "controller_failed";
-            report.error = self.failure;
+            report.error.clone_from(&self.failure);
         }
         report
     }

@@ -1,5 +1,8 @@
-//! The race viewer: what a frame shows, assembled from the simulation, and `gui --screenshot`,
-//! which flies a race on the GPU backend and renders it offscreen with the same device.
+//! The race viewer: what a frame shows, assembled from the simulation; `gui --screenshot`, which
+//! flies a race on the GPU backend and renders it offscreen with the same device; and the
+//! interactive window ([`app`]).
+
+pub mod app;
 
 use std::ops::ControlFlow;
 use std::path::Path;
@@ -7,12 +10,13 @@ use std::sync::Arc;
 
 use glam::DVec3;
 
+use crate::controller::Diagnostics;
 use crate::gpu::{GpuContext, GpuError};
-use crate::model::{QuadParams, position_of};
+use crate::model::{QuadParams, State, position_of};
 use crate::mppi::{GpuBackend, Mppi, MppiParams};
 use crate::objective::{GateProgress, GateProgressParams};
 use crate::render::{Camera, Offscreen, SceneLines, SceneRenderer, write_png};
-use crate::sim::{self, SimConfig, StepView};
+use crate::sim::{self, SimConfig};
 use crate::track::{GateFrame, Track};
 
 /// Speed at which the trail turns fully red, m/s.
@@ -29,9 +33,9 @@ pub struct Trail {
 
 impl Trail {
     /// Adds the state of a control step.
-    pub fn push(&mut self, view: &StepView<'_>) {
-        self.points.push(position_of(view.state));
-        self.speeds.push(sim::speed(view.state));
+    pub fn push(&mut self, x: &State<f64>) {
+        self.points.push(position_of(x));
+        self.speeds.push(sim::speed(x));
     }
 }
 
@@ -41,7 +45,8 @@ impl Trail {
 pub fn scene_lines(
     frames: &[GateFrame],
     quad: &QuadParams,
-    view: &StepView<'_>,
+    x: &State<f64>,
+    diagnostics: &Diagnostics,
     trail: &Trail,
 ) -> SceneLines {
     let mut lines = SceneLines::new();
@@ -50,13 +55,12 @@ pub fn scene_lines(
         |(lo, hi), f| (lo.min(f.center), hi.max(f.center)),
     );
     lines.grid(lo - DVec3::splat(3.0), hi + DVec3::splat(3.0));
-    let diagnostics = view.controller.diagnostics();
     for (i, frame) in frames.iter().enumerate() {
         lines.gate(frame, diagnostics.target_gate == Some(i));
     }
     lines.trail(&trail.points, &trail.speeds, TRAIL_TOP_SPEED);
     lines.predicted(&diagnostics.predicted);
-    lines.drone(view.state, quad);
+    lines.drone(x, quad);
     lines
 }
 
@@ -125,8 +129,14 @@ pub fn screenshot(
         &SimConfig::default(),
         &mut |_| {},
         &mut |view| {
-            trail.push(&view);
-            let lines = scene_lines(&frames, &quad, &view, &trail);
+            trail.push(view.state);
+            let lines = scene_lines(
+                &frames,
+                &quad,
+                view.state,
+                view.controller.diagnostics(),
+                &trail,
+            );
             let fan = view.controller.fan().map(|f| (f, request.fan_stride));
             let mut encoder = ctx
                 .device

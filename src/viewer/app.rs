@@ -1,0 +1,349 @@
+//! The interactive window (eframe + egui): the race flown live on the GPU backend, drawn by the
+//! scene renderer on the device eframe presents with, and a panel that retunes the optimiser
+//! between control steps.
+//!
+//! One device: the [`GpuContext`] is created first, its device runs the MPPI kernels, and eframe
+//! is handed the same instance / adapter / device / queue (`WgpuSetup::Existing`). The scene is
+//! rendered into an offscreen texture that egui shows as an image, the pattern rerun's viewer
+//! uses; the fan is pulled from the kernels' buffers by the vertex shader, never copied.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use eframe::egui;
+use eframe::egui_wgpu;
+
+use super::{Trail, scene_lines};
+use crate::controller::Controller;
+use crate::gpu::{GpuContext, GpuError};
+use crate::model::QuadParams;
+use crate::mppi::{GpuBackend, Mppi, MppiParams};
+use crate::objective::{GateProgress, GateProgressParams};
+use crate::render::{Camera, OFFSCREEN_FORMAT, Offscreen, SceneRenderer};
+use crate::sim::{RunReport, SimConfig, Simulation};
+use crate::track::{GateFrame, Track};
+
+/// Opens the window on `track`; returns when it is closed.
+///
+/// # Errors
+/// No display, no GPU adapter, or eframe failed to start.
+pub fn run(track: &Track, params: MppiParams) -> Result<(), AppError> {
+    if std::env::var_os("DISPLAY").is_none() && std::env::var_os("WAYLAND_DISPLAY").is_none() {
+        return Err(AppError::NoDisplay);
+    }
+    let ctx = GpuContext::new()?;
+    let state = RaceApp::new(Arc::clone(&ctx), track, params)?;
+    let options = eframe::NativeOptions {
+        viewport: egui::ViewportBuilder::default()
+            .with_inner_size([1400.0, 820.0])
+            .with_title(format!("mppi-racing · {}", track.name)),
+        renderer: eframe::Renderer::Wgpu,
+        wgpu_options: egui_wgpu::WgpuConfiguration {
+            wgpu_setup: egui_wgpu::WgpuSetup::Existing(egui_wgpu::WgpuSetupExisting {
+                instance: ctx.instance.clone(),
+                adapter: ctx.adapter.clone(),
+                device: ctx.device.clone(),
+                queue: ctx.queue.clone(),
+            }),
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    eframe::run_native("mppi-racing", options, Box::new(|_| Ok(Box::new(state))))
+        .map_err(|e| AppError::Window(e.to_string()))
+}
+
+/// Why the window did not open.
+#[derive(Debug, thiserror::Error)]
+pub enum AppError {
+    /// Neither `DISPLAY` nor `WAYLAND_DISPLAY` is set.
+    #[error(
+        "no display (DISPLAY and WAYLAND_DISPLAY are unset): use `mppi-racing fly` to fly headless, or `gui --screenshot out.png` to render offscreen"
+    )]
+    NoDisplay,
+    /// No adapter, or the kernels failed to build.
+    #[error(transparent)]
+    Gpu(#[from] GpuError),
+    /// The parameters are out of range.
+    #[error("{0}")]
+    Input(String),
+    /// eframe could not open the window.
+    #[error("cannot open the window: {0}")]
+    Window(String),
+}
+
+/// The window's state: the race, its controller, and what the panel edits.
+struct RaceApp {
+    ctx: Arc<GpuContext>,
+    track: Track,
+    frames: Vec<GateFrame>,
+    quad: QuadParams,
+    sim: Simulation,
+    mppi: Mppi,
+    trail: Trail,
+    /// The parameters being edited; applied at the next control step when valid.
+    edited: MppiParams,
+    /// Why the last edit was refused.
+    refused: Option<String>,
+    playing: bool,
+    steps_per_frame: u32,
+    fan_stride: u32,
+    camera: Camera,
+    renderer: SceneRenderer,
+    target: Option<(Offscreen, egui::TextureId)>,
+    report: Option<RunReport>,
+    frame_ms: f64,
+    last_frame: Instant,
+}
+
+impl RaceApp {
+    fn new(ctx: Arc<GpuContext>, track: &Track, params: MppiParams) -> Result<Self, AppError> {
+        let quad = QuadParams::default();
+        let mppi = controller(&ctx, track, &quad, params.clone())?;
+        Ok(Self {
+            renderer: SceneRenderer::new(Arc::clone(&ctx), OFFSCREEN_FORMAT)?,
+            sim: Simulation::new(track, track.laps, &quad, &SimConfig::default()),
+            frames: track.frames(),
+            camera: Camera::framing(track),
+            track: track.clone(),
+            quad,
+            mppi,
+            trail: Trail::default(),
+            edited: params,
+            refused: None,
+            playing: true,
+            steps_per_frame: 1,
+            fan_stride: 4,
+            target: None,
+            report: None,
+            frame_ms: 0.0,
+            last_frame: Instant::now(),
+            ctx,
+        })
+    }
+
+    /// Flies one control period, unless the race is over.
+    fn step(&mut self) {
+        if self.sim.over() {
+            return;
+        }
+        self.sim.control(&mut self.mppi);
+        self.trail.push(self.sim.state());
+        self.sim.advance(&mut |_| {});
+    }
+
+    /// Starts the race again with the current parameters.
+    fn reset(&mut self) -> Result<(), AppError> {
+        self.mppi = controller(
+            &self.ctx,
+            &self.track,
+            &self.quad,
+            self.mppi.params().clone(),
+        )?;
+        self.sim = Simulation::new(
+            &self.track,
+            self.track.laps,
+            &self.quad,
+            &SimConfig::default(),
+        );
+        self.trail = Trail::default();
+        self.report = None;
+        Ok(())
+    }
+
+    fn panel(&mut self, ui: &mut egui::Ui) {
+        ui.heading("mppi-racing");
+        ui.label(format!(
+            "{} · lap {} · t = {:.2} s · {}/{} gates",
+            self.track.name,
+            self.sim.lap() + 1,
+            self.sim.time_s(),
+            self.sim.progress().gates_passed,
+            self.sim.progress().gates_total
+        ));
+        ui.horizontal(|ui| {
+            if ui
+                .button(if self.playing { "Pause" } else { "Play" })
+                .clicked()
+            {
+                self.playing = !self.playing;
+            }
+            if ui.button("Step").clicked() {
+                self.step();
+            }
+            if ui.button("Reset").clicked()
+                && let Err(e) = self.reset()
+            {
+                self.refused = Some(e.to_string());
+            }
+        });
+        ui.add(egui::Slider::new(&mut self.steps_per_frame, 1..=10).text("control steps / frame"));
+        ui.separator();
+        ui.label("MPPI (applied at the next control step)");
+        let mut edited = self.edited.clone();
+        ui.add(
+            egui::Slider::new(&mut edited.lambda, 0.01..=100.0)
+                .logarithmic(true)
+                .text("λ"),
+        );
+        ui.add(
+            egui::Slider::new(&mut edited.sigma.collective, 0.0..=60.0).text("σ collective (N/s)"),
+        );
+        let mut differential = edited.sigma.roll;
+        ui.add(egui::Slider::new(&mut differential, 0.0..=15.0).text("σ roll/pitch/yaw (N/s)"));
+        (edited.sigma.roll, edited.sigma.pitch, edited.sigma.yaw) =
+            (differential, differential, differential);
+        ui.add(
+            egui::Slider::new(&mut edited.samples, 256..=32768)
+                .logarithmic(true)
+                .text("samples M"),
+        );
+        ui.add(egui::Slider::new(&mut edited.horizon, 5..=60).text("horizon K"));
+        ui.add(egui::Slider::new(&mut edited.dt_s, 0.005..=0.1).text("Δt (s)"));
+        if edited != self.edited {
+            self.edited = edited;
+            self.refused = self
+                .mppi
+                .set_params(self.edited.clone())
+                .err()
+                .map(|e| e.to_string());
+        }
+        if let Some(reason) = &self.refused {
+            ui.colored_label(egui::Color32::LIGHT_RED, format!("refused: {reason}"));
+        }
+        ui.add(egui::Slider::new(&mut self.fan_stride, 1..=64).text("draw every n-th sample"));
+        ui.separator();
+        let d = self.mppi.diagnostics();
+        ui.label(format!(
+            "{} on {}",
+            self.mppi.backend(),
+            self.mppi.adapter()
+        ));
+        ui.label(format!(
+            "MPPI step {:.2} ms · frame {:.1} ms",
+            d.solve_s * 1e3,
+            self.frame_ms
+        ));
+        ui.label(format!(
+            "min cost {:.2} · effective samples {:.1}",
+            d.min_cost, d.effective_samples
+        ));
+        if let Some(report) = &self.report {
+            ui.separator();
+            ui.monospace(report.summary());
+        }
+    }
+
+    /// The 3D view: orbit with the left button, zoom with the wheel.
+    fn viewport(&mut self, ui: &mut egui::Ui, frame: &eframe::Frame) {
+        let size = ui.available_size();
+        let response = ui.allocate_rect(
+            egui::Rect::from_min_size(ui.cursor().min, size),
+            egui::Sense::drag(),
+        );
+        let drag = response.drag_delta();
+        self.camera.yaw -= 0.01 * drag.x;
+        self.camera.pitch = (self.camera.pitch + 0.01 * drag.y).clamp(0.05, 1.5);
+        if response.hovered() {
+            let scroll = ui.input(|i| i.smooth_scroll_delta.y);
+            self.camera.distance = (self.camera.distance * (-0.002 * scroll).exp()).max(1.0);
+        }
+        let Some(render_state) = frame.wgpu_render_state() else {
+            return;
+        };
+        let ppp = ui.ctx().pixels_per_point();
+        let pixels = (
+            ((size.x * ppp) as u32).max(16),
+            ((size.y * ppp) as u32).max(16),
+        );
+        if self.target.as_ref().is_none_or(|(t, _)| t.size() != pixels) {
+            let offscreen = Offscreen::new(&self.ctx, pixels.0, pixels.1);
+            let mut egui_renderer = render_state.renderer.write();
+            let id = match self.target.take() {
+                Some((_, id)) => {
+                    egui_renderer.update_egui_texture_from_wgpu_texture(
+                        &self.ctx.device,
+                        offscreen.view(),
+                        eframe::wgpu::FilterMode::Linear,
+                        id,
+                    );
+                    id
+                }
+                None => egui_renderer.register_native_texture(
+                    &self.ctx.device,
+                    offscreen.view(),
+                    eframe::wgpu::FilterMode::Linear,
+                ),
+            };
+            self.target = Some((offscreen, id));
+        }
+        let Some((offscreen, id)) = &self.target else {
+            return;
+        };
+        let lines = scene_lines(
+            &self.frames,
+            &self.quad,
+            self.sim.state(),
+            self.mppi.diagnostics(),
+            &self.trail,
+        );
+        let fan = self.mppi.fan().map(|f| (f, self.fan_stride));
+        let mut encoder =
+            self.ctx
+                .device
+                .create_command_encoder(&eframe::wgpu::CommandEncoderDescriptor {
+                    label: Some("viewport"),
+                });
+        self.renderer.draw(
+            &mut encoder,
+            offscreen.view(),
+            offscreen.size(),
+            &self.camera,
+            &lines,
+            fan,
+        );
+        self.ctx.queue.submit([encoder.finish()]);
+        ui.put(
+            response.rect,
+            egui::Image::new(egui::load::SizedTexture::new(*id, size)),
+        );
+    }
+}
+
+/// MPPI with the gate objective on `ctx`'s GPU.
+fn controller(
+    ctx: &Arc<GpuContext>,
+    track: &Track,
+    quad: &QuadParams,
+    params: MppiParams,
+) -> Result<Mppi, AppError> {
+    let objective = Box::new(GateProgress::new(
+        GateProgressParams::default(),
+        track.frames(),
+    ));
+    let backend = GpuBackend::new(Arc::clone(ctx), quad, &params, &*objective)?;
+    Ok(Mppi::for_track(track, quad, params, objective)
+        .map_err(|e| AppError::Input(e.to_string()))?
+        .on_backend(Box::new(backend), false))
+}
+
+impl eframe::App for RaceApp {
+    fn ui(&mut self, ui: &mut egui::Ui, frame: &mut eframe::Frame) {
+        self.frame_ms = self.last_frame.elapsed().as_secs_f64() * 1e3;
+        self.last_frame = Instant::now();
+        if self.playing {
+            for _ in 0..self.steps_per_frame {
+                self.step();
+            }
+            ui.ctx().request_repaint();
+        }
+        if self.sim.over() && self.report.is_none() {
+            self.report = Some(self.sim.report(&self.mppi, false));
+            self.playing = false;
+        }
+        egui::Panel::left("tuning")
+            .default_size(300.0)
+            .show(ui, |ui| self.panel(ui));
+        egui::CentralPanel::no_frame().show(ui, |ui| self.viewport(ui, frame));
+    }
+}
