@@ -189,7 +189,7 @@ struct FlyArgs {
     #[arg(long, conflicts_with = "record")]
     spawn_viewer: bool,
     /// Sampled trajectories logged per MPPI iteration (the lowest-cost ones).
-    #[arg(long, default_value_t = 64)]
+    #[arg(long, default_value_t = record::DEFAULT_BEST_SAMPLES)]
     record_samples: usize,
     /// Fly anyway, without recording, when the viewer cannot be reached.
     #[arg(long)]

@@ -43,6 +43,9 @@ const TRAIL_EVERY_STEPS: i64 = 10;
 /// The URL a stock viewer listens on.
 pub const DEFAULT_VIEWER_URL: &str = "rerun+http://127.0.0.1:9876/proxy";
 
+/// Sampled trajectories logged per MPPI iteration unless asked otherwise (the lowest-cost ones).
+pub const DEFAULT_BEST_SAMPLES: usize = 64;
+
 /// Why a recording could not start.
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {

@@ -151,3 +151,47 @@ fn an_interrupted_run_leaves_a_readable_file() {
     );
     assert!(rows.contains_key("/run/result"));
 }
+
+#[test]
+fn the_windows_record_toggle_logs_one_pose_per_step_it_flies() {
+    // `viewer::LiveRecording` is what the window's Record toggle runs; here it records 50
+    // hand-stepped control steps, as the window does per frame.
+    use mppi_racing::sim::Simulation;
+    use mppi_racing::viewer::LiveRecording;
+    use mppi_racing::{GateProgress, GateProgressParams, Mppi, MppiParams, QuadParams, SimConfig};
+    let track = mppi_racing::Track::resolve("circle").unwrap();
+    let quad = QuadParams::default();
+    let params = MppiParams {
+        samples: 1024,
+        ..MppiParams::default()
+    };
+    let objective = GateProgress::new(GateProgressParams::default(), track.frames());
+    let mut mppi = Mppi::for_track(&track, &quad, params.clone(), Box::new(objective)).unwrap();
+    let mut sim = Simulation::new(&track, 1, &quad, &SimConfig::default());
+    let path = temp("toggle.rrd");
+    let sink = mppi_racing::record::Sink::File(path.clone());
+    let mut recording = LiveRecording::start(&sink, &track, &quad, &params, "cpu").unwrap();
+    for _ in 0..50 {
+        sim.control(&mut mppi);
+        recording.log(&sim, &mut mppi);
+        sim.advance(&mut |_| {});
+    }
+    recording.stop(&sim, &mppi).unwrap();
+    let rows = rows_per_entity(&path);
+    assert_eq!(
+        rows["/world/drone"], 50,
+        "one pose per recorded step: {rows:?}"
+    );
+    assert_eq!(rows["/plots/speed_m_s"], 50);
+    for entity in [
+        "/world/gates/0",
+        "/world/samples",
+        "/run/metadata",
+        "/run/result",
+    ] {
+        assert!(
+            rows.keys().any(|k| k.starts_with(entity)),
+            "{entity} missing: {rows:?}"
+        );
+    }
+}

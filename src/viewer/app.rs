@@ -13,12 +13,13 @@ use std::time::Instant;
 use eframe::egui;
 use eframe::egui_wgpu;
 
-use super::{Trail, scene_lines};
+use super::{LiveRecording, Trail, scene_lines};
 use crate::controller::Controller;
 use crate::gpu::{GpuContext, GpuError};
 use crate::model::QuadParams;
 use crate::mppi::{GpuBackend, Mppi, MppiParams};
 use crate::objective::{GateProgress, GateProgressParams};
+use crate::record::{self, Sink};
 use crate::render::{Camera, OFFSCREEN_FORMAT, Offscreen, SceneRenderer};
 use crate::sim::{RunReport, SimConfig, Simulation};
 use crate::track::{GateFrame, Track};
@@ -92,6 +93,10 @@ struct RaceApp {
     renderer: SceneRenderer,
     target: Option<(Offscreen, egui::TextureId)>,
     report: Option<RunReport>,
+    /// The Record toggle's recording, while on.
+    recording: Option<LiveRecording>,
+    /// Where the toggle records: an `.rrd` path, or empty for the viewer at Rerun's default address.
+    record_to: String,
     frame_ms: f64,
     last_frame: Instant,
 }
@@ -116,6 +121,8 @@ impl RaceApp {
             fan_stride: 4,
             target: None,
             report: None,
+            recording: None,
+            record_to: String::from("mppi-racing.rrd"),
             frame_ms: 0.0,
             last_frame: Instant::now(),
             ctx,
@@ -128,12 +135,44 @@ impl RaceApp {
             return;
         }
         self.sim.control(&mut self.mppi);
+        if let Some(recording) = &mut self.recording {
+            recording.log(&self.sim, &mut self.mppi);
+        }
         self.trail.push(self.sim.state());
         self.sim.advance(&mut |_| {});
     }
 
+    /// The Record toggle: starts or stops recording.
+    fn toggle_recording(&mut self) {
+        self.refused = None;
+        if let Some(recording) = self.recording.take() {
+            if let Err(e) = recording.stop(&self.sim, &self.mppi) {
+                self.refused = Some(e.to_string());
+            }
+            return;
+        }
+        let sink = if self.record_to.trim().is_empty() {
+            Sink::Viewer(record::DEFAULT_VIEWER_URL.to_owned())
+        } else {
+            Sink::File(self.record_to.trim().into())
+        };
+        match LiveRecording::start(
+            &sink,
+            &self.track,
+            &self.quad,
+            self.mppi.params(),
+            self.mppi.backend(),
+        ) {
+            Ok(recording) => self.recording = Some(recording),
+            Err(e) => self.refused = Some(e.to_string()),
+        }
+    }
+
     /// Starts the race again with the current parameters.
     fn reset(&mut self) -> Result<(), AppError> {
+        if self.recording.is_some() {
+            self.toggle_recording(); // a recording holds one race
+        }
         self.mppi = controller(
             &self.ctx,
             &self.track,
@@ -178,6 +217,21 @@ impl RaceApp {
             }
         });
         ui.add(egui::Slider::new(&mut self.steps_per_frame, 1..=10).text("control steps / frame"));
+        ui.horizontal(|ui| {
+            let label = if self.recording.is_some() {
+                "Stop recording"
+            } else {
+                "Record"
+            };
+            if ui.button(label).clicked() {
+                self.toggle_recording();
+            }
+            ui.add_enabled(
+                self.recording.is_none(),
+                egui::TextEdit::singleline(&mut self.record_to)
+                    .hint_text("file.rrd, or empty: the Rerun viewer"),
+            );
+        });
         ui.separator();
         ui.label("MPPI (applied at the next control step)");
         let mut edited = self.edited.clone();
@@ -340,6 +394,9 @@ impl eframe::App for RaceApp {
         if self.sim.over() && self.report.is_none() {
             self.report = Some(self.sim.report(&self.mppi, false));
             self.playing = false;
+            if self.recording.is_some() {
+                self.toggle_recording(); // the race is over: close the file
+            }
         }
         egui::Panel::left("tuning")
             .default_size(300.0)

@@ -10,13 +10,14 @@ use std::sync::Arc;
 
 use glam::DVec3;
 
-use crate::controller::Diagnostics;
+use crate::controller::{Controller, Diagnostics};
 use crate::gpu::{GpuContext, GpuError};
 use crate::model::{QuadParams, State, position_of};
 use crate::mppi::{GpuBackend, Mppi, MppiParams};
 use crate::objective::{GateProgress, GateProgressParams};
+use crate::record::{self, RecordError, Recorder, Sink};
 use crate::render::{Camera, Offscreen, SceneLines, SceneRenderer, write_png};
-use crate::sim::{self, SimConfig};
+use crate::sim::{self, SimConfig, Simulation, StepView};
 use crate::track::{GateFrame, Track};
 
 /// Speed at which the trail turns fully red, m/s.
@@ -62,6 +63,61 @@ pub fn scene_lines(
     lines.predicted(&diagnostics.predicted);
     lines.drone(x, quad);
     lines
+}
+
+/// The window's Record toggle: a [`Recorder`] fed from a [`Simulation`] stepped by hand, logging
+/// exactly what `fly --record` logs.
+pub struct LiveRecording {
+    recorder: Recorder,
+}
+
+impl LiveRecording {
+    /// Opens `sink` and logs the scene and the run's parameters.
+    ///
+    /// # Errors
+    /// The sink cannot be opened (unwritable file, unreachable viewer).
+    pub fn start(
+        sink: &Sink,
+        track: &Track,
+        quad: &QuadParams,
+        params: &MppiParams,
+        backend: &str,
+    ) -> Result<Self, RecordError> {
+        let mut recorder = Recorder::open(sink, record::DEFAULT_BEST_SAMPLES)?;
+        let metadata = format!(
+            "# mppi-racing run (interactive)\n\n| parameter | value |\n|---|---|\n\
+             | track | {} |\n| solver | mppi ({backend}) |\n| seed | {} |\n| samples M | {} |\n\
+             | horizon K | {} |\n| Δt | {} s |\n| λ | {} |\n| σ collective, roll, pitch, yaw | {:?} N/s |\n",
+            track.name,
+            params.seed,
+            params.samples,
+            params.horizon,
+            params.dt_s,
+            params.lambda,
+            params.sigma.as_array()
+        );
+        recorder.log_setup(track, quad, &metadata);
+        Ok(Self { recorder })
+    }
+
+    /// Logs the control step `sim` has just taken with `controller`.
+    pub fn log(&mut self, sim: &Simulation, controller: &mut dyn Controller) {
+        self.recorder.log_step(&mut StepView {
+            time_s: sim.time_s(),
+            state: sim.state(),
+            input: sim.input(),
+            controller,
+            lap: sim.lap(),
+        });
+    }
+
+    /// Logs the run's metrics and closes the recording.
+    ///
+    /// # Errors
+    /// Logging or flushing failed.
+    pub fn stop(self, sim: &Simulation, controller: &dyn Controller) -> Result<(), RecordError> {
+        self.recorder.finish(&sim.report(controller, false))
+    }
 }
 
 /// What `gui --screenshot` renders.
