@@ -7,6 +7,7 @@
 //! rendered into an offscreen texture that egui shows as an image, the pattern rerun's viewer
 //! uses; the fan is pulled from the kernels' buffers by the vertex shader, never copied.
 
+use std::collections::VecDeque;
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -16,12 +17,12 @@ use eframe::egui_wgpu;
 use super::{LiveRecording, Trail, scene_lines};
 use crate::controller::Controller;
 use crate::gpu::{GpuContext, GpuError};
-use crate::model::QuadParams;
+use crate::model::{P, QuadParams, T};
 use crate::mppi::{GpuBackend, Mppi, MppiParams};
 use crate::objective::{GateProgress, GateProgressParams};
 use crate::record::{self, Sink};
 use crate::render::{Camera, OFFSCREEN_FORMAT, Offscreen, SceneRenderer};
-use crate::sim::{RunReport, SimConfig, Simulation};
+use crate::sim::{self, RunReport, SimConfig, Simulation};
 use crate::track::{GateFrame, Track};
 
 /// Opens the window on `track`; returns when it is closed.
@@ -73,6 +74,48 @@ pub enum AppError {
     Window(String),
 }
 
+/// Control steps kept in the live plots (10 s at 50 Hz).
+const PLOT_STEPS: usize = 500;
+
+/// The live plots' series, the last [`PLOT_STEPS`] control steps.
+#[derive(Default)]
+struct Plots {
+    /// Per series name, its (time, value) points.
+    series: Vec<(&'static str, VecDeque<[f64; 2]>)>,
+}
+
+impl Plots {
+    fn push(&mut self, name: &'static str, t: f64, value: f64) {
+        let index = self
+            .series
+            .iter()
+            .position(|(n, _)| *n == name)
+            .unwrap_or_else(|| {
+                self.series.push((name, VecDeque::new()));
+                self.series.len() - 1
+            });
+        let points = &mut self.series[index].1;
+        if points.len() == PLOT_STEPS {
+            points.pop_front();
+        }
+        points.push_back([t, value]);
+    }
+
+    /// One plot of the named series.
+    fn show(&self, ui: &mut egui::Ui, id: &str, names: &[&str], height: f32) {
+        egui_plot::Plot::new(id)
+            .height(height)
+            .legend(egui_plot::Legend::default())
+            .allow_scroll(false)
+            .show(ui, |plot| {
+                for (name, points) in self.series.iter().filter(|(n, _)| names.contains(n)) {
+                    let points: Vec<[f64; 2]> = points.iter().copied().collect();
+                    plot.line(egui_plot::Line::new(*name, points));
+                }
+            });
+    }
+}
+
 /// The window's state: the race, its controller, and what the panel edits.
 struct RaceApp {
     ctx: Arc<GpuContext>,
@@ -90,6 +133,9 @@ struct RaceApp {
     steps_per_frame: u32,
     fan_stride: u32,
     camera: Camera,
+    /// Keep the camera's target on the drone.
+    follow: bool,
+    plots: Plots,
     renderer: SceneRenderer,
     target: Option<(Offscreen, egui::TextureId)>,
     report: Option<RunReport>,
@@ -110,6 +156,8 @@ impl RaceApp {
             sim: Simulation::new(track, track.laps, &quad, &SimConfig::default()),
             frames: track.frames(),
             camera: Camera::framing(track),
+            follow: false,
+            plots: Plots::default(),
             track: track.clone(),
             quad,
             mppi,
@@ -138,6 +186,15 @@ impl RaceApp {
         if let Some(recording) = &mut self.recording {
             recording.log(&self.sim, &mut self.mppi);
         }
+        let (t, x, d) = (self.sim.time_s(), self.sim.state(), self.mppi.diagnostics());
+        self.plots.push("speed (m/s)", t, sim::speed(x));
+        self.plots.push("total thrust (N)", t, sim::total_thrust(x));
+        for (r, name) in ["T1", "T2", "T3", "T4"].into_iter().enumerate() {
+            self.plots.push(name, t, x[T + r]);
+        }
+        self.plots.push("MPPI step (ms)", t, d.solve_s * 1e3);
+        self.plots.push("min cost", t, d.min_cost);
+        self.plots.push("effective samples", t, d.effective_samples);
         self.trail.push(self.sim.state());
         self.sim.advance(&mut |_| {});
     }
@@ -186,6 +243,7 @@ impl RaceApp {
             &SimConfig::default(),
         );
         self.trail = Trail::default();
+        self.plots = Plots::default();
         self.report = None;
         Ok(())
     }
@@ -266,6 +324,7 @@ impl RaceApp {
             ui.colored_label(egui::Color32::LIGHT_RED, format!("refused: {reason}"));
         }
         ui.add(egui::Slider::new(&mut self.fan_stride, 1..=64).text("draw every n-th sample"));
+        ui.checkbox(&mut self.follow, "camera follows the drone");
         ui.separator();
         let d = self.mppi.diagnostics();
         ui.label(format!(
@@ -288,6 +347,28 @@ impl RaceApp {
         }
     }
 
+    fn plots(&self, ui: &mut egui::Ui) {
+        ui.columns(4, |columns| {
+            let height = 150.0;
+            self.plots
+                .show(&mut columns[0], "speed", &["speed (m/s)"], height);
+            self.plots.show(
+                &mut columns[1],
+                "thrust",
+                &["total thrust (N)", "T1", "T2", "T3", "T4"],
+                height,
+            );
+            self.plots
+                .show(&mut columns[2], "solve", &["MPPI step (ms)"], height);
+            self.plots.show(
+                &mut columns[3],
+                "optimizer",
+                &["min cost", "effective samples"],
+                height,
+            );
+        });
+    }
+
     /// The 3D view: orbit with the left button, zoom with the wheel.
     fn viewport(&mut self, ui: &mut egui::Ui, frame: &eframe::Frame) {
         let size = ui.available_size();
@@ -295,6 +376,10 @@ impl RaceApp {
             egui::Rect::from_min_size(ui.cursor().min, size),
             egui::Sense::drag(),
         );
+        if self.follow {
+            let x = self.sim.state();
+            self.camera.target = glam::Vec3::new(x[P] as f32, x[P + 1] as f32, x[P + 2] as f32);
+        }
         let drag = response.drag_delta();
         self.camera.yaw -= 0.01 * drag.x;
         self.camera.pitch = (self.camera.pitch + 0.01 * drag.y).clamp(0.05, 1.5);
@@ -401,6 +486,7 @@ impl eframe::App for RaceApp {
         egui::Panel::left("tuning")
             .default_size(300.0)
             .show(ui, |ui| self.panel(ui));
+        egui::Panel::bottom("plots").show(ui, |ui| self.plots(ui));
         egui::CentralPanel::no_frame().show(ui, |ui| self.viewport(ui, frame));
     }
 }
