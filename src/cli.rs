@@ -575,7 +575,7 @@ fn gui(args: &GuiArgs) -> Result<(), CliError> {
         .map_err(|e| CliError::BadInput(e.to_string()))?;
     let Some(screenshot) = &args.screenshot else {
         return viewer::app::run(&track, params).map_err(|e| match e {
-            viewer::app::AppError::Input(msg) => CliError::BadInput(msg),
+            viewer::ViewerError::Input(msg) => CliError::BadInput(msg),
             other => CliError::Failed(other.into()),
         });
     };
@@ -595,7 +595,7 @@ fn gui(args: &GuiArgs) -> Result<(), CliError> {
         params,
     };
     let report = viewer::screenshot(&track, &request, screenshot).map_err(|e| match e {
-        viewer::ScreenshotError::Input(msg) => CliError::BadInput(msg),
+        viewer::ViewerError::Input(msg) => CliError::BadInput(msg),
         other => CliError::Failed(other.into()),
     })?;
     writeln!(

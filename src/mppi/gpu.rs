@@ -38,7 +38,7 @@ const KERNEL_SOURCES: [&str; 5] = [
 /// `Iteration` of `shaders/mppi.wgsl`, field for field.
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
-struct IterationUniform {
+struct IterationBlock {
     /// Start state: p, v, q (w, x, y, z), ω, T, each padded to four words.
     x0: [[f32; 4]; 5],
     sigma: [f32; 4],
@@ -74,7 +74,7 @@ fn model_words(quad: &QuadParams) -> [[f32; 4]; 5] {
 
 /// Device buffers sized for `M` samples and `K` steps.
 struct Buffers {
-    uniform: wgpu::Buffer,
+    iteration: wgpu::Buffer,
     nominal: wgpu::Buffer,
     params: wgpu::Buffer,
     params_words: usize,
@@ -99,8 +99,6 @@ pub struct GpuBackend {
     bind_group: wgpu::BindGroup,
     /// Reused for the cost parameters of each iteration.
     words: Vec<f32>,
-    /// λ of the last iteration, for colouring the fan by weight.
-    lambda: f32,
 }
 
 impl GpuBackend {
@@ -174,29 +172,15 @@ impl GpuBackend {
             buffers,
             bind_group,
             words: Vec::new(),
-            lambda: params.lambda as f32,
             ctx,
         })
     }
 
-    /// The sampled positions of the last iteration, sample-major `[m · (K + 1) + k]`, one
-    /// `vec4<f32>` (x, y, z, 1) each: a `STORAGE | VERTEX` buffer for drawing the fan.
-    #[must_use]
-    pub fn paths_buffer(&self) -> &wgpu::Buffer {
-        &self.buffers.paths
-    }
-
-    /// The device context the kernels run on.
-    #[must_use]
-    pub fn context(&self) -> &Arc<GpuContext> {
-        &self.ctx
-    }
-
-    fn uniform(&self, job: &Job<'_>, objective_offset: usize) -> IterationUniform {
+    fn iteration_block(&self, job: &Job<'_>, objective_offset: usize) -> IterationBlock {
         let x = job.x0;
         let pad3 = |i: usize| [x[i], x[i + 1], x[i + 2], 0.0];
         let p = job.params;
-        IterationUniform {
+        IterationBlock {
             x0: [
                 pad3(P),
                 pad3(V),
@@ -283,9 +267,9 @@ impl Buffers {
             })
         };
         Ok(Self {
-            uniform: device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            iteration: device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
                 label: Some("mppi iteration"),
-                contents: bytemuck::bytes_of(&IterationUniform::zeroed()),
+                contents: bytemuck::bytes_of(&IterationBlock::zeroed()),
                 usage: U::STORAGE | U::COPY_DST,
             }),
             nominal: storage("mppi nominal", k * vec4, U::COPY_DST),
@@ -308,7 +292,14 @@ impl Buffers {
 
 fn bind(ctx: &GpuContext, layout: &wgpu::BindGroupLayout, b: &Buffers) -> wgpu::BindGroup {
     let buffers = [
-        &b.uniform, &b.nominal, &b.params, &b.costs, &b.inputs, &b.paths, &b.scratch, &b.result,
+        &b.iteration,
+        &b.nominal,
+        &b.params,
+        &b.costs,
+        &b.inputs,
+        &b.paths,
+        &b.scratch,
+        &b.result,
     ];
     ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
         label: Some("mppi"),
@@ -335,7 +326,6 @@ impl Backend for GpuBackend {
 
     fn iterate(&mut self, job: &Job<'_>, nominal: &mut [Input<f32>]) -> Result<Stats, GpuError> {
         self.ctx.check()?;
-        self.lambda = job.params.lambda as f32;
         self.words.clear();
         job.feasibility.gpu_params(&mut self.words);
         let objective_offset = self.words.len();
@@ -350,9 +340,9 @@ impl Backend for GpuBackend {
         let queue = &self.ctx.queue;
         let b = &self.buffers;
         queue.write_buffer(
-            &b.uniform,
+            &b.iteration,
             0,
-            bytemuck::bytes_of(&self.uniform(job, objective_offset)),
+            bytemuck::bytes_of(&self.iteration_block(job, objective_offset)),
         );
         queue.write_buffer(&b.nominal, 0, bytemuck::cast_slice(nominal));
         queue.write_buffer(&b.params, 0, bytemuck::cast_slice(&self.words));
@@ -409,14 +399,14 @@ impl Backend for GpuBackend {
         Ok(())
     }
 
-    fn fan(&self) -> Option<FanSource<'_>> {
+    fn fan(&self, lambda: f32) -> Option<FanSource<'_>> {
         Some(FanSource {
             paths: &self.buffers.paths,
             costs: &self.buffers.costs,
             min_cost: &self.buffers.scratch,
             samples: self.samples,
             horizon: self.horizon,
-            lambda: self.lambda,
+            lambda,
         })
     }
 

@@ -80,7 +80,8 @@ pub trait Backend: Send {
     /// What it runs on, in words.
     fn adapter(&self) -> String;
 
-    /// One iteration around `nominal`, which is replaced by the weighted average.
+    /// One iteration around `nominal`, which is replaced by the weighted average (and left
+    /// unchanged when the iteration fails).
     ///
     /// # Errors
     /// A GPU fault; the CPU backend does not fail.
@@ -96,8 +97,8 @@ pub trait Backend: Send {
     }
 
     /// The last iteration's sampled trajectories where they live on the GPU, for drawing the
-    /// fan without a copy; `None` on the CPU.
-    fn fan(&self) -> Option<FanSource<'_>> {
+    /// fan without a copy, coloured by their weights at temperature `lambda`; `None` on the CPU.
+    fn fan(&self, _lambda: f32) -> Option<FanSource<'_>> {
         None
     }
 
@@ -328,13 +329,12 @@ impl Mppi {
             objective: &*self.objective,
             feasibility: &self.feasibility,
         };
-        let before = self.nominal.clone();
         match self.backend.iterate(&job, &mut self.nominal) {
+            // A failed iteration leaves the nominal as it was, so the CPU redoes the same one.
             Err(e) if self.fall_back => {
                 eprintln!("warning: {e}; continuing on the CPU backend");
                 self.backend = Box::new(CpuBackend::new(&self.quad));
                 self.fall_back = false;
-                self.nominal = before;
                 self.backend.iterate(&job, &mut self.nominal)
             }
             other => other,
@@ -439,7 +439,7 @@ impl Controller for Mppi {
     }
 
     fn fan(&self) -> Option<FanSource<'_>> {
-        self.backend.fan()
+        self.backend.fan(self.params.lambda as f32)
     }
 
     fn sampled_paths(&mut self, n: usize) -> Vec<(f64, Vec<DVec3>)> {

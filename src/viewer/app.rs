@@ -14,12 +14,11 @@ use std::time::Instant;
 use eframe::egui;
 use eframe::egui_wgpu;
 
-use super::{LiveRecording, Trail, scene_lines};
+use super::{LiveRecording, Trail, ViewerError, gpu_controller, scene_lines};
 use crate::controller::Controller;
-use crate::gpu::{GpuContext, GpuError};
+use crate::gpu::GpuContext;
 use crate::model::{P, QuadParams, T};
-use crate::mppi::{GpuBackend, Mppi, MppiParams};
-use crate::objective::{GateProgress, GateProgressParams};
+use crate::mppi::{Mppi, MppiParams};
 use crate::record::{self, Sink};
 use crate::render::{Camera, OFFSCREEN_FORMAT, Offscreen, SceneRenderer};
 use crate::sim::{self, RunReport, SimConfig, Simulation};
@@ -29,9 +28,9 @@ use crate::track::{GateFrame, Track};
 ///
 /// # Errors
 /// No display, no GPU adapter, or eframe failed to start.
-pub fn run(track: &Track, params: MppiParams) -> Result<(), AppError> {
+pub fn run(track: &Track, params: MppiParams) -> Result<(), ViewerError> {
     if std::env::var_os("DISPLAY").is_none() && std::env::var_os("WAYLAND_DISPLAY").is_none() {
-        return Err(AppError::NoDisplay);
+        return Err(ViewerError::NoDisplay);
     }
     let ctx = GpuContext::new()?;
     let state = RaceApp::new(Arc::clone(&ctx), track, params)?;
@@ -52,26 +51,7 @@ pub fn run(track: &Track, params: MppiParams) -> Result<(), AppError> {
         ..Default::default()
     };
     eframe::run_native("mppi-racing", options, Box::new(|_| Ok(Box::new(state))))
-        .map_err(|e| AppError::Window(e.to_string()))
-}
-
-/// Why the window did not open.
-#[derive(Debug, thiserror::Error)]
-pub enum AppError {
-    /// Neither `DISPLAY` nor `WAYLAND_DISPLAY` is set.
-    #[error(
-        "no display (DISPLAY and WAYLAND_DISPLAY are unset): use `mppi-racing fly` to fly headless, or `gui --screenshot out.png` to render offscreen"
-    )]
-    NoDisplay,
-    /// No adapter, or the kernels failed to build.
-    #[error(transparent)]
-    Gpu(#[from] GpuError),
-    /// The parameters are out of range.
-    #[error("{0}")]
-    Input(String),
-    /// eframe could not open the window.
-    #[error("cannot open the window: {0}")]
-    Window(String),
+        .map_err(|e| ViewerError::Window(e.to_string()))
 }
 
 /// Control steps kept in the live plots (10 s at 50 Hz).
@@ -148,9 +128,9 @@ struct RaceApp {
 }
 
 impl RaceApp {
-    fn new(ctx: Arc<GpuContext>, track: &Track, params: MppiParams) -> Result<Self, AppError> {
+    fn new(ctx: Arc<GpuContext>, track: &Track, params: MppiParams) -> Result<Self, ViewerError> {
         let quad = QuadParams::default();
-        let mppi = controller(&ctx, track, &quad, params.clone())?;
+        let mppi = gpu_controller(&ctx, track, &quad, params.clone())?;
         Ok(Self {
             renderer: SceneRenderer::new(Arc::clone(&ctx), OFFSCREEN_FORMAT)?,
             sim: Simulation::new(track, track.laps, &quad, &SimConfig::default()),
@@ -226,11 +206,11 @@ impl RaceApp {
     }
 
     /// Starts the race again with the current parameters.
-    fn reset(&mut self) -> Result<(), AppError> {
+    fn reset(&mut self) -> Result<(), ViewerError> {
         if self.recording.is_some() {
             self.toggle_recording(); // a recording holds one race
         }
-        self.mppi = controller(
+        self.mppi = gpu_controller(
             &self.ctx,
             &self.track,
             &self.quad,
@@ -447,23 +427,6 @@ impl RaceApp {
             egui::Image::new(egui::load::SizedTexture::new(*id, size)),
         );
     }
-}
-
-/// MPPI with the gate objective on `ctx`'s GPU.
-fn controller(
-    ctx: &Arc<GpuContext>,
-    track: &Track,
-    quad: &QuadParams,
-    params: MppiParams,
-) -> Result<Mppi, AppError> {
-    let objective = Box::new(GateProgress::new(
-        GateProgressParams::default(),
-        track.frames(),
-    ));
-    let backend = GpuBackend::new(Arc::clone(ctx), quad, &params, &*objective)?;
-    Ok(Mppi::for_track(track, quad, params, objective)
-        .map_err(|e| AppError::Input(e.to_string()))?
-        .on_backend(Box::new(backend), false))
 }
 
 impl eframe::App for RaceApp {

@@ -157,18 +157,11 @@ pub fn screenshot(
     track: &Track,
     request: &ScreenshotRequest,
     path: &Path,
-) -> Result<ScreenshotReport, ScreenshotError> {
+) -> Result<ScreenshotReport, ViewerError> {
     let ctx = GpuContext::new()?;
     let quad = QuadParams::default();
     let frames = track.frames();
-    let objective = Box::new(GateProgress::new(
-        GateProgressParams::default(),
-        frames.clone(),
-    ));
-    let backend = GpuBackend::new(Arc::clone(&ctx), &quad, &request.params, &*objective)?;
-    let mut mppi = Mppi::for_track(track, &quad, request.params.clone(), objective)
-        .map_err(|e| ScreenshotError::Input(e.to_string()))?
-        .on_backend(Box::new(backend), false);
+    let mut mppi = gpu_controller(&ctx, track, &quad, request.params.clone())?;
     let mut renderer = SceneRenderer::new(Arc::clone(&ctx), crate::render::OFFSCREEN_FORMAT)?;
     let target = Offscreen::new(&ctx, request.width, request.height);
     let camera = Camera::framing(track);
@@ -231,13 +224,13 @@ pub fn screenshot(
         return Err(e.into());
     }
     let pixels = pixels.ok_or_else(|| {
-        ScreenshotError::Input(format!(
+        ViewerError::Input(format!(
             "the race ended after {} control steps, before frame {}",
             trail.points.len(),
             request.frames
         ))
     })?;
-    write_png(path, target.size(), &pixels).map_err(|source| ScreenshotError::Write {
+    write_png(path, target.size(), &pixels).map_err(|source| ViewerError::Write {
         path: path.display().to_string(),
         source,
     })?;
@@ -253,13 +246,18 @@ pub fn screenshot(
     })
 }
 
-/// Why a screenshot could not be taken.
+/// Why the viewer (window or screenshot) could not run.
 #[derive(Debug, thiserror::Error)]
-pub enum ScreenshotError {
+pub enum ViewerError {
+    /// Neither `DISPLAY` nor `WAYLAND_DISPLAY` is set.
+    #[error(
+        "no display (DISPLAY and WAYLAND_DISPLAY are unset): use `mppi-racing fly` to fly headless, or `gui --screenshot out.png` to render offscreen"
+    )]
+    NoDisplay,
     /// No adapter or a GPU fault.
     #[error(transparent)]
     Gpu(#[from] GpuError),
-    /// The request cannot be met.
+    /// The request cannot be met (parameters out of range, too many frames).
     #[error("{0}")]
     Input(String),
     /// The image could not be written.
@@ -270,4 +268,27 @@ pub enum ScreenshotError {
         /// Why.
         source: std::io::Error,
     },
+    /// eframe could not open the window.
+    #[error("cannot open the window: {0}")]
+    Window(String),
+}
+
+/// MPPI with the gate objective on `ctx`'s GPU: what the viewer flies.
+///
+/// # Errors
+/// The parameters are out of range or the kernels fail to build.
+pub fn gpu_controller(
+    ctx: &Arc<GpuContext>,
+    track: &Track,
+    quad: &QuadParams,
+    params: MppiParams,
+) -> Result<Mppi, ViewerError> {
+    let objective = Box::new(GateProgress::new(
+        GateProgressParams::default(),
+        track.frames(),
+    ));
+    let backend = GpuBackend::new(Arc::clone(ctx), quad, &params, &*objective)?;
+    Ok(Mppi::for_track(track, quad, params, objective)
+        .map_err(|e| ViewerError::Input(e.to_string()))?
+        .on_backend(Box::new(backend), false))
 }
