@@ -17,9 +17,11 @@ use crate::controller::Controller;
 use crate::model::QuadParams;
 use crate::mppi::{BackendChoice, Mppi, MppiParams, NoiseSigma, benchmark_state, make_backend};
 use crate::objective::{
-    GateProgress, GateProgressParams, ProgressMeasure, QNearMode, TemporalRule,
+    GateProgress, GateProgressParams, Objective, ProgressMeasure, QNearMode, TemporalRule,
+    Tracking, TrackingParams,
 };
 use crate::record::{self, Recorder, Sink};
+use crate::reference::{self, PlanError, PlanProblem, PlanSettings, Trajectory};
 use crate::sim::{self, SimConfig};
 use crate::track::Track;
 use crate::viewer;
@@ -49,6 +51,48 @@ enum Command {
     /// (drone, gates, trail, prediction, the fan of sampled trajectories), with a tuning panel.
     /// `--screenshot` renders offscreen instead and writes a PNG.
     Gui(GuiArgs),
+    /// Plan a time-optimal reference trajectory through a track's gates (the tracking and
+    /// contouring objectives follow it), or solve CPC's Split-S problem to check the planner.
+    Plan(PlanArgs),
+}
+
+/// Built-in planning problems.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum PlanProblemKind {
+    /// `rpg_time_optimal`'s Split-S problem with CPC's quadrotor (CPC: 17.56 s).
+    CpcSplitS,
+}
+
+#[derive(Args, Debug)]
+struct PlanArgs {
+    /// Track: a built-in name, `tracks/<name>.ron`, or a path.
+    #[arg(long, default_value = "split_s", conflicts_with = "problem")]
+    track: String,
+    /// Laps (default: the track's).
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=20))]
+    laps: Option<u32>,
+    /// Solve a built-in problem instead of a track.
+    #[arg(long, value_enum)]
+    problem: Option<PlanProblemKind>,
+    /// Shooting intervals in total (default: about one per 0.3 m of the gate polyline; 400 for
+    /// the CPC problem).
+    #[arg(long, value_parser = positive_usize)]
+    intervals: Option<usize>,
+    /// Most SQP iterations.
+    #[arg(long, default_value_t = 300, value_parser = positive_usize)]
+    max_iterations: usize,
+    /// Waypoint tolerance, m (default 0.3).
+    #[arg(long)]
+    tolerance: Option<f64>,
+    /// Write the trajectory to this CSV file (atomically).
+    #[arg(short, long, value_name = "FILE.csv")]
+    output: Option<PathBuf>,
+    /// Print one JSON object instead of lines of text.
+    #[arg(long)]
+    json: bool,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
 }
 
 #[derive(Parser, Debug)]
@@ -103,6 +147,8 @@ struct BenchSolverArgs {
 enum ObjectiveKind {
     /// Reference-free gate progress (paper eqs. 7–8).
     Gate,
+    /// Track the time-optimal reference trajectory (paper eq. 9).
+    Tracking,
 }
 
 #[derive(Args, Debug)]
@@ -120,6 +166,10 @@ struct FlyArgs {
     /// Where MPPI runs (`auto`: a hardware GPU if there is one, otherwise the CPU).
     #[arg(long, value_enum, default_value_t = BackendChoice::Auto)]
     backend: BackendChoice,
+    /// Reference trajectory CSV (from `mppi-racing plan`); default: the one shipped for a
+    /// built-in track. Every objective is compared with it (`time_ratio`).
+    #[arg(long, value_name = "FILE.csv")]
+    reference: Option<PathBuf>,
     /// Laps to fly (default: the track's own).
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
     laps: Option<u32>,
@@ -165,6 +215,24 @@ struct FlyArgs {
     /// Weight of the crossing offset from the gate centre, per m².
     #[arg(long, default_value_t = GateProgressParams::default().center_weight, value_parser = non_negative_f64)]
     center_weight: f64,
+    /// Tracking: weight of the position error, per m².
+    #[arg(long, default_value_t = TrackingParams::default().position, value_parser = non_negative_f64)]
+    q_position: f64,
+    /// Tracking: weight of the velocity error, per (m/s)².
+    #[arg(long, default_value_t = TrackingParams::default().velocity, value_parser = non_negative_f64)]
+    q_velocity: f64,
+    /// Tracking: weight of the attitude error `1 − (q·q_ref)²`.
+    #[arg(long, default_value_t = TrackingParams::default().attitude, value_parser = non_negative_f64)]
+    q_attitude: f64,
+    /// Tracking: weight of the body-rate error, per (rad/s)².
+    #[arg(long, default_value_t = TrackingParams::default().body_rate, value_parser = non_negative_f64)]
+    q_body_rate: f64,
+    /// Tracking: input weight R, per (N/s)² of rotor-thrust rate.
+    #[arg(long, default_value_t = TrackingParams::default().input, value_parser = non_negative_f64)]
+    r_input: f64,
+    /// Tracking: terminal weight `Q_K = q_terminal · Q`.
+    #[arg(long, default_value_t = TrackingParams::default().terminal, value_parser = non_negative_f64)]
+    q_terminal: f64,
     /// The temporal condition on predicted gate passes.
     #[arg(long, value_enum, default_value_t = GateProgressParams::default().temporal_rule)]
     temporal_rule: TemporalRule,
@@ -248,6 +316,7 @@ pub fn main() -> ExitCode {
         Some(Command::Fly(args)) => fly(&args),
         Some(Command::BenchSolver(args)) => bench_solver(&args),
         Some(Command::Gui(args)) => gui(&args),
+        Some(Command::Plan(args)) => plan(&args),
         None => gui(&GuiArgs::parse_from(["gui"])),
     };
     match result {
@@ -272,6 +341,116 @@ enum CliError {
     Failed(anyhow::Error),
 }
 
+#[expect(
+    clippy::too_many_lines,
+    reason = "problem, progress, checks and both output forms in order"
+)]
+fn plan(args: &PlanArgs) -> Result<(), CliError> {
+    let track = match args.problem {
+        Some(PlanProblemKind::CpcSplitS) => None,
+        None => Some(Track::resolve(&args.track).map_err(|e| CliError::BadInput(e.to_string()))?),
+    };
+    let laps = args.laps.or(track.as_ref().map(|t| t.laps)).unwrap_or(1);
+    let mut problem = match &track {
+        None => PlanProblem::cpc_split_s(),
+        Some(track) => PlanProblem::for_track(track, laps, &QuadParams::default()),
+    };
+    if let Some(n) = args.intervals {
+        problem.intervals = n;
+    }
+    if let Some(tol) = args.tolerance {
+        problem.tolerance_m = tol;
+    }
+    let settings = PlanSettings {
+        max_iterations: args.max_iterations,
+        ..PlanSettings::default()
+    };
+    let bar = if args.quiet {
+        ProgressBar::hidden()
+    } else {
+        let bar = ProgressBar::new(settings.max_iterations as u64);
+        bar.set_style(
+            ProgressStyle::with_template(
+                "{spinner} plan {msg} [{bar:30}] {pos}/{len} SQP iterations ({elapsed})",
+            )
+            .map_err(|e| CliError::Failed(e.into()))?
+            .progress_chars("=> "),
+        );
+        bar.set_message(problem.name.clone());
+        bar
+    };
+    let name = problem.name.clone();
+    let result = reference::plan(&problem, &settings, &mut |p| {
+        bar.set_position(p.iteration as u64);
+        bar.set_message(format!(
+            "{name}: {:.3} s, defect {:.1e}, step {:.2}",
+            p.total_time_s, p.max_defect, p.step
+        ));
+    });
+    bar.finish_and_clear();
+    let planned = result.map_err(|e| match e {
+        PlanError::Invalid(_) => CliError::BadInput(e.to_string()),
+        PlanError::Qp { .. } => CliError::Failed(e.into()),
+    })?;
+    let flies = match (&track, &args.output) {
+        (Some(track), Some(path)) => planned
+            .trajectory
+            .check_flies(track, laps, path)
+            .map_err(|e| e.to_string()),
+        (Some(track), None) => planned
+            .trajectory
+            .check_flies(track, laps, std::path::Path::new("<plan>"))
+            .map_err(|e| e.to_string()),
+        (None, _) => Ok(planned.total_time_s),
+    };
+    if let Some(path) = &args.output {
+        planned
+            .trajectory
+            .save(path)
+            .map_err(|e| CliError::Failed(e.into()))?;
+    }
+    if args.json {
+        let json = serde_json::json!({
+            "problem": problem.name,
+            "laps": laps,
+            "intervals": planned.trajectory.samples.len() - 1,
+            "total_time_s": planned.total_time_s,
+            "iterations": planned.iterations,
+            "converged": planned.converged,
+            "max_waypoint_miss_m": planned.max_waypoint_miss_m,
+            "max_limit_violation": planned.max_limit_violation,
+            "max_dynamics_defect_m": planned.max_dynamics_defect_m,
+            "solve_s": planned.solve_s,
+            "flies_track": flies.is_ok(),
+        });
+        println!("{json}");
+    } else {
+        println!(
+            "{}: {:.3} s in {} SQP iterations ({}), {:.1} s to solve; waypoint distance max {:.3} m, \
+             limit violation max {:.1e}, dynamics defect (1 ms re-simulation) max {:.1e} m",
+            problem.name,
+            planned.total_time_s,
+            planned.iterations,
+            if planned.converged {
+                "converged"
+            } else {
+                "iteration limit"
+            },
+            planned.solve_s,
+            planned.max_waypoint_miss_m,
+            planned.max_limit_violation,
+            planned.max_dynamics_defect_m,
+        );
+        if let Some(path) = &args.output {
+            println!("wrote {}", path.display());
+        }
+    }
+    if let Err(e) = flies {
+        return Err(CliError::Failed(anyhow::anyhow!(e)));
+    }
+    Ok(())
+}
+
 fn fly(args: &FlyArgs) -> Result<(), CliError> {
     let track = Track::resolve(&args.track).map_err(|e| CliError::BadInput(e.to_string()))?;
     let laps = args.laps.unwrap_or(track.laps);
@@ -279,7 +458,13 @@ fn fly(args: &FlyArgs) -> Result<(), CliError> {
         thrust_rate_max_n_per_s: args.thrust_rate_max,
         ..QuadParams::default()
     };
-    let mut controller = controller(args, &track, &quad)?;
+    let reference = load_reference(args, &track, laps)?;
+    let mut controller = controller(
+        args,
+        &track,
+        &quad,
+        reference.as_ref().map(|(r, _)| r.clone()),
+    )?;
     let config = SimConfig {
         control_period_s: args.period_ms * 1e-3,
         ..SimConfig::default()
@@ -341,6 +526,9 @@ fn fly(args: &FlyArgs) -> Result<(), CliError> {
     );
     bar.finish_and_clear();
     report.seed = args.seed;
+    if let Some((reference, time)) = &reference {
+        report.compare_with_reference(reference, *time, args.objective == ObjectiveKind::Tracking);
+    }
     if let Some(r) = recorder {
         r.finish(&report).map_err(|e| CliError::Failed(e.into()))?;
     }
@@ -363,7 +551,38 @@ fn fly(args: &FlyArgs) -> Result<(), CliError> {
 }
 
 /// The MPPI controller the `fly` arguments describe.
-fn controller(args: &FlyArgs, track: &Track, quad: &QuadParams) -> Result<Mppi, CliError> {
+/// The reference of a flight with its race time: `--reference`, else the shipped one of a
+/// built-in track (none for other tracks, which only the tracking objective then refuses).
+fn load_reference(
+    args: &FlyArgs,
+    track: &Track,
+    laps: u32,
+) -> Result<Option<(Arc<Trajectory>, f64)>, CliError> {
+    let bad = |e: reference::ReferenceError| CliError::BadInput(e.to_string());
+    let (trajectory, path) = match &args.reference {
+        Some(path) => (Trajectory::load(path).map_err(bad)?, path.clone()),
+        None => match Trajectory::builtin(&track.name) {
+            Some(t) => (t, PathBuf::from(format!("tracks/{}_ref.csv", track.name))),
+            None if args.objective == ObjectiveKind::Tracking => {
+                return Err(CliError::BadInput(format!(
+                    "track '{}' has no shipped reference: make one with `mppi-racing plan --track \
+                     {} -o ref.csv` and pass `--reference ref.csv`",
+                    track.name, args.track
+                )));
+            }
+            None => return Ok(None),
+        },
+    };
+    let time = trajectory.check_flies(track, laps, &path).map_err(bad)?;
+    Ok(Some((Arc::new(trajectory), time)))
+}
+
+fn controller(
+    args: &FlyArgs,
+    track: &Track,
+    quad: &QuadParams,
+    reference: Option<Arc<Trajectory>>,
+) -> Result<Mppi, CliError> {
     let sigma = NoiseSigma {
         collective: args.sigma_collective,
         roll: args.sigma_differential,
@@ -379,7 +598,7 @@ fn controller(args: &FlyArgs, track: &Track, quad: &QuadParams) -> Result<Mppi, 
         seed: args.seed,
         noise_hold_steps: args.noise_hold,
     };
-    let objective = match args.objective {
+    let objective: Box<dyn Objective> = match args.objective {
         ObjectiveKind::Gate => Box::new(GateProgress::new(
             GateProgressParams {
                 progress: args.progress,
@@ -393,6 +612,17 @@ fn controller(args: &FlyArgs, track: &Track, quad: &QuadParams) -> Result<Mppi, 
             },
             track.frames(),
         )),
+        ObjectiveKind::Tracking => Box::new(Tracking::new(
+            TrackingParams {
+                position: args.q_position,
+                velocity: args.q_velocity,
+                attitude: args.q_attitude,
+                body_rate: args.q_body_rate,
+                input: args.r_input,
+                terminal: args.q_terminal,
+            },
+            reference.expect("load_reference gives tracking a reference"),
+        )),
     };
     on_backend(args.backend, track, quad, params, objective)
 }
@@ -403,7 +633,7 @@ fn on_backend(
     track: &Track,
     quad: &QuadParams,
     params: MppiParams,
-    objective: Box<dyn crate::objective::Objective>,
+    objective: Box<dyn Objective>,
 ) -> Result<Mppi, CliError> {
     params
         .validate()

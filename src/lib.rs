@@ -27,6 +27,7 @@ pub mod model;
 pub mod mppi;
 pub mod objective;
 pub mod record;
+pub mod reference;
 pub mod render;
 pub mod sim;
 pub mod track;

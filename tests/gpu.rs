@@ -11,8 +11,10 @@ use mppi_racing::gpu::{GpuContext, GpuError};
 use mppi_racing::model::{QuadParams, State, V};
 use mppi_racing::mppi::{Backend, CpuBackend, GpuBackend, Mppi, MppiParams, benchmark_state};
 use mppi_racing::objective::{
-    GateProgress, GateProgressParams, IterationContext, Objective, Rollout,
+    GateProgress, GateProgressParams, IterationContext, Objective, Rollout, Tracking,
+    TrackingParams,
 };
+use mppi_racing::reference::Trajectory;
 use mppi_racing::sim::{self, SimConfig};
 use mppi_racing::track::Track;
 
@@ -39,22 +41,22 @@ fn gate_objective(track: &Track) -> Box<dyn Objective> {
 
 /// MPPI on `ctx`'s GPU (or the CPU) for `track` with the default parameters but `samples`.
 fn controller(ctx: Option<&Arc<GpuContext>>, track: &Track, samples: usize) -> Mppi {
-    controller_falling_back(ctx, track, samples, false)
+    controller_with(ctx, track, samples, false, gate_objective(track))
 }
 
-/// [`controller`], handing over to the CPU on a GPU fault if `fall_back`.
-fn controller_falling_back(
+/// [`controller`] with `objective`, handing over to the CPU on a GPU fault if `fall_back`.
+fn controller_with(
     ctx: Option<&Arc<GpuContext>>,
     track: &Track,
     samples: usize,
     fall_back: bool,
+    objective: Box<dyn Objective>,
 ) -> Mppi {
     let quad = QuadParams::default();
     let params = MppiParams {
         samples,
         ..MppiParams::default()
     };
-    let objective = gate_objective(track);
     let backend: Box<dyn Backend> = match ctx {
         Some(ctx) => {
             Box::new(GpuBackend::new(Arc::clone(ctx), &quad, &params, &*objective).unwrap())
@@ -86,10 +88,10 @@ fn relative(a: f64, b: f64) -> f64 {
 /// Runs both backends from the same state for a few iterations (warm start, gate bookkeeping,
 /// temporal rule), each iteration from the same nominal (the CPU's), and compares every
 /// sample's cost and the updated nominal.
-fn assert_parity(track: &Track, start: &State<f64>) {
+fn assert_parity(track: &Track, start: &State<f64>, objective: fn(&Track) -> Box<dyn Objective>) {
     let Some(ctx) = gpu() else { return };
-    let mut cpu = controller(None, track, 8192);
-    let mut gpu = controller(Some(&ctx), track, 8192);
+    let mut cpu = controller_with(None, track, 8192, false, objective(track));
+    let mut gpu = controller_with(Some(&ctx), track, 8192, false, objective(track));
     for i in 0..4 {
         let t = 0.02 * f64::from(i);
         let nominal = cpu.nominal().to_vec();
@@ -143,7 +145,30 @@ fn assert_parity(track: &Track, start: &State<f64>) {
 #[test]
 fn costs_and_update_agree_with_the_cpu_cruising_at_speed() {
     let track = Track::resolve("split_s").unwrap();
-    assert_parity(&track, &benchmark_state(&track, &QuadParams::default()));
+    assert_parity(
+        &track,
+        &benchmark_state(&track, &QuadParams::default()),
+        gate_objective,
+    );
+}
+
+fn tracking_objective(track: &Track) -> Box<dyn Objective> {
+    let reference = Trajectory::builtin(&track.name).expect("shipped reference");
+    Box::new(Tracking::new(
+        TrackingParams::default(),
+        Arc::new(reference),
+    ))
+}
+
+#[test]
+fn tracking_costs_and_update_agree_with_the_cpu() {
+    // Off the reference at 0.4 s into Split-S: every error term is non-zero.
+    let track = Track::resolve("split_s").unwrap();
+    let reference = Trajectory::builtin("split_s").unwrap();
+    let mut start = reference.state_at(0.4);
+    start[0] += 0.3;
+    start[V + 1] -= 0.5;
+    assert_parity(&track, &start, tracking_objective);
 }
 
 #[test]
@@ -151,7 +176,7 @@ fn costs_and_update_agree_with_the_cpu_through_a_gate() {
     // Rollouts pass gate 2 and switch to gate 3 within the horizon: the pass reward, the temporal
     // rule, Q_near and the frame checks all act.
     let track = Track::resolve("circle").unwrap();
-    assert_parity(&track, &approaching(&track, 2, 1.5, 6.0));
+    assert_parity(&track, &approaching(&track, 2, 1.5, 6.0), gate_objective);
 }
 
 #[test]
@@ -255,7 +280,7 @@ fn a_lost_device_fails_the_step_or_falls_back_to_the_cpu() {
     for fall_back in [false, true] {
         // A device of its own: destroying it must not disturb the other tests.
         let ctx = GpuContext::new().unwrap();
-        let mut mppi = controller_falling_back(Some(&ctx), &track, 512, fall_back);
+        let mut mppi = controller_with(Some(&ctx), &track, 512, fall_back, gate_objective(&track));
         mppi.step(0.0, &x).unwrap();
         ctx.device.destroy();
         let second = mppi.step(0.02, &x);

@@ -5,8 +5,10 @@
 //! input is `u = dT/dt`, the four rotor-thrust rates. Everything is generic over [`Real`] so that
 //! the simulator, the MPPI rollouts and the OCP Jacobians use this one definition.
 
+mod dual;
 mod real;
 
+pub use dual::{Dual, Value, hessian_of_weighted, jacobian};
 pub use real::{LANES, Lanes, Real};
 
 use glam::DVec3;
@@ -267,11 +269,24 @@ pub fn rk4_step<S: Real>(
     h: S,
 ) -> (State<S>, Input<S>) {
     let u = saturate_input(c, x, u, h);
+    let mut next = rk4(c, x, &u, h);
+    // Thrust integrates exactly (it is linear in time); the clamp only removes rounding.
+    for value in &mut next[T..T + 4] {
+        *value = value.clamp_to(c.thrust_min, c.thrust_max);
+    }
+    (next, u)
+}
+
+/// The plain RK4 step of `h` seconds with `u` held, quaternion renormalised, no limits applied:
+/// smooth in `(x, u, h)`, so the planner and the OCP differentiate it (their constraints keep the
+/// limits instead of a clamp).
+#[inline(always)]
+pub fn rk4<S: Real>(c: &Constants<S>, x: &State<S>, u: &Input<S>, h: S) -> State<S> {
     let half = h * S::cst(0.5);
-    let k1 = derivative(c, x, &u);
-    let k2 = derivative(c, &axpy(x, &k1, half), &u);
-    let k3 = derivative(c, &axpy(x, &k2, half), &u);
-    let k4 = derivative(c, &axpy(x, &k3, h), &u);
+    let k1 = derivative(c, x, u);
+    let k2 = derivative(c, &axpy(x, &k1, half), u);
+    let k3 = derivative(c, &axpy(x, &k2, half), u);
+    let k4 = derivative(c, &axpy(x, &k3, h), u);
     let sixth = h / S::cst(6.0);
     let two = S::cst(2.0);
     let mut next: State<S> =
@@ -285,11 +300,7 @@ pub fn rk4_step<S: Real>(
     for value in &mut next[Q..Q + 4] {
         *value = *value * inv_norm;
     }
-    // Thrust integrates exactly (it is linear in time); the clamp only removes rounding.
-    for value in &mut next[T..T + 4] {
-        *value = value.clamp_to(c.thrust_min, c.thrust_max);
-    }
-    (next, u)
+    next
 }
 
 /// `x + h k`.

@@ -6,15 +6,19 @@
 
 mod feasibility;
 mod gate_progress;
+mod tracking;
 
 pub use feasibility::{Feasibility, FeasibilityParams};
 pub use gate_progress::{
     GateProgress, GateProgressParams, ProgressMeasure, QNearMode, TemporalRule,
 };
 
+pub use tracking::{Tracking, TrackingParams};
+
 use glam::DVec3;
 
 use crate::model::{Input, State, position_of};
+use crate::reference::Trajectory;
 
 /// What an objective knows about the current MPPI iteration.
 #[derive(Clone, Copy, Debug)]
@@ -72,4 +76,9 @@ pub trait Objective: Send + Sync {
 
     /// Appends this iteration's parameters of the WGSL twin (called after `begin_iteration`).
     fn gpu_params(&self, _out: &mut Vec<f32>) {}
+
+    /// The reference trajectory the objective follows, if it uses one (drawn by the viewer).
+    fn reference(&self) -> Option<&Trajectory> {
+        None
+    }
 }

@@ -5,7 +5,9 @@ use serde::Serialize;
 use super::{Referee, speed, total_thrust};
 use crate::controller::{Controller, Diagnostics};
 use crate::model::{Q, State, W, position_of};
+use crate::reference::Trajectory;
 use crate::track::Track;
+use glam::DVec3;
 
 /// Time series sampled at every control step.
 #[derive(Clone, Debug, Default, Serialize)]
@@ -95,6 +97,14 @@ pub struct RunReport {
     pub sim_wall_s: f64,
     /// Highest speed, m/s.
     pub max_speed_m_s: f64,
+    /// The reference's race time on this track, s, when one is given.
+    pub reference_time_s: Option<f64>,
+    /// Flight time over reference time.
+    pub time_ratio: Option<f64>,
+    /// Root mean square of the position error to the reference at equal times, m (tracking).
+    pub tracking_rmse_m: Option<f64>,
+    /// Standard deviation of that position error over the flight, m (tracking).
+    pub tracking_rmse_std_m: Option<f64>,
     /// Each gate pass.
     pub passes: Vec<super::GatePass>,
     /// Per-control-step series (thrust over time, speed, optimiser diagnostics).
@@ -102,6 +112,35 @@ pub struct RunReport {
 }
 
 impl RunReport {
+    /// Adds the comparison with a reference whose race time is `reference_time_s`; with
+    /// `tracking`, also the position error to it at equal times over the flight.
+    pub fn compare_with_reference(
+        &mut self,
+        reference: &Trajectory,
+        reference_time_s: f64,
+        tracking: bool,
+    ) {
+        self.reference_time_s = Some(reference_time_s);
+        self.time_ratio = self.flight_time_s.map(|t| t / reference_time_s);
+        if !tracking || self.series.time_s.is_empty() {
+            return;
+        }
+        let end = self.flight_time_s.unwrap_or(f64::INFINITY);
+        let errors: Vec<f64> = self
+            .series
+            .time_s
+            .iter()
+            .zip(&self.series.position_m)
+            .filter(|(t, _)| **t <= end)
+            .map(|(&t, p)| position_of(&reference.state_at(t)).distance(DVec3::from_array(*p)))
+            .collect();
+        let n = errors.len().max(1) as f64;
+        let mean = errors.iter().sum::<f64>() / n;
+        let mean_square = errors.iter().map(|e| e * e).sum::<f64>() / n;
+        self.tracking_rmse_m = Some(mean_square.sqrt());
+        self.tracking_rmse_std_m = Some((mean_square - mean * mean).max(0.0).sqrt());
+    }
+
     /// Assembles the report at the end of a run.
     #[must_use]
     pub fn new(
@@ -167,6 +206,10 @@ impl RunReport {
             solve_ms_p99: percentile(&solve_ms, 0.99),
             sim_wall_s,
             max_speed_m_s: series.speed_m_s.iter().copied().fold(0.0, f64::max),
+            reference_time_s: None,
+            time_ratio: None,
+            tracking_rmse_m: None,
+            tracking_rmse_std_m: None,
             passes,
             series,
         }

@@ -1,0 +1,320 @@
+//! Reference trajectories: the time-optimal planner that makes them, the time-indexed
+//! [`Trajectory`] with its CSV file format, and the arc-length path the contouring objective follows.
+//!
+//! The shipped references (`tracks/<name>_ref.csv`, three laps each, made by `mppi-racing plan`)
+//! are embedded in the binary like the tracks, so `fly --objective tracking` needs no file.
+
+mod path;
+mod planner;
+
+pub use path::ArcPath;
+pub use planner::{Plan, PlanError, PlanProblem, PlanProgress, PlanSettings, Ramp, plan};
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use glam::DVec3;
+
+use crate::fsutil;
+use crate::model::{INPUT_DIM, Input, Q, STATE_DIM, State, V, position_of};
+use crate::sim::Referee;
+use crate::track::Track;
+
+/// The CSV header: time, the 17 state components, the 4 inputs.
+pub const CSV_HEADER: &str = "t,px,py,pz,vx,vy,vz,qw,qx,qy,qz,wx,wy,wz,T1,T2,T3,T4,dT1,dT2,dT3,dT4";
+
+/// The references shipped in `tracks/`, by track name.
+pub const BUILTIN: [(&str, &str); 3] = [
+    ("circle", include_str!("../../tracks/circle_ref.csv")),
+    ("figure8", include_str!("../../tracks/figure8_ref.csv")),
+    ("split_s", include_str!("../../tracks/split_s_ref.csv")),
+];
+
+/// One time sample: the state and the input held from it to the next sample.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Sample {
+    /// Time from the start, s.
+    pub t: f64,
+    /// State at `t`.
+    pub x: State<f64>,
+    /// Input from `t` on (rotor-thrust rates, N/s).
+    pub u: Input<f64>,
+}
+
+/// A time-parameterised full-state trajectory, samples in increasing time.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Trajectory {
+    /// The samples.
+    pub samples: Vec<Sample>,
+}
+
+/// A reference file that cannot be used, with where the problem is.
+#[derive(Debug, thiserror::Error)]
+pub enum ReferenceError {
+    /// The file could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// What the OS said.
+        source: std::io::Error,
+    },
+    /// A line or field of the file is malformed.
+    #[error("{path}:{line}: {field}: {message}")]
+    Malformed {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line.
+        line: usize,
+        /// The column name, or `header`.
+        field: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// The trajectory does not fly the track it is meant for.
+    #[error("{path}: not a reference for track '{track}' ({laps} laps): {message}")]
+    WrongTrack {
+        /// The file.
+        path: PathBuf,
+        /// The track.
+        track: String,
+        /// Laps of the race.
+        laps: u32,
+        /// What the referee saw.
+        message: String,
+    },
+}
+
+impl Trajectory {
+    /// Duration from the first to the last sample, s.
+    #[must_use]
+    pub fn duration_s(&self) -> f64 {
+        match (self.samples.first(), self.samples.last()) {
+            (Some(a), Some(b)) => b.t - a.t,
+            _ => 0.0,
+        }
+    }
+
+    /// The state at time `t`, interpolated: position by cubic Hermite on the velocities (exact to
+    /// the third order of the flown motion), the rest linearly, the quaternion renormalised. Holds
+    /// the end states outside the time span.
+    #[must_use]
+    pub fn state_at(&self, t: f64) -> State<f64> {
+        let s = &self.samples;
+        let i = s.partition_point(|a| a.t <= t);
+        if i == 0 {
+            return s[0].x;
+        }
+        if i == s.len() {
+            return s[s.len() - 1].x;
+        }
+        let (a, b) = (&s[i - 1], &s[i]);
+        let h = b.t - a.t;
+        let f = (t - a.t) / h;
+        let mut x: State<f64> = std::array::from_fn(|j| a.x[j] + f * (b.x[j] - a.x[j]));
+        let (h00, h10, h01, h11) = (
+            2.0 * f * f * f - 3.0 * f * f + 1.0,
+            f * f * f - 2.0 * f * f + f,
+            -2.0 * f * f * f + 3.0 * f * f,
+            f * f * f - f * f,
+        );
+        for j in 0..3 {
+            x[j] = h00 * a.x[j] + h10 * h * a.x[V + j] + h01 * b.x[j] + h11 * h * b.x[V + j];
+        }
+        let norm = x[Q..Q + 4].iter().map(|v| v * v).sum::<f64>().sqrt();
+        for v in &mut x[Q..Q + 4] {
+            *v /= norm;
+        }
+        x
+    }
+
+    /// Positions of every sample, for drawing and for the arc-length path.
+    #[must_use]
+    pub fn positions(&self) -> Vec<DVec3> {
+        self.samples.iter().map(|s| position_of(&s.x)).collect()
+    }
+
+    /// The CSV text: [`CSV_HEADER`], then one line per sample.
+    #[must_use]
+    pub fn to_csv(&self) -> String {
+        let mut out = String::with_capacity(self.samples.len() * 260);
+        out.push_str(CSV_HEADER);
+        out.push('\n');
+        for s in &self.samples {
+            write!(out, "{:.6}", s.t).expect("writing to a String");
+            for v in s.x.iter().chain(&s.u) {
+                write!(out, ",{v:.9}").expect("writing to a String");
+            }
+            out.push('\n');
+        }
+        out
+    }
+
+    /// Writes the CSV atomically.
+    ///
+    /// # Errors
+    /// [`ReferenceError::Io`].
+    pub fn save(&self, path: &Path) -> Result<(), ReferenceError> {
+        fsutil::write_atomic(path, self.to_csv().as_bytes()).map_err(|source| ReferenceError::Io {
+            path: path.to_path_buf(),
+            source,
+        })
+    }
+
+    /// Parses CSV `text`; `path` names the source in errors.
+    ///
+    /// # Errors
+    /// [`ReferenceError::Malformed`] naming the line and column of the first problem.
+    pub fn from_csv(text: &str, path: &Path) -> Result<Self, ReferenceError> {
+        let bad = |line: usize, field: &str, message: String| ReferenceError::Malformed {
+            path: path.to_path_buf(),
+            line,
+            field: field.to_string(),
+            message,
+        };
+        let columns: Vec<&str> = CSV_HEADER.split(',').collect();
+        let mut lines = text
+            .lines()
+            .enumerate()
+            .filter(|(_, l)| !l.trim().is_empty());
+        let Some((_, header)) = lines.next() else {
+            return Err(bad(1, "header", "the file is empty".into()));
+        };
+        let found: Vec<&str> = header.split(',').map(str::trim).collect();
+        if found != columns {
+            return Err(bad(
+                1,
+                "header",
+                format!("expected `{CSV_HEADER}`, found `{header}`"),
+            ));
+        }
+        let mut samples: Vec<Sample> = Vec::new();
+        for (i, line) in lines {
+            let n = i + 1;
+            let values: Vec<&str> = line.split(',').collect();
+            if values.len() != columns.len() {
+                return Err(bad(
+                    n,
+                    "row",
+                    format!("{} values, expected {}", values.len(), columns.len()),
+                ));
+            }
+            let mut row = [0.0; 1 + STATE_DIM + INPUT_DIM];
+            for ((slot, text), name) in row.iter_mut().zip(&values).zip(&columns) {
+                *slot = text
+                    .trim()
+                    .parse::<f64>()
+                    .ok()
+                    .filter(|v| v.is_finite())
+                    .ok_or_else(|| {
+                        bad(n, name, format!("`{}` is not a finite number", text.trim()))
+                    })?;
+            }
+            let t = row[0];
+            if let Some(prev) = samples.last()
+                && t <= prev.t
+            {
+                return Err(bad(
+                    n,
+                    "t",
+                    format!("time {t} does not increase (previous {})", prev.t),
+                ));
+            }
+            let q_norm = row[1 + Q..1 + Q + 4]
+                .iter()
+                .map(|v| v * v)
+                .sum::<f64>()
+                .sqrt();
+            if (q_norm - 1.0).abs() > 1e-3 {
+                return Err(bad(
+                    n,
+                    "qw",
+                    format!("quaternion norm {q_norm:.4}, expected 1"),
+                ));
+            }
+            samples.push(Sample {
+                t,
+                x: std::array::from_fn(|j| row[1 + j]),
+                u: std::array::from_fn(|j| row[1 + STATE_DIM + j]),
+            });
+        }
+        if samples.len() < 2 {
+            return Err(bad(
+                1,
+                "row",
+                "a reference needs at least two samples".into(),
+            ));
+        }
+        Ok(Self { samples })
+    }
+
+    /// Reads a reference CSV file.
+    ///
+    /// # Errors
+    /// [`ReferenceError::Io`] or [`ReferenceError::Malformed`].
+    pub fn load(path: &Path) -> Result<Self, ReferenceError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ReferenceError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_csv(&text, path)
+    }
+
+    /// The shipped reference of a built-in track, if it has one.
+    ///
+    /// # Panics
+    /// Never for the shipped files (a test parses them all).
+    #[must_use]
+    pub fn builtin(track: &str) -> Option<Self> {
+        BUILTIN
+            .iter()
+            .find(|(name, _)| *name == track)
+            .map(|(name, text)| {
+                Self::from_csv(text, Path::new(&format!("tracks/{name}_ref.csv")))
+                    .expect("shipped references parse (tested)")
+            })
+    }
+
+    /// Checks that this trajectory flies `laps` laps of `track`: the referee, fed the sampled
+    /// positions, must see every gate passed in order and no crash. Returns the time of the last
+    /// gate pass, the reference's race time. `path` names it in errors.
+    ///
+    /// # Errors
+    /// [`ReferenceError::WrongTrack`] saying which gate was not passed.
+    pub fn check_flies(
+        &self,
+        track: &Track,
+        laps: u32,
+        path: &Path,
+    ) -> Result<f64, ReferenceError> {
+        let mut referee = Referee::new(track.frames(), laps);
+        let fine = self.duration_s() / 1e-3;
+        let steps = fine.ceil() as usize;
+        let t0 = self.samples[0].t;
+        let mut a = position_of(&self.samples[0].x);
+        for i in 1..=steps {
+            let t = t0 + self.duration_s() * i as f64 / steps as f64;
+            let b = position_of(&self.state_at(t));
+            referee.observe(t - 1e-3, a, t, b);
+            a = b;
+        }
+        if referee.finished() && referee.crash().is_none() {
+            return Ok(referee.passes().last().map_or(0.0, |p| p.time_s));
+        }
+        let message = match referee.crash() {
+            Some(crash) => format!("the trajectory crashes: {crash}"),
+            None => format!(
+                "it passes {} of the {} gates in order; gate {} is never passed",
+                referee.passes().len(),
+                track.gates.len() * laps as usize,
+                referee.target()
+            ),
+        };
+        Err(ReferenceError::WrongTrack {
+            path: path.to_path_buf(),
+            track: track.name.clone(),
+            laps,
+            message,
+        })
+    }
+}

@@ -1,0 +1,169 @@
+//! The reference's geometric path parameterised by arc length: what the contouring objective
+//! measures lag and contour errors against.
+//!
+//! Built from a [`Trajectory`]'s positions through the cubic Hermite interpolation of
+//! [`Trajectory::state_at`], resampled at a uniform arc-length step into a table of points and unit
+//! tangents. Lookups interpolate that table linearly, the same formula the WGSL twin uses, so CPU
+//! and GPU agree on the path.
+
+use glam::DVec3;
+
+use super::Trajectory;
+
+/// Arc-length step of the table, m.
+pub const ARC_STEP_M: f64 = 0.02;
+
+/// A path `p(θ)`, `θ ∈ [0, length]` metres along it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ArcPath {
+    /// Points at `θ = i · ARC_STEP_M`.
+    points: Vec<DVec3>,
+    /// Unit tangents at the same arc lengths.
+    tangents: Vec<DVec3>,
+}
+
+impl ArcPath {
+    /// The path of a trajectory's positions.
+    ///
+    /// # Panics
+    /// If the trajectory does not move (a path needs a length).
+    #[must_use]
+    pub fn from_trajectory(trajectory: &Trajectory) -> Self {
+        // Dense samples in time (1 ms), then cumulative chord length ≈ arc length.
+        let t0 = trajectory.samples[0].t;
+        let duration = trajectory.duration_s();
+        let steps = (duration / 1e-3).ceil().max(1.0) as usize;
+        let dense: Vec<DVec3> = (0..=steps)
+            .map(|i| {
+                let x = trajectory.state_at(t0 + duration * i as f64 / steps as f64);
+                DVec3::new(x[0], x[1], x[2])
+            })
+            .collect();
+        let mut cumulative = vec![0.0];
+        for w in dense.windows(2) {
+            cumulative.push(cumulative[cumulative.len() - 1] + w[0].distance(w[1]));
+        }
+        let length = cumulative[cumulative.len() - 1];
+        assert!(length > ARC_STEP_M, "a reference path needs a length");
+        let n = (length / ARC_STEP_M).floor() as usize;
+        let mut points = Vec::with_capacity(n + 1);
+        let mut j = 0;
+        for i in 0..=n {
+            let s = i as f64 * ARC_STEP_M;
+            while j + 2 < cumulative.len() && cumulative[j + 1] < s {
+                j += 1;
+            }
+            let span = (cumulative[j + 1] - cumulative[j]).max(1e-12);
+            let f = ((s - cumulative[j]) / span).clamp(0.0, 1.0);
+            points.push(dense[j].lerp(dense[j + 1], f));
+        }
+        let last = points.len() - 1;
+        let tangents = (0..points.len())
+            .map(|i| {
+                let (a, b) = (i.saturating_sub(1), (i + 1).min(last));
+                (points[b] - points[a]).normalize_or_zero()
+            })
+            .collect();
+        Self { points, tangents }
+    }
+
+    /// Length of the path, m.
+    #[must_use]
+    pub fn length(&self) -> f64 {
+        (self.points.len() - 1) as f64 * ARC_STEP_M
+    }
+
+    /// Position and unit tangent at arc length `theta` (clamped to the path).
+    #[must_use]
+    pub fn sample(&self, theta: f64) -> (DVec3, DVec3) {
+        let x = (theta / ARC_STEP_M).clamp(0.0, (self.points.len() - 1) as f64);
+        let i = (x.floor() as usize).min(self.points.len() - 2);
+        let f = x - i as f64;
+        (
+            self.points[i].lerp(self.points[i + 1], f),
+            self.tangents[i]
+                .lerp(self.tangents[i + 1], f)
+                .normalize_or_zero(),
+        )
+    }
+
+    /// The arc length of the point of the path nearest to `p`, searched within `window` metres of
+    /// `guess` (the path crosses itself on a figure-8: a global search would jump branches).
+    #[must_use]
+    pub fn project(&self, p: DVec3, guess: f64, window: f64) -> f64 {
+        let last = self.points.len() - 1;
+        let lo = ((guess - window) / ARC_STEP_M).floor().max(0.0) as usize;
+        let hi = (((guess + window) / ARC_STEP_M).ceil() as usize).min(last);
+        let lo = lo.min(hi);
+        let best = (lo..=hi)
+            .min_by(|&a, &b| {
+                self.points[a]
+                    .distance_squared(p)
+                    .total_cmp(&self.points[b].distance_squared(p))
+            })
+            .unwrap_or(lo);
+        // Refine on the two segments next to the nearest table point.
+        let mut result = best as f64 * ARC_STEP_M;
+        let mut nearest = self.points[best].distance_squared(p);
+        for i in [best.saturating_sub(1), best.min(last - 1)] {
+            let (a, b) = (self.points[i], self.points[i + 1]);
+            let f = ((p - a).dot(b - a) / (b - a).length_squared().max(1e-18)).clamp(0.0, 1.0);
+            let d = a.lerp(b, f).distance_squared(p);
+            if d < nearest {
+                nearest = d;
+                result = (i as f64 + f) * ARC_STEP_M;
+            }
+        }
+        result
+    }
+
+    /// The table as GPU words: per point `(x, y, z, tx, ty, tz)`.
+    pub fn push_gpu_words(&self, out: &mut Vec<f32>) {
+        for (p, t) in self.points.iter().zip(&self.tangents) {
+            out.extend([p.x, p.y, p.z, t.x, t.y, t.z].map(|v| v as f32));
+        }
+    }
+
+    /// Number of table points.
+    #[must_use]
+    pub fn table_len(&self) -> usize {
+        self.points.len()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::reference::Sample;
+
+    /// A quarter circle of radius 2 flown at 1 rad/s, sampled every 0.05 s.
+    fn quarter_circle() -> Trajectory {
+        let samples = (0..=31)
+            .map(|i| {
+                let t = f64::from(i) * 0.05;
+                let mut x = [0.0; crate::model::STATE_DIM];
+                x[0] = 2.0 * t.cos();
+                x[1] = 2.0 * t.sin();
+                x[3] = -2.0 * t.sin();
+                x[4] = 2.0 * t.cos();
+                x[6] = 1.0;
+                Sample { t, x, u: [0.0; 4] }
+            })
+            .collect();
+        Trajectory { samples }
+    }
+
+    #[test]
+    fn arc_length_tangent_and_projection_of_a_circle() {
+        let path = ArcPath::from_trajectory(&quarter_circle());
+        // Arc length of 1.55 rad on radius 2.
+        assert!((path.length() - 3.1).abs() < 0.03, "{}", path.length());
+        let (p, t) = path.sample(2.0);
+        // θ = 2 m is the angle 1 rad.
+        assert!(p.distance(DVec3::new(2.0 * 1f64.cos(), 2.0 * 1f64.sin(), 0.0)) < 1e-3);
+        assert!(t.distance(DVec3::new(-(1f64.sin()), 1f64.cos(), 0.0)) < 1e-2);
+        // A point 0.5 m outside the circle at angle 0.5 projects to θ = 1.
+        let outside = DVec3::new(2.5 * 0.5f64.cos(), 2.5 * 0.5f64.sin(), 0.0);
+        assert!((path.project(outside, 1.2, 1.0) - 1.0).abs() < 1e-3);
+    }
+}

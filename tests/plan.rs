@@ -1,0 +1,99 @@
+//! The time-optimal planner and the reference files it writes.
+
+use std::path::Path;
+
+use mppi_racing::model::QuadParams;
+use mppi_racing::reference::{PlanProblem, PlanSettings, ReferenceError, Trajectory, plan};
+use mppi_racing::track::Track;
+
+#[test]
+fn the_cpc_problem_is_rpg_time_optimal_split_s() {
+    let p = PlanProblem::cpc_split_s();
+    // 7 gates, the same 7, the first 5, then the end point.
+    assert_eq!(p.waypoints.len(), 20);
+    assert!(p.waypoints[7].distance(p.waypoints[0]) < 1e-12);
+    assert!(p.waypoints[19].distance(glam::DVec3::new(4.75, -0.9, 1.2)) < 1e-12);
+    assert!((p.tolerance_m - 0.3).abs() < 1e-12);
+    assert!(p.thrust_is_input && p.thrust_rate_max_n_per_s.is_none());
+    assert!((p.rate_xy_max_rad_s - 15.0).abs() + (p.rate_z_max_rad_s - 0.3).abs() < 1e-12);
+    // CPC's moment arm is its full arm length; ours sits on the diagonal.
+    assert!((p.quad.arm_m / std::f64::consts::SQRT_2 - 0.15).abs() < 1e-12);
+}
+
+#[test]
+fn a_planned_lap_satisfies_the_model_limits_and_gates() {
+    let track = Track::resolve("circle").unwrap();
+    let mut problem = PlanProblem::for_track(&track, 1, &QuadParams::default());
+    problem.intervals = 80;
+    let settings = PlanSettings {
+        max_iterations: 80,
+        ..PlanSettings::default()
+    };
+    let mut iterations = 0;
+    let planned = plan(&problem, &settings, &mut |p| iterations = p.iteration).unwrap();
+    assert_eq!(iterations, planned.iterations);
+    // Re-simulated with a 1 ms step, every interval ends where the next node starts.
+    assert!(
+        planned.max_dynamics_defect_m < 1e-3,
+        "defect {} m",
+        planned.max_dynamics_defect_m
+    );
+    assert!(planned.max_waypoint_miss_m <= problem.tolerance_m + 1e-6);
+    assert!(planned.max_limit_violation < 1e-6);
+    // A lap of a 4 m circle at racing speed: well under the 4.5 s of a 6 m/s cruise.
+    assert!(planned.total_time_s < 3.5, "{} s", planned.total_time_s);
+    let race_time = planned
+        .trajectory
+        .check_flies(&track, 1, Path::new("<plan>"))
+        .unwrap();
+    assert!(race_time < planned.total_time_s);
+}
+
+#[test]
+fn shipped_references_fly_three_laps_of_their_tracks() {
+    for name in ["circle", "figure8", "split_s"] {
+        let track = Track::resolve(name).unwrap();
+        let reference = Trajectory::builtin(name).unwrap();
+        let time = reference
+            .check_flies(&track, 3, Path::new(name))
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert!(time > 1.0, "{name}: {time} s");
+    }
+}
+
+#[test]
+fn a_reference_for_another_track_is_refused() {
+    let track = Track::resolve("figure8").unwrap();
+    let circle = Trajectory::builtin("circle").unwrap();
+    let err = circle
+        .check_flies(&track, 3, Path::new("circle_ref.csv"))
+        .unwrap_err();
+    assert!(matches!(err, ReferenceError::WrongTrack { .. }));
+    let text = err.to_string();
+    assert!(
+        text.contains("circle_ref.csv") && text.contains("figure8"),
+        "{text}"
+    );
+}
+
+#[test]
+fn csv_round_trips_and_malformed_lines_name_line_and_column() {
+    let reference = Trajectory::builtin("circle").unwrap();
+    let csv = reference.to_csv();
+    let back = Trajectory::from_csv(&csv, Path::new("x.csv")).unwrap();
+    assert_eq!(back.samples.len(), reference.samples.len());
+    assert!((back.duration_s() - reference.duration_s()).abs() < 1e-6);
+
+    let mut lines: Vec<String> = csv.lines().map(str::to_string).collect();
+    let mut fields: Vec<String> = lines[3].split(',').map(str::to_string).collect();
+    fields[5] = "fast".into();
+    lines[3] = fields.join(",");
+    let err = Trajectory::from_csv(&lines.join("\n"), Path::new("bad.csv")).unwrap_err();
+    assert_eq!(
+        err.to_string(),
+        "bad.csv:4: vy: `fast` is not a finite number"
+    );
+
+    let err = Trajectory::from_csv("t,x\n0,1\n", Path::new("short.csv")).unwrap_err();
+    assert!(err.to_string().starts_with("short.csv:1: header"), "{err}");
+}
