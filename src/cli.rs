@@ -17,8 +17,8 @@ use crate::controller::Controller;
 use crate::model::QuadParams;
 use crate::mppi::{BackendChoice, Mppi, MppiParams, NoiseSigma, benchmark_state, make_backend};
 use crate::objective::{
-    GateProgress, GateProgressParams, Objective, ProgressMeasure, QNearMode, TemporalRule,
-    Tracking, TrackingParams,
+    Contouring, ContouringParams, GateProgress, GateProgressParams, Objective, ProgressMeasure,
+    QNearMode, TemporalRule, Tracking, TrackingParams,
 };
 use crate::record::{self, Recorder, Sink};
 use crate::reference::{self, PlanError, PlanProblem, PlanSettings, Trajectory};
@@ -82,8 +82,12 @@ struct PlanArgs {
     #[arg(long, default_value_t = 300, value_parser = positive_usize)]
     max_iterations: usize,
     /// Waypoint tolerance, m (default 0.3).
-    #[arg(long)]
+    #[arg(long, value_parser = positive_f64)]
     tolerance: Option<f64>,
+    /// Fraction of the quadrotor's thrust, thrust-rate and body-rate limits a track's plan may
+    /// use (the rest is the tracking controller's margin).
+    #[arg(long, default_value_t = 1.0, value_parser = fraction)]
+    limit_fraction: f64,
     /// Write the trajectory to this CSV file (atomically).
     #[arg(short, long, value_name = "FILE.csv")]
     output: Option<PathBuf>,
@@ -149,6 +153,8 @@ enum ObjectiveKind {
     Gate,
     /// Track the time-optimal reference trajectory (paper eq. 9).
     Tracking,
+    /// Contouring (MPCC, paper eq. 10) along the reference's path; CPU backend only so far.
+    Contouring,
 }
 
 #[derive(Args, Debug)]
@@ -230,6 +236,15 @@ struct FlyArgs {
     /// Tracking: input weight R, per (N/s)² of rotor-thrust rate.
     #[arg(long, default_value_t = TrackingParams::default().input, value_parser = non_negative_f64)]
     r_input: f64,
+    /// Contouring: reward μ per m/s of progress speed.
+    #[arg(long, default_value_t = ContouringParams::default().progress, value_parser = non_negative_f64)]
+    mu: f64,
+    /// Contouring: weight of the lag error, per m².
+    #[arg(long, default_value_t = ContouringParams::default().lag, value_parser = non_negative_f64)]
+    q_lag: f64,
+    /// Contouring: weight of the contour error, per m².
+    #[arg(long, default_value_t = ContouringParams::default().contour, value_parser = non_negative_f64)]
+    q_contour: f64,
     /// Tracking: terminal weight `Q_K = q_terminal · Q`.
     #[arg(long, default_value_t = TrackingParams::default().terminal, value_parser = non_negative_f64)]
     q_terminal: f64,
@@ -293,6 +308,10 @@ fn positive_f64(s: &str) -> Result<f64, String> {
     parse_f64(s, |v| v > 0.0, "a positive number")
 }
 
+fn fraction(s: &str) -> Result<f64, String> {
+    parse_f64(s, |v| v > 0.0 && v <= 1.0, "a number in (0, 1]")
+}
+
 fn non_negative_f64(s: &str) -> Result<f64, String> {
     parse_f64(s, |v| v >= 0.0, "a number ≥ 0")
 }
@@ -353,7 +372,9 @@ fn plan(args: &PlanArgs) -> Result<(), CliError> {
     let laps = args.laps.or(track.as_ref().map(|t| t.laps)).unwrap_or(1);
     let mut problem = match &track {
         None => PlanProblem::cpc_split_s(),
-        Some(track) => PlanProblem::for_track(track, laps, &QuadParams::default()),
+        Some(track) => {
+            PlanProblem::for_track(track, laps, &QuadParams::default(), args.limit_fraction)
+        }
     };
     if let Some(n) = args.intervals {
         problem.intervals = n;
@@ -563,7 +584,7 @@ fn load_reference(
         Some(path) => (Trajectory::load(path).map_err(bad)?, path.clone()),
         None => match Trajectory::builtin(&track.name) {
             Some(t) => (t, PathBuf::from(format!("tracks/{}_ref.csv", track.name))),
-            None if args.objective == ObjectiveKind::Tracking => {
+            None if args.objective != ObjectiveKind::Gate => {
                 return Err(CliError::BadInput(format!(
                     "track '{}' has no shipped reference: make one with `mppi-racing plan --track \
                      {} -o ref.csv` and pass `--reference ref.csv`",
@@ -611,6 +632,15 @@ fn controller(
                 ..GateProgressParams::default()
             },
             track.frames(),
+        )),
+        ObjectiveKind::Contouring => Box::new(Contouring::new(
+            ContouringParams {
+                progress: args.mu,
+                lag: args.q_lag,
+                contour: args.q_contour,
+                ..ContouringParams::default()
+            },
+            reference.expect("load_reference gives contouring a reference"),
         )),
         ObjectiveKind::Tracking => Box::new(Tracking::new(
             TrackingParams {

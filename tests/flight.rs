@@ -100,3 +100,60 @@ fn stepping_a_simulation_by_hand_flies_the_same_race_as_run() {
     assert_eq!(by_hand.series.position_m, by_run.series.position_m);
     assert_eq!(frames, by_run.series.time_s.len());
 }
+
+/// Flies `laps` laps of `track` with a reference-based objective built from the shipped
+/// reference, and compares the report with that reference.
+fn fly_with_reference(
+    track: &str,
+    laps: u32,
+    make: impl Fn(std::sync::Arc<mppi_racing::reference::Trajectory>) -> Box<dyn mppi_racing::Objective>,
+) -> RunReport {
+    let track = Track::resolve(track).unwrap();
+    let reference = mppi_racing::reference::Trajectory::builtin(&track.name).unwrap();
+    let race_time = reference
+        .check_flies(&track, laps, std::path::Path::new("ref"))
+        .unwrap();
+    let reference = std::sync::Arc::new(reference);
+    let quad = QuadParams::default();
+    let mut mppi = Mppi::for_track(
+        &track,
+        &quad,
+        MppiParams::default(),
+        make(std::sync::Arc::clone(&reference)),
+    )
+    .unwrap();
+    let mut report = sim::run(
+        &track,
+        laps,
+        &quad,
+        &mut mppi,
+        &SimConfig::default(),
+        &mut |_| {},
+        &mut |_| ControlFlow::Continue(()),
+    );
+    report.compare_with_reference(&reference, race_time, true);
+    report
+}
+
+#[test]
+fn tracking_follows_the_reference_through_a_lap_of_the_circle() {
+    use mppi_racing::objective::{Tracking, TrackingParams};
+    let r = fly_with_reference("circle", 1, |reference| {
+        Box::new(Tracking::new(TrackingParams::default(), reference))
+    });
+    assert!(r.finished && r.gates_missed == 0, "{}", r.summary());
+    // Well inside the gates' 0.75 m half-opening, and close to the reference's own time.
+    assert!(r.tracking_rmse_m.unwrap() < 0.75, "{:?}", r.tracking_rmse_m);
+    assert!(r.time_ratio.unwrap() < 1.1, "{:?}", r.time_ratio);
+}
+
+#[test]
+fn contouring_flies_three_laps_of_the_circle() {
+    use mppi_racing::objective::{Contouring, ContouringParams};
+    let r = fly_with_reference("circle", 3, |reference| {
+        Box::new(Contouring::new(ContouringParams::default(), reference))
+    });
+    assert!(r.finished && r.gates_missed == 0, "{}", r.summary());
+    assert!(r.waypoint_dist_max_m.unwrap() < 0.75, "{}", r.summary());
+    assert!(r.time_ratio.unwrap() < 1.2, "{:?}", r.time_ratio);
+}

@@ -95,7 +95,7 @@ fn assert_parity(track: &Track, start: &State<f64>, objective: fn(&Track) -> Box
     for i in 0..4 {
         let t = 0.02 * f64::from(i);
         let nominal = cpu.nominal().to_vec();
-        gpu.set_nominal(&nominal);
+        gpu.set_nominal(&nominal, cpu.aux_nominal());
         let u_cpu = cpu.step(t, start).unwrap();
         let u_gpu = gpu.step(t, start).unwrap();
         let (a, b) = (cpu.samples().unwrap(), gpu.samples().unwrap());

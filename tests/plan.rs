@@ -23,7 +23,7 @@ fn the_cpc_problem_is_rpg_time_optimal_split_s() {
 #[test]
 fn a_planned_lap_satisfies_the_model_limits_and_gates() {
     let track = Track::resolve("circle").unwrap();
-    let mut problem = PlanProblem::for_track(&track, 1, &QuadParams::default());
+    let mut problem = PlanProblem::for_track(&track, 1, &QuadParams::default(), 1.0);
     problem.intervals = 80;
     let settings = PlanSettings {
         max_iterations: 80,

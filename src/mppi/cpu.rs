@@ -4,7 +4,7 @@
 
 use rayon::prelude::*;
 
-use super::{Backend, Job, MIX, Samples, Stats};
+use super::{AUX_NOISE_KEY, Backend, Job, MIX, Samples, Stats};
 use crate::gpu::GpuError;
 use crate::model::{Constants, INPUT_DIM, Input, LANES, Lanes, QuadParams, STATE_DIM, rk4_step};
 use crate::mppi::normals;
@@ -18,6 +18,8 @@ pub struct CpuBackend {
     model: Constants<Lanes>,
     /// Effective inputs of every sample, sample-major: `M × K`.
     sampled: Vec<Input<f32>>,
+    /// The auxiliary input of every sample, `M × K` (empty without one).
+    sampled_aux: Vec<f32>,
     costs: Vec<f64>,
 }
 
@@ -28,16 +30,20 @@ impl CpuBackend {
         Self {
             model: quad.constants(),
             sampled: Vec::new(),
+            sampled_aux: Vec::new(),
             costs: Vec::new(),
         }
     }
 
     /// Rolls out every sample and costs it; fills `self.sampled` and `self.costs`.
-    fn evaluate_samples(&mut self, job: &Job<'_>, nominal: &[Input<f32>]) {
+    fn evaluate_samples(&mut self, job: &Job<'_>, nominal: &[Input<f32>], aux_nominal: &[f32]) {
         let params = job.params;
         let k_len = params.horizon;
         let m = params.padded_samples();
         self.sampled.resize(m * k_len, [0.0; INPUT_DIM]);
+        // Sized the same with or without an auxiliary input, so blocks line up (it is small).
+        self.sampled_aux.resize(m * k_len, 0.0);
+        let aux_len = if job.aux.is_some() { k_len } else { 0 };
         self.costs.resize(m, 0.0);
         let dt = Lanes::splat(params.dt_s as f32);
         let sigma = params.sigma.as_array();
@@ -46,9 +52,12 @@ impl CpuBackend {
         let (model, objective, feasibility) = (&self.model, job.objective, job.feasibility);
         let x0_lanes: crate::model::State<Lanes> = job.x0.map(Lanes::splat);
 
+        let aux = job.aux;
         self.sampled
             .par_chunks_mut(LANES * k_len)
             .zip(self.costs.par_chunks_mut(LANES))
+            .zip(self.sampled_aux.par_chunks_mut(LANES * k_len))
+            .map(|((inputs, costs), aux_block)| (inputs, costs, aux_block))
             .enumerate()
             .for_each_init(
                 || {
@@ -57,9 +66,26 @@ impl CpuBackend {
                         vec![[0f32; STATE_DIM]; k_len + 1],
                     )
                 },
-                |(lane_states, states), (block, (inputs, costs))| {
+                |(lane_states, states), (block, (inputs, costs, aux_block))| {
                     let first = (block * LANES) as u32;
                     lane_states[0] = x0_lanes;
+                    if let Some(a) = aux {
+                        // Sampled like the rotor inputs, clamped to its range; sample 0 is the
+                        // nominal.
+                        for k in 0..k_len {
+                            let n =
+                                normals(seed, iteration ^ AUX_NOISE_KEY, first, (k / hold) as u32);
+                            for l in 0..LANES {
+                                let noise = if first == 0 && l == 0 {
+                                    0.0
+                                } else {
+                                    n[0].0[l] * a.sigma
+                                };
+                                aux_block[l * k_len + k] =
+                                    (aux_nominal[k] + noise).clamp(a.min, a.max);
+                            }
+                        }
+                    }
                     for k in 0..k_len {
                         let n = normals(seed, iteration, first, (k / hold) as u32);
                         let u: Input<Lanes> = std::array::from_fn(|r| {
@@ -86,6 +112,7 @@ impl CpuBackend {
                         let rollout = Rollout {
                             states,
                             inputs: &inputs[l * k_len..(l + 1) * k_len],
+                            aux: &aux_block[l * k_len..l * k_len + aux_len],
                         };
                         costs[l] = feasibility.cost(&rollout) + objective.cost(&rollout);
                     }
@@ -94,19 +121,26 @@ impl CpuBackend {
     }
 
     /// Softmax weights of the sampled costs at temperature λ, and the weighted-average update.
-    fn update_nominal(&self, job: &Job<'_>, nominal: &mut [Input<f32>]) -> Stats {
+    fn update_nominal(&self, job: &Job<'_>, nominal: &mut [Input<f32>], aux: &mut [f32]) -> Stats {
         let k_len = job.params.horizon;
         let costs = &self.costs[..job.params.samples];
         let min_cost = costs.iter().copied().fold(f64::INFINITY, f64::min);
         let inv_lambda = 1.0 / job.params.lambda;
         // Partial sums over fixed chunks, added in order: the result does not depend on how
         // rayon splits the work, so a seed fixes the run whatever the thread count.
-        let partials: Vec<(f64, f64, Vec<Input<f64>>)> = costs
+        // Each weighted step holds the rotor inputs and the auxiliary input (zero without one).
+        let partials: Vec<(f64, f64, Vec<[f64; INPUT_DIM + 1]>)> = costs
             .par_chunks(REDUCE_CHUNK)
             .zip(self.sampled.par_chunks(REDUCE_CHUNK * k_len))
-            .map(|(chunk_costs, chunk_inputs)| {
-                let (mut s, mut s2, mut acc) = (0.0f64, 0.0f64, vec![[0.0f64; INPUT_DIM]; k_len]);
-                for (&c, seq) in chunk_costs.iter().zip(chunk_inputs.chunks(k_len)) {
+            .zip(self.sampled_aux.par_chunks(REDUCE_CHUNK * k_len))
+            .map(|((chunk_costs, chunk_inputs), chunk_aux)| {
+                let (mut s, mut s2) = (0.0f64, 0.0f64);
+                let mut acc = vec![[0.0f64; INPUT_DIM + 1]; k_len];
+                for ((&c, seq), aux_seq) in chunk_costs
+                    .iter()
+                    .zip(chunk_inputs.chunks(k_len))
+                    .zip(chunk_aux.chunks(k_len))
+                {
                     let w = if c.is_finite() {
                         (-(c - min_cost) * inv_lambda).exp()
                     } else {
@@ -114,28 +148,35 @@ impl CpuBackend {
                     };
                     s += w;
                     s2 += w * w;
-                    for (a, u) in acc.iter_mut().zip(seq) {
+                    for ((a, u), &e) in acc.iter_mut().zip(seq).zip(aux_seq) {
                         for i in 0..INPUT_DIM {
                             a[i] += w * f64::from(u[i]);
                         }
+                        a[INPUT_DIM] += w * f64::from(e);
                     }
                 }
                 (s, s2, acc)
             })
             .collect();
-        let (mut sum, mut sum_sq, mut weighted) = (0.0, 0.0, vec![[0.0f64; INPUT_DIM]; k_len]);
+        let (mut sum, mut sum_sq) = (0.0, 0.0);
+        let mut weighted = vec![[0.0f64; INPUT_DIM + 1]; k_len];
         for (s, s2, acc) in &partials {
             sum += s;
             sum_sq += s2;
             for (a, b) in weighted.iter_mut().zip(acc) {
-                for i in 0..INPUT_DIM {
+                for i in 0..=INPUT_DIM {
                     a[i] += b[i];
                 }
             }
         }
         if sum > 0.0 && min_cost.is_finite() {
             for (u, a) in nominal.iter_mut().zip(&weighted) {
-                *u = a.map(|v| (v / sum) as f32);
+                *u = std::array::from_fn(|i| (a[i] / sum) as f32);
+            }
+            if job.aux.is_some() {
+                for (v, a) in aux.iter_mut().zip(&weighted) {
+                    *v = (a[INPUT_DIM] / sum) as f32;
+                }
             }
         }
         Stats {
@@ -161,15 +202,21 @@ impl Backend for CpuBackend {
         )
     }
 
-    fn iterate(&mut self, job: &Job<'_>, nominal: &mut [Input<f32>]) -> Result<Stats, GpuError> {
-        self.evaluate_samples(job, nominal);
-        Ok(self.update_nominal(job, nominal))
+    fn iterate(
+        &mut self,
+        job: &Job<'_>,
+        nominal: &mut [Input<f32>],
+        aux: &mut [f32],
+    ) -> Result<Stats, GpuError> {
+        self.evaluate_samples(job, nominal, aux);
+        Ok(self.update_nominal(job, nominal, aux))
     }
 
     fn samples(&mut self, samples: usize, horizon: usize) -> Result<Samples, GpuError> {
         Ok(Samples {
             costs: self.costs[..samples.min(self.costs.len())].to_vec(),
             inputs: self.sampled[..(samples * horizon).min(self.sampled.len())].to_vec(),
+            aux: self.sampled_aux[..(samples * horizon).min(self.sampled_aux.len())].to_vec(),
         })
     }
 }

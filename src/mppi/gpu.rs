@@ -116,6 +116,14 @@ impl GpuBackend {
             label: objective.name().to_owned(),
             message: "the objective has no WGSL twin; use the CPU backend".into(),
         })?;
+        if objective.aux_input().is_some() {
+            return Err(GpuError::Shader {
+                label: objective.name().to_owned(),
+                message:
+                    "the GPU kernels do not sample an auxiliary input yet; use the CPU backend"
+                        .into(),
+            });
+        }
         let (samples, horizon) = problem_size(&ctx, params)?;
         let limits = ctx.device.limits();
         let device = &ctx.device;
@@ -324,7 +332,12 @@ impl Backend for GpuBackend {
         self.ctx.adapter_name()
     }
 
-    fn iterate(&mut self, job: &Job<'_>, nominal: &mut [Input<f32>]) -> Result<Stats, GpuError> {
+    fn iterate(
+        &mut self,
+        job: &Job<'_>,
+        nominal: &mut [Input<f32>],
+        _aux: &mut [f32],
+    ) -> Result<Stats, GpuError> {
         self.ctx.check()?;
         self.words.clear();
         job.feasibility.gpu_params(&mut self.words);
@@ -429,6 +442,7 @@ impl Backend for GpuBackend {
                 })
                 .collect(),
             inputs: inputs[..samples * horizon].to_vec(),
+            aux: Vec::new(),
         })
     }
 }

@@ -28,7 +28,9 @@ use crate::gpu::{GpuContext, GpuError};
 use crate::model::{
     Constants, INPUT_DIM, Input, QuadParams, STATE_DIM, State, V, position_of, rk4_step,
 };
-use crate::objective::{Feasibility, FeasibilityParams, IterationContext, Objective, Rollout};
+use crate::objective::{
+    AuxInput, Feasibility, FeasibilityParams, IterationContext, Objective, Rollout,
+};
 use crate::render::FanSource;
 use crate::track::Track;
 
@@ -52,7 +54,13 @@ pub struct Job<'a> {
     pub objective: &'a dyn Objective,
     /// The feasibility costs, already prepared for this iteration.
     pub feasibility: &'a Feasibility,
+    /// The objective's auxiliary input, sampled and averaged like the rotor inputs.
+    pub aux: Option<AuxInput>,
 }
+
+/// Noise key of the auxiliary input: its normals come from the same hash with the iteration
+/// counter's top bit flipped, so they never coincide with the rotor noise.
+pub const AUX_NOISE_KEY: u32 = 0x8000_0000;
 
 /// Diagnostics of one iteration.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -70,6 +78,8 @@ pub struct Samples {
     pub costs: Vec<f64>,
     /// Inputs that acted, sample-major: `M × K`.
     pub inputs: Vec<Input<f32>>,
+    /// The auxiliary input of each sample, `M × K` (empty when the objective has none).
+    pub aux: Vec<f32>,
 }
 
 /// Where an iteration's samples are drawn, rolled out, costed and averaged.
@@ -80,12 +90,18 @@ pub trait Backend: Send {
     /// What it runs on, in words.
     fn adapter(&self) -> String;
 
-    /// One iteration around `nominal`, which is replaced by the weighted average (and left
-    /// unchanged when the iteration fails).
+    /// One iteration around `nominal` (and the auxiliary input's nominal `aux`, `K` values when
+    /// `job.aux` is set), which are replaced by their weighted averages (and left unchanged when
+    /// the iteration fails).
     ///
     /// # Errors
     /// A GPU fault; the CPU backend does not fail.
-    fn iterate(&mut self, job: &Job<'_>, nominal: &mut [Input<f32>]) -> Result<Stats, GpuError>;
+    fn iterate(
+        &mut self,
+        job: &Job<'_>,
+        nominal: &mut [Input<f32>],
+        aux: &mut [f32],
+    ) -> Result<Stats, GpuError>;
 
     /// Prepares for `params` (new M or K) before the next iteration; the CPU backend sizes its
     /// buffers per iteration and needs nothing.
@@ -188,6 +204,8 @@ pub struct Mppi {
     fall_back: bool,
     /// Nominal input sequence, `K` rotor-rate vectors.
     nominal: Vec<Input<f32>>,
+    /// Nominal auxiliary input, `K` values (zero when the objective has none).
+    aux_nominal: Vec<f32>,
     iteration: u32,
     last_time_s: Option<f64>,
     /// State the last iteration's rollouts started from.
@@ -237,6 +255,7 @@ impl Mppi {
             backend,
             fall_back: false,
             nominal: vec![[0.0; INPUT_DIM]; params.horizon],
+            aux_nominal: vec![0.0; params.horizon],
             iteration: 0,
             last_time_s: None,
             last_x0: [0.0; STATE_DIM],
@@ -281,6 +300,7 @@ impl Mppi {
             self.backend.resize(&params)?;
         }
         self.nominal.resize(params.horizon, [0.0; INPUT_DIM]);
+        self.aux_nominal.resize(params.horizon, 0.0);
         self.params = params;
         Ok(())
     }
@@ -297,18 +317,25 @@ impl Mppi {
         &self.nominal
     }
 
-    /// Replaces the nominal input sequence (a reset, or a warm start from another plan); the
-    /// length must be the horizon.
+    /// The nominal auxiliary input after the last update (zeros when the objective has none).
+    #[must_use]
+    pub fn aux_nominal(&self) -> &[f32] {
+        &self.aux_nominal
+    }
+
+    /// Replaces the nominal input sequence and the auxiliary input's (a reset, or a warm start
+    /// from another plan); both lengths must be the horizon.
     ///
     /// # Panics
-    /// If `nominal` does not have `K` entries.
-    pub fn set_nominal(&mut self, nominal: &[Input<f32>]) {
+    /// If `nominal` or `aux` does not have `K` entries.
+    pub fn set_nominal(&mut self, nominal: &[Input<f32>], aux: &[f32]) {
         assert_eq!(
-            nominal.len(),
-            self.params.horizon,
+            (nominal.len(), aux.len()),
+            (self.params.horizon, self.params.horizon),
             "one input per horizon step"
         );
         self.nominal.copy_from_slice(nominal);
+        self.aux_nominal.copy_from_slice(aux);
     }
 
     /// Every sample of the last iteration (sample 0 is the unperturbed nominal).
@@ -328,14 +355,19 @@ impl Mppi {
             params: &self.params,
             objective: &*self.objective,
             feasibility: &self.feasibility,
+            aux: self.objective.aux_input(),
         };
-        match self.backend.iterate(&job, &mut self.nominal) {
+        match self
+            .backend
+            .iterate(&job, &mut self.nominal, &mut self.aux_nominal)
+        {
             // A failed iteration leaves the nominal as it was, so the CPU redoes the same one.
             Err(e) if self.fall_back => {
                 eprintln!("warning: {e}; continuing on the CPU backend");
                 self.backend = Box::new(CpuBackend::new(&self.quad));
                 self.fall_back = false;
-                self.backend.iterate(&job, &mut self.nominal)
+                self.backend
+                    .iterate(&job, &mut self.nominal, &mut self.aux_nominal)
             }
             other => other,
         }
@@ -353,6 +385,12 @@ impl Mppi {
         for (k, u) in self.nominal.iter_mut().enumerate() {
             let (a, b) = (at(k + whole), at(k + whole + 1));
             *u = std::array::from_fn(|i| a[i] + (b[i] - a[i]) * frac);
+        }
+        let old = self.aux_nominal.clone();
+        let at = |i: usize| old.get(i).copied().unwrap_or(0.0);
+        for (k, v) in self.aux_nominal.iter_mut().enumerate() {
+            let (a, b) = (at(k + whole), at(k + whole + 1));
+            *v = a + (b - a) * frac;
         }
     }
 
@@ -405,6 +443,11 @@ impl Controller for Mppi {
             &Rollout {
                 states: &states,
                 inputs: &inputs,
+                aux: if self.objective.aux_input().is_some() {
+                    &self.aux_nominal
+                } else {
+                    &[]
+                },
             },
         );
         self.iteration = self.iteration.wrapping_add(1);

@@ -350,6 +350,7 @@ mod tests {
         o.evaluate(&Rollout {
             states: &states,
             inputs: &[],
+            aux: &[],
         })
     }
 
@@ -370,6 +371,7 @@ mod tests {
             &Rollout {
                 states: &plan,
                 inputs: &[],
+                aux: &[],
             },
         );
         o.begin_iteration(&context(&x0, 0.0));

@@ -4,6 +4,7 @@
 //! Every objective's task cost is added to the shared [`Feasibility`] cost, which keeps rollouts
 //! inside the model's limits and out of the ground and the gate frames.
 
+mod contouring;
 mod feasibility;
 mod gate_progress;
 mod tracking;
@@ -13,6 +14,7 @@ pub use gate_progress::{
     GateProgress, GateProgressParams, ProgressMeasure, QNearMode, TemporalRule,
 };
 
+pub use contouring::{Contouring, ContouringParams};
 pub use tracking::{Tracking, TrackingParams};
 
 use glam::DVec3;
@@ -41,6 +43,22 @@ pub struct Rollout<'a> {
     pub states: &'a [State<f32>],
     /// Inputs that acted, `K` of them.
     pub inputs: &'a [Input<f32>],
+    /// The objective's auxiliary input at each step (`K` of them, inside its range), or empty
+    /// when the objective has none.
+    pub aux: &'a [f32],
+}
+
+/// A scalar input that MPPI samples and averages along with the rotor-thrust rates but that only
+/// the objective reads: the contouring objective's progress acceleration `Δv_θ`. The optimiser
+/// treats it like any input and never knows what it means.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AuxInput {
+    /// Standard deviation of its sampling noise.
+    pub sigma: f32,
+    /// Lowest value.
+    pub min: f32,
+    /// Highest value.
+    pub max: f32,
 }
 
 impl Rollout<'_> {
@@ -76,6 +94,11 @@ pub trait Objective: Send + Sync {
 
     /// Appends this iteration's parameters of the WGSL twin (called after `begin_iteration`).
     fn gpu_params(&self, _out: &mut Vec<f32>) {}
+
+    /// The auxiliary input this objective needs sampled, if any.
+    fn aux_input(&self) -> Option<AuxInput> {
+        None
+    }
 
     /// The reference trajectory the objective follows, if it uses one (drawn by the viewer).
     fn reference(&self) -> Option<&Trajectory> {

@@ -259,9 +259,10 @@ impl PlanProblem {
     }
 
     /// `laps` laps of a track from its start (hovering), through every gate's centre within
-    /// 0.3 m, on `quad` with the controller's limits.
+    /// 0.3 m, on `quad` with `fraction` of the controller's thrust, thrust-rate and body-rate
+    /// limits (1: all of them; less leaves a tracking controller authority to correct errors).
     #[must_use]
-    pub fn for_track(track: &Track, laps: u32, quad: &QuadParams) -> Self {
+    pub fn for_track(track: &Track, laps: u32, quad: &QuadParams, fraction: f64) -> Self {
         let mut waypoints: Vec<DVec3> = (0..laps)
             .flat_map(|_| track.gates.iter().map(|g| DVec3::from_array(g.position)))
             .collect();
@@ -276,15 +277,19 @@ impl PlanProblem {
             length += at.distance(*w);
             at = *w;
         }
+        let planned_quad = QuadParams {
+            thrust_max_n: quad.thrust_min_n + fraction * (quad.thrust_max_n - quad.thrust_min_n),
+            ..quad.clone()
+        };
         Self {
             name: track.name.clone(),
-            quad: quad.clone(),
+            quad: planned_quad,
             start,
             free_start_thrust: false,
             tolerance_m: 0.3,
-            rate_xy_max_rad_s: quad.body_rate_max_rad_s,
-            rate_z_max_rad_s: quad.body_rate_max_rad_s,
-            thrust_rate_max_n_per_s: Some(quad.thrust_rate_max_n_per_s),
+            rate_xy_max_rad_s: fraction * quad.body_rate_max_rad_s,
+            rate_z_max_rad_s: fraction * quad.body_rate_max_rad_s,
+            thrust_rate_max_n_per_s: Some(fraction * quad.thrust_rate_max_n_per_s),
             thrust_is_input: false,
             min_height_m: 0.2,
             ramp: None,

@@ -1,0 +1,229 @@
+//! The contouring objective (MPCC, paper eq. 10): follow the reference's geometric path as fast
+//! as the path allows, with the progress `θ` along it as an extra state.
+//!
+//! The augmented state `θ, v_θ` is integrated inside the cost from the auxiliary input
+//! `Δv_θ` (the progress acceleration, sampled by MPPI like the rotor inputs, range ±20 per
+//! Table I): `v_{θ,k+1} = clamp(v_{θ,k} + Δv_θ,k Δt, 0, v_θ,max)`, `θ_{k+1} = θ_k + v_{θ,k+1} Δt`.
+//! Each predicted state is charged its lag error (along the path tangent at `θ_k`) and contour
+//! error (across it), its body rates, `Δv_θ²`, the rotor-thrust rates, and rewarded `μ v_θ`.
+//! At every iteration `θ_0` is the measured position projected onto the path near the last
+//! `θ_0`, and `v_{θ,0}` the measured velocity along the path's tangent.
+
+use std::sync::Arc;
+
+use glam::DVec3;
+use serde::{Deserialize, Serialize};
+
+use super::{AuxInput, IterationContext, Objective, Rollout};
+use crate::model::{W, position_of};
+use crate::reference::{ArcPath, Trajectory};
+
+/// Weights and limits of the contouring cost.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ContouringParams {
+    /// `q_l`: per m² of lag error.
+    pub lag: f64,
+    /// `q_c`: per m² of contour error.
+    pub contour: f64,
+    /// `Q_ω`: per (rad/s)² of body rate.
+    pub body_rate: f64,
+    /// `r_Δv`: per (m/s²)² of progress acceleration.
+    pub progress_accel: f64,
+    /// `R_ΔT`: per (N/s)² of rotor-thrust rate.
+    pub thrust_rate: f64,
+    /// `μ`: reward per m/s of progress speed.
+    pub progress: f64,
+    /// `v_θ,max`, m/s.
+    pub progress_speed_max: f64,
+    /// Range of `Δv_θ`, ± m/s² (Table I: 20).
+    pub progress_accel_max: f64,
+    /// Sampling σ of `Δv_θ`, m/s².
+    pub progress_accel_sigma: f64,
+}
+
+impl Default for ContouringParams {
+    fn default() -> Self {
+        Self {
+            lag: 20.0,
+            contour: 400.0,
+            body_rate: 0.01,
+            progress_accel: 1e-3,
+            thrust_rate: 1e-5,
+            progress: 5.0,
+            progress_speed_max: 30.0,
+            progress_accel_max: 20.0,
+            progress_accel_sigma: 10.0,
+        }
+    }
+}
+
+/// How far around the last `θ_0` the measured position is projected, m.
+const PROJECTION_WINDOW_M: f64 = 3.0;
+
+/// The contouring objective over the path of a shared reference.
+#[derive(Clone, Debug)]
+pub struct Contouring {
+    params: ContouringParams,
+    reference: Arc<Trajectory>,
+    path: ArcPath,
+    /// Progress of the measured state, m.
+    theta0: f64,
+    /// Progress speed of the measured state, m/s.
+    speed0: f64,
+    /// Prediction step, s.
+    dt: f64,
+}
+
+impl Contouring {
+    /// Contouring along the path of `reference`.
+    #[must_use]
+    pub fn new(params: ContouringParams, reference: Arc<Trajectory>) -> Self {
+        let path = ArcPath::from_trajectory(&reference);
+        Self {
+            params,
+            reference,
+            path,
+            theta0: 0.0,
+            speed0: 0.0,
+            dt: 0.03,
+        }
+    }
+
+    /// Progress along the path of the last measured state, m.
+    #[must_use]
+    pub fn progress_m(&self) -> f64 {
+        self.theta0
+    }
+}
+
+impl Objective for Contouring {
+    fn name(&self) -> &'static str {
+        "contouring"
+    }
+
+    fn begin_iteration(&mut self, ctx: &IterationContext<'_>) {
+        let p = position_of(ctx.state);
+        let v = DVec3::new(ctx.state[3], ctx.state[4], ctx.state[5]);
+        // Never backwards: a projection behind the last one is noise around a stop.
+        let theta = self.path.project(p, self.theta0, PROJECTION_WINDOW_M);
+        self.theta0 = theta.max(self.theta0);
+        let (_, tangent) = self.path.sample(self.theta0);
+        self.speed0 = tangent.dot(v).clamp(0.0, self.params.progress_speed_max);
+        self.dt = ctx.dt_s;
+    }
+
+    fn cost(&self, rollout: &Rollout<'_>) -> f64 {
+        let p = &self.params;
+        let (mut theta, mut speed) = (self.theta0, self.speed0);
+        let mut cost = 0.0;
+        for (k, state) in rollout.states.iter().enumerate().skip(1) {
+            let accel = f64::from(rollout.aux[k - 1]);
+            speed = (speed + accel * self.dt).clamp(0.0, p.progress_speed_max);
+            theta += speed * self.dt;
+            let (on_path, tangent) = self.path.sample(theta);
+            let error = position_of(state) - on_path;
+            let lag = error.dot(tangent);
+            let contour = (error - lag * tangent).length_squared();
+            let rates: f64 = state[W..W + 3].iter().map(|w| f64::from(*w).powi(2)).sum();
+            let thrust_rates: f64 = rollout.inputs[k - 1]
+                .iter()
+                .map(|u| f64::from(*u).powi(2))
+                .sum();
+            cost += p.lag * lag * lag
+                + p.contour * contour
+                + p.body_rate * rates
+                + p.progress_accel * accel * accel
+                + p.thrust_rate * thrust_rates
+                - p.progress * speed;
+        }
+        cost
+    }
+
+    fn end_iteration(&mut self, _ctx: &IterationContext<'_>, _nominal: &Rollout<'_>) {}
+
+    fn target_gate(&self) -> Option<usize> {
+        None
+    }
+
+    fn aux_input(&self) -> Option<AuxInput> {
+        let p = &self.params;
+        Some(AuxInput {
+            sigma: p.progress_accel_sigma as f32,
+            min: -p.progress_accel_max as f32,
+            max: p.progress_accel_max as f32,
+        })
+    }
+
+    fn reference(&self) -> Option<&Trajectory> {
+        Some(&self.reference)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::{QuadParams, State};
+    use crate::reference::Sample;
+
+    /// A straight 20 m path along +x at 10 m/s.
+    fn straight() -> Arc<Trajectory> {
+        let samples = (0..=20)
+            .map(|i| {
+                let t = f64::from(i) * 0.1;
+                let mut x = QuadParams::default().hover_state([10.0 * t, 0.0, 1.0], 0.0);
+                x[3] = 10.0;
+                Sample { t, x, u: [0.0; 4] }
+            })
+            .collect();
+        Arc::new(Trajectory { samples })
+    }
+
+    fn cost_of(o: &Contouring, offset_y: f32, speed: f32, aux: f32) -> f64 {
+        let dt = 0.03f32;
+        let states: Vec<State<f32>> = (0..=10)
+            .map(|k| {
+                let mut x = [0.0f32; crate::model::STATE_DIM];
+                x[0] = speed * dt * k as f32;
+                x[1] = offset_y;
+                x[2] = 1.0;
+                x[6] = 1.0;
+                x
+            })
+            .collect();
+        o.cost(&Rollout {
+            states: &states,
+            inputs: &[[0.0; 4]; 10],
+            aux: &[aux; 10],
+        })
+    }
+
+    #[test]
+    fn progress_is_rewarded_and_leaving_the_path_is_charged() {
+        let mut o = Contouring::new(ContouringParams::default(), straight());
+        let mut x = QuadParams::default().hover_state([0.0, 0.0, 1.0], 0.0);
+        x[3] = 5.0;
+        o.begin_iteration(&IterationContext {
+            time_s: 0.0,
+            state: &x,
+            dt_s: 0.03,
+            horizon: 10,
+        });
+        assert!((o.speed0 - 5.0).abs() < 1e-9);
+        // Flying the path while progress keeps up: cheaper accelerating than holding back.
+        let on_path = cost_of(&o, 0.0, 5.0, 0.0);
+        assert!(
+            cost_of(&o, 0.5, 5.0, 0.0) > on_path + 1.0,
+            "contour error is charged"
+        );
+        assert!(on_path < 0.0, "progress is a reward: {on_path}");
+        assert_eq!(
+            o.aux_input(),
+            Some(AuxInput {
+                sigma: 10.0,
+                min: -20.0,
+                max: 20.0
+            })
+        );
+    }
+}
