@@ -4,7 +4,7 @@
 // Objective interface (every objective twin provides it; the rollout kernel calls it):
 //   struct ObjectiveCarry                   what the cost carries from one step to the next
 //   fn objective_start(x0: State) -> ObjectiveCarry
-//   fn objective_step(c: ptr<function, ObjectiveCarry>, k: u32, x: State, u: vec4f)
+//   fn objective_step(c: ptr<function, ObjectiveCarry>, k: u32, x: State, u: vec4f, aux: f32)
 //   fn objective_cost(c: ObjectiveCarry) -> f32
 // and reads its parameters with `objective_param(i)` (written by `GateProgress::gpu_params`).
 
@@ -120,7 +120,7 @@ fn objective_start(x0: State) -> ObjectiveCarry {
     return ObjectiveCarry(gp, passes, f, x0.p, signed_distance(f, x0.p), gp_potential(gp, f, x0.p), 0.0);
 }
 
-fn objective_step(c: ptr<function, ObjectiveCarry>, k: u32, x: State, u: vec4f) {
+fn objective_step(c: ptr<function, ObjectiveCarry>, k: u32, x: State, u: vec4f, aux: f32) {
     let b = x.p;
     let gp = (*c).p;
     let f = (*c).frame;

@@ -23,14 +23,15 @@ struct Iteration {
     objective_offset: u32,
     inv_lambda: f32,
     dt: f32,
+    aux: vec4f, // the objective's auxiliary input: σ, min, max, 1 if it has one else 0
 }
 
 @group(0) @binding(0) var<storage, read> it: Iteration;
-// Nominal input sequence, K rotor-rate vectors.
+// Nominal input sequence, K rotor-rate vectors, then the auxiliary input's K values in `.x`.
 @group(0) @binding(1) var<storage, read> nominal: array<vec4f>;
 // Feasibility parameters, then the objective's from `it.objective_offset`.
 @group(0) @binding(2) var<storage, read> params: array<f32>;
-// Per-sample total cost.
+// Per-sample total cost [m], then the auxiliary input of every sample: [M + m * K + k].
 @group(0) @binding(3) var<storage, read_write> costs: array<f32>;
 // Inputs that acted, sample-major: [m * K + k] (a thread's steps of the reduction are adjacent).
 @group(0) @binding(4) var<storage, read_write> inputs: array<vec4f>;
@@ -43,6 +44,8 @@ struct Iteration {
 
 // Costs at or above this are treated as infinite (weight zero), as the CPU does non-finite ones.
 const COST_INFINITE: f32 = 1e30;
+// `AUX_NOISE_KEY` of src/mppi/mod.rs: the auxiliary input's noise stream.
+const AUX_NOISE_KEY: u32 = 0x80000000u;
 // Threads of the minimum's workgroup; samples per partial sum.
 const REDUCE_WG: u32 = 256u;
 const REDUCE_CHUNK: u32 = 64u;
@@ -96,6 +99,7 @@ fn rollout(@builtin(global_invocation_id) gid: vec3u) {
     let seed = it.seed;
     let iteration = it.iteration;
     let hold = it.hold_steps;
+    let aux = it.aux;
     var x = State(it.x0_p.xyz, it.x0_v.xyz, it.x0_q, it.x0_w.xyz, it.x0_t);
     var objective = objective_start(x);
     var feasibility = feasibility_start(x);
@@ -108,12 +112,21 @@ fn rollout(@builtin(global_invocation_id) gid: vec3u) {
             let noise = vec4f(n.x * s.x) + n.y * mix_roll + n.z * mix_pitch + n.w * mix_yaw;
             u = u + noise;
         }
+        var e = 0.0;
+        if aux.w != 0.0 {
+            e = nominal[horizon + k].x;
+            if m != 0u {
+                e += normals(seed, iteration ^ AUX_NOISE_KEY, m, k / hold).x * aux.x;
+            }
+            e = clamp(e, aux.y, aux.z);
+            costs[samples + m * horizon + k] = e;
+        }
         let step = rk4_step(model, x, u, h);
         x = step.next;
         inputs[m * horizon + k] = step.acted;
         paths[m * stride + k + 1u] = vec4f(x.p, 1.0);
         feasibility_step(&feasibility, x);
-        objective_step(&objective, k + 1u, x, step.acted);
+        objective_step(&objective, k + 1u, x, step.acted, e);
     }
     let cost = feasibility_cost(feasibility, m * stride, horizon) + objective_cost(objective);
     // NaN fails the comparison too, so it also becomes "infinite".
@@ -142,9 +155,10 @@ fn reduce_min(@builtin(local_invocation_index) t: u32) {
     }
 }
 
-// Words of one workgroup's partial sums in `scratch`.
+// Words of one workgroup's partial sums in `scratch`: Σw, Σw², K weighted inputs, K weighted
+// auxiliary inputs.
 fn partial_words() -> u32 {
-    return 2u + 4u * it.horizon;
+    return 2u + 5u * it.horizon;
 }
 
 fn weight(cost: f32, lowest: f32, inv_lambda: f32) -> f32 {
@@ -163,16 +177,22 @@ fn reduce_partial(@builtin(workgroup_id) wg: vec3u, @builtin(local_invocation_in
     let inv_lambda = it.inv_lambda;
     let base = 1u + wg.x * partial_words();
     let horizon = it.horizon;
+    let has_aux = it.aux.w != 0.0;
     for (var k = t; k < horizon; k += 64u) {
         var acc = vec4f(0.0);
+        var acc_aux = 0.0;
         var sum = 0.0;
         var sum_sq = 0.0;
         for (var j = 0u; j < count; j++) {
             let w = weight(costs[first + j], lowest, inv_lambda);
             acc += w * inputs[(first + j) * horizon + k];
+            if has_aux {
+                acc_aux += w * costs[samples + (first + j) * horizon + k];
+            }
             sum += w;
             sum_sq += w * w;
         }
+        scratch[base + 2u + 4u * horizon + k] = acc_aux;
         scratch[base + 2u + 4u * k] = acc.x;
         scratch[base + 3u + 4u * k] = acc.y;
         scratch[base + 4u + 4u * k] = acc.z;
@@ -201,6 +221,11 @@ fn reduce_final(@builtin(local_invocation_index) t: u32) {
             acc += vec4f(scratch[base], scratch[base + 1u], scratch[base + 2u], scratch[base + 3u]);
         }
         result[k] = select(nominal[k], acc / sum, sum > 0.0);
+        var acc_aux = 0.0;
+        for (var g = 0u; g < groups; g++) {
+            acc_aux += scratch[1u + g * words + 2u + 4u * it.horizon + k];
+        }
+        result[it.horizon + 1u + k] = vec4f(select(nominal[it.horizon + k].x, acc_aux / sum, sum > 0.0), 0.0, 0.0, 0.0);
     }
     if t == 0u {
         var sum_sq = 0.0;

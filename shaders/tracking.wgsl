@@ -58,7 +58,7 @@ fn objective_start(x0: State) -> ObjectiveCarry {
     return ObjectiveCarry(w, tr_state_cost(w, 0u, x0, 1.0));
 }
 
-fn objective_step(c: ptr<function, ObjectiveCarry>, k: u32, x: State, u: vec4f) {
+fn objective_step(c: ptr<function, ObjectiveCarry>, k: u32, x: State, u: vec4f, aux: f32) {
     let w = (*c).w;
     var scale = 1.0;
     if k == w.horizon {

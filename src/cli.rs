@@ -153,7 +153,7 @@ enum ObjectiveKind {
     Gate,
     /// Track the time-optimal reference trajectory (paper eq. 9).
     Tracking,
-    /// Contouring (MPCC, paper eq. 10) along the reference's path; CPU backend only so far.
+    /// Contouring (MPCC, paper eq. 10) along the reference's path.
     Contouring,
 }
 

@@ -11,8 +11,8 @@ use mppi_racing::gpu::{GpuContext, GpuError};
 use mppi_racing::model::{QuadParams, State, V};
 use mppi_racing::mppi::{Backend, CpuBackend, GpuBackend, Mppi, MppiParams, benchmark_state};
 use mppi_racing::objective::{
-    GateProgress, GateProgressParams, IterationContext, Objective, Rollout, Tracking,
-    TrackingParams,
+    Contouring, ContouringParams, GateProgress, GateProgressParams, IterationContext, Objective,
+    Rollout, Tracking, TrackingParams,
 };
 use mppi_racing::reference::Trajectory;
 use mppi_racing::sim::{self, SimConfig};
@@ -136,6 +136,12 @@ fn assert_parity(track: &Track, start: &State<f64>, objective: fn(&Track) -> Box
         for r in 0..4 {
             assert!((u_cpu[r] - u_gpu[r]).abs() <= 1e-3 * (1.0 + u_cpu[r].abs()));
         }
+        for (k, (x, y)) in cpu.aux_nominal().iter().zip(gpu.aux_nominal()).enumerate() {
+            assert!(
+                (x - y).abs() <= 1e-3 * (1.0 + x.abs()),
+                "iteration {i}: auxiliary nominal step {k}: {x} vs {y}"
+            );
+        }
         let (dc, dg) = (cpu.diagnostics(), gpu.diagnostics());
         assert!(relative(dc.min_cost, dg.min_cost) <= 1e-4);
         assert!((dc.effective_samples - dg.effective_samples).abs() <= 1e-3 * dc.effective_samples);
@@ -158,6 +164,25 @@ fn tracking_objective(track: &Track) -> Box<dyn Objective> {
         TrackingParams::default(),
         Arc::new(reference),
     ))
+}
+
+fn contouring_objective(track: &Track) -> Box<dyn Objective> {
+    let reference = Trajectory::builtin(&track.name).expect("shipped reference");
+    Box::new(Contouring::new(
+        ContouringParams::default(),
+        Arc::new(reference),
+    ))
+}
+
+#[test]
+fn contouring_costs_and_update_agree_with_the_cpu() {
+    // Just after the start of the circle, beside the path: lag, contour and progress terms all
+    // act, and the auxiliary input (Δv_θ) is sampled, averaged and read back.
+    let track = Track::resolve("circle").unwrap();
+    let reference = Trajectory::builtin("circle").unwrap();
+    let mut start = reference.state_at(0.3);
+    start[2] += 0.2;
+    assert_parity(&track, &start, contouring_objective);
 }
 
 #[test]

@@ -52,6 +52,8 @@ struct IterationBlock {
     objective_offset: u32,
     inv_lambda: f32,
     dt: f32,
+    /// The objective's auxiliary input: σ, min, max, 1 if it has one else 0.
+    aux: [f32; 4],
 }
 
 /// The model constants as `Model` in `shaders/model.wgsl`, converted like the CPU's.
@@ -99,6 +101,8 @@ pub struct GpuBackend {
     bind_group: wgpu::BindGroup,
     /// Reused for the cost parameters of each iteration.
     words: Vec<f32>,
+    /// Whether the last iteration sampled an auxiliary input.
+    has_aux: bool,
 }
 
 impl GpuBackend {
@@ -116,14 +120,6 @@ impl GpuBackend {
             label: objective.name().to_owned(),
             message: "the objective has no WGSL twin; use the CPU backend".into(),
         })?;
-        if objective.aux_input().is_some() {
-            return Err(GpuError::Shader {
-                label: objective.name().to_owned(),
-                message:
-                    "the GPU kernels do not sample an auxiliary input yet; use the CPU backend"
-                        .into(),
-            });
-        }
         let (samples, horizon) = problem_size(&ctx, params)?;
         let limits = ctx.device.limits();
         let device = &ctx.device;
@@ -180,6 +176,7 @@ impl GpuBackend {
             buffers,
             bind_group,
             words: Vec::new(),
+            has_aux: false,
             ctx,
         })
     }
@@ -206,6 +203,7 @@ impl GpuBackend {
             objective_offset: objective_offset as u32,
             inv_lambda: (1.0 / p.lambda) as f32,
             dt: p.dt_s as f32,
+            aux: job.aux.map_or([0.0; 4], |a| [a.sigma, a.min, a.max, 1.0]),
         }
     }
 
@@ -280,17 +278,22 @@ impl Buffers {
                 contents: bytemuck::bytes_of(&IterationBlock::zeroed()),
                 usage: U::STORAGE | U::COPY_DST,
             }),
-            nominal: storage("mppi nominal", k * vec4, U::COPY_DST),
+            nominal: storage("mppi nominal", 2 * k * vec4, U::COPY_DST),
             params: storage("mppi cost parameters", params_words as u64 * 4, U::COPY_DST),
             params_words,
-            costs: storage("mppi costs", m * 4, U::COPY_SRC),
+            costs: storage(
+                "mppi costs and auxiliary inputs",
+                (m + m * k) * 4,
+                U::COPY_SRC,
+            ),
             inputs: storage("mppi sampled inputs", m * k * vec4, U::COPY_SRC),
             paths: storage("mppi sampled paths", largest, U::VERTEX | U::COPY_SRC),
-            scratch: storage("mppi reduction", (1 + groups * (2 + 4 * k)) * 4, U::empty()),
-            result: storage("mppi result", (k + 1) * vec4, U::COPY_SRC),
+            scratch: storage("mppi reduction", (1 + groups * (2 + 5 * k)) * 4, U::empty()),
+            // The nominal, the diagnostics, the auxiliary nominal.
+            result: storage("mppi result", (2 * k + 1) * vec4, U::COPY_SRC),
             readback: device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some("mppi result readback"),
-                size: (k + 1) * vec4,
+                size: (2 * k + 1) * vec4,
                 usage: U::MAP_READ | U::COPY_DST,
                 mapped_at_creation: false,
             }),
@@ -336,7 +339,7 @@ impl Backend for GpuBackend {
         &mut self,
         job: &Job<'_>,
         nominal: &mut [Input<f32>],
-        _aux: &mut [f32],
+        aux: &mut [f32],
     ) -> Result<Stats, GpuError> {
         self.ctx.check()?;
         self.words.clear();
@@ -357,7 +360,11 @@ impl Backend for GpuBackend {
             0,
             bytemuck::bytes_of(&self.iteration_block(job, objective_offset)),
         );
-        queue.write_buffer(&b.nominal, 0, bytemuck::cast_slice(nominal));
+        // Rotor inputs, then the auxiliary input one per vec4 (zero without one).
+        let mut nominal_words: Vec<[f32; 4]> = nominal.to_vec();
+        nominal_words.extend(aux.iter().map(|&e| [e, 0.0, 0.0, 0.0]));
+        nominal_words.resize(2 * self.horizon as usize, [0.0; 4]);
+        queue.write_buffer(&b.nominal, 0, bytemuck::cast_slice(&nominal_words));
         queue.write_buffer(&b.params, 0, bytemuck::cast_slice(&self.words));
 
         let mut encoder = self
@@ -389,6 +396,12 @@ impl Backend for GpuBackend {
         let result: &[[f32; 4]] = bytemuck::cast_slice(&bytes);
         let k = self.horizon as usize;
         nominal.copy_from_slice(&result[..k]);
+        if job.aux.is_some() {
+            for (e, r) in aux.iter_mut().zip(&result[k + 1..=2 * k]) {
+                *e = r[0];
+            }
+        }
+        self.has_aux = job.aux.is_some();
         let [min_cost, effective_samples, _, _] = result[k];
         Ok(Stats {
             min_cost: f64::from(min_cost),
@@ -442,7 +455,12 @@ impl Backend for GpuBackend {
                 })
                 .collect(),
             inputs: inputs[..samples * horizon].to_vec(),
-            aux: Vec::new(),
+            aux: if self.has_aux {
+                let m = self.samples as usize;
+                costs[m..m + samples * horizon].to_vec()
+            } else {
+                Vec::new()
+            },
         })
     }
 }

@@ -73,7 +73,12 @@ pub struct Contouring {
     speed0: f64,
     /// Prediction step, s.
     dt: f64,
+    /// Prediction steps.
+    horizon: usize,
 }
+
+/// Words before the path window in the WGSL twin's parameters.
+const CT_HEADER_WORDS: usize = 12;
 
 impl Contouring {
     /// Contouring along the path of `reference`.
@@ -87,6 +92,7 @@ impl Contouring {
             theta0: 0.0,
             speed0: 0.0,
             dt: 0.03,
+            horizon: 20,
         }
     }
 
@@ -111,6 +117,7 @@ impl Objective for Contouring {
         let (_, tangent) = self.path.sample(self.theta0);
         self.speed0 = tangent.dot(v).clamp(0.0, self.params.progress_speed_max);
         self.dt = ctx.dt_s;
+        self.horizon = ctx.horizon;
     }
 
     fn cost(&self, rollout: &Rollout<'_>) -> f64 {
@@ -144,6 +151,39 @@ impl Objective for Contouring {
 
     fn target_gate(&self) -> Option<usize> {
         None
+    }
+
+    fn wgsl(&self) -> Option<&'static str> {
+        Some(include_str!("../../shaders/contouring.wgsl"))
+    }
+
+    fn gpu_params(&self, out: &mut Vec<f32>) {
+        // The header of shaders/contouring.wgsl (CT_* offsets), then the path window a rollout
+        // can reach: progress at most v_θ,max over the horizon, plus a metre either side.
+        let p = &self.params;
+        let reach = p.progress_speed_max * self.dt * self.horizon as f64;
+        let start = out.len();
+        out.extend([0.0f32; CT_HEADER_WORDS]);
+        let (base, count) =
+            self.path
+                .push_gpu_window(self.theta0 - 1.0, self.theta0 + reach + 1.0, out);
+        let header = [
+            self.theta0 - base,
+            self.speed0,
+            self.dt,
+            count as f64,
+            p.lag,
+            p.contour,
+            p.body_rate,
+            p.progress_accel,
+            p.thrust_rate,
+            p.progress,
+            p.progress_speed_max,
+            0.0,
+        ];
+        for (slot, v) in out[start..start + CT_HEADER_WORDS].iter_mut().zip(header) {
+            *slot = v as f32;
+        }
     }
 
     fn aux_input(&self) -> Option<AuxInput> {

@@ -117,17 +117,21 @@ impl ArcPath {
         result
     }
 
-    /// The table as GPU words: per point `(x, y, z, tx, ty, tz)`.
-    pub fn push_gpu_words(&self, out: &mut Vec<f32>) {
-        for (p, t) in self.points.iter().zip(&self.tangents) {
+    /// The part of the table covering arc lengths `lo..hi` (clamped to the path), as GPU words:
+    /// per point `(x, y, z, tx, ty, tz)`. Returns the arc length of its first point and the
+    /// number of points (at least 2). A WGSL lookup at `θ − first` with the formula of
+    /// [`ArcPath::sample`] gives the same point, so only the reachable window need be uploaded.
+    pub fn push_gpu_window(&self, lo: f64, hi: f64, out: &mut Vec<f32>) -> (f64, usize) {
+        let last = self.points.len() - 1;
+        let first = ((lo / ARC_STEP_M).floor().max(0.0) as usize).min(last - 1);
+        let end = (((hi / ARC_STEP_M).ceil() as usize) + 1).clamp(first + 1, last);
+        for (p, t) in self.points[first..=end]
+            .iter()
+            .zip(&self.tangents[first..=end])
+        {
             out.extend([p.x, p.y, p.z, t.x, t.y, t.z].map(|v| v as f32));
         }
-    }
-
-    /// Number of table points.
-    #[must_use]
-    pub fn table_len(&self) -> usize {
-        self.points.len()
+        (first as f64 * ARC_STEP_M, end - first + 1)
     }
 }
 
