@@ -17,8 +17,8 @@ use crate::controller::Controller;
 use crate::model::QuadParams;
 use crate::mppi::{BackendChoice, Mppi, MppiParams, NoiseSigma, benchmark_state, make_backend};
 use crate::objective::{
-    Contouring, ContouringParams, GateProgress, GateProgressParams, Objective, ProgressMeasure,
-    QNearMode, TemporalRule, Tracking, TrackingParams,
+    self, ContouringParams, GateProgress, GateProgressParams, Objective, ObjectiveKind,
+    ObjectiveParams, ProgressMeasure, QNearMode, TemporalRule, TrackingParams,
 };
 use crate::record::{self, Recorder, Sink};
 use crate::reference::{self, PlanError, PlanProblem, PlanSettings, Trajectory};
@@ -125,6 +125,9 @@ struct GuiArgs {
     /// Seed of the sampling noise.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Objective flown in the screenshot (the window has a menu).
+    #[arg(long, value_enum, default_value_t = ObjectiveKind::Gate)]
+    objective: ObjectiveKind,
 }
 
 #[derive(Args, Debug)]
@@ -144,17 +147,6 @@ struct BenchSolverArgs {
     /// Print one JSON object instead of a line of text.
     #[arg(long)]
     json: bool,
-}
-
-/// Control objectives.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-enum ObjectiveKind {
-    /// Reference-free gate progress (paper eqs. 7–8).
-    Gate,
-    /// Track the time-optimal reference trajectory (paper eq. 9).
-    Tracking,
-    /// Contouring (MPCC, paper eq. 10) along the reference's path.
-    Contouring,
 }
 
 #[derive(Args, Debug)]
@@ -254,6 +246,9 @@ struct FlyArgs {
     /// Largest rotor-thrust rate of the quadrotor, N/s.
     #[arg(long, default_value_t = QuadParams::default().thrust_rate_max_n_per_s, value_parser = positive_f64)]
     thrust_rate_max: f64,
+    /// Highest rotor thrust, N.
+    #[arg(long, default_value_t = QuadParams::default().thrust_max_n, value_parser = positive_f64)]
+    thrust_max: f64,
     /// Controller period, ms.
     #[arg(long, default_value_t = SimConfig::default().control_period_s * 1e3, value_parser = positive_f64)]
     period_ms: f64,
@@ -477,6 +472,7 @@ fn fly(args: &FlyArgs) -> Result<(), CliError> {
     let laps = args.laps.unwrap_or(track.laps);
     let quad = QuadParams {
         thrust_rate_max_n_per_s: args.thrust_rate_max,
+        thrust_max_n: args.thrust_max,
         ..QuadParams::default()
     };
     let reference = load_reference(args, &track, laps)?;
@@ -571,7 +567,6 @@ fn fly(args: &FlyArgs) -> Result<(), CliError> {
     }
 }
 
-/// The MPPI controller the `fly` arguments describe.
 /// The reference of a flight with its race time: `--reference`, else the shipped one of a
 /// built-in track (none for other tracks, which only the tracking objective then refuses).
 fn load_reference(
@@ -584,7 +579,7 @@ fn load_reference(
         Some(path) => (Trajectory::load(path).map_err(bad)?, path.clone()),
         None => match Trajectory::builtin(&track.name) {
             Some(t) => (t, PathBuf::from(format!("tracks/{}_ref.csv", track.name))),
-            None if args.objective != ObjectiveKind::Gate => {
+            None if args.objective.needs_reference() => {
                 return Err(CliError::BadInput(format!(
                     "track '{}' has no shipped reference: make one with `mppi-racing plan --track \
                      {} -o ref.csv` and pass `--reference ref.csv`",
@@ -598,6 +593,7 @@ fn load_reference(
     Ok(Some((Arc::new(trajectory), time)))
 }
 
+/// The MPPI controller the `fly` arguments describe.
 fn controller(
     args: &FlyArgs,
     track: &Track,
@@ -619,41 +615,40 @@ fn controller(
         seed: args.seed,
         noise_hold_steps: args.noise_hold,
     };
-    let objective: Box<dyn Objective> = match args.objective {
-        ObjectiveKind::Gate => Box::new(GateProgress::new(
-            GateProgressParams {
-                progress: args.progress,
-                linear_progress_weight: args.progress_weight,
-                q_near: args.q_near,
-                near_threshold_m: args.q_near_threshold,
-                q_near_mode: args.q_near_mode,
-                temporal_rule: args.temporal_rule,
-                center_weight: args.center_weight,
-                ..GateProgressParams::default()
-            },
-            track.frames(),
-        )),
-        ObjectiveKind::Contouring => Box::new(Contouring::new(
-            ContouringParams {
-                progress: args.mu,
-                lag: args.q_lag,
-                contour: args.q_contour,
-                ..ContouringParams::default()
-            },
-            reference.expect("load_reference gives contouring a reference"),
-        )),
-        ObjectiveKind::Tracking => Box::new(Tracking::new(
-            TrackingParams {
-                position: args.q_position,
-                velocity: args.q_velocity,
-                attitude: args.q_attitude,
-                body_rate: args.q_body_rate,
-                input: args.r_input,
-                terminal: args.q_terminal,
-            },
-            reference.expect("load_reference gives tracking a reference"),
-        )),
+    let objective_params = ObjectiveParams {
+        gate: GateProgressParams {
+            progress: args.progress,
+            linear_progress_weight: args.progress_weight,
+            q_near: args.q_near,
+            near_threshold_m: args.q_near_threshold,
+            q_near_mode: args.q_near_mode,
+            temporal_rule: args.temporal_rule,
+            center_weight: args.center_weight,
+            ..GateProgressParams::default()
+        },
+        tracking: TrackingParams {
+            position: args.q_position,
+            velocity: args.q_velocity,
+            attitude: args.q_attitude,
+            body_rate: args.q_body_rate,
+            input: args.r_input,
+            terminal: args.q_terminal,
+        },
+        contouring: ContouringParams {
+            progress: args.mu,
+            lag: args.q_lag,
+            contour: args.q_contour,
+            ..ContouringParams::default()
+        },
     };
+    let objective = objective::build(
+        args.objective,
+        &objective_params,
+        track.frames(),
+        reference,
+        0,
+    )
+    .map_err(CliError::BadInput)?;
     on_backend(args.backend, track, quad, params, objective)
 }
 
@@ -739,6 +734,7 @@ fn metadata_markdown(
         ("temporal rule", format!("{:?}", args.temporal_rule)),
         ("noise hold", format!("{} steps", params.noise_hold_steps)),
         ("thrust-rate limit", format!("{} N/s", args.thrust_rate_max)),
+        ("thrust limit", format!("{} N", args.thrust_max)),
         ("control period", format!("{} ms", args.period_ms)),
     ];
     let table = rows.map(|(k, v)| format!("| {k} | {v} |\n")).join("");
@@ -853,6 +849,7 @@ fn gui(args: &GuiArgs) -> Result<(), CliError> {
         height: args.height,
         fan_stride: args.fan_stride,
         params,
+        objective: args.objective,
     };
     let report = viewer::screenshot(&track, &request, screenshot).map_err(|e| match e {
         viewer::ViewerError::Input(msg) => CliError::BadInput(msg),

@@ -50,6 +50,7 @@ fn shoot(fan_stride: u32, name: &str) -> (u32, u32, Vec<u8>) {
             samples: 2048,
             ..MppiParams::default()
         },
+        objective: mppi_racing::objective::ObjectiveKind::Gate,
     };
     let report = screenshot(&track, &request, &path).unwrap();
     assert_eq!(report.frames, 25);

@@ -75,6 +75,8 @@ pub struct Contouring {
     dt: f64,
     /// Prediction steps.
     horizon: usize,
+    /// Whether `theta0` has been found once.
+    located: bool,
 }
 
 /// Words before the path window in the WGSL twin's parameters.
@@ -93,6 +95,7 @@ impl Contouring {
             speed0: 0.0,
             dt: 0.03,
             horizon: 20,
+            located: false,
         }
     }
 
@@ -111,9 +114,20 @@ impl Objective for Contouring {
     fn begin_iteration(&mut self, ctx: &IterationContext<'_>) {
         let p = position_of(ctx.state);
         let v = DVec3::new(ctx.state[3], ctx.state[4], ctx.state[5]);
-        // Never backwards: a projection behind the last one is noise around a stop.
-        let theta = self.path.project(p, self.theta0, PROJECTION_WINDOW_M);
-        self.theta0 = theta.max(self.theta0);
+        // Never backwards: a projection behind the last one is noise around a stop. The first
+        // iteration searches the whole path (the objective may start mid-race).
+        let window = if self.located {
+            PROJECTION_WINDOW_M
+        } else {
+            self.path.length()
+        };
+        let theta = self.path.project(p, self.theta0, window);
+        self.theta0 = if self.located {
+            theta.max(self.theta0)
+        } else {
+            theta
+        };
+        self.located = true;
         let (_, tangent) = self.path.sample(self.theta0);
         self.speed0 = tangent.dot(v).clamp(0.0, self.params.progress_speed_max);
         self.dt = ctx.dt_s;

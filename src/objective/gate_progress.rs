@@ -133,6 +133,13 @@ impl GateProgress {
         }
     }
 
+    /// The same objective for a race that has already passed `passed` gates.
+    #[must_use]
+    pub fn with_passed(mut self, passed: usize) -> Self {
+        self.passed = passed;
+        self
+    }
+
     fn frame(&self, passes: usize) -> &GateFrame {
         &self.frames[passes % self.frames.len()]
     }

@@ -17,10 +17,86 @@ pub use gate_progress::{
 pub use contouring::{Contouring, ContouringParams};
 pub use tracking::{Tracking, TrackingParams};
 
+use std::sync::Arc;
+
 use glam::DVec3;
+use serde::{Deserialize, Serialize};
 
 use crate::model::{Input, State, position_of};
 use crate::reference::Trajectory;
+use crate::track::GateFrame;
+
+/// The objectives to choose from (`fly --objective`, the viewer's menu).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+pub enum ObjectiveKind {
+    /// Reference-free gate progress (paper eqs. 7–8).
+    Gate,
+    /// Track the time-optimal reference trajectory (paper eq. 9).
+    Tracking,
+    /// Contouring (MPCC, paper eq. 10) along the reference's path.
+    Contouring,
+}
+
+impl ObjectiveKind {
+    /// Every kind, in menu order.
+    pub const ALL: [Self; 3] = [Self::Gate, Self::Tracking, Self::Contouring];
+
+    /// The name reports use (`Objective::name` of what [`build`] makes).
+    #[must_use]
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Gate => "gate",
+            Self::Tracking => "tracking",
+            Self::Contouring => "contouring",
+        }
+    }
+
+    /// Whether it follows a reference trajectory.
+    #[must_use]
+    pub fn needs_reference(self) -> bool {
+        self != Self::Gate
+    }
+}
+
+/// The parameters of every objective, so one switch picks which one runs.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ObjectiveParams {
+    /// Gate progress.
+    pub gate: GateProgressParams,
+    /// Tracking.
+    pub tracking: TrackingParams,
+    /// Contouring.
+    pub contouring: ContouringParams,
+}
+
+/// The objective `kind` over `frames` (and `reference`, for the reference-based ones), with
+/// `gates_passed` gates already flown (a switch during a race keeps the race's progress).
+///
+/// # Errors
+/// A reference-based objective without a reference.
+pub fn build(
+    kind: ObjectiveKind,
+    params: &ObjectiveParams,
+    frames: Vec<GateFrame>,
+    reference: Option<Arc<Trajectory>>,
+    gates_passed: usize,
+) -> Result<Box<dyn Objective>, String> {
+    let missing = || format!("the {} objective needs a reference trajectory", kind.name());
+    Ok(match kind {
+        ObjectiveKind::Gate => {
+            Box::new(GateProgress::new(params.gate.clone(), frames).with_passed(gates_passed))
+        }
+        ObjectiveKind::Tracking => Box::new(Tracking::new(
+            params.tracking.clone(),
+            reference.ok_or_else(missing)?,
+        )),
+        ObjectiveKind::Contouring => Box::new(Contouring::new(
+            params.contouring.clone(),
+            reference.ok_or_else(missing)?,
+        )),
+    })
+}
 
 /// What an objective knows about the current MPPI iteration.
 #[derive(Clone, Copy, Debug)]
@@ -103,5 +179,29 @@ pub trait Objective: Send + Sync {
     /// The reference trajectory the objective follows, if it uses one (drawn by the viewer).
     fn reference(&self) -> Option<&Trajectory> {
         None
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::track::Track;
+
+    #[test]
+    fn one_switch_builds_every_objective_and_reference_ones_need_a_reference() {
+        let track = Track::resolve("circle").unwrap();
+        let reference = Trajectory::builtin("circle").map(Arc::new);
+        let params = ObjectiveParams::default();
+        for kind in ObjectiveKind::ALL {
+            let built = build(kind, &params, track.frames(), reference.clone(), 0).unwrap();
+            assert_eq!(built.name(), kind.name());
+            assert_eq!(built.reference().is_some(), kind.needs_reference());
+            assert!(built.wgsl().is_some(), "{} has a WGSL twin", kind.name());
+            let missing = build(kind, &params, track.frames(), None, 0);
+            assert_eq!(missing.is_err(), kind.needs_reference());
+        }
+        // A switch mid-race keeps the race's progress: the target is the next gate.
+        let gate = build(ObjectiveKind::Gate, &params, track.frames(), None, 8).unwrap();
+        assert_eq!(gate.target_gate(), Some(8 % track.gates.len()));
     }
 }

@@ -33,6 +33,8 @@ const TARGET: [f32; 4] = [0.2, 1.0, 0.35, 1.0];
 const GRID: [f32; 4] = [0.35, 0.38, 0.45, 0.5];
 /// Optimal predicted trajectory.
 const PREDICTED: [f32; 4] = [0.3, 1.0, 0.3, 1.0];
+/// Colour of the reference path: pale grey-blue, under everything else.
+const REFERENCE: [f32; 4] = [0.55, 0.62, 0.75, 0.6];
 /// The drone is drawn this many times its size, so it reads at track scale.
 const DRONE_SCALE: f64 = 2.0;
 
@@ -144,5 +146,10 @@ impl SceneLines {
     /// The optimal predicted trajectory.
     pub fn predicted(&mut self, points: &[DVec3]) {
         self.polyline(points, |_| PREDICTED);
+    }
+
+    /// The reference path an objective follows.
+    pub fn reference(&mut self, points: &[DVec3]) {
+        self.polyline(points, |_| REFERENCE);
     }
 }

@@ -165,6 +165,12 @@ impl Simulation {
         &self.u
     }
 
+    /// The gates passed so far, in order (the lap timer's splits).
+    #[must_use]
+    pub fn passes(&self) -> &[GatePass] {
+        self.referee.passes()
+    }
+
     /// Lap being flown (0-based).
     #[must_use]
     pub fn lap(&self) -> u32 {

@@ -19,7 +19,9 @@ use crate::controller::Controller;
 use crate::gpu::GpuContext;
 use crate::model::{P, QuadParams, T};
 use crate::mppi::{Mppi, MppiParams};
+use crate::objective::{self, ObjectiveKind, ObjectiveParams};
 use crate::record::{self, Sink};
+use crate::reference::Trajectory;
 use crate::render::{Camera, OFFSCREEN_FORMAT, Offscreen, SceneRenderer};
 use crate::sim::{self, RunReport, SimConfig, Simulation};
 use crate::track::{GateFrame, Track};
@@ -107,6 +109,13 @@ struct RaceApp {
     trail: Trail,
     /// The parameters being edited; applied at the next control step when valid.
     edited: MppiParams,
+    /// The objective flying, and every objective's parameters (edited in the panel).
+    objective: ObjectiveKind,
+    objective_params: ObjectiveParams,
+    /// The track's shipped reference, for the reference-based objectives.
+    reference: Option<Arc<Trajectory>>,
+    /// Its positions, drawn while a reference-based objective flies.
+    reference_points: Vec<glam::DVec3>,
     /// Why the last edit was refused.
     refused: Option<String>,
     playing: bool,
@@ -130,8 +139,22 @@ struct RaceApp {
 impl RaceApp {
     fn new(ctx: Arc<GpuContext>, track: &Track, params: MppiParams) -> Result<Self, ViewerError> {
         let quad = QuadParams::default();
-        let mppi = gpu_controller(&ctx, track, &quad, params.clone())?;
+        let objective_params = ObjectiveParams::default();
+        let objective = objective::build(
+            ObjectiveKind::Gate,
+            &objective_params,
+            track.frames(),
+            None,
+            0,
+        )
+        .map_err(ViewerError::Input)?;
+        let mppi = gpu_controller(&ctx, track, &quad, params.clone(), objective)?;
+        let reference = Trajectory::builtin(&track.name).map(Arc::new);
         Ok(Self {
+            objective: ObjectiveKind::Gate,
+            objective_params,
+            reference_points: Vec::new(),
+            reference,
             renderer: SceneRenderer::new(Arc::clone(&ctx), OFFSCREEN_FORMAT)?,
             sim: Simulation::new(track, track.laps, &quad, &SimConfig::default()),
             frames: track.frames(),
@@ -205,23 +228,54 @@ impl RaceApp {
         }
     }
 
+    /// A controller for the chosen objective and parameters, continuing the race where it is
+    /// (the gates already passed count).
+    fn controller(&self) -> Result<Mppi, ViewerError> {
+        let objective = objective::build(
+            self.objective,
+            &self.objective_params,
+            self.track.frames(),
+            self.reference.clone(),
+            self.sim.progress().gates_passed,
+        )
+        .map_err(ViewerError::Input)?;
+        gpu_controller(
+            &self.ctx,
+            &self.track,
+            &self.quad,
+            self.mppi.params().clone(),
+            objective,
+        )
+    }
+
+    /// Switches to the chosen objective or its new parameters at the next control step; on
+    /// failure the running controller stays.
+    fn apply_objective(&mut self) {
+        match self.controller() {
+            Ok(mppi) => {
+                self.mppi = mppi;
+                self.reference_points = match (&self.reference, self.objective.needs_reference()) {
+                    (Some(r), true) => r.positions(),
+                    _ => Vec::new(),
+                };
+                self.refused = None;
+            }
+            Err(e) => self.refused = Some(e.to_string()),
+        }
+    }
+
     /// Starts the race again with the current parameters.
     fn reset(&mut self) -> Result<(), ViewerError> {
         if self.recording.is_some() {
             self.toggle_recording(); // a recording holds one race
         }
-        self.mppi = gpu_controller(
-            &self.ctx,
-            &self.track,
-            &self.quad,
-            self.mppi.params().clone(),
-        )?;
         self.sim = Simulation::new(
             &self.track,
             self.track.laps,
             &self.quad,
             &SimConfig::default(),
         );
+        self.mppi = self.controller()?;
         self.trail = Trail::default();
         self.plots = Plots::default();
         self.report = None;
@@ -270,6 +324,8 @@ impl RaceApp {
                     .hint_text("file.rrd, or empty: the Rerun viewer"),
             );
         });
+        ui.separator();
+        self.objective_panel(ui);
         ui.separator();
         ui.label("MPPI (applied at the next control step)");
         let mut edited = self.edited.clone();
@@ -321,10 +377,105 @@ impl RaceApp {
             "min cost {:.2} · effective samples {:.1}",
             d.min_cost, d.effective_samples
         ));
+        ui.separator();
+        self.lap_timer(ui);
         if let Some(report) = &self.report {
             ui.separator();
             ui.monospace(report.summary());
         }
+    }
+
+    /// The objective menu and its weights; a change rebuilds the controller mid-race.
+    fn objective_panel(&mut self, ui: &mut egui::Ui) {
+        let mut kind = self.objective;
+        egui::ComboBox::from_label("objective")
+            .selected_text(kind.name())
+            .show_ui(ui, |ui| {
+                for k in ObjectiveKind::ALL {
+                    let enabled = !k.needs_reference() || self.reference.is_some();
+                    ui.add_enabled_ui(enabled, |ui| ui.selectable_value(&mut kind, k, k.name()));
+                }
+            });
+        let mut p = self.objective_params.clone();
+        match kind {
+            ObjectiveKind::Gate => {
+                ui.add(egui::Slider::new(&mut p.gate.q_near, 0.0..=200.0).text("Q_near"));
+                ui.add(
+                    egui::Slider::new(&mut p.gate.near_threshold_m, 0.1..=5.0)
+                        .text("Q_near threshold (m)"),
+                );
+            }
+            ObjectiveKind::Tracking => {
+                ui.add(
+                    egui::Slider::new(&mut p.tracking.position, 0.0..=2000.0)
+                        .logarithmic(true)
+                        .text("Q position"),
+                );
+                ui.add(
+                    egui::Slider::new(&mut p.tracking.velocity, 0.0..=100.0)
+                        .logarithmic(true)
+                        .text("Q velocity"),
+                );
+                ui.add(
+                    egui::Slider::new(&mut p.tracking.attitude, 0.0..=500.0)
+                        .logarithmic(true)
+                        .text("Q attitude"),
+                );
+            }
+            ObjectiveKind::Contouring => {
+                ui.add(
+                    egui::Slider::new(&mut p.contouring.progress, 0.0..=50.0).text("μ progress"),
+                );
+                ui.add(
+                    egui::Slider::new(&mut p.contouring.contour, 0.0..=2000.0)
+                        .logarithmic(true)
+                        .text("q_c contour"),
+                );
+                ui.add(
+                    egui::Slider::new(&mut p.contouring.lag, 0.0..=2000.0)
+                        .logarithmic(true)
+                        .text("q_l lag"),
+                );
+            }
+        }
+        if kind != self.objective || p != self.objective_params {
+            self.objective = kind;
+            self.objective_params = p;
+            self.apply_objective();
+        }
+    }
+
+    /// Lap times and gate splits of the race so far.
+    fn lap_timer(&self, ui: &mut egui::Ui) {
+        let gates = self.track.gates.len();
+        let passes = self.sim.passes();
+        egui::Grid::new("lap timer").striped(true).show(ui, |ui| {
+            ui.label("lap");
+            ui.label("time (s)");
+            ui.label("gate splits (s)");
+            ui.end_row();
+            let mut lap_start = 0.0;
+            for (lap, chunk) in passes.chunks(gates).enumerate() {
+                let mut previous = lap_start;
+                let splits: Vec<String> = chunk
+                    .iter()
+                    .map(|p| {
+                        let split = p.time_s - previous;
+                        previous = p.time_s;
+                        format!("{split:.2}")
+                    })
+                    .collect();
+                ui.label(format!("{}", lap + 1));
+                if chunk.len() == gates {
+                    ui.label(format!("{:.2}", previous - lap_start));
+                    lap_start = previous;
+                } else {
+                    ui.label(format!("{:.2}…", self.sim.time_s() - lap_start));
+                }
+                ui.label(splits.join(" "));
+                ui.end_row();
+            }
+        });
     }
 
     fn plots(&self, ui: &mut egui::Ui) {
@@ -405,6 +556,7 @@ impl RaceApp {
             self.sim.state(),
             self.mppi.diagnostics(),
             &self.trail,
+            &self.reference_points,
         );
         let fan = self.mppi.fan().map(|f| (f, self.fan_stride));
         let mut encoder =

@@ -14,8 +14,9 @@ use crate::controller::{Controller, Diagnostics};
 use crate::gpu::{GpuContext, GpuError};
 use crate::model::{QuadParams, State, position_of};
 use crate::mppi::{GpuBackend, Mppi, MppiParams};
-use crate::objective::{GateProgress, GateProgressParams};
+use crate::objective::{self, Objective, ObjectiveKind, ObjectiveParams};
 use crate::record::{self, RecordError, Recorder, Sink};
+use crate::reference::Trajectory;
 use crate::render::{Camera, Offscreen, SceneLines, SceneRenderer, write_png};
 use crate::sim::{self, SimConfig, Simulation, StepView};
 use crate::track::{GateFrame, Track};
@@ -40,8 +41,8 @@ impl Trail {
     }
 }
 
-/// The line geometry of one frame: floor, gates (the controller's target highlighted), trail,
-/// predicted path and drone.
+/// The line geometry of one frame: floor, gates (the controller's target highlighted), the
+/// objective's reference path if it has one, trail, predicted path and drone.
 #[must_use]
 pub fn scene_lines(
     frames: &[GateFrame],
@@ -49,6 +50,7 @@ pub fn scene_lines(
     x: &State<f64>,
     diagnostics: &Diagnostics,
     trail: &Trail,
+    reference: &[DVec3],
 ) -> SceneLines {
     let mut lines = SceneLines::new();
     let (lo, hi) = frames.iter().fold(
@@ -59,6 +61,7 @@ pub fn scene_lines(
     for (i, frame) in frames.iter().enumerate() {
         lines.gate(frame, diagnostics.target_gate == Some(i));
     }
+    lines.reference(reference);
     lines.trail(&trail.points, &trail.speeds, TRAIL_TOP_SPEED);
     lines.predicted(&diagnostics.predicted);
     lines.drone(x, quad);
@@ -133,6 +136,8 @@ pub struct ScreenshotRequest {
     pub fan_stride: u32,
     /// The optimiser's parameters.
     pub params: MppiParams,
+    /// The objective flown (a reference-based one follows the track's shipped reference).
+    pub objective: ObjectiveKind,
 }
 
 /// What the screenshot showed, for the command's report.
@@ -161,7 +166,20 @@ pub fn screenshot(
     let ctx = GpuContext::new()?;
     let quad = QuadParams::default();
     let frames = track.frames();
-    let mut mppi = gpu_controller(&ctx, track, &quad, request.params.clone())?;
+    let reference = Trajectory::builtin(&track.name).map(Arc::new);
+    let reference_points = match (&reference, request.objective.needs_reference()) {
+        (Some(r), true) => r.positions(),
+        _ => Vec::new(),
+    };
+    let objective = objective::build(
+        request.objective,
+        &ObjectiveParams::default(),
+        track.frames(),
+        reference,
+        0,
+    )
+    .map_err(ViewerError::Input)?;
+    let mut mppi = gpu_controller(&ctx, track, &quad, request.params.clone(), objective)?;
     let mut renderer = SceneRenderer::new(Arc::clone(&ctx), crate::render::OFFSCREEN_FORMAT)?;
     let target = Offscreen::new(&ctx, request.width, request.height);
     let camera = Camera::framing(track);
@@ -185,6 +203,7 @@ pub fn screenshot(
                 view.state,
                 view.controller.diagnostics(),
                 &trail,
+                &reference_points,
             );
             let fan = view.controller.fan().map(|f| (f, request.fan_stride));
             let mut encoder = ctx
@@ -282,11 +301,8 @@ pub fn gpu_controller(
     track: &Track,
     quad: &QuadParams,
     params: MppiParams,
+    objective: Box<dyn Objective>,
 ) -> Result<Mppi, ViewerError> {
-    let objective = Box::new(GateProgress::new(
-        GateProgressParams::default(),
-        track.frames(),
-    ));
     let backend = GpuBackend::new(Arc::clone(ctx), quad, &params, &*objective)?;
     Ok(Mppi::for_track(track, quad, params, objective)
         .map_err(|e| ViewerError::Input(e.to_string()))?
