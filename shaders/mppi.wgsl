@@ -37,9 +37,11 @@ struct Iteration {
 @group(0) @binding(4) var<storage, read_write> inputs: array<vec4f>;
 // Sampled positions, sample-major: [m * (K + 1) + k] (xyz, w = 1); the renderer's vertex buffer.
 @group(0) @binding(5) var<storage, read_write> paths: array<vec4f>;
-// Reduction scratch: [0] minimum cost, then per chunk (sum w, sum w², K weighted inputs).
+// Reduction scratch: [0] minimum cost, then per chunk (sum w, sum w², K weighted inputs as 4K
+// words, K weighted auxiliary inputs).
 @group(0) @binding(6) var<storage, read_write> scratch: array<f32>;
-// Read back: K new nominal inputs, then (minimum cost, effective sample size, sum of weights).
+// Read back: K new nominal inputs, then (minimum cost, effective sample size, sum of weights),
+// then the K new auxiliary nominal values in `.x`.
 @group(0) @binding(7) var<storage, read_write> result: array<vec4f>;
 
 // Costs at or above this are treated as infinite (weight zero), as the CPU does non-finite ones.

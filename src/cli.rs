@@ -568,7 +568,7 @@ fn fly(args: &FlyArgs) -> Result<(), CliError> {
 }
 
 /// The reference of a flight with its race time: `--reference`, else the shipped one of a
-/// built-in track (none for other tracks, which only the tracking objective then refuses).
+/// built-in track (none for other tracks, which the reference-based objectives then refuse).
 fn load_reference(
     args: &FlyArgs,
     track: &Track,

@@ -106,6 +106,7 @@ fn stepping_a_simulation_by_hand_flies_the_same_race_as_run() {
 fn fly_with_reference(
     track: &str,
     laps: u32,
+    tracking: bool,
     make: impl Fn(std::sync::Arc<mppi_racing::reference::Trajectory>) -> Box<dyn mppi_racing::Objective>,
 ) -> RunReport {
     let track = Track::resolve(track).unwrap();
@@ -131,14 +132,14 @@ fn fly_with_reference(
         &mut |_| {},
         &mut |_| ControlFlow::Continue(()),
     );
-    report.compare_with_reference(&reference, race_time, true);
+    report.compare_with_reference(&reference, race_time, tracking);
     report
 }
 
 #[test]
 fn tracking_follows_the_reference_through_a_lap_of_the_circle() {
     use mppi_racing::objective::{Tracking, TrackingParams};
-    let r = fly_with_reference("circle", 1, |reference| {
+    let r = fly_with_reference("circle", 1, true, |reference| {
         Box::new(Tracking::new(TrackingParams::default(), reference))
     });
     assert!(r.finished && r.gates_missed == 0, "{}", r.summary());
@@ -150,7 +151,7 @@ fn tracking_follows_the_reference_through_a_lap_of_the_circle() {
 #[test]
 fn contouring_flies_three_laps_of_the_circle() {
     use mppi_racing::objective::{Contouring, ContouringParams};
-    let r = fly_with_reference("circle", 3, |reference| {
+    let r = fly_with_reference("circle", 3, false, |reference| {
         Box::new(Contouring::new(ContouringParams::default(), reference))
     });
     assert!(r.finished && r.gates_missed == 0, "{}", r.summary());

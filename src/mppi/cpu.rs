@@ -18,8 +18,10 @@ pub struct CpuBackend {
     model: Constants<Lanes>,
     /// Effective inputs of every sample, sample-major: `M × K`.
     sampled: Vec<Input<f32>>,
-    /// The auxiliary input of every sample, `M × K` (empty without one).
+    /// The auxiliary input of every sample, `M × K` (zeros without one).
     sampled_aux: Vec<f32>,
+    /// Whether the last iteration sampled an auxiliary input.
+    has_aux: bool,
     costs: Vec<f64>,
 }
 
@@ -31,6 +33,7 @@ impl CpuBackend {
             model: quad.constants(),
             sampled: Vec::new(),
             sampled_aux: Vec::new(),
+            has_aux: false,
             costs: Vec::new(),
         }
     }
@@ -208,6 +211,7 @@ impl Backend for CpuBackend {
         nominal: &mut [Input<f32>],
         aux: &mut [f32],
     ) -> Result<Stats, GpuError> {
+        self.has_aux = job.aux.is_some();
         self.evaluate_samples(job, nominal, aux);
         Ok(self.update_nominal(job, nominal, aux))
     }
@@ -216,7 +220,11 @@ impl Backend for CpuBackend {
         Ok(Samples {
             costs: self.costs[..samples.min(self.costs.len())].to_vec(),
             inputs: self.sampled[..(samples * horizon).min(self.sampled.len())].to_vec(),
-            aux: self.sampled_aux[..(samples * horizon).min(self.sampled_aux.len())].to_vec(),
+            aux: if self.has_aux {
+                self.sampled_aux[..(samples * horizon).min(self.sampled_aux.len())].to_vec()
+            } else {
+                Vec::new()
+            },
         })
     }
 }

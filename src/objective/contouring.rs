@@ -58,6 +58,32 @@ impl Default for ContouringParams {
     }
 }
 
+impl ContouringParams {
+    /// Checks the limits the cost clamps to.
+    ///
+    /// # Errors
+    /// A sentence naming the field out of range.
+    pub fn validate(&self) -> Result<(), String> {
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        if !positive(self.progress_speed_max) {
+            return Err(format!(
+                "v_θ,max {} m/s must be positive",
+                self.progress_speed_max
+            ));
+        }
+        if !positive(self.progress_accel_max)
+            || self.progress_accel_sigma.is_nan()
+            || self.progress_accel_sigma < 0.0
+        {
+            return Err(format!(
+                "Δv_θ range ±{} and σ {} must be positive",
+                self.progress_accel_max, self.progress_accel_sigma
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// How far around the last `θ_0` the measured position is projected, m.
 const PROJECTION_WINDOW_M: f64 = 3.0;
 
@@ -115,17 +141,15 @@ impl Objective for Contouring {
         let p = position_of(ctx.state);
         let v = DVec3::new(ctx.state[3], ctx.state[4], ctx.state[5]);
         // Never backwards: a projection behind the last one is noise around a stop. The first
-        // iteration searches the whole path (the objective may start mid-race).
-        let window = if self.located {
-            PROJECTION_WINDOW_M
-        } else {
-            self.path.length()
-        };
-        let theta = self.path.project(p, self.theta0, window);
+        // iteration (the objective may start mid-race, when the viewer switches to it) searches
+        // around where the reference was at this time, so that it finds the right lap.
         self.theta0 = if self.located {
-            theta.max(self.theta0)
+            self.path
+                .project(p, self.theta0, PROJECTION_WINDOW_M)
+                .max(self.theta0)
         } else {
-            theta
+            let guess = self.path.arc_length_at_time(ctx.time_s);
+            self.path.project(p, guess, 4.0 * PROJECTION_WINDOW_M)
         };
         self.located = true;
         let (_, tangent) = self.path.sample(self.theta0);
@@ -279,5 +303,26 @@ mod tests {
                 max: 20.0
             })
         );
+    }
+
+    #[test]
+    fn switched_on_mid_race_it_finds_the_lap_being_flown() {
+        // The circle repeats itself each lap: a nearest-point search alone would find lap 1.
+        let reference = Arc::new(Trajectory::builtin("circle").unwrap());
+        let mut o = Contouring::new(ContouringParams::default(), Arc::clone(&reference));
+        let t = 0.6 * reference.duration_s();
+        o.begin_iteration(&IterationContext {
+            time_s: t,
+            state: &reference.state_at(t),
+            dt_s: 0.03,
+            horizon: 20,
+        });
+        let expected = o.path.arc_length_at_time(t);
+        assert!(
+            (o.progress_m() - expected).abs() < 0.1,
+            "{} vs {expected}",
+            o.progress_m()
+        );
+        assert!(expected > 0.5 * o.path.length());
     }
 }

@@ -74,7 +74,7 @@ pub struct ObjectiveParams {
 /// `gates_passed` gates already flown (a switch during a race keeps the race's progress).
 ///
 /// # Errors
-/// A reference-based objective without a reference.
+/// A reference-based objective without a reference, or contouring limits out of range.
 pub fn build(
     kind: ObjectiveKind,
     params: &ObjectiveParams,
@@ -91,10 +91,13 @@ pub fn build(
             params.tracking.clone(),
             reference.ok_or_else(missing)?,
         )),
-        ObjectiveKind::Contouring => Box::new(Contouring::new(
-            params.contouring.clone(),
-            reference.ok_or_else(missing)?,
-        )),
+        ObjectiveKind::Contouring => {
+            params.contouring.validate()?;
+            Box::new(Contouring::new(
+                params.contouring.clone(),
+                reference.ok_or_else(missing)?,
+            ))
+        }
     })
 }
 

@@ -177,13 +177,13 @@ impl Trajectory {
             .lines()
             .enumerate()
             .filter(|(_, l)| !l.trim().is_empty());
-        let Some((_, header)) = lines.next() else {
+        let Some((header_index, header)) = lines.next() else {
             return Err(bad(1, "header", "the file is empty".into()));
         };
         let found: Vec<&str> = header.split(',').map(str::trim).collect();
         if found != columns {
             return Err(bad(
-                1,
+                header_index + 1,
                 "header",
                 format!("expected `{CSV_HEADER}`, found `{header}`"),
             ));
@@ -211,6 +211,14 @@ impl Trajectory {
                     })?;
             }
             let t = row[0];
+            // Time 0 is the race start: the tracking objective reads the reference at race time.
+            if samples.is_empty() && t != 0.0 {
+                return Err(bad(
+                    n,
+                    "t",
+                    format!("the first sample must be at t = 0, found {t}"),
+                ));
+            }
             if let Some(prev) = samples.last()
                 && t <= prev.t
             {
@@ -292,11 +300,12 @@ impl Trajectory {
         let steps = fine.ceil() as usize;
         let t0 = self.samples[0].t;
         let mut a = position_of(&self.samples[0].x);
+        let mut t_a = t0;
         for i in 1..=steps {
             let t = t0 + self.duration_s() * i as f64 / steps as f64;
             let b = position_of(&self.state_at(t));
-            referee.observe(t - 1e-3, a, t, b);
-            a = b;
+            referee.observe(t_a, a, t, b);
+            (a, t_a) = (b, t);
         }
         if referee.finished() && referee.crash().is_none() {
             return Ok(referee.passes().last().map_or(0.0, |p| p.time_s));

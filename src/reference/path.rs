@@ -20,7 +20,12 @@ pub struct ArcPath {
     points: Vec<DVec3>,
     /// Unit tangents at the same arc lengths.
     tangents: Vec<DVec3>,
+    /// Arc length reached by the trajectory every [`TIME_STEP_S`] from its start.
+    arc_at_time: Vec<f64>,
 }
+
+/// Time step of the time-to-arc-length table, s.
+const TIME_STEP_S: f64 = 0.01;
 
 impl ArcPath {
     /// The path of a trajectory's positions.
@@ -64,7 +69,27 @@ impl ArcPath {
                 (points[b] - points[a]).normalize_or_zero()
             })
             .collect();
-        Self { points, tangents }
+        // Dense samples are 1 ms apart.
+        let stride = ((TIME_STEP_S / (duration / steps as f64)).round() as usize).max(1);
+        let arc_at_time = cumulative.iter().step_by(stride).copied().collect();
+        Self {
+            points,
+            tangents,
+            arc_at_time,
+        }
+    }
+
+    /// The arc length the trajectory had reached `t` seconds after its start (clamped).
+    #[must_use]
+    pub fn arc_length_at_time(&self, t: f64) -> f64 {
+        let x = (t / TIME_STEP_S).clamp(0.0, (self.arc_at_time.len() - 1) as f64);
+        let i = (x.floor() as usize).min(self.arc_at_time.len().saturating_sub(2));
+        let f = x - i as f64;
+        match (self.arc_at_time.get(i), self.arc_at_time.get(i + 1)) {
+            (Some(a), Some(b)) => a + f * (b - a),
+            (Some(a), None) => *a,
+            _ => 0.0,
+        }
     }
 
     /// Length of the path, m.
@@ -169,5 +194,7 @@ mod tests {
         // A point 0.5 m outside the circle at angle 0.5 projects to θ = 1.
         let outside = DVec3::new(2.5 * 0.5f64.cos(), 2.5 * 0.5f64.sin(), 0.0);
         assert!((path.project(outside, 1.2, 1.0) - 1.0).abs() < 1e-3);
+        // Flown at 2 m/s: 1.1 s in, the trajectory is 2.2 m along.
+        assert!((path.arc_length_at_time(1.1) - 2.2).abs() < 1e-3);
     }
 }

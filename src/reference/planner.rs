@@ -308,6 +308,18 @@ impl PlanProblem {
         if self.tolerance_m.is_nan() || self.tolerance_m <= 0.0 {
             return bad(format!("tolerance {} m must be positive", self.tolerance_m));
         }
+        if !self.free_start_thrust
+            && self.start[T..T + 4]
+                .iter()
+                .any(|&t| t < self.quad.thrust_min_n || t > self.limits_at(0.0).thrust_max)
+        {
+            return bad(format!(
+                "the start thrusts {:?} N are outside the thrust limits [{}, {}] N",
+                &self.start[T..T + 4],
+                self.quad.thrust_min_n,
+                self.limits_at(0.0).thrust_max
+            ));
+        }
         if self.intervals < 2 * self.waypoints.len() || self.substeps == 0 {
             return bad(format!(
                 "{} intervals for {} waypoints: need at least 2 per waypoint and 1 substep",
@@ -419,7 +431,10 @@ impl PlanProblem {
                 }
             }
         }
-        if let Some(rate) = self.thrust_rate_max_n_per_s {
+        if let Some(rate) = self
+            .thrust_rate_max_n_per_s
+            .filter(|_| !self.thrust_is_input)
+        {
             for k in 0..layout.n {
                 for i in 0..INPUT_DIM {
                     lo[layout.u(k) + i] = -rate;
@@ -472,8 +487,6 @@ impl PlanProblem {
     }
 }
 
-/// The state after one shooting interval of `duration / intervals` seconds from `x` with `u`
-/// held, in `substeps` RK4 steps. Generic so that dual numbers differentiate it.
 /// How an interval is integrated.
 #[derive(Clone, Copy)]
 struct Shooting {
@@ -485,6 +498,8 @@ struct Shooting {
     thrust_is_input: bool,
 }
 
+/// The state after one shooting interval of `duration / intervals` seconds from `x` with `u`
+/// held, in `substeps` RK4 steps. Generic so that dual numbers differentiate it.
 fn shoot<S: Value>(
     c: &Constants<S>,
     x: &State<S>,
@@ -640,7 +655,7 @@ pub fn plan(
             .map(|s| z[layout.t(s)])
             .collect();
         let new_layout = problem.layout(&problem.intervals_by_time(&durations));
-        z = remesh(problem, &layout, &z, &new_layout);
+        z = remesh(&layout, &z, &new_layout);
         layout = new_layout;
     }
     unreachable!("the last round returns")
@@ -737,7 +752,7 @@ impl Sqp {
 
 /// The iterate `z` on `old` carried over to the mesh `new` (same segments, other interval
 /// counts): states interpolated in time, inputs held from the old interval covering each new node.
-fn remesh(problem: &PlanProblem, old: &Layout, z: &[f64], new: &Layout) -> Vec<f64> {
+fn remesh(old: &Layout, z: &[f64], new: &Layout) -> Vec<f64> {
     let nodes = |layout: &Layout, z: &[f64]| -> Vec<f64> {
         let mut t = vec![0.0];
         for k in 0..layout.n {
@@ -765,11 +780,8 @@ fn remesh(problem: &PlanProblem, old: &Layout, z: &[f64], new: &Layout) -> Vec<f
     }
     let new_t = nodes(new, &out);
     for (k, &t) in new_t.iter().enumerate() {
-        let x = if k == 0 {
-            problem.start
-        } else {
-            trajectory.state_at(t)
-        };
+        // Node 0 too: the old node 0 (its free thrusts, if any, as optimised).
+        let x = trajectory.state_at(t);
         out[new.x(k)..new.x(k) + STATE_DIM].copy_from_slice(&x);
         if k < new.n {
             let j = old_t.partition_point(|&a| a <= t + 1e-12).clamp(1, old.n) - 1;

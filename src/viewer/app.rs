@@ -109,9 +109,13 @@ struct RaceApp {
     trail: Trail,
     /// The parameters being edited; applied at the next control step when valid.
     edited: MppiParams,
-    /// The objective flying, and every objective's parameters (edited in the panel).
+    /// The objective flying, and every objective's parameters.
     objective: ObjectiveKind,
     objective_params: ObjectiveParams,
+    /// The panel's choice, applied when the pointer is released (a slider drag rebuilds once).
+    pending_objective: Option<(ObjectiveKind, ObjectiveParams)>,
+    /// Why the last objective change was refused.
+    objective_refused: Option<String>,
     /// The track's shipped reference, for the reference-based objectives.
     reference: Option<Arc<Trajectory>>,
     /// Its positions, drawn while a reference-based objective flies.
@@ -153,6 +157,8 @@ impl RaceApp {
         Ok(Self {
             objective: ObjectiveKind::Gate,
             objective_params,
+            pending_objective: None,
+            objective_refused: None,
             reference_points: Vec::new(),
             reference,
             renderer: SceneRenderer::new(Arc::clone(&ctx), OFFSCREEN_FORMAT)?,
@@ -228,12 +234,16 @@ impl RaceApp {
         }
     }
 
-    /// A controller for the chosen objective and parameters, continuing the race where it is
-    /// (the gates already passed count).
-    fn controller(&self) -> Result<Mppi, ViewerError> {
+    /// A controller for `kind` with `params`, continuing the race where it is (the gates already
+    /// passed count).
+    fn controller(
+        &self,
+        kind: ObjectiveKind,
+        params: &ObjectiveParams,
+    ) -> Result<Mppi, ViewerError> {
         let objective = objective::build(
-            self.objective,
-            &self.objective_params,
+            kind,
+            params,
             self.track.frames(),
             self.reference.clone(),
             self.sim.progress().gates_passed,
@@ -248,19 +258,21 @@ impl RaceApp {
         )
     }
 
-    /// Switches to the chosen objective or its new parameters at the next control step; on
-    /// failure the running controller stays.
-    fn apply_objective(&mut self) {
-        match self.controller() {
-            Ok(mppi) => {
+    /// Switches to `kind` with `params` from the next control step on, warm-started from the
+    /// running controller's plan; on failure the running controller and its objective stay.
+    fn apply_objective(&mut self, kind: ObjectiveKind, params: ObjectiveParams) {
+        match self.controller(kind, &params) {
+            Ok(mut mppi) => {
+                mppi.set_nominal(self.mppi.nominal(), self.mppi.aux_nominal());
                 self.mppi = mppi;
-                self.reference_points = match (&self.reference, self.objective.needs_reference()) {
+                self.reference_points = match (&self.reference, kind.needs_reference()) {
                     (Some(r), true) => r.positions(),
                     _ => Vec::new(),
                 };
-                self.refused = None;
+                (self.objective, self.objective_params) = (kind, params);
+                self.objective_refused = None;
             }
-            Err(e) => self.refused = Some(e.to_string()),
+            Err(e) => self.objective_refused = Some(e.to_string()),
         }
     }
 
@@ -275,7 +287,7 @@ impl RaceApp {
             &self.quad,
             &SimConfig::default(),
         );
-        self.mppi = self.controller()?;
+        self.mppi = self.controller(self.objective, &self.objective_params)?;
         self.trail = Trail::default();
         self.plots = Plots::default();
         self.report = None;
@@ -387,7 +399,10 @@ impl RaceApp {
 
     /// The objective menu and its weights; a change rebuilds the controller mid-race.
     fn objective_panel(&mut self, ui: &mut egui::Ui) {
-        let mut kind = self.objective;
+        let (mut kind, mut p) = self
+            .pending_objective
+            .clone()
+            .unwrap_or_else(|| (self.objective, self.objective_params.clone()));
         egui::ComboBox::from_label("objective")
             .selected_text(kind.name())
             .show_ui(ui, |ui| {
@@ -396,7 +411,6 @@ impl RaceApp {
                     ui.add_enabled_ui(enabled, |ui| ui.selectable_value(&mut kind, k, k.name()));
                 }
             });
-        let mut p = self.objective_params.clone();
         match kind {
             ObjectiveKind::Gate => {
                 ui.add(egui::Slider::new(&mut p.gate.q_near, 0.0..=200.0).text("Q_near"));
@@ -438,10 +452,15 @@ impl RaceApp {
                 );
             }
         }
-        if kind != self.objective || p != self.objective_params {
-            self.objective = kind;
-            self.objective_params = p;
-            self.apply_objective();
+        self.pending_objective =
+            (kind != self.objective || p != self.objective_params).then_some((kind, p));
+        if ui.input(|i| !i.pointer.any_down())
+            && let Some((kind, p)) = self.pending_objective.take()
+        {
+            self.apply_objective(kind, p);
+        }
+        if let Some(reason) = &self.objective_refused {
+            ui.colored_label(egui::Color32::LIGHT_RED, format!("refused: {reason}"));
         }
     }
 
@@ -455,7 +474,12 @@ impl RaceApp {
             ui.label("gate splits (s)");
             ui.end_row();
             let mut lap_start = 0.0;
-            for (lap, chunk) in passes.chunks(gates).enumerate() {
+            let mut rows: Vec<&[sim::GatePass]> = passes.chunks(gates).collect();
+            // A lap just begun has no pass yet but is timed already.
+            if passes.len().is_multiple_of(gates) && !self.sim.over() {
+                rows.push(&[]);
+            }
+            for (lap, chunk) in rows.into_iter().enumerate() {
                 let mut previous = lap_start;
                 let splits: Vec<String> = chunk
                     .iter()
