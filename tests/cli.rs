@@ -262,3 +262,21 @@ fn a_malformed_or_foreign_reference_is_bad_input() {
         &["split_ref.csv", "not a reference for track 'circle'"],
     );
 }
+
+#[test]
+fn plan_refuses_an_unknown_track_and_limits_below_hover() {
+    let out = mppi(&["plan", "--track", "no_such_track", "--quiet"]);
+    assert_bad_input(&out, &["unknown track 'no_such_track'"]);
+    // 20 % of the thrust range is below the hover thrust the race starts at.
+    let out = mppi(&[
+        "plan",
+        "--track",
+        "circle",
+        "--limit-fraction",
+        "0.2",
+        "--quiet",
+    ]);
+    assert_bad_input(&out, &["start thrusts", "outside the thrust limits"]);
+    let out = mppi(&["plan", "--track", "circle", "--limit-fraction", "1.5"]);
+    assert_bad_input(&out, &["--limit-fraction"]);
+}
