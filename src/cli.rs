@@ -408,16 +408,15 @@ fn plan(args: &PlanArgs) -> Result<(), CliError> {
         PlanError::Invalid(_) => CliError::BadInput(e.to_string()),
         PlanError::Qp { .. } => CliError::Failed(e.into()),
     })?;
-    let flies = match (&track, &args.output) {
-        (Some(track), Some(path)) => planned
-            .trajectory
-            .check_flies(track, laps, path)
-            .map_err(|e| e.to_string()),
-        (Some(track), None) => planned
-            .trajectory
-            .check_flies(track, laps, std::path::Path::new("<plan>"))
-            .map_err(|e| e.to_string()),
-        (None, _) => Ok(planned.total_time_s),
+    let flies = match &track {
+        Some(track) => {
+            let name = args
+                .output
+                .as_deref()
+                .unwrap_or(std::path::Path::new("<plan>"));
+            planned.trajectory.check_flies(track, laps, name).map(drop)
+        }
+        None => Ok(()),
     };
     if let Some(path) = &args.output {
         planned
@@ -461,10 +460,7 @@ fn plan(args: &PlanArgs) -> Result<(), CliError> {
             println!("wrote {}", path.display());
         }
     }
-    if let Err(e) = flies {
-        return Err(CliError::Failed(anyhow::anyhow!(e)));
-    }
-    Ok(())
+    flies.map_err(|e| CliError::Failed(e.into()))
 }
 
 fn fly(args: &FlyArgs) -> Result<(), CliError> {

@@ -234,33 +234,28 @@ fn gui_without_a_display_says_so_and_points_to_fly() {
 
 #[test]
 fn a_malformed_or_foreign_reference_is_bad_input() {
-    let bad = temp_track("bad_ref.csv", "t,px\n0,1\n");
-    let out = mppi(&[
-        "fly",
-        "--track",
-        "circle",
-        "--objective",
-        "tracking",
-        "--reference",
-        bad.to_str().unwrap(),
-        "--quiet",
-    ]);
-    assert_bad_input(&out, &["bad_ref.csv:1: header"]);
-    let foreign = temp_track("split_ref.csv", include_str!("../tracks/split_s_ref.csv"));
-    let out = mppi(&[
-        "fly",
-        "--track",
-        "circle",
-        "--objective",
-        "tracking",
-        "--reference",
-        foreign.to_str().unwrap(),
-        "--quiet",
-    ]);
-    assert_bad_input(
-        &out,
-        &["split_ref.csv", "not a reference for track 'circle'"],
-    );
+    let cases = [
+        ("bad_ref.csv", "t,px\n0,1\n", "bad_ref.csv:1: header"),
+        (
+            "split_ref.csv",
+            include_str!("../tracks/split_s_ref.csv"),
+            "not a reference for track 'circle'",
+        ),
+    ];
+    for (name, text, expected) in cases {
+        let path = temp_track(name, text);
+        let out = mppi(&[
+            "fly",
+            "--track",
+            "circle",
+            "--objective",
+            "tracking",
+            "--reference",
+            path.to_str().unwrap(),
+            "--quiet",
+        ]);
+        assert_bad_input(&out, &[name, expected]);
+    }
 }
 
 #[test]

@@ -19,13 +19,17 @@ fn controller(track: &Track, samples: usize, seed: u64) -> Mppi {
 
 fn fly(track: &str, laps: u32, samples: usize, seed: u64) -> RunReport {
     let track = Track::resolve(track).unwrap();
-    let quad = QuadParams::default();
     let mut mppi = controller(&track, samples, seed);
+    race(&track, laps, &mut mppi)
+}
+
+/// `laps` laps of `track` with `mppi`, the default quadrotor and simulation.
+fn race(track: &Track, laps: u32, mppi: &mut Mppi) -> RunReport {
     sim::run(
-        &track,
+        track,
         laps,
-        &quad,
-        &mut mppi,
+        &QuadParams::default(),
+        mppi,
         &SimConfig::default(),
         &mut |_| {},
         &mut |_| ControlFlow::Continue(()),
@@ -123,15 +127,7 @@ fn fly_with_reference(
         make(std::sync::Arc::clone(&reference)),
     )
     .unwrap();
-    let mut report = sim::run(
-        &track,
-        laps,
-        &quad,
-        &mut mppi,
-        &SimConfig::default(),
-        &mut |_| {},
-        &mut |_| ControlFlow::Continue(()),
-    );
+    let mut report = race(&track, laps, &mut mppi);
     report.compare_with_reference(&reference, race_time, tracking);
     report
 }

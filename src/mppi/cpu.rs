@@ -20,8 +20,6 @@ pub struct CpuBackend {
     sampled: Vec<Input<f32>>,
     /// The auxiliary input of every sample, `M × K` (zeros without one).
     sampled_aux: Vec<f32>,
-    /// Whether the last iteration sampled an auxiliary input.
-    has_aux: bool,
     costs: Vec<f64>,
 }
 
@@ -33,7 +31,6 @@ impl CpuBackend {
             model: quad.constants(),
             sampled: Vec::new(),
             sampled_aux: Vec::new(),
-            has_aux: false,
             costs: Vec::new(),
         }
     }
@@ -211,7 +208,6 @@ impl Backend for CpuBackend {
         nominal: &mut [Input<f32>],
         aux: &mut [f32],
     ) -> Result<Stats, GpuError> {
-        self.has_aux = job.aux.is_some();
         self.evaluate_samples(job, nominal, aux);
         Ok(self.update_nominal(job, nominal, aux))
     }
@@ -220,11 +216,6 @@ impl Backend for CpuBackend {
         Ok(Samples {
             costs: self.costs[..samples.min(self.costs.len())].to_vec(),
             inputs: self.sampled[..(samples * horizon).min(self.sampled.len())].to_vec(),
-            aux: if self.has_aux {
-                self.sampled_aux[..(samples * horizon).min(self.sampled_aux.len())].to_vec()
-            } else {
-                Vec::new()
-            },
         })
     }
 }

@@ -101,8 +101,6 @@ pub struct GpuBackend {
     bind_group: wgpu::BindGroup,
     /// Reused for the cost parameters of each iteration.
     words: Vec<f32>,
-    /// Whether the last iteration sampled an auxiliary input.
-    has_aux: bool,
 }
 
 impl GpuBackend {
@@ -176,7 +174,6 @@ impl GpuBackend {
             buffers,
             bind_group,
             words: Vec::new(),
-            has_aux: false,
             ctx,
         })
     }
@@ -401,7 +398,6 @@ impl Backend for GpuBackend {
                 *e = r[0];
             }
         }
-        self.has_aux = job.aux.is_some();
         let [min_cost, effective_samples, _, _] = result[k];
         Ok(Stats {
             min_cost: f64::from(min_cost),
@@ -455,12 +451,6 @@ impl Backend for GpuBackend {
                 })
                 .collect(),
             inputs: inputs[..samples * horizon].to_vec(),
-            aux: if self.has_aux {
-                let m = self.samples as usize;
-                costs[m..m + samples * horizon].to_vec()
-            } else {
-                Vec::new()
-            },
         })
     }
 }

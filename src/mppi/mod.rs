@@ -78,8 +78,6 @@ pub struct Samples {
     pub costs: Vec<f64>,
     /// Inputs that acted, sample-major: `M × K`.
     pub inputs: Vec<Input<f32>>,
-    /// The auxiliary input of each sample, `M × K` (empty when the objective has none).
-    pub aux: Vec<f32>,
 }
 
 /// Where an iteration's samples are drawn, rolled out, costed and averaged.

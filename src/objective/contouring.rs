@@ -124,12 +124,6 @@ impl Contouring {
             located: false,
         }
     }
-
-    /// Progress along the path of the last measured state, m.
-    #[must_use]
-    pub fn progress_m(&self) -> f64 {
-        self.theta0
-    }
 }
 
 impl Objective for Contouring {
@@ -319,9 +313,9 @@ mod tests {
         });
         let expected = o.path.arc_length_at_time(t);
         assert!(
-            (o.progress_m() - expected).abs() < 0.1,
+            (o.theta0 - expected).abs() < 0.1,
             "{} vs {expected}",
-            o.progress_m()
+            o.theta0
         );
         assert!(expected > 0.5 * o.path.length());
     }

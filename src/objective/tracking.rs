@@ -70,12 +70,6 @@ impl Tracking {
         }
     }
 
-    /// The weights in force.
-    #[must_use]
-    pub fn params(&self) -> &TrackingParams {
-        &self.params
-    }
-
     /// The cost of state `x` against reference point `r` with the weight scale `scale`
     /// (1 for stages, `terminal` for the last state), in `f32` like the WGSL twin.
     fn state_cost(&self, x: &State<f32>, r: &RefPoint, scale: f32) -> f32 {

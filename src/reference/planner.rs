@@ -346,14 +346,6 @@ impl PlanProblem {
             .collect()
     }
 
-    fn intervals_by_length(&self) -> Vec<usize> {
-        self.spread(&self.segment_lengths())
-    }
-
-    fn intervals_by_time(&self, durations: &[f64]) -> Vec<usize> {
-        self.spread(durations)
-    }
-
     fn layout(&self, per_segment: &[usize]) -> Layout {
         let lengths = self.segment_lengths();
         let per_segment = per_segment.to_vec();
@@ -606,7 +598,7 @@ pub fn plan(
 ) -> Result<Plan, PlanError> {
     problem.validate()?;
     let started = Instant::now();
-    let mut layout = problem.layout(&problem.intervals_by_length());
+    let mut layout = problem.layout(&problem.spread(&problem.segment_lengths()));
     let mut z = problem.initial_guess(&layout, settings.guess_speed_m_s);
     let mut sqp = Sqp {
         iteration: 0,
@@ -654,7 +646,7 @@ pub fn plan(
         let durations: Vec<f64> = (0..layout.per_segment.len())
             .map(|s| z[layout.t(s)])
             .collect();
-        let new_layout = problem.layout(&problem.intervals_by_time(&durations));
+        let new_layout = problem.layout(&problem.spread(&durations));
         z = remesh(&layout, &z, &new_layout);
         layout = new_layout;
     }

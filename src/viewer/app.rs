@@ -14,7 +14,7 @@ use std::time::Instant;
 use eframe::egui;
 use eframe::egui_wgpu;
 
-use super::{LiveRecording, Trail, ViewerError, gpu_controller, scene_lines};
+use super::{LiveRecording, Trail, ViewerError, gpu_controller, reference_path, scene_lines};
 use crate::controller::Controller;
 use crate::gpu::GpuContext;
 use crate::model::{P, QuadParams, T};
@@ -265,10 +265,7 @@ impl RaceApp {
             Ok(mut mppi) => {
                 mppi.set_nominal(self.mppi.nominal(), self.mppi.aux_nominal());
                 self.mppi = mppi;
-                self.reference_points = match (&self.reference, kind.needs_reference()) {
-                    (Some(r), true) => r.positions(),
-                    _ => Vec::new(),
-                };
+                self.reference_points = reference_path(self.reference.as_deref(), kind);
                 (self.objective, self.objective_params) = (kind, params);
                 self.objective_refused = None;
             }

@@ -68,6 +68,15 @@ pub fn scene_lines(
     lines
 }
 
+/// The reference path drawn while `objective` flies: the reference's positions if it follows one.
+#[must_use]
+pub fn reference_path(reference: Option<&Trajectory>, objective: ObjectiveKind) -> Vec<DVec3> {
+    match reference {
+        Some(r) if objective.needs_reference() => r.positions(),
+        _ => Vec::new(),
+    }
+}
+
 /// The window's Record toggle: a [`Recorder`] fed from a [`Simulation`] stepped by hand, logging
 /// exactly what `fly --record` logs.
 pub struct LiveRecording {
@@ -167,10 +176,7 @@ pub fn screenshot(
     let quad = QuadParams::default();
     let frames = track.frames();
     let reference = Trajectory::builtin(&track.name).map(Arc::new);
-    let reference_points = match (&reference, request.objective.needs_reference()) {
-        (Some(r), true) => r.positions(),
-        _ => Vec::new(),
-    };
+    let reference_points = reference_path(reference.as_deref(), request.objective);
     let objective = objective::build(
         request.objective,
         &ObjectiveParams::default(),
