@@ -128,7 +128,9 @@ impl CpuBackend {
         let inv_lambda = 1.0 / job.params.lambda;
         // Partial sums over fixed chunks, added in order: the result does not depend on how
         // rayon splits the work, so a seed fixes the run whatever the thread count.
-        // Each weighted step holds the rotor inputs and the auxiliary input (zero without one).
+        // Each weighted step holds the rotor inputs and the auxiliary input (zero without one,
+        // and then its buffer is not read).
+        let has_aux = job.aux.is_some();
         let partials: Vec<(f64, f64, Vec<[f64; INPUT_DIM + 1]>)> = costs
             .par_chunks(REDUCE_CHUNK)
             .zip(self.sampled.par_chunks(REDUCE_CHUNK * k_len))
@@ -148,11 +150,15 @@ impl CpuBackend {
                     };
                     s += w;
                     s2 += w * w;
-                    for ((a, u), &e) in acc.iter_mut().zip(seq).zip(aux_seq) {
+                    for (a, u) in acc.iter_mut().zip(seq) {
                         for i in 0..INPUT_DIM {
                             a[i] += w * f64::from(u[i]);
                         }
-                        a[INPUT_DIM] += w * f64::from(e);
+                    }
+                    if has_aux {
+                        for (a, &e) in acc.iter_mut().zip(aux_seq) {
+                            a[INPUT_DIM] += w * f64::from(e);
+                        }
                     }
                 }
                 (s, s2, acc)
@@ -173,7 +179,7 @@ impl CpuBackend {
             for (u, a) in nominal.iter_mut().zip(&weighted) {
                 *u = std::array::from_fn(|i| (a[i] / sum) as f32);
             }
-            if job.aux.is_some() {
+            if has_aux {
                 for (v, a) in aux.iter_mut().zip(&weighted) {
                     *v = (a[INPUT_DIM] / sum) as f32;
                 }
