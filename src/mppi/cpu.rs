@@ -52,12 +52,30 @@ impl CpuBackend {
         let (model, objective, feasibility) = (&self.model, job.objective, job.feasibility);
         let x0_lanes: crate::model::State<Lanes> = job.x0.map(Lanes::splat);
 
-        let aux = job.aux;
+        if let Some(a) = job.aux {
+            // Sampled like the rotor inputs, clamped to its range; sample 0 is the nominal.
+            self.sampled_aux
+                .par_chunks_mut(LANES * k_len)
+                .enumerate()
+                .for_each(|(block, aux_block)| {
+                    let first = (block * LANES) as u32;
+                    for k in 0..k_len {
+                        let n = normals(seed, iteration ^ AUX_NOISE_KEY, first, (k / hold) as u32);
+                        for l in 0..LANES {
+                            let noise = if first == 0 && l == 0 {
+                                0.0
+                            } else {
+                                n[0].0[l] * a.sigma
+                            };
+                            aux_block[l * k_len + k] = (aux_nominal[k] + noise).clamp(a.min, a.max);
+                        }
+                    }
+                });
+        }
+        let sampled_aux = &self.sampled_aux;
         self.sampled
             .par_chunks_mut(LANES * k_len)
             .zip(self.costs.par_chunks_mut(LANES))
-            .zip(self.sampled_aux.par_chunks_mut(LANES * k_len))
-            .map(|((inputs, costs), aux_block)| (inputs, costs, aux_block))
             .enumerate()
             .for_each_init(
                 || {
@@ -66,26 +84,9 @@ impl CpuBackend {
                         vec![[0f32; STATE_DIM]; k_len + 1],
                     )
                 },
-                |(lane_states, states), (block, (inputs, costs, aux_block))| {
+                |(lane_states, states), (block, (inputs, costs))| {
                     let first = (block * LANES) as u32;
                     lane_states[0] = x0_lanes;
-                    if let Some(a) = aux {
-                        // Sampled like the rotor inputs, clamped to its range; sample 0 is the
-                        // nominal.
-                        for k in 0..k_len {
-                            let n =
-                                normals(seed, iteration ^ AUX_NOISE_KEY, first, (k / hold) as u32);
-                            for l in 0..LANES {
-                                let noise = if first == 0 && l == 0 {
-                                    0.0
-                                } else {
-                                    n[0].0[l] * a.sigma
-                                };
-                                aux_block[l * k_len + k] =
-                                    (aux_nominal[k] + noise).clamp(a.min, a.max);
-                            }
-                        }
-                    }
                     for k in 0..k_len {
                         let n = normals(seed, iteration, first, (k / hold) as u32);
                         let u: Input<Lanes> = std::array::from_fn(|r| {
@@ -112,7 +113,7 @@ impl CpuBackend {
                         let rollout = Rollout {
                             states,
                             inputs: &inputs[l * k_len..(l + 1) * k_len],
-                            aux: &aux_block[l * k_len..l * k_len + aux_len],
+                            aux: &sampled_aux[(first as usize + l) * k_len..][..aux_len],
                         };
                         costs[l] = feasibility.cost(&rollout) + objective.cost(&rollout);
                     }
