@@ -26,6 +26,7 @@ pub mod gpu;
 pub mod model;
 pub mod mppi;
 pub mod objective;
+pub mod ocp;
 pub mod record;
 pub mod reference;
 pub mod render;
