@@ -13,13 +13,14 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::controller::Controller;
+use crate::controller::{Controller, SolverKind};
 use crate::model::QuadParams;
 use crate::mppi::{BackendChoice, Mppi, MppiParams, NoiseSigma, benchmark_state, make_backend};
 use crate::objective::{
     self, ContouringParams, GateProgress, GateProgressParams, Objective, ObjectiveKind,
     ObjectiveParams, ProgressMeasure, QNearMode, TemporalRule, TrackingParams,
 };
+use crate::ocp::{self, OcpSettings};
 use crate::record::{self, Recorder, Sink};
 use crate::reference::{self, PlanError, PlanProblem, PlanSettings, Trajectory};
 use crate::sim::{self, SimConfig};
@@ -161,6 +162,9 @@ struct FlyArgs {
     /// Control objective.
     #[arg(long, value_enum, default_value_t = ObjectiveKind::Gate)]
     objective: ObjectiveKind,
+    /// Optimiser: sampling MPPI, or the gradient-based OCP (SQP-RTI; tracking and contouring).
+    #[arg(long, value_enum, default_value_t = SolverKind::Mppi)]
+    solver: SolverKind,
     /// Where MPPI runs (`auto`: a hardware GPU if there is one, otherwise the CPU).
     #[arg(long, value_enum, default_value_t = BackendChoice::Auto)]
     backend: BackendChoice,
@@ -228,9 +232,9 @@ struct FlyArgs {
     /// Tracking: input weight R, per (N/s)² of rotor-thrust rate.
     #[arg(long, default_value_t = TrackingParams::default().input, value_parser = non_negative_f64)]
     r_input: f64,
-    /// Contouring: reward μ per m/s of progress speed.
-    #[arg(long, default_value_t = ContouringParams::default().progress, value_parser = non_negative_f64)]
-    mu: f64,
+    /// Contouring: reward μ per m/s of progress speed (default: 5 for MPPI, 2 for the OCP).
+    #[arg(long, value_parser = non_negative_f64)]
+    mu: Option<f64>,
     /// Contouring: weight of the lag error, per m².
     #[arg(long, default_value_t = ContouringParams::default().lag, value_parser = non_negative_f64)]
     q_lag: f64,
@@ -490,13 +494,7 @@ fn fly(args: &FlyArgs) -> Result<(), CliError> {
         r.log_setup(
             &track,
             &quad,
-            &metadata_markdown(
-                &track,
-                laps,
-                controller.params(),
-                controller.backend(),
-                args,
-            ),
+            &metadata_markdown(&track, laps, controller.backend(), args),
         );
     }
     let stop = interrupt_flag();
@@ -520,7 +518,7 @@ fn fly(args: &FlyArgs) -> Result<(), CliError> {
         &track,
         laps,
         &quad,
-        &mut controller,
+        &mut *controller,
         &config,
         &mut |p| {
             bar.set_position(p.gates_passed as u64);
@@ -589,13 +587,23 @@ fn load_reference(
     Ok(Some((Arc::new(trajectory), time)))
 }
 
-/// The MPPI controller the `fly` arguments describe.
+/// The controller the `fly` arguments describe: MPPI on its backend, or the OCP.
 fn controller(
     args: &FlyArgs,
     track: &Track,
     quad: &QuadParams,
     reference: Option<Arc<Trajectory>>,
-) -> Result<Mppi, CliError> {
+) -> Result<Box<dyn Controller>, CliError> {
+    let objective_params = objective_params(args);
+    if args.solver == SolverKind::Ocp {
+        let settings = OcpSettings {
+            horizon: args.horizon,
+            dt_s: args.dt,
+            ..OcpSettings::default()
+        };
+        return ocp::build(args.objective, &objective_params, quad, reference, settings)
+            .map_err(|e| CliError::BadInput(format!("--solver ocp: {e}")));
+    }
     let sigma = NoiseSigma {
         collective: args.sigma_collective,
         roll: args.sigma_differential,
@@ -611,7 +619,26 @@ fn controller(
         seed: args.seed,
         noise_hold_steps: args.noise_hold,
     };
-    let objective_params = ObjectiveParams {
+    let objective = objective::build(
+        args.objective,
+        &objective_params,
+        track.frames(),
+        reference,
+        0,
+    )
+    .map_err(CliError::BadInput)?;
+    Ok(Box::new(on_backend(
+        args.backend,
+        track,
+        quad,
+        params,
+        objective,
+    )?))
+}
+
+/// The objectives' weights the `fly` arguments set.
+fn objective_params(args: &FlyArgs) -> ObjectiveParams {
+    ObjectiveParams {
         gate: GateProgressParams {
             progress: args.progress,
             linear_progress_weight: args.progress_weight,
@@ -631,21 +658,15 @@ fn controller(
             terminal: args.q_terminal,
         },
         contouring: ContouringParams {
-            progress: args.mu,
+            progress: args.mu.unwrap_or(match args.solver {
+                SolverKind::Mppi => ContouringParams::default().progress,
+                SolverKind::Ocp => ocp::CONTOURING_PROGRESS_WEIGHT,
+            }),
             lag: args.q_lag,
             contour: args.q_contour,
             ..ContouringParams::default()
         },
-    };
-    let objective = objective::build(
-        args.objective,
-        &objective_params,
-        track.frames(),
-        reference,
-        0,
-    )
-    .map_err(CliError::BadInput)?;
-    on_backend(args.backend, track, quad, params, objective)
+    }
 }
 
 /// An MPPI controller for `track` on the backend `choice` names; prints `auto`'s notice.
@@ -689,28 +710,22 @@ fn open_recorder(args: &FlyArgs) -> Result<Option<Recorder>, CliError> {
 }
 
 /// The run's parameters as Markdown, for the recording's metadata.
-fn metadata_markdown(
-    track: &Track,
-    laps: u32,
-    params: &MppiParams,
-    backend: &str,
-    args: &FlyArgs,
-) -> String {
+fn metadata_markdown(track: &Track, laps: u32, backend: &str, args: &FlyArgs) -> String {
     let rows = [
         (
             "track",
             format!("{} ({} gates, {laps} laps)", track.name, track.gates.len()),
         ),
         ("objective", format!("{:?}", args.objective)),
-        ("solver", format!("mppi ({backend})")),
-        ("seed", params.seed.to_string()),
-        ("samples M", params.samples.to_string()),
-        ("horizon K", params.horizon.to_string()),
-        ("Δt", format!("{} s", params.dt_s)),
-        ("λ", params.lambda.to_string()),
+        ("solver", format!("{} ({backend})", args.solver.name())),
+        ("seed", args.seed.to_string()),
+        ("samples M (MPPI)", args.samples.to_string()),
+        ("horizon K", args.horizon.to_string()),
+        ("Δt", format!("{} s", args.dt)),
+        ("λ (MPPI)", args.lambda.to_string()),
         (
-            "σ collective, roll, pitch, yaw",
-            format!("{:?} N/s", params.sigma.as_array()),
+            "σ collective, differential (MPPI)",
+            format!("{}, {} N/s", args.sigma_collective, args.sigma_differential),
         ),
         (
             "Q_near",
@@ -728,7 +743,7 @@ fn metadata_markdown(
         ),
         ("centre weight", args.center_weight.to_string()),
         ("temporal rule", format!("{:?}", args.temporal_rule)),
-        ("noise hold", format!("{} steps", params.noise_hold_steps)),
+        ("noise hold (MPPI)", format!("{} steps", args.noise_hold)),
         ("thrust-rate limit", format!("{} N/s", args.thrust_rate_max)),
         ("thrust limit", format!("{} N", args.thrust_max)),
         ("control period", format!("{} ms", args.period_ms)),

@@ -5,6 +5,26 @@ use serde::Serialize;
 
 use crate::model::{Input, State};
 
+/// The optimisers to choose from (`fly --solver`, `bench`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, clap::ValueEnum)]
+pub enum SolverKind {
+    /// Model Predictive Path Integral control (sampling).
+    Mppi,
+    /// The gradient-based NMPC (SQP-RTI), for the tracking and contouring objectives.
+    Ocp,
+}
+
+impl SolverKind {
+    /// The name reports use (`Controller::solver`).
+    #[must_use]
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Mppi => "mppi",
+            Self::Ocp => "ocp",
+        }
+    }
+}
+
 /// What a controller reports about its last step, for plots, recording and metrics.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct Diagnostics {
@@ -14,6 +34,11 @@ pub struct Diagnostics {
     pub min_cost: f64,
     /// Effective sample size `1 / Σ w²` of the last iteration.
     pub effective_samples: f64,
+    /// How the last step's optimisation ended, for solvers that can fail (the OCP's QP status:
+    /// `solved`, `max_iterations`); `None` for MPPI, which always produces an average.
+    pub solver_status: Option<&'static str>,
+    /// Iterations of the last step's inner solver (the OCP's interior-point iterations).
+    pub solver_iterations: usize,
     /// Gate the controller is flying to.
     pub target_gate: Option<usize>,
     /// Predicted positions of the nominal trajectory after the last update.
@@ -27,6 +52,15 @@ pub enum ControlError {
     /// The GPU backend failed and no fallback was asked for.
     #[error(transparent)]
     Gpu(#[from] crate::gpu::GpuError),
+    /// The OCP's QP had no usable solution (infeasible or numerically broken); the previous
+    /// input is not silently reused.
+    #[error("the OCP's QP failed at t = {time_s:.3} s: {status}")]
+    Solver {
+        /// Simulated time of the failed step, s.
+        time_s: f64,
+        /// The QP's status.
+        status: &'static str,
+    },
 }
 
 /// A feedback controller: from the measured state to the rotor-thrust rates to apply.

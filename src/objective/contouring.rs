@@ -84,9 +84,6 @@ impl ContouringParams {
     }
 }
 
-/// How far around the last `θ_0` the measured position is projected, m.
-const PROJECTION_WINDOW_M: f64 = 3.0;
-
 /// The contouring objective over the path of a shared reference.
 #[derive(Clone, Debug)]
 pub struct Contouring {
@@ -132,22 +129,15 @@ impl Objective for Contouring {
     }
 
     fn begin_iteration(&mut self, ctx: &IterationContext<'_>) {
-        let p = position_of(ctx.state);
         let v = DVec3::new(ctx.state[3], ctx.state[4], ctx.state[5]);
-        // Never backwards: a projection behind the last one is noise around a stop. The first
-        // iteration (the objective may start mid-race, when the viewer switches to it) searches
-        // around where the reference was at this time, so that it finds the right lap.
-        self.theta0 = if self.located {
-            self.path
-                .project(p, self.theta0, PROJECTION_WINDOW_M)
-                .max(self.theta0)
-        } else {
-            let guess = self.path.arc_length_at_time(ctx.time_s);
-            self.path.project(p, guess, 4.0 * PROJECTION_WINDOW_M)
-        };
+        (self.theta0, self.speed0) = self.path.locate(
+            ctx.time_s,
+            position_of(ctx.state),
+            v,
+            self.located.then_some(self.theta0),
+            self.params.progress_speed_max,
+        );
         self.located = true;
-        let (_, tangent) = self.path.sample(self.theta0);
-        self.speed0 = tangent.dot(v).clamp(0.0, self.params.progress_speed_max);
         self.dt = ctx.dt_s;
         self.horizon = ctx.horizon;
     }

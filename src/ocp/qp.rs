@@ -15,7 +15,7 @@
 //! shrink by `1 − α` with each step of length `α`, so both are tracked as scalars.
 
 /// `NX × NX` and similar small dense matrices, row-major.
-type Mat<const R: usize, const C: usize> = [[f64; C]; R];
+pub type Mat<const R: usize, const C: usize> = [[f64; C]; R];
 
 /// One stage `k < N` of the QP.
 #[derive(Clone, Debug)]
@@ -164,6 +164,19 @@ pub enum QpStatus {
     NumericalError,
 }
 
+impl QpStatus {
+    /// The status as reports spell it.
+    #[must_use]
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Solved => "solved",
+            Self::MaxIterations => "max_iterations",
+            Self::Infeasible => "infeasible",
+            Self::NumericalError => "numerical_error",
+        }
+    }
+}
+
 /// Interior-point settings.
 #[derive(Clone, Copy, Debug)]
 pub struct QpSettings {
@@ -237,6 +250,30 @@ struct Direction<const NX: usize, const NU: usize> {
     du: Vec<[f64; NU]>,
     ds: Vec<f64>,
     dl: Vec<f64>,
+    /// The LQ gradient it was computed from (scratch).
+    gradient: Vec<[f64; MAX_DIM]>,
+}
+
+impl<const NX: usize, const NU: usize> Direction<NX, NU> {
+    fn new(horizon: usize, bounds: usize) -> Self {
+        Self {
+            dx: Vec::new(),
+            du: Vec::new(),
+            ds: vec![0.0; bounds],
+            dl: vec![0.0; bounds],
+            gradient: vec![[0.0; MAX_DIM]; horizon + 1],
+        }
+    }
+}
+
+impl<const NX: usize, const NU: usize> Factor<NX, NU> {
+    fn new(horizon: usize) -> Self {
+        Self {
+            p_next: vec![[[0.0; NX]; NX]; horizon],
+            chol: vec![[[0.0; NU]; NU]; horizon],
+            h: vec![[[0.0; NX]; NU]; horizon],
+        }
+    }
 }
 
 /// Workspace and state of one solve.
@@ -247,7 +284,14 @@ struct Ipm<'a, const NX: usize, const NU: usize> {
     diag: Vec<[f64; 32]>,
     x: Vec<[f64; NX]>,
     u: Vec<[f64; NU]>,
+    /// `A_kᵀ` and `B_kᵀ`, for row-major products.
+    at: Vec<Mat<NX, NX>>,
+    bt: Vec<Mat<NU, NX>>,
 }
+
+/// How much larger than its tolerance the stationarity residual may be when the factorisation
+/// breaks down at the end of a solve (the Riccati step's round-off grows like `1/μ`).
+const PRECISION_LIMIT: f64 = 100.0;
 
 /// Largest `NX + NU` the workspace holds.
 const MAX_DIM: usize = 32;
@@ -309,6 +353,8 @@ impl<'a, const NX: usize, const NU: usize> Ipm<'a, NX, NU> {
             diag: vec![[0.0; MAX_DIM]; n + 1],
             x: vec![qp.x0; n + 1],
             u: vec![[0.0; NU]; n],
+            at: qp.stages.iter().map(|s| transpose(&s.a)).collect(),
+            bt: qp.stages.iter().map(|s| transpose(&s.b)).collect(),
         }
     }
 
@@ -328,18 +374,16 @@ impl<'a, const NX: usize, const NU: usize> Ipm<'a, NX, NU> {
         for k in (0..n).rev() {
             let s = &qp.stages[k];
             let (x, u) = (&self.x[k], &self.u[k]);
+            let bt_pi = mat_vec(&self.bt[k], &pi);
+            let at_pi = mat_vec(&self.at[k], &pi);
             out[k] = std::array::from_fn(|i| {
-                dot(&s.r_uu[i], u)
-                    + dot(&s.s_ux[i], x)
-                    + s.r[i]
-                    + (0..NX).map(|j| s.b[j][i] * pi[j]).sum::<f64>()
-                    + bound_term[k][NX + i]
+                dot(&s.r_uu[i], u) + dot(&s.s_ux[i], x) + s.r[i] + bt_pi[i] + bound_term[k][NX + i]
             });
             pi = std::array::from_fn(|i| {
                 dot(&s.q_xx[i], x)
                     + (0..NU).map(|j| s.s_ux[j][i] * u[j]).sum::<f64>()
                     + s.q[i]
-                    + (0..NX).map(|j| s.a[j][i] * pi[j]).sum::<f64>()
+                    + at_pi[i]
                     + bound_term[k][i]
             });
         }
@@ -357,16 +401,26 @@ impl<'a, const NX: usize, const NU: usize> Ipm<'a, NX, NU> {
 
     fn run(&mut self, settings: &QpSettings) -> (QpStatus, usize) {
         let n = self.qp.stages.len();
-        // Start: the unconstrained LQ solution, slacks at least 1 (or the bound's distance).
-        let Some(factor) = self.factorize() else {
-            return (QpStatus::NumericalError, 0);
-        };
-        let (x, u) = self.solve_lq(&factor, &vec![[0.0; MAX_DIM]; n + 1], true);
-        self.x = x;
-        self.u = u;
         if self.bounds.is_empty() {
+            // An LQ problem: one Riccati pass solves it.
+            let mut factor = Factor::new(n);
+            if self.factorize(&mut factor).is_none() {
+                return (QpStatus::NumericalError, 0);
+            }
+            (self.x, self.u) = self.solve_lq(&factor, &vec![[0.0; MAX_DIM]; n + 1], true);
             return (QpStatus::Solved, 1);
         }
+        // Start from zero inputs and the states they give: in the NMPC that is the shifted last
+        // solution, which nearly satisfies the bounds (the unconstrained LQ optimum can be far
+        // outside them, e.g. an unbounded progress speed).
+        self.u = vec![[0.0; NU]; n];
+        self.x = vec![self.qp.x0; n + 1];
+        for k in 0..n {
+            let s = &self.qp.stages[k];
+            let ax = mat_vec(&s.a, &self.x[k]);
+            self.x[k + 1] = std::array::from_fn(|i| ax[i] + s.c[i]);
+        }
+        // Slacks at least 1 (or the bound's distance), multipliers 1.
         for i in 0..self.bounds.len() {
             let gap = self.bounds[i].gap(self.value(&self.bounds[i]));
             let b = &mut self.bounds[i];
@@ -374,6 +428,11 @@ impl<'a, const NX: usize, const NU: usize> Ipm<'a, NX, NU> {
             b.lambda = 1.0;
         }
         let m = self.bounds.len() as f64;
+        // Buffers reused by every iteration.
+        let mut factor = Factor::new(n);
+        let mut targets = vec![0.0; self.bounds.len()];
+        let mut aff = Direction::new(n, self.bounds.len());
+        let mut step = Direction::new(n, self.bounds.len());
         // Stationarity is judged relative to the gradient's size: with the barrier diagonal near
         // 1/μ the Riccati step carries a round-off of about 1e-16/μ times the gradient.
         let gradient_size = self
@@ -391,7 +450,14 @@ impl<'a, const NX: usize, const NU: usize> Ipm<'a, NX, NU> {
                 .iter()
                 .flatten()
                 .fold(0.0f64, |m, v| m.max(v.abs()));
-            if mu < settings.tol_complementarity
+            // Converged on the largest complementarity, not the mean: a weakly active bound
+            // (small λ) can keep a slack far from zero while the mean is already tiny.
+            let worst_complementarity = self
+                .bounds
+                .iter()
+                .map(|b| b.s * b.lambda)
+                .fold(0.0, f64::max);
+            if worst_complementarity < settings.tol_complementarity
                 && residual < settings.tol_residual
                 && stationarity < settings.tol_residual * gradient_size
             {
@@ -407,12 +473,22 @@ impl<'a, const NX: usize, const NU: usize> Ipm<'a, NX, NU> {
             for b in &self.bounds {
                 self.diag[b.stage][b.index] += b.lambda / b.s;
             }
-            let Some(factor) = self.factorize() else {
-                return (QpStatus::NumericalError, iteration);
-            };
+            if self.factorize(&mut factor).is_none() {
+                // The barrier diagonal (≈ λ/s) has outgrown double precision. If the bounds
+                // are already met to tolerance this is the precision limit, not a failure.
+                let at_limit = worst_complementarity < settings.tol_complementarity
+                    && residual < settings.tol_residual
+                    && stationarity < PRECISION_LIMIT * settings.tol_residual * gradient_size;
+                let status = if at_limit {
+                    QpStatus::Solved
+                } else {
+                    QpStatus::NumericalError
+                };
+                return (status, iteration);
+            }
             // Predictor (affine scaling): complementarity target 0.
-            let targets = vec![0.0; self.bounds.len()];
-            let aff = self.direction(&factor, &input_residuals, &targets);
+            targets.fill(0.0);
+            self.direction(&factor, &input_residuals, &targets, &mut aff);
             let alpha_aff = self.step_length(&aff, 1.0);
             let mu_aff = self
                 .bounds
@@ -423,13 +499,10 @@ impl<'a, const NX: usize, const NU: usize> Ipm<'a, NX, NU> {
                 / m;
             let sigma = (mu_aff / mu).powi(3).min(1.0);
             // Corrector: centring plus Mehrotra's second-order term.
-            let targets: Vec<f64> = aff
-                .ds
-                .iter()
-                .zip(&aff.dl)
-                .map(|(ds, dl)| sigma * mu - ds * dl)
-                .collect();
-            let step = self.direction(&factor, &input_residuals, &targets);
+            for (t, (ds, dl)) in targets.iter_mut().zip(aff.ds.iter().zip(&aff.dl)) {
+                *t = sigma * mu - ds * dl;
+            }
+            self.direction(&factor, &input_residuals, &targets, &mut step);
             let alpha = self.step_length(&step, 0.995);
             if !alpha.is_finite() || step.dx.iter().flatten().any(|v| !v.is_finite()) {
                 return (QpStatus::NumericalError, iteration);
@@ -477,30 +550,30 @@ impl<'a, const NX: usize, const NU: usize> Ipm<'a, NX, NU> {
         factor: &Factor<NX, NU>,
         input_residuals: &[[f64; NU]],
         targets: &[f64],
-    ) -> Direction<NX, NU> {
-        let n = self.qp.stages.len();
-        let mut gradient = vec![[0.0; MAX_DIM]; n + 1];
-        for (k, r) in input_residuals.iter().enumerate() {
-            gradient[k][NX..NX + NU].copy_from_slice(r);
+        out: &mut Direction<NX, NU>,
+    ) {
+        let gradient = &mut out.gradient;
+        for (k, g) in gradient.iter_mut().enumerate() {
+            g.fill(0.0);
+            if let Some(r) = input_residuals.get(k) {
+                g[NX..NX + NU].copy_from_slice(r);
+            }
         }
         for (b, &tau) in self.bounds.iter().zip(targets) {
             let r = b.gap(self.value(b)) - b.s;
             gradient[b.stage][b.index] += b.side * (tau / b.s - b.lambda - b.lambda / b.s * r);
         }
-        let (dx, du) = self.solve_lq(factor, &gradient, false);
-        let mut ds = Vec::with_capacity(self.bounds.len());
-        let mut dl = Vec::with_capacity(self.bounds.len());
-        for (b, &tau) in self.bounds.iter().zip(targets) {
+        (out.dx, out.du) = self.solve_lq(factor, &out.gradient, false);
+        for (i, (b, &tau)) in self.bounds.iter().zip(targets).enumerate() {
             let dz = if b.index < NX {
-                dx[b.stage][b.index]
+                out.dx[b.stage][b.index]
             } else {
-                du[b.stage][b.index - NX]
+                out.du[b.stage][b.index - NX]
             };
             let step_s = -b.side * dz + b.gap(self.value(b)) - b.s;
-            ds.push(step_s);
-            dl.push((tau - b.s * b.lambda - b.lambda * step_s) / b.s);
+            out.ds[i] = step_s;
+            out.dl[i] = (tau - b.s * b.lambda - b.lambda * step_s) / b.s;
         }
-        Direction { dx, du, ds, dl }
     }
 
     /// The largest `α ≤ 1` keeping every slack and multiplier positive, times `fraction`.
@@ -517,55 +590,61 @@ impl<'a, const NX: usize, const NU: usize> Ipm<'a, NX, NU> {
         alpha
     }
 
-    /// Backward Riccati recursion on the matrices (cost plus barrier diagonal). `None` when a
-    /// `G_k` is not positive definite.
-    fn factorize(&self) -> Option<Factor<NX, NU>> {
+    /// Backward Riccati recursion on the matrices (cost plus barrier diagonal) into `factor`.
+    /// `None` when a `G_k` is not positive definite.
+    fn factorize(&self, factor: &mut Factor<NX, NU>) -> Option<()> {
         let qp = self.qp;
         let n = qp.stages.len();
-        let mut factor = Factor {
-            p_next: vec![[[0.0; NX]; NX]; n],
-            chol: vec![[[0.0; NU]; NU]; n],
-            h: vec![[[0.0; NX]; NU]; n],
-        };
         let mut p = qp.terminal.q_xx;
         for i in 0..NX {
             p[i][i] += self.diag[n][i];
         }
         for k in (0..n).rev() {
             let s = &qp.stages[k];
+            let (at, bt) = (&self.at[k], &self.bt[k]);
             factor.p_next[k] = p;
-            let pa = mat_mul(&p, &s.a);
-            let pb = mat_mul(&p, &s.b);
+            // Products keep the sparse Aᵀ on the left, where `mat_mul` skips its zeros (about
+            // half of an RK4 Jacobian's entries), and run over contiguous rows.
             // G = R + D_u + Bᵀ P B, H = S + Bᵀ P A, F = Q + D_x + Aᵀ P A.
-            let mut g = s.r_uu;
+            let at_p = mat_mul(at, &p);
+            let pa = transpose(&at_p);
+            let bt_p = mat_mul(bt, &p);
+            let mut g = mat_mul(&bt_p, &s.b);
             for i in 0..NU {
-                g[i][i] += self.diag[k][NX + i];
                 for j in 0..NU {
-                    g[i][j] += (0..NX).map(|r| s.b[r][i] * pb[r][j]).sum::<f64>();
+                    g[i][j] += s.r_uu[i][j];
                 }
+                g[i][i] += self.diag[k][NX + i];
             }
-            let mut h = s.s_ux;
+            let mut h = mat_mul(&bt_p, &s.a);
             for i in 0..NU {
                 for j in 0..NX {
-                    h[i][j] += (0..NX).map(|r| s.b[r][i] * pa[r][j]).sum::<f64>();
+                    h[i][j] += s.s_ux[i][j];
                 }
             }
             let chol = cholesky(&g)?;
             // P_k = F − Hᵀ G⁻¹ H, with G⁻¹ H from the factor.
             let ginv_h = chol_solve_mat(&chol, &h);
-            let mut next = s.q_xx;
+            // P_k = Q + D_x + Aᵀ P A − Hᵀ G⁻¹ H, one row at a time in registers.
+            let mut next = [[0.0; NX]; NX];
             for i in 0..NX {
-                next[i][i] += self.diag[k][i];
-                for j in 0..NX {
-                    let mut v = 0.0;
-                    for r in 0..NX {
-                        v += s.a[r][i] * pa[r][j];
+                let mut acc = s.q_xx[i];
+                acc[i] += self.diag[k][i];
+                for r in 0..NX {
+                    let a_ri = at[i][r];
+                    if a_ri != 0.0 {
+                        for j in 0..NX {
+                            acc[j] = a_ri.mul_add(pa[r][j], acc[j]);
+                        }
                     }
-                    for r in 0..NU {
-                        v -= h[r][i] * ginv_h[r][j];
-                    }
-                    next[i][j] += v;
                 }
+                for r in 0..NU {
+                    let h_ri = h[r][i];
+                    for j in 0..NX {
+                        acc[j] = (-h_ri).mul_add(ginv_h[r][j], acc[j]);
+                    }
+                }
+                next[i] = acc;
             }
             // Symmetrise against round-off.
             for i in 0..NX {
@@ -579,7 +658,7 @@ impl<'a, const NX: usize, const NU: usize> Ipm<'a, NX, NU> {
             factor.h[k] = h;
             p = next;
         }
-        Some(factor)
+        Some(())
     }
 
     /// The vector pass. With `affine`, the LQ's solution for the cost's gradient plus `extra`
@@ -608,14 +687,14 @@ impl<'a, const NX: usize, const NU: usize> Ipm<'a, NX, NU> {
             for i in 0..NX {
                 h[i] += p[i];
             }
-            let g_u: [f64; NU] = std::array::from_fn(|i| {
-                on * s.r[i] + extra[k][NX + i] + (0..NX).map(|r| s.b[r][i] * h[r]).sum::<f64>()
-            });
+            let bt_h = mat_vec(&self.bt[k], &h);
+            let g_u: [f64; NU] = std::array::from_fn(|i| on * s.r[i] + extra[k][NX + i] + bt_h[i]);
             let kff = chol_solve(&factor.chol[k], &g_u).map(|v| -v);
+            let at_h = mat_vec(&self.at[k], &h);
             p = std::array::from_fn(|i| {
                 on * s.q[i]
                     + extra[k][i]
-                    + (0..NX).map(|r| s.a[r][i] * h[r]).sum::<f64>()
+                    + at_h[i]
                     + (0..NU).map(|r| factor.h[k][r][i] * kff[r]).sum::<f64>()
             });
             feedforward[k] = kff;
@@ -648,22 +727,31 @@ fn mat_vec<const R: usize, const C: usize>(m: &Mat<R, C>, v: &[f64; C]) -> [f64;
     std::array::from_fn(|i| dot(&m[i], v))
 }
 
+/// `A B`, skipping the zeros of `A`. Each output row is accumulated in a local array (registers)
+/// with fused multiply-adds (the target has FMA: `.cargo/config.toml`).
+#[inline(always)]
 fn mat_mul<const R: usize, const I: usize, const C: usize>(
     a: &Mat<R, I>,
     b: &Mat<I, C>,
 ) -> Mat<R, C> {
     let mut out = [[0.0; C]; R];
     for i in 0..R {
+        let mut acc = [0.0; C];
         for r in 0..I {
             let a_ir = a[i][r];
             if a_ir != 0.0 {
                 for j in 0..C {
-                    out[i][j] += a_ir * b[r][j];
+                    acc[j] = a_ir.mul_add(b[r][j], acc[j]);
                 }
             }
         }
+        out[i] = acc;
     }
     out
+}
+
+fn transpose<const R: usize, const C: usize>(m: &Mat<R, C>) -> Mat<C, R> {
+    std::array::from_fn(|i| std::array::from_fn(|j| m[j][i]))
 }
 
 /// Lower Cholesky factor of a symmetric positive definite matrix; `None` if it is not.

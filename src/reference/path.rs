@@ -24,6 +24,9 @@ pub struct ArcPath {
     arc_at_time: Vec<f64>,
 }
 
+/// How far around the last progress a measured position is projected, m.
+const LOCATE_WINDOW_M: f64 = 3.0;
+
 /// Time step of the time-to-arc-length table, s.
 const TIME_STEP_S: f64 = 0.01;
 
@@ -140,6 +143,32 @@ impl ArcPath {
             }
         }
         result
+    }
+
+    /// The measured state's progress along the path and its speed along the tangent (clamped to
+    /// `0..=speed_max`), continuing from `last` (the previous step's progress, `None` at the
+    /// first step). Never backwards: a projection behind the last one is noise around a stop.
+    /// The first step (a controller may start mid-race, when the viewer switches to it) searches
+    /// around where the reference was at `time_s`, so that it finds the lap being flown.
+    #[must_use]
+    pub fn locate(
+        &self,
+        time_s: f64,
+        position: DVec3,
+        velocity: DVec3,
+        last: Option<f64>,
+        speed_max: f64,
+    ) -> (f64, f64) {
+        let theta = match last {
+            Some(last) => self.project(position, last, LOCATE_WINDOW_M).max(last),
+            None => self.project(
+                position,
+                self.arc_length_at_time(time_s),
+                4.0 * LOCATE_WINDOW_M,
+            ),
+        };
+        let (_, tangent) = self.sample(theta);
+        (theta, tangent.dot(velocity).clamp(0.0, speed_max))
     }
 
     /// The part of the table covering arc lengths `lo..hi` (clamped to the path), as GPU words:

@@ -1,5 +1,7 @@
 //! The metrics of one run (paper Table II columns and more), as printed and as JSON.
 
+use std::collections::BTreeMap;
+
 use serde::Serialize;
 
 use super::{Referee, speed, total_thrust};
@@ -44,6 +46,28 @@ impl Series {
             .push((x[W] * x[W] + x[W + 1] * x[W + 1] + x[W + 2] * x[W + 2]).sqrt());
         self.min_cost.push(d.min_cost);
         self.effective_samples.push(d.effective_samples);
+    }
+}
+
+/// What every control step's optimiser reported, for the run's solver statistics.
+#[derive(Clone, Debug, Default)]
+pub struct StepLog {
+    /// Wall time of each step, s.
+    pub solve_s: Vec<f64>,
+    /// Inner-solver iterations of each step (the OCP's interior-point iterations).
+    pub iterations: Vec<usize>,
+    /// How many steps ended in each solver status (empty for MPPI).
+    pub statuses: BTreeMap<&'static str, usize>,
+}
+
+impl StepLog {
+    /// Records one step's diagnostics.
+    pub fn push(&mut self, d: &Diagnostics) {
+        self.solve_s.push(d.solve_s);
+        self.iterations.push(d.solver_iterations);
+        if let Some(status) = d.solver_status {
+            *self.statuses.entry(status).or_default() += 1;
+        }
     }
 }
 
@@ -93,6 +117,12 @@ pub struct RunReport {
     pub solve_ms_median: f64,
     /// 99th-percentile controller step time, ms.
     pub solve_ms_p99: f64,
+    /// Steps per solver status (the OCP's QP: `solved`, `max_iterations`, …); empty for MPPI.
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub solver_status: BTreeMap<&'static str, usize>,
+    /// Median inner-solver iterations per step (the OCP's interior-point iterations).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub solver_iterations_median: Option<f64>,
     /// Wall time of the whole simulation, s.
     pub sim_wall_s: f64,
     /// Highest speed, m/s.
@@ -149,7 +179,7 @@ impl RunReport {
         controller: &dyn Controller,
         referee: &Referee,
         series: Series,
-        solve_s: &[f64],
+        steps: &StepLog,
         sim_wall_s: f64,
     ) -> Self {
         let passes = referee.passes().to_vec();
@@ -169,8 +199,10 @@ impl RunReport {
         let closest: Vec<f64> = passes.iter().map(|p| p.closest_m).collect();
         let finished = referee.finished();
         let crash = referee.crash();
-        let mut solve_ms: Vec<f64> = solve_s.iter().map(|s| s * 1e3).collect();
+        let mut solve_ms: Vec<f64> = steps.solve_s.iter().map(|s| s * 1e3).collect();
         solve_ms.sort_by(f64::total_cmp);
+        let mut iterations: Vec<f64> = steps.iterations.iter().map(|&i| i as f64).collect();
+        iterations.sort_by(f64::total_cmp);
         Self {
             track: track.name.clone(),
             objective: controller.objective().to_owned(),
@@ -204,6 +236,9 @@ impl RunReport {
             waypoint_dist_max_m: closest.iter().copied().reduce(f64::max),
             solve_ms_median: percentile(&solve_ms, 0.5),
             solve_ms_p99: percentile(&solve_ms, 0.99),
+            solver_status: steps.statuses.clone(),
+            solver_iterations_median: (!steps.statuses.is_empty())
+                .then(|| percentile(&iterations, 0.5)),
             sim_wall_s,
             max_speed_m_s: series.speed_m_s.iter().copied().fold(0.0, f64::max),
             reference_time_s: None,

@@ -4,7 +4,7 @@
 mod metrics;
 mod referee;
 
-pub use metrics::{RunReport, Series, percentile};
+pub use metrics::{RunReport, Series, StepLog, percentile};
 pub use referee::{CrashReason, Event, GatePass, Referee};
 
 use std::ops::ControlFlow;
@@ -110,7 +110,7 @@ pub struct Simulation {
     progress_every: u64,
     time_limit_s: f64,
     series: Series,
-    solve_s: Vec<f64>,
+    steps: StepLog,
     started: Instant,
     failure: Option<String>,
 }
@@ -141,7 +141,7 @@ impl Simulation {
             progress_every: ((0.1 / config.plant_dt_s).round() as u64).max(1),
             time_limit_s: config.time_limit_per_lap_s * f64::from(laps),
             series: Series::default(),
-            solve_s: Vec::new(),
+            steps: StepLog::default(),
             started: Instant::now(),
             failure: None,
         }
@@ -207,7 +207,7 @@ impl Simulation {
             }
         }
         let d = controller.diagnostics();
-        self.solve_s.push(d.solve_s);
+        self.steps.push(d);
         self.series.push(self.time_s(), &self.x, d);
     }
 
@@ -250,7 +250,7 @@ impl Simulation {
             controller,
             &self.referee,
             self.series.clone(),
-            &self.solve_s,
+            &self.steps,
             wall_s,
         );
         if interrupted {
