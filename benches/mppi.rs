@@ -1,11 +1,12 @@
-//! Criterion benchmark of one full MPPI iteration (sampling, rollouts, costs, weights, update,
-//! readback) on the CPU backend and, when an adapter exists, the GPU backend, at the sample
-//! counts of BENCHMARKS.md.
+//! Criterion benchmarks of one controller step: a full MPPI iteration (sampling, rollouts, costs,
+//! weights, update, readback) on the CPU backend and, when an adapter exists, the GPU backend, at
+//! the sample counts of BENCHMARKS.md; and one OCP real-time iteration (linearisation, QP) for
+//! tracking and contouring along Split-S's reference.
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use mppi_racing::mppi::{BackendChoice, benchmark_state, make_backend};
 use mppi_racing::{
-    Controller, GateProgress, GateProgressParams, Mppi, MppiParams, QuadParams, Track,
+    Controller, GateProgress, GateProgressParams, Mppi, MppiParams, QuadParams, SimConfig, Track,
 };
 
 fn iteration(c: &mut Criterion) {
@@ -49,5 +50,52 @@ fn iteration(c: &mut Criterion) {
     }
 }
 
-criterion_group!(benches, iteration);
+/// The OCP's step in closed loop on Split-S (the plant flies between steps, a new race starts
+/// when one ends), so the warm start and the active bounds are those of a real flight. Only the
+/// controller's step is timed.
+fn ocp_step(c: &mut Criterion) {
+    use mppi_racing::objective::{ObjectiveKind, ObjectiveParams};
+    use mppi_racing::ocp::{self, OcpSettings};
+    use mppi_racing::sim::Simulation;
+    let track = Track::resolve("split_s").expect("built-in track");
+    let quad = QuadParams::default();
+    let reference = std::sync::Arc::new(
+        mppi_racing::reference::Trajectory::builtin("split_s").expect("shipped reference"),
+    );
+    let mut params = ObjectiveParams::default();
+    params.contouring.progress = ocp::CONTOURING_PROGRESS_WEIGHT;
+    let mut group = c.benchmark_group("ocp_step");
+    for kind in [ObjectiveKind::Tracking, ObjectiveKind::Contouring] {
+        let build = || {
+            let controller = ocp::build(
+                kind,
+                &params,
+                &quad,
+                Some(std::sync::Arc::clone(&reference)),
+                OcpSettings::default(),
+            )
+            .expect("an OCP objective");
+            let sim = Simulation::new(&track, track.laps, &quad, &SimConfig::default());
+            (controller, sim)
+        };
+        let (mut controller, mut sim) = build();
+        group.bench_function(kind.name(), |b| {
+            b.iter_custom(|iters| {
+                let mut timed = 0.0;
+                for _ in 0..iters {
+                    if sim.over() {
+                        (controller, sim) = build();
+                    }
+                    sim.control(&mut *controller);
+                    timed += controller.diagnostics().solve_s;
+                    sim.advance(&mut |_| {});
+                }
+                std::time::Duration::from_secs_f64(timed)
+            });
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, iteration, ocp_step);
 criterion_main!(benches);

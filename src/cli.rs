@@ -23,9 +23,9 @@ use crate::objective::{
 use crate::ocp::{self, OcpSettings};
 use crate::record::{self, Recorder, Sink};
 use crate::reference::{self, PlanError, PlanProblem, PlanSettings, Trajectory};
-use crate::sim::{self, SimConfig};
+use crate::sim::{self, RunReport, SimConfig};
 use crate::track::Track;
-use crate::viewer;
+use crate::{fsutil, paper, viewer};
 
 /// Exit code for bad input.
 pub const EXIT_BAD_INPUT: u8 = 2;
@@ -45,9 +45,13 @@ struct Cli {
 #[derive(Subcommand, Debug)]
 enum Command {
     /// Fly a race in the simulator and report its metrics.
-    Fly(FlyArgs),
+    Fly(Box<FlyArgs>),
     /// Time full MPPI iterations (sampling, rollouts, costs, weights, update) on Split-S.
     BenchSolver(BenchSolverArgs),
+    /// Regenerate the paper's comparison: fly every track × objective × solver and write Table II
+    /// (`table2.md`, `.csv`), Table III (`table3.md`), Fig. 5 (`thrust_split_s.png`, `.svg`) and
+    /// every run (`results.json`) into a directory.
+    Bench(BenchArgs),
     /// Watch MPPI fly and retune it live: the race on the GPU backend, drawn on the same device
     /// (drone, gates, trail, prediction, the fan of sampled trajectories), with a tuning panel.
     /// `--screenshot` renders offscreen instead and writes a PNG.
@@ -148,6 +152,26 @@ struct BenchSolverArgs {
     /// Print one JSON object instead of a line of text.
     #[arg(long)]
     json: bool,
+}
+
+#[derive(Args, Debug)]
+struct BenchArgs {
+    /// Tracks to fly, comma-separated (built-in names, `tracks/<name>.ron`, or paths).
+    #[arg(long, value_delimiter = ',', default_value = "circle,figure8,split_s")]
+    tracks: Vec<String>,
+    /// Seeds of the MPPI runs, comma-separated. The OCP samples nothing, so it flies each cell
+    /// once (with the first seed).
+    #[arg(long, value_delimiter = ',', default_value = "1,2,3")]
+    seeds: Vec<u64>,
+    /// Directory for the tables, the figure and `results.json` (created if missing).
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+    /// Where MPPI runs (`auto`: a hardware GPU if there is one, otherwise the CPU).
+    #[arg(long, value_enum, default_value_t = BackendChoice::Auto)]
+    backend: BackendChoice,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
 }
 
 #[derive(Args, Debug)]
@@ -333,6 +357,7 @@ pub fn main() -> ExitCode {
     let result = match cli.command {
         Some(Command::Fly(args)) => fly(&args),
         Some(Command::BenchSolver(args)) => bench_solver(&args),
+        Some(Command::Bench(args)) => bench(&args),
         Some(Command::Gui(args)) => gui(&args),
         Some(Command::Plan(args)) => plan(&args),
         None => gui(&GuiArgs::parse_from(["gui"])),
@@ -468,6 +493,42 @@ fn plan(args: &PlanArgs) -> Result<(), CliError> {
 }
 
 fn fly(args: &FlyArgs) -> Result<(), CliError> {
+    let bar = if args.quiet {
+        ProgressBar::hidden()
+    } else {
+        let bar = ProgressBar::new(0);
+        bar.set_style(
+            ProgressStyle::with_template(
+                "{spinner} {msg} [{bar:30}] {pos}/{len} gates ({elapsed})",
+            )
+            .map_err(|e| CliError::Failed(e.into()))?
+            .progress_chars("=> "),
+        );
+        bar
+    };
+    let report = fly_report(args, &bar)?;
+    bar.finish_and_clear();
+
+    let mut out = std::io::stdout().lock();
+    let written = if args.json {
+        serde_json::to_writer(&mut out, &report)
+            .map_err(std::io::Error::from)
+            .and_then(|()| writeln!(out))
+    } else {
+        writeln!(out, "{}", report.summary())
+    };
+    written.map_err(|e| CliError::Failed(e.into()))?;
+    match report.error {
+        Some(e) => Err(CliError::Failed(anyhow::anyhow!(
+            "the controller failed: {e}"
+        ))),
+        None => Ok(()),
+    }
+}
+
+/// Flies the race `args` describe and returns its report (compared with the reference when there
+/// is one), showing gates passed on `bar`: what `fly` prints and what `bench` collects.
+fn fly_report(args: &FlyArgs, bar: &ProgressBar) -> Result<RunReport, CliError> {
     let track = Track::resolve(&args.track).map_err(|e| CliError::BadInput(e.to_string()))?;
     let laps = args.laps.unwrap_or(track.laps);
     let quad = QuadParams {
@@ -499,21 +560,9 @@ fn fly(args: &FlyArgs) -> Result<(), CliError> {
     }
     let stop = interrupt_flag();
 
-    let bar = if args.quiet {
-        ProgressBar::hidden()
-    } else {
-        let total = (track.gates.len() * laps as usize) as u64;
-        let bar = ProgressBar::new(total);
-        bar.set_style(
-            ProgressStyle::with_template(
-                "{spinner} {msg} [{bar:30}] {pos}/{len} gates ({elapsed})",
-            )
-            .map_err(|e| CliError::Failed(e.into()))?
-            .progress_chars("=> "),
-        );
-        bar.set_message(format!("{} t = 0.0 s", track.name));
-        bar
-    };
+    bar.set_length((track.gates.len() * laps as usize) as u64);
+    bar.set_position(0);
+    bar.set_message(format!("{} t = 0.0 s", track.name));
     let mut report = sim::run(
         &track,
         laps,
@@ -535,7 +584,6 @@ fn fly(args: &FlyArgs) -> Result<(), CliError> {
             }
         },
     );
-    bar.finish_and_clear();
     report.seed = args.seed;
     if let Some((reference, time)) = &reference {
         report.compare_with_reference(reference, *time, args.objective == ObjectiveKind::Tracking);
@@ -543,22 +591,7 @@ fn fly(args: &FlyArgs) -> Result<(), CliError> {
     if let Some(r) = recorder {
         r.finish(&report).map_err(|e| CliError::Failed(e.into()))?;
     }
-
-    let mut out = std::io::stdout().lock();
-    let written = if args.json {
-        serde_json::to_writer(&mut out, &report)
-            .map_err(std::io::Error::from)
-            .and_then(|()| writeln!(out))
-    } else {
-        writeln!(out, "{}", report.summary())
-    };
-    written.map_err(|e| CliError::Failed(e.into()))?;
-    match report.error {
-        Some(e) => Err(CliError::Failed(anyhow::anyhow!(
-            "the controller failed: {e}"
-        ))),
-        None => Ok(()),
-    }
+    Ok(report)
 }
 
 /// The reference of a flight with its race time: `--reference`, else the shipped one of a
@@ -753,20 +786,177 @@ fn metadata_markdown(track: &Track, laps: u32, backend: &str, args: &FlyArgs) ->
 }
 
 /// A flag set by the first Ctrl-C, so the run ends cleanly (report printed, recording closed);
-/// a second Ctrl-C exits at once.
+/// a second Ctrl-C exits at once. Installed once per process (`bench` flies many runs).
 fn interrupt_flag() -> Arc<AtomicBool> {
-    let flag = Arc::new(AtomicBool::new(false));
-    let handler_flag = Arc::clone(&flag);
-    let installed = ctrlc::set_handler(move || {
-        if handler_flag.swap(true, Ordering::Relaxed) {
-            std::process::exit(130);
+    static FLAG: std::sync::OnceLock<Arc<AtomicBool>> = std::sync::OnceLock::new();
+    Arc::clone(FLAG.get_or_init(|| {
+        let flag = Arc::new(AtomicBool::new(false));
+        let handler_flag = Arc::clone(&flag);
+        let installed = ctrlc::set_handler(move || {
+            if handler_flag.swap(true, Ordering::Relaxed) {
+                std::process::exit(130);
+            }
+        });
+        if let Err(e) = installed {
+            // Only one handler per process can be installed; without it Ctrl-C simply exits.
+            eprintln!("warning: Ctrl-C handler not installed: {e}");
         }
-    });
-    if let Err(e) = installed {
-        // Only one handler per process can be installed; without it Ctrl-C simply exits.
-        eprintln!("warning: Ctrl-C handler not installed: {e}");
+        flag
+    }))
+}
+
+/// Flies every track × (solver, objective) × seed with `fly`'s own defaults, then writes the
+/// paper's tables and figure. Each run is the `fly` command recorded with it in `results.json`.
+fn bench(args: &BenchArgs) -> Result<(), CliError> {
+    if args.seeds.is_empty() || args.tracks.is_empty() {
+        return Err(CliError::BadInput(
+            "--tracks and --seeds need at least one value".to_owned(),
+        ));
     }
-    flag
+    for track in &args.tracks {
+        Track::resolve(track).map_err(|e| CliError::BadInput(format!("--tracks: {e}")))?;
+    }
+    std::fs::create_dir_all(&args.out)
+        .map_err(|e| CliError::BadInput(format!("--out {}: {e}", args.out.display())))?;
+    let commands = bench_commands(args, bench_backend(args.backend));
+    let bar = if args.quiet {
+        ProgressBar::hidden()
+    } else {
+        let bar = ProgressBar::new(commands.len() as u64);
+        bar.set_style(
+            ProgressStyle::with_template(
+                "{msg}\n[{bar:30}] {pos}/{len} runs ({elapsed}, eta {eta})",
+            )
+            .map_err(|e| CliError::Failed(e.into()))?
+            .progress_chars("=> "),
+        );
+        bar
+    };
+    let stop = interrupt_flag();
+    let mut runs = Vec::new();
+    for argv in &commands {
+        let command = format!("mppi-racing {}", argv.join(" "));
+        bar.set_message(command.clone());
+        let parsed = Cli::try_parse_from(
+            std::iter::once("mppi-racing")
+                .chain(argv.iter().map(String::as_str))
+                .chain(["--quiet"]),
+        )
+        .map_err(|e| CliError::Failed(e.into()))?;
+        let Some(Command::Fly(fly_args)) = parsed.command else {
+            unreachable!("the command line starts with `fly`");
+        };
+        let report = fly_report(&fly_args, &ProgressBar::hidden())?;
+        runs.push(paper::BenchRun { command, report });
+        bar.inc(1);
+        if stop.load(Ordering::Relaxed) {
+            break;
+        }
+    }
+    bar.finish_and_clear();
+
+    write_bench_outputs(args, &runs)
+}
+
+/// The `fly` command lines of a bench: every track × (solver, objective) × seed.
+fn bench_commands(args: &BenchArgs, backend: &str) -> Vec<Vec<String>> {
+    let mut commands: Vec<Vec<String>> = Vec::new();
+    for track in &args.tracks {
+        for (solver, objective) in paper::CONFIGURATIONS {
+            let seeds = if solver == "ocp" {
+                &args.seeds[..1]
+            } else {
+                &args.seeds[..]
+            };
+            for seed in seeds {
+                let mut argv = vec!["fly", "--track", track, "--solver", solver];
+                argv.extend(["--objective", objective]);
+                let seed = seed.to_string();
+                argv.extend(["--seed", &seed]);
+                if solver == "mppi" {
+                    argv.extend(["--backend", backend]);
+                }
+                commands.push(argv.into_iter().map(str::to_owned).collect());
+            }
+        }
+    }
+    commands
+}
+
+/// Writes the tables, the figure and `results.json` of `runs` into `--out`, and prints the
+/// tables.
+fn write_bench_outputs(args: &BenchArgs, runs: &[paper::BenchRun]) -> Result<(), CliError> {
+    let machine = format!(
+        "{} ({} threads), {}",
+        cpu_name(),
+        rayon::current_num_threads(),
+        std::env::consts::OS
+    );
+    let (table2_md, table2_csv) = paper::table2(runs, &args.tracks);
+    let table3_md = paper::table3(runs, &machine);
+    let write = |name: &str, bytes: &[u8]| {
+        let path = args.out.join(name);
+        fsutil::write_atomic(&path, bytes)
+            .map_err(|e| CliError::Failed(anyhow::anyhow!("{}: {e}", path.display())))
+    };
+    let results = serde_json::to_vec(runs).map_err(|e| CliError::Failed(e.into()))?;
+    write("results.json", &results)?;
+    write("table2.md", table2_md.as_bytes())?;
+    write("table2.csv", table2_csv.as_bytes())?;
+    write("table3.md", table3_md.as_bytes())?;
+    let split_s: Vec<_> = runs
+        .iter()
+        .map(|r| &r.report)
+        .filter(|r| r.track == "split_s" && r.solver == "mppi" && r.seed == args.seeds[0])
+        .map(|r| {
+            (
+                r.objective.as_str(),
+                r.series.time_s.as_slice(),
+                r.series.total_thrust_n.as_slice(),
+            )
+        })
+        .collect();
+    if !split_s.is_empty() {
+        let limit = 4.0 * QuadParams::default().thrust_max_n;
+        let title = format!(
+            "Total commanded thrust on Split-S (MPPI, seed {})",
+            args.seeds[0]
+        );
+        let (png, svg) = paper::thrust_figure(&split_s, limit, &title)
+            .map_err(|e| CliError::Failed(anyhow::anyhow!("thrust figure: {e}")))?;
+        write("thrust_split_s.png", &png)?;
+        write("thrust_split_s.svg", svg.as_bytes())?;
+    }
+    let mut out = std::io::stdout().lock();
+    writeln!(
+        out,
+        "{table2_md}\n{table3_md}\n{} runs written to {}",
+        runs.len(),
+        args.out.display()
+    )
+    .map_err(|e| CliError::Failed(e.into()))
+}
+
+/// The MPPI backend every bench run uses: `auto` is settled once, with one notice.
+fn bench_backend(choice: BackendChoice) -> &'static str {
+    match choice {
+        BackendChoice::Cpu => "cpu",
+        BackendChoice::Gpu => "gpu",
+        BackendChoice::Auto => match crate::gpu::GpuContext::new() {
+            Ok(ctx) if !ctx.is_software() => "gpu",
+            Ok(ctx) => {
+                eprintln!(
+                    "note: only the software adapter {} exists; MPPI runs on the CPU backend",
+                    ctx.adapter_name()
+                );
+                "cpu"
+            }
+            Err(e) => {
+                eprintln!("note: {e}; MPPI runs on the CPU backend");
+                "cpu"
+            }
+        },
+    }
 }
 
 /// One controller step per call from a fixed flight state, timed; median and spread.

@@ -27,6 +27,7 @@ pub mod model;
 pub mod mppi;
 pub mod objective;
 pub mod ocp;
+pub mod paper;
 pub mod record;
 pub mod reference;
 pub mod render;

@@ -275,3 +275,114 @@ fn plan_refuses_an_unknown_track_and_limits_below_hover() {
     let out = mppi(&["plan", "--track", "circle", "--limit-fraction", "1.5"]);
     assert_bad_input(&out, &["--limit-fraction"]);
 }
+
+#[test]
+fn ocp_tracks_and_contours_three_laps_of_every_track() {
+    for track in ["circle", "figure8", "split_s"] {
+        for objective in ["tracking", "contouring"] {
+            let out = mppi(&[
+                "fly",
+                "--track",
+                track,
+                "--solver",
+                "ocp",
+                "--objective",
+                objective,
+                "--json",
+                "--quiet",
+            ]);
+            assert!(
+                out.status.success(),
+                "{}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+            let r: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+            let what = format!("{track} {objective}: {r:.200}");
+            assert_eq!(r["solver"], "ocp", "{what}");
+            assert_eq!(r["end"], "finished", "{what}");
+            assert_eq!(r["gates_missed"], 0, "{what}");
+            assert!(r["waypoint_dist_max_m"].as_f64().unwrap() <= 0.40, "{what}");
+            // Every QP answered: no step failed or was skipped.
+            let statuses = r["solver_status"].as_object().unwrap();
+            let steps: u64 = statuses.values().map(|v| v.as_u64().unwrap()).sum();
+            assert_eq!(
+                steps,
+                r["series"]["time_s"].as_array().unwrap().len() as u64
+            );
+            assert!(
+                statuses
+                    .keys()
+                    .all(|s| s == "solved" || s == "max_iterations"),
+                "{what}"
+            );
+            if objective == "tracking" {
+                assert!(r["tracking_rmse_m"].as_f64().unwrap() <= 0.15, "{what}");
+            }
+        }
+    }
+}
+
+#[test]
+fn ocp_refuses_the_gate_objective() {
+    let out = mppi(&["fly", "--solver", "ocp", "--objective", "gate", "--quiet"]);
+    assert_bad_input(
+        &out,
+        &["--solver ocp", "gate objective cannot be solved by the OCP"],
+    );
+}
+
+#[test]
+fn bench_writes_the_papers_tables_and_figure() {
+    let out = std::env::temp_dir().join(format!("mppi-bench-{}", std::process::id()));
+    let run = mppi(&[
+        "bench",
+        "--tracks",
+        "split_s",
+        "--seeds",
+        "4",
+        "--backend",
+        "cpu",
+        "--quiet",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    // Table II: the paper's 14 columns; the OCP has no gate objective.
+    let table2 = std::fs::read_to_string(out.join("table2.md")).unwrap();
+    let row = table2.lines().find(|l| l.starts_with("| split_s")).unwrap();
+    let cells: Vec<&str> = row.trim_matches('|').split('|').map(str::trim).collect();
+    assert_eq!(cells.len(), 14, "{row}");
+    assert_eq!((cells[6], cells[10]), ("–", "–"), "{row}");
+    assert!(cells[1].parse::<f64>().is_ok(), "reference time: {row}");
+    assert!(cells[12].contains(" ± "), "OCP tracking RMSE: {row}");
+    let csv = std::fs::read_to_string(out.join("table2.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 2);
+    // Every run, each with the `fly` command that reproduces it.
+    let results: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("results.json")).unwrap()).unwrap();
+    let runs = results.as_array().unwrap();
+    assert_eq!(runs.len(), 5);
+    assert!(runs.iter().all(|r| {
+        r["command"]
+            .as_str()
+            .unwrap()
+            .starts_with("mppi-racing fly")
+    }));
+    let table3 = std::fs::read_to_string(out.join("table3.md")).unwrap();
+    assert!(table3.contains("tracking / Opt. (SQP-RTI)") && table3.contains("gate / MPPI"));
+    assert!(
+        std::fs::read(out.join("thrust_split_s.png"))
+            .unwrap()
+            .starts_with(b"\x89PNG")
+    );
+    assert!(
+        std::fs::read_to_string(out.join("thrust_split_s.svg"))
+            .unwrap()
+            .contains("<svg")
+    );
+    std::fs::remove_dir_all(&out).ok();
+}

@@ -8,8 +8,6 @@
 //! `e_c = (I − t tᵀ)(p − p(θ))`, linearised with `∂p(θ)/∂θ = t` (the tangent's own change is
 //! left out, as MPCC implementations do); `−μ v_θ` is linear and enters the gradient.
 
-use std::sync::Arc;
-
 use glam::DVec3;
 
 use super::qp::Mat;
@@ -43,7 +41,7 @@ impl ContouringOcp {
     pub fn new(
         params: ContouringParams,
         quad: &QuadParams,
-        reference: Arc<Trajectory>,
+        reference: &Trajectory,
         settings: OcpSettings,
     ) -> Self {
         let mut bounds = Bounds::of_quad(quad);
@@ -54,7 +52,7 @@ impl ContouringOcp {
         Self {
             params,
             model: Model::new(quad, settings.dt_s),
-            path: ArcPath::from_trajectory(&reference),
+            path: ArcPath::from_trajectory(reference),
             bounds,
             theta0: None,
         }

@@ -383,7 +383,7 @@ pub fn build(
         ObjectiveKind::Contouring => {
             params.contouring.validate()?;
             Box::new(Nmpc::new(
-                ContouringOcp::new(params.contouring.clone(), quad, reference()?, settings),
+                ContouringOcp::new(params.contouring.clone(), quad, &*reference()?, settings),
                 settings,
             ))
         }

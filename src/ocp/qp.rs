@@ -507,25 +507,31 @@ impl<'a, const NX: usize, const NU: usize> Ipm<'a, NX, NU> {
             if !alpha.is_finite() || step.dx.iter().flatten().any(|v| !v.is_finite()) {
                 return (QpStatus::NumericalError, iteration);
             }
-            for k in 0..=n {
-                for i in 0..NX {
-                    self.x[k][i] += alpha * step.dx[k][i];
-                }
-            }
-            for k in 0..n {
-                for i in 0..NU {
-                    self.u[k][i] += alpha * step.du[k][i];
-                }
-            }
-            for (b, (ds, dl)) in self.bounds.iter_mut().zip(step.ds.iter().zip(&step.dl)) {
-                b.s += alpha * ds;
-                b.lambda += alpha * dl;
-            }
+            self.take_step(&step, alpha);
         }
         if self.bound_residual() > 1e-3 {
             (QpStatus::Infeasible, settings.max_iterations)
         } else {
             (QpStatus::MaxIterations, settings.max_iterations)
+        }
+    }
+
+    /// Moves every primal and dual variable by `alpha` along `step` (one length for all, so the
+    /// linear residuals shrink by `1 − α`).
+    fn take_step(&mut self, step: &Direction<NX, NU>, alpha: f64) {
+        for (x, dx) in self.x.iter_mut().zip(&step.dx) {
+            for i in 0..NX {
+                x[i] += alpha * dx[i];
+            }
+        }
+        for (u, du) in self.u.iter_mut().zip(&step.du) {
+            for i in 0..NU {
+                u[i] += alpha * du[i];
+            }
+        }
+        for (b, (ds, dl)) in self.bounds.iter_mut().zip(step.ds.iter().zip(&step.dl)) {
+            b.s += alpha * ds;
+            b.lambda += alpha * dl;
         }
     }
 
@@ -759,7 +765,7 @@ fn cholesky<const N: usize>(m: &Mat<N, N>) -> Option<Mat<N, N>> {
     let mut l = [[0.0; N]; N];
     for j in 0..N {
         let d = m[j][j] - (0..j).map(|k| l[j][k] * l[j][k]).sum::<f64>();
-        if !(d > 0.0) || !d.is_finite() {
+        if d <= 0.0 || !d.is_finite() {
             return None;
         }
         l[j][j] = d.sqrt();

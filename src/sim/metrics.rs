@@ -30,6 +30,8 @@ pub struct Series {
     pub min_cost: Vec<f64>,
     /// Effective sample size.
     pub effective_samples: Vec<f64>,
+    /// Wall time of the controller's step, ms.
+    pub solve_ms: Vec<f64>,
 }
 
 impl Series {
@@ -46,14 +48,14 @@ impl Series {
             .push((x[W] * x[W] + x[W + 1] * x[W + 1] + x[W + 2] * x[W + 2]).sqrt());
         self.min_cost.push(d.min_cost);
         self.effective_samples.push(d.effective_samples);
+        self.solve_ms.push(d.solve_s * 1e3);
     }
 }
 
-/// What every control step's optimiser reported, for the run's solver statistics.
+/// What every control step's inner solver reported, for the run's solver statistics (the step
+/// times are in the [`Series`]).
 #[derive(Clone, Debug, Default)]
 pub struct StepLog {
-    /// Wall time of each step, s.
-    pub solve_s: Vec<f64>,
     /// Inner-solver iterations of each step (the OCP's interior-point iterations).
     pub iterations: Vec<usize>,
     /// How many steps ended in each solver status (empty for MPPI).
@@ -63,7 +65,6 @@ pub struct StepLog {
 impl StepLog {
     /// Records one step's diagnostics.
     pub fn push(&mut self, d: &Diagnostics) {
-        self.solve_s.push(d.solve_s);
         self.iterations.push(d.solver_iterations);
         if let Some(status) = d.solver_status {
             *self.statuses.entry(status).or_default() += 1;
@@ -199,7 +200,7 @@ impl RunReport {
         let closest: Vec<f64> = passes.iter().map(|p| p.closest_m).collect();
         let finished = referee.finished();
         let crash = referee.crash();
-        let mut solve_ms: Vec<f64> = steps.solve_s.iter().map(|s| s * 1e3).collect();
+        let mut solve_ms = series.solve_ms.clone();
         solve_ms.sort_by(f64::total_cmp);
         let mut iterations: Vec<f64> = steps.iterations.iter().map(|&i| i as f64).collect();
         iterations.sort_by(f64::total_cmp);

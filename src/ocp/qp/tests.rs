@@ -9,7 +9,7 @@ use clarabel::solver::{
 
 use super::*;
 
-/// A small deterministic generator (SplitMix64), so the random QPs are the same every run.
+/// A small deterministic generator (`SplitMix64`), so the random QPs are the same every run.
 struct Rng(u64);
 
 impl Rng {
@@ -43,16 +43,18 @@ fn random_feasible<const NX: usize, const NU: usize>(seed: u64, horizon: usize) 
     let mut qp = OcpQp::new(horizon, x0);
     let mut x = x0;
     for k in 0..horizon {
-        let mut s = Stage::<NX, NU>::default();
-        s.a = std::array::from_fn(|i| {
-            std::array::from_fn(|j| f64::from(u8::from(i == j)) + 0.05 * rng.next())
-        });
-        s.b = std::array::from_fn(|_| std::array::from_fn(|_| 0.3 * rng.next()));
-        s.c = std::array::from_fn(|_| 0.1 * rng.next());
-        s.q_xx = random_psd(&mut rng, 0.1);
-        s.r_uu = random_psd(&mut rng, 1e-3);
-        s.q = std::array::from_fn(|_| 5.0 * rng.next());
-        s.r = std::array::from_fn(|_| 5.0 * rng.next());
+        let mut s = Stage::<NX, NU> {
+            a: std::array::from_fn(|i| {
+                std::array::from_fn(|j| f64::from(u8::from(i == j)) + 0.05 * rng.next())
+            }),
+            b: std::array::from_fn(|_| std::array::from_fn(|_| 0.3 * rng.next())),
+            c: std::array::from_fn(|_| 0.1 * rng.next()),
+            q_xx: random_psd(&mut rng, 0.1),
+            r_uu: random_psd(&mut rng, 1e-3),
+            q: std::array::from_fn(|_| 5.0 * rng.next()),
+            r: std::array::from_fn(|_| 5.0 * rng.next()),
+            ..Stage::default()
+        };
         // The feasible trajectory's input, and bounds around it (some one-sided, some absent).
         let u: [f64; NU] = std::array::from_fn(|_| 0.5 * rng.next());
         for i in 0..NU {
@@ -86,6 +88,10 @@ fn random_feasible<const NX: usize, const NU: usize>(seed: u64, horizon: usize) 
 }
 
 /// What clarabel finds for `qp`: its status, objective and the stacked `(u_0, x_1, u_1, …, x_N)`.
+#[expect(
+    clippy::too_many_lines,
+    reason = "one QP assembled in clarabel's form, read top to bottom"
+)]
 fn clarabel<const NX: usize, const NU: usize>(qp: &OcpQp<NX, NU>) -> (SolverStatus, f64, Vec<f64>) {
     let n = qp.stages.len();
     let nv = n * (NX + NU);
