@@ -17,7 +17,8 @@
 //!             cli (`fly`, human summary or `--json`)   record (`--record`: Rerun viewer / .rrd)
 //! ```
 //! One quadrotor model ([`model`]) written over a scalar trait serves the plant (`f64`), the
-//! MPPI rollouts (lanes of `f32`) and any later gradient-based solver.
+//! MPPI rollouts (lanes of `f32`), and through dual numbers the planner's and the OCP's exact
+//! derivatives ([`reference`], [`ocp`]). [`paper`] turns a set of runs into the paper's tables.
 
 pub mod cli;
 pub mod controller;
