@@ -372,7 +372,7 @@ pub fn build(
         ObjectiveKind::Gate => {
             return Err(
                 "the gate objective cannot be solved by the OCP: its cost counts gate \
-                        passes and has no useful gradient (the paper's point); use --solver mppi"
+                        passes and has no useful gradient (the paper's point); fly it with MPPI"
                     .to_owned(),
             );
         }

@@ -250,6 +250,15 @@ impl Track {
         self.gates.iter().map(GateFrame::new).collect()
     }
 
+    /// What is wrong with the track, as `field: reason` (the first problem), or `None` when it
+    /// would save and load back: what an editor shows while the track is being changed.
+    #[must_use]
+    pub fn problem(&self) -> Option<String> {
+        self.validate()
+            .err()
+            .map(|(field, _, message)| format!("{field}: {message}"))
+    }
+
     /// Checks every field. On failure returns (field path, index of the gate or 0, reason).
     fn validate(&self) -> Result<(), (String, usize, String)> {
         let bad =

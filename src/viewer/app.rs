@@ -14,12 +14,14 @@ use std::time::Instant;
 use eframe::egui;
 use eframe::egui_wgpu;
 
+use super::editor::{EditorAction, TrackEditor, default_path};
 use super::{LiveRecording, Trail, ViewerError, gpu_controller, reference_path, scene_lines};
-use crate::controller::Controller;
+use crate::controller::{Controller, SolverKind};
 use crate::gpu::GpuContext;
 use crate::model::{P, QuadParams, T};
 use crate::mppi::{Mppi, MppiParams};
-use crate::objective::{self, ObjectiveKind, ObjectiveParams};
+use crate::objective::{self, ContouringParams, ObjectiveKind, ObjectiveParams};
+use crate::ocp::{self, OcpSettings};
 use crate::record::{self, Sink};
 use crate::reference::Trajectory;
 use crate::render::{Camera, OFFSCREEN_FORMAT, Offscreen, SceneRenderer};
@@ -106,14 +108,18 @@ struct RaceApp {
     quad: QuadParams,
     sim: Simulation,
     mppi: Mppi,
+    /// The OCP flying instead of MPPI, when the solver menu chose it (MPPI then idles, keeping
+    /// its parameters and plan for a switch back).
+    ocp: Option<Box<dyn Controller>>,
     trail: Trail,
     /// The parameters being edited; applied at the next control step when valid.
     edited: MppiParams,
     /// The objective flying, and every objective's parameters.
     objective: ObjectiveKind,
     objective_params: ObjectiveParams,
-    /// The panel's choice, applied when the pointer is released (a slider drag rebuilds once).
-    pending_objective: Option<(ObjectiveKind, ObjectiveParams)>,
+    /// The panel's choice of solver, objective and weights, applied when the pointer is released
+    /// (a slider drag rebuilds once).
+    pending_objective: Option<(SolverKind, ObjectiveKind, ObjectiveParams)>,
     /// Why the last objective change was refused.
     objective_refused: Option<String>,
     /// The track's shipped reference, for the reference-based objectives.
@@ -138,6 +144,8 @@ struct RaceApp {
     record_to: String,
     frame_ms: f64,
     last_frame: Instant,
+    /// The track editor (its track is drawn while it differs from the one raced and is valid).
+    editor: TrackEditor,
 }
 
 impl RaceApp {
@@ -157,6 +165,7 @@ impl RaceApp {
         Ok(Self {
             objective: ObjectiveKind::Gate,
             objective_params,
+            ocp: None,
             pending_objective: None,
             objective_refused: None,
             reference_points: Vec::new(),
@@ -182,6 +191,7 @@ impl RaceApp {
             record_to: String::from("mppi-racing.rrd"),
             frame_ms: 0.0,
             last_frame: Instant::now(),
+            editor: TrackEditor::new(track, default_path(track).to_string_lossy()),
             ctx,
         })
     }
@@ -191,17 +201,25 @@ impl RaceApp {
         if self.sim.over() {
             return;
         }
-        self.sim.control(&mut self.mppi);
+        let controller: &mut dyn Controller = match &mut self.ocp {
+            Some(ocp) => ocp.as_mut(),
+            None => &mut self.mppi,
+        };
+        self.sim.control(controller);
         if let Some(recording) = &mut self.recording {
-            recording.log(&self.sim, &mut self.mppi);
+            recording.log(&self.sim, controller);
         }
-        let (t, x, d) = (self.sim.time_s(), self.sim.state(), self.mppi.diagnostics());
+        let (t, x, d) = (
+            self.sim.time_s(),
+            self.sim.state(),
+            controller.diagnostics(),
+        );
         self.plots.push("speed (m/s)", t, sim::speed(x));
         self.plots.push("total thrust (N)", t, sim::total_thrust(x));
         for (r, name) in ["T1", "T2", "T3", "T4"].into_iter().enumerate() {
             self.plots.push(name, t, x[T + r]);
         }
-        self.plots.push("MPPI step (ms)", t, d.solve_s * 1e3);
+        self.plots.push("solver step (ms)", t, d.solve_s * 1e3);
         self.plots.push("min cost", t, d.min_cost);
         self.plots.push("effective samples", t, d.effective_samples);
         self.trail.push(self.sim.state());
@@ -212,7 +230,7 @@ impl RaceApp {
     fn toggle_recording(&mut self) {
         self.refused = None;
         if let Some(recording) = self.recording.take() {
-            if let Err(e) = recording.stop(&self.sim, &self.mppi) {
+            if let Err(e) = recording.stop(&self.sim, self.active()) {
                 self.refused = Some(e.to_string());
             }
             return;
@@ -258,18 +276,90 @@ impl RaceApp {
         )
     }
 
-    /// Switches to `kind` with `params` from the next control step on, warm-started from the
-    /// running controller's plan; on failure the running controller and its objective stay.
-    fn apply_objective(&mut self, kind: ObjectiveKind, params: ObjectiveParams) {
-        match self.controller(kind, &params) {
-            Ok(mut mppi) => {
+    /// The controller flying: the OCP when chosen, otherwise MPPI.
+    fn active(&self) -> &dyn Controller {
+        match &self.ocp {
+            Some(ocp) => ocp.as_ref(),
+            None => &self.mppi,
+        }
+    }
+
+    /// The OCP for `kind` with `params`, on MPPI's horizon and step.
+    fn ocp_controller(
+        &self,
+        kind: ObjectiveKind,
+        params: &ObjectiveParams,
+    ) -> Result<Box<dyn Controller>, ViewerError> {
+        let settings = OcpSettings {
+            horizon: self.mppi.params().horizon,
+            dt_s: self.mppi.params().dt_s,
+            ..OcpSettings::default()
+        };
+        ocp::build(kind, params, &self.quad, self.reference.clone(), settings)
+            .map_err(ViewerError::Input)
+    }
+
+    /// Switches to `solver` and `kind` with `params` from the next control step on, MPPI
+    /// warm-started from the running plan; on failure (the OCP cannot fly the gate objective) the
+    /// running controller stays.
+    fn apply_objective(
+        &mut self,
+        solver: SolverKind,
+        kind: ObjectiveKind,
+        params: ObjectiveParams,
+    ) {
+        let built = match solver {
+            SolverKind::Ocp => self.ocp_controller(kind, &params).map(Some),
+            SolverKind::Mppi => self.controller(kind, &params).map(|mut mppi| {
                 mppi.set_nominal(self.mppi.nominal(), self.mppi.aux_nominal());
                 self.mppi = mppi;
+                None
+            }),
+        };
+        match built {
+            Ok(ocp) => {
+                self.ocp = ocp;
                 self.reference_points = reference_path(self.reference.as_deref(), kind);
                 (self.objective, self.objective_params) = (kind, params);
                 self.objective_refused = None;
             }
             Err(e) => self.objective_refused = Some(e.to_string()),
+        }
+    }
+
+    /// The solver flying.
+    fn solver(&self) -> SolverKind {
+        if self.ocp.is_some() {
+            SolverKind::Ocp
+        } else {
+            SolverKind::Mppi
+        }
+    }
+
+    /// Races the editor's track from its start. The reference stays only if it still flies the
+    /// edited track (the referee checks it); otherwise the reference-based objectives wait for a
+    /// replan and the race falls back to gate progress.
+    fn fly_edited_track(&mut self) {
+        self.track = self.editor.track.clone();
+        self.frames = self.track.frames();
+        let flies = self.reference.as_ref().is_some_and(|r| {
+            r.check_flies(
+                &self.track,
+                self.track.laps,
+                std::path::Path::new("reference"),
+            )
+            .is_ok()
+        });
+        if !flies {
+            self.reference = None;
+            if self.objective.needs_reference() {
+                (self.objective, self.ocp) = (ObjectiveKind::Gate, None);
+            }
+        }
+        self.reference_points = reference_path(self.reference.as_deref(), self.objective);
+        self.camera = Camera::framing(&self.track);
+        if let Err(e) = self.reset() {
+            self.refused = Some(e.to_string());
         }
     }
 
@@ -285,6 +375,9 @@ impl RaceApp {
             &SimConfig::default(),
         );
         self.mppi = self.controller(self.objective, &self.objective_params)?;
+        if self.ocp.is_some() {
+            self.ocp = Some(self.ocp_controller(self.objective, &self.objective_params)?);
+        }
         self.trail = Trail::default();
         self.plots = Plots::default();
         self.report = None;
@@ -336,6 +429,55 @@ impl RaceApp {
         ui.separator();
         self.objective_panel(ui);
         ui.separator();
+        self.mppi_panel(ui);
+        ui.add(egui::Slider::new(&mut self.fan_stride, 1..=64).text("draw every n-th sample"));
+        ui.checkbox(&mut self.follow, "camera follows the drone");
+        ui.separator();
+        let active = self.active();
+        let d = active.diagnostics();
+        ui.label(format!(
+            "{} on {} ({})",
+            active.solver(),
+            active.backend(),
+            active.adapter()
+        ));
+        ui.label(format!(
+            "{} step {:.2} ms · frame {:.1} ms",
+            active.solver(),
+            d.solve_s * 1e3,
+            self.frame_ms
+        ));
+        match d.solver_status {
+            Some(status) => ui.label(format!(
+                "QP {status} in {} iterations · cost {:.2}",
+                d.solver_iterations, d.min_cost
+            )),
+            None => ui.label(format!(
+                "min cost {:.2} · effective samples {:.1}",
+                d.min_cost, d.effective_samples
+            )),
+        };
+        ui.separator();
+        egui::CollapsingHeader::new("Track editor").show(ui, |ui| {
+            match self.editor.ui(ui, &self.quad) {
+                EditorAction::None => {}
+                EditorAction::Fly => self.fly_edited_track(),
+                EditorAction::Reference(trajectory) => {
+                    self.reference = Some(Arc::new(*trajectory));
+                    self.fly_edited_track();
+                }
+            }
+        });
+        ui.separator();
+        self.lap_timer(ui);
+        if let Some(report) = &self.report {
+            ui.separator();
+            ui.monospace(report.summary());
+        }
+    }
+
+    /// MPPI's parameters, applied at the next control step when valid (refused with the reason).
+    fn mppi_panel(&mut self, ui: &mut egui::Ui) {
         ui.label("MPPI (applied at the next control step)");
         let mut edited = self.edited.clone();
         ui.add(
@@ -368,38 +510,31 @@ impl RaceApp {
         if let Some(reason) = &self.refused {
             ui.colored_label(egui::Color32::LIGHT_RED, format!("refused: {reason}"));
         }
-        ui.add(egui::Slider::new(&mut self.fan_stride, 1..=64).text("draw every n-th sample"));
-        ui.checkbox(&mut self.follow, "camera follows the drone");
-        ui.separator();
-        let d = self.mppi.diagnostics();
-        ui.label(format!(
-            "{} on {}",
-            self.mppi.backend(),
-            self.mppi.adapter()
-        ));
-        ui.label(format!(
-            "MPPI step {:.2} ms · frame {:.1} ms",
-            d.solve_s * 1e3,
-            self.frame_ms
-        ));
-        ui.label(format!(
-            "min cost {:.2} · effective samples {:.1}",
-            d.min_cost, d.effective_samples
-        ));
-        ui.separator();
-        self.lap_timer(ui);
-        if let Some(report) = &self.report {
-            ui.separator();
-            ui.monospace(report.summary());
-        }
     }
 
     /// The objective menu and its weights; a change rebuilds the controller mid-race.
     fn objective_panel(&mut self, ui: &mut egui::Ui) {
-        let (mut kind, mut p) = self
+        let (mut solver, mut kind, mut p) = self
             .pending_objective
             .clone()
-            .unwrap_or_else(|| (self.objective, self.objective_params.clone()));
+            .unwrap_or_else(|| (self.solver(), self.objective, self.objective_params.clone()));
+        let was = solver;
+        egui::ComboBox::from_label("solver")
+            .selected_text(match solver {
+                SolverKind::Mppi => "MPPI (sampling)",
+                SolverKind::Ocp => "OCP (SQP-RTI, CPU)",
+            })
+            .show_ui(ui, |ui| {
+                ui.selectable_value(&mut solver, SolverKind::Mppi, "MPPI (sampling)");
+                ui.selectable_value(&mut solver, SolverKind::Ocp, "OCP (SQP-RTI, CPU)");
+            });
+        if solver != was {
+            // Each solver starts from its own default contouring reward (the OCP's is lower).
+            p.contouring.progress = match solver {
+                SolverKind::Mppi => ContouringParams::default().progress,
+                SolverKind::Ocp => ocp::CONTOURING_PROGRESS_WEIGHT,
+            };
+        }
         egui::ComboBox::from_label("objective")
             .selected_text(kind.name())
             .show_ui(ui, |ui| {
@@ -450,11 +585,12 @@ impl RaceApp {
             }
         }
         self.pending_objective =
-            (kind != self.objective || p != self.objective_params).then_some((kind, p));
+            (solver != self.solver() || kind != self.objective || p != self.objective_params)
+                .then_some((solver, kind, p));
         if ui.input(|i| !i.pointer.any_down())
-            && let Some((kind, p)) = self.pending_objective.take()
+            && let Some((solver, kind, p)) = self.pending_objective.take()
         {
-            self.apply_objective(kind, p);
+            self.apply_objective(solver, kind, p);
         }
         if let Some(reason) = &self.objective_refused {
             ui.colored_label(egui::Color32::LIGHT_RED, format!("refused: {reason}"));
@@ -511,7 +647,7 @@ impl RaceApp {
                 height,
             );
             self.plots
-                .show(&mut columns[2], "solve", &["MPPI step (ms)"], height);
+                .show(&mut columns[2], "solve", &["solver step (ms)"], height);
             self.plots.show(
                 &mut columns[3],
                 "optimizer",
@@ -571,15 +707,28 @@ impl RaceApp {
         let Some((offscreen, id)) = &self.target else {
             return;
         };
+        // While the editor holds a valid change, its gates are drawn: the edit is seen at once.
+        let preview;
+        let frames = if self.editor.track != self.track && self.editor.problem().is_none() {
+            preview = self.editor.track.frames();
+            &preview
+        } else {
+            &self.frames
+        };
         let lines = scene_lines(
-            &self.frames,
+            frames,
             &self.quad,
             self.sim.state(),
-            self.mppi.diagnostics(),
+            self.active().diagnostics(),
             &self.trail,
             &self.reference_points,
         );
-        let fan = self.mppi.fan().map(|f| (f, self.fan_stride));
+        // The fan is MPPI's sampled trajectories; the OCP samples none.
+        let fan = if self.ocp.is_some() {
+            None
+        } else {
+            self.mppi.fan().map(|f| (f, self.fan_stride))
+        };
         let mut encoder =
             self.ctx
                 .device
@@ -613,7 +762,7 @@ impl eframe::App for RaceApp {
             ui.ctx().request_repaint();
         }
         if self.sim.over() && self.report.is_none() {
-            self.report = Some(self.sim.report(&self.mppi, false));
+            self.report = Some(self.sim.report(self.active(), false));
             self.playing = false;
             if self.recording.is_some() {
                 self.toggle_recording(); // the race is over: close the file
@@ -621,7 +770,9 @@ impl eframe::App for RaceApp {
         }
         egui::Panel::left("tuning")
             .default_size(300.0)
-            .show(ui, |ui| self.panel(ui));
+            .show(ui, |ui| {
+                egui::ScrollArea::vertical().show(ui, |ui| self.panel(ui));
+            });
         egui::Panel::bottom("plots").show(ui, |ui| self.plots(ui));
         egui::CentralPanel::no_frame().show(ui, |ui| self.viewport(ui, frame));
     }

@@ -3,6 +3,7 @@
 //! interactive window ([`app`]).
 
 pub mod app;
+pub mod editor;
 
 use std::ops::ControlFlow;
 use std::path::Path;

@@ -1,0 +1,448 @@
+//! The track editor: the track being edited next to the one last saved (unsaved changes, and a
+//! prompt before they are dropped), gate selection, add / delete / reorder, the start pose,
+//! validation shown at once, atomic save and open of RON files, and a replan of the reference on
+//! a background thread with progress. The window shows it as a panel ([`TrackEditor::ui`]); the
+//! operations are plain methods so tests drive them without a window.
+
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{self, Receiver};
+
+use eframe::egui;
+
+use crate::model::QuadParams;
+use crate::reference::{self, PlanProblem, PlanSettings, Trajectory};
+use crate::track::{Gate, Track, TrackError};
+
+/// Distance of a new gate beyond the selected (or last) one, along its heading, m.
+const NEW_GATE_SPACING_M: f64 = 4.0;
+
+/// What the panel asks the window to do.
+#[derive(Clone, Debug, PartialEq)]
+pub enum EditorAction {
+    /// Nothing.
+    None,
+    /// Race the edited track from the start (the edit is valid).
+    Fly,
+    /// A replan finished: fly the reference-based objectives against this trajectory.
+    Reference(Box<Trajectory>),
+}
+
+/// A replan in progress on its own thread.
+struct Replan {
+    progress: Receiver<ReplanMessage>,
+    /// SQP iteration reached and the limit.
+    iteration: (usize, usize),
+    total_time_s: f64,
+}
+
+enum ReplanMessage {
+    Progress(reference::PlanProgress),
+    Done(Result<Trajectory, String>),
+}
+
+/// The editor's state.
+pub struct TrackEditor {
+    /// The track being edited.
+    pub track: Track,
+    /// The track as last opened or saved: the edit is unsaved while they differ.
+    saved: Track,
+    /// The file the track is saved to and opened from.
+    pub path: String,
+    /// The gate being edited.
+    pub selected: Option<usize>,
+    /// A failed save or open, or the last replan's outcome.
+    pub message: Option<String>,
+    /// An open was asked for while the edit is unsaved: the panel asks first.
+    confirm_open: bool,
+    replan: Option<Replan>,
+}
+
+impl TrackEditor {
+    /// Editing `track`, saved to `path`.
+    #[must_use]
+    pub fn new(track: &Track, path: impl Into<String>) -> Self {
+        Self {
+            track: track.clone(),
+            saved: track.clone(),
+            path: path.into(),
+            selected: None,
+            message: None,
+            confirm_open: false,
+            replan: None,
+        }
+    }
+
+    /// Whether the edit differs from the file.
+    #[must_use]
+    pub fn unsaved(&self) -> bool {
+        self.track != self.saved
+    }
+
+    /// What is wrong with the edited track (`field: reason`), if anything: a track that would
+    /// not load back is neither saved nor flown.
+    #[must_use]
+    pub fn problem(&self) -> Option<String> {
+        self.track.problem()
+    }
+
+    /// Adds a gate after the selected one (or at the end), `NEW_GATE_SPACING_M` beyond it along
+    /// its heading, and selects it.
+    pub fn add_gate(&mut self) {
+        let after = self
+            .selected
+            .filter(|&i| i < self.track.gates.len())
+            .unwrap_or(self.track.gates.len().saturating_sub(1));
+        let gate = match self.track.gates.get(after) {
+            Some(g) => {
+                let yaw = g.yaw_deg.to_radians();
+                let mut next = g.clone();
+                next.position[0] += NEW_GATE_SPACING_M * yaw.cos();
+                next.position[1] += NEW_GATE_SPACING_M * yaw.sin();
+                next
+            }
+            None => Gate::new(self.track.start.position, 1.5),
+        };
+        let at = (after + 1).min(self.track.gates.len());
+        self.track.gates.insert(at, gate);
+        self.selected = Some(at);
+    }
+
+    /// Deletes gate `i` (the selection moves to its neighbour).
+    pub fn delete_gate(&mut self, i: usize) {
+        if i < self.track.gates.len() {
+            self.track.gates.remove(i);
+            self.selected =
+                (!self.track.gates.is_empty()).then(|| i.min(self.track.gates.len() - 1));
+        }
+    }
+
+    /// Moves gate `i` one place earlier (`earlier`) or later in the race order.
+    pub fn reorder(&mut self, i: usize, earlier: bool) {
+        let j = if earlier {
+            i.checked_sub(1)
+        } else {
+            Some(i + 1)
+        };
+        if let Some(j) = j.filter(|&j| j < self.track.gates.len() && i < self.track.gates.len()) {
+            self.track.gates.swap(i, j);
+            self.selected = Some(j);
+        }
+    }
+
+    /// Saves the edit to `path` atomically.
+    ///
+    /// # Errors
+    /// The track is invalid (named field) or the file cannot be written; nothing is changed then.
+    pub fn save(&mut self) -> Result<(), TrackError> {
+        self.track.save(Path::new(&self.path))?;
+        self.saved = self.track.clone();
+        Ok(())
+    }
+
+    /// Opens `path`, dropping any unsaved edit.
+    ///
+    /// # Errors
+    /// The file does not load (file, line and field).
+    pub fn open(&mut self) -> Result<(), TrackError> {
+        let track = Track::load(Path::new(&self.path))?;
+        self.track = track.clone();
+        self.saved = track;
+        self.selected = None;
+        Ok(())
+    }
+
+    /// Starts planning the edited track's reference (its laps, the full limits of `quad`) on a
+    /// background thread; a replan already running is left to finish unheard.
+    pub fn start_replan(&mut self, quad: &QuadParams) {
+        let (tx, rx) = mpsc::channel();
+        let problem = PlanProblem::for_track(&self.track, self.track.laps, quad, 1.0);
+        let settings = PlanSettings::default();
+        let track = self.track.clone();
+        std::thread::spawn(move || {
+            let progress = tx.clone();
+            let result = reference::plan(&problem, &settings, &mut |p| {
+                // The window may have closed or started another replan: nobody to tell.
+                let _ = progress.send(ReplanMessage::Progress(p));
+            })
+            .map_err(|e| e.to_string())
+            .and_then(|plan| {
+                plan.trajectory
+                    .check_flies(&track, track.laps, Path::new("replanned reference"))
+                    .map_err(|e| e.to_string())?;
+                Ok(plan.trajectory)
+            });
+            let _ = tx.send(ReplanMessage::Done(result));
+        });
+        self.replan = Some(Replan {
+            progress: rx,
+            iteration: (0, settings.max_iterations),
+            total_time_s: 0.0,
+        });
+    }
+
+    /// Collects the replan's messages; returns its trajectory when it has just finished.
+    pub fn poll_replan(&mut self) -> Option<Trajectory> {
+        let replan = self.replan.as_mut()?;
+        let mut done = None;
+        while let Ok(message) = replan.progress.try_recv() {
+            match message {
+                ReplanMessage::Progress(p) => {
+                    replan.iteration = (p.iteration, p.max_iterations);
+                    replan.total_time_s = p.total_time_s;
+                }
+                ReplanMessage::Done(result) => done = Some(result),
+            }
+        }
+        match done? {
+            Ok(trajectory) => {
+                self.message = Some(format!(
+                    "replanned: {:.2} s through every gate",
+                    trajectory.duration_s()
+                ));
+                self.replan = None;
+                Some(trajectory)
+            }
+            Err(e) => {
+                self.message = Some(format!("replan failed: {e}"));
+                self.replan = None;
+                None
+            }
+        }
+    }
+
+    /// Whether a replan is running.
+    #[must_use]
+    pub fn replanning(&self) -> bool {
+        self.replan.is_some()
+    }
+
+    /// The editor panel: gate list, the selected gate's fields, the start pose, validation,
+    /// file and replan controls.
+    pub fn ui(&mut self, ui: &mut egui::Ui, quad: &QuadParams) -> EditorAction {
+        let mut action = EditorAction::None;
+        ui.horizontal(|ui| {
+            ui.label("file");
+            ui.text_edit_singleline(&mut self.path);
+        });
+        ui.horizontal(|ui| {
+            if ui.button("Save").clicked() {
+                self.message = self.save().err().map(|e| e.to_string());
+            }
+            if ui.button("Open").clicked() {
+                if self.unsaved() {
+                    self.confirm_open = true;
+                } else {
+                    self.message = self.open().err().map(|e| e.to_string());
+                }
+            }
+            if self.unsaved() {
+                ui.colored_label(egui::Color32::YELLOW, "unsaved changes");
+            }
+        });
+        if self.confirm_open {
+            ui.horizontal(|ui| {
+                ui.colored_label(egui::Color32::YELLOW, "Discard the unsaved changes?");
+                if ui.button("Discard and open").clicked() {
+                    self.confirm_open = false;
+                    self.message = self.open().err().map(|e| e.to_string());
+                }
+                if ui.button("Keep editing").clicked() {
+                    self.confirm_open = false;
+                }
+            });
+        }
+        ui.horizontal(|ui| {
+            ui.label("laps");
+            ui.add(egui::DragValue::new(&mut self.track.laps).range(1..=20));
+            ui.label("start");
+            xyz(ui, &mut self.track.start.position);
+            ui.add(
+                egui::DragValue::new(&mut self.track.start.yaw_deg)
+                    .speed(1.0)
+                    .suffix("°"),
+            );
+        });
+        self.gate_list(ui);
+        if let Some(i) = self.selected.filter(|&i| i < self.track.gates.len()) {
+            gate_fields(ui, i, &mut self.track.gates[i]);
+        }
+        match self.problem() {
+            Some(problem) => {
+                ui.colored_label(egui::Color32::LIGHT_RED, format!("invalid: {problem}"));
+            }
+            None => {
+                ui.horizontal(|ui| {
+                    if ui.button("Fly this track").clicked() {
+                        action = EditorAction::Fly;
+                    }
+                    let replan = ui.add_enabled(!self.replanning(), egui::Button::new("Replan"));
+                    if replan.clicked() {
+                        self.start_replan(quad);
+                    }
+                });
+            }
+        }
+        if let Some(r) = &self.replan {
+            let (i, max) = r.iteration;
+            ui.add(
+                egui::ProgressBar::new(i as f32 / max.max(1) as f32)
+                    .text(format!("SQP {i}/{max} · {:.2} s", r.total_time_s)),
+            );
+            ui.ctx().request_repaint();
+        }
+        if let Some(trajectory) = self.poll_replan() {
+            action = EditorAction::Reference(Box::new(trajectory));
+        }
+        if let Some(message) = &self.message {
+            ui.label(message.as_str());
+        }
+        action
+    }
+
+    fn gate_list(&mut self, ui: &mut egui::Ui) {
+        let mut op = None;
+        egui::ScrollArea::vertical()
+            .max_height(160.0)
+            .show(ui, |ui| {
+                for (i, g) in self.track.gates.iter().enumerate() {
+                    ui.horizontal(|ui| {
+                        let label = format!(
+                            "gate {i}: ({:.1}, {:.1}, {:.1}) {:.0}°",
+                            g.position[0], g.position[1], g.position[2], g.yaw_deg
+                        );
+                        if ui
+                            .selectable_label(self.selected == Some(i), label)
+                            .clicked()
+                        {
+                            self.selected = Some(i);
+                        }
+                        if ui.small_button("up").clicked() {
+                            op = Some((i, Some(true)));
+                        }
+                        if ui.small_button("down").clicked() {
+                            op = Some((i, Some(false)));
+                        }
+                        if ui.small_button("delete").clicked() {
+                            op = Some((i, None));
+                        }
+                    });
+                }
+            });
+        match op {
+            Some((i, Some(earlier))) => self.reorder(i, earlier),
+            Some((i, None)) => self.delete_gate(i),
+            None => {}
+        }
+        if ui.button("Add gate").clicked() {
+            self.add_gate();
+        }
+    }
+}
+
+/// Three drag values for a position, m.
+fn xyz(ui: &mut egui::Ui, p: &mut [f64; 3]) {
+    for v in p.iter_mut() {
+        ui.add(egui::DragValue::new(v).speed(0.05).suffix(" m"));
+    }
+}
+
+/// The fields of gate `i`: position, rotation, opening.
+fn gate_fields(ui: &mut egui::Ui, i: usize, g: &mut Gate) {
+    ui.label(format!("gate {i}"));
+    ui.horizontal(|ui| {
+        ui.label("position");
+        xyz(ui, &mut g.position);
+    });
+    ui.horizontal(|ui| {
+        ui.label("yaw / pitch / roll");
+        for a in [&mut g.yaw_deg, &mut g.pitch_deg, &mut g.roll_deg] {
+            ui.add(egui::DragValue::new(a).speed(1.0).suffix("°"));
+        }
+    });
+    ui.horizontal(|ui| {
+        ui.label("opening");
+        for s in &mut g.size {
+            ui.add(egui::DragValue::new(s).speed(0.02).suffix(" m"));
+        }
+    });
+}
+
+/// Where a track opened by name is saved by default: `tracks/<name>.ron`.
+#[must_use]
+pub fn default_path(track: &Track) -> PathBuf {
+    PathBuf::from(format!("tracks/{}.ron", track.name))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn temp(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("mppi-editor-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        dir.join(name)
+    }
+
+    #[test]
+    fn an_edited_gate_saves_and_loads_back_equal() {
+        let path = temp("edited.ron");
+        let mut editor =
+            TrackEditor::new(&Track::resolve("circle").unwrap(), path.to_str().unwrap());
+        assert!(!editor.unsaved());
+        editor.track.gates[2].position[2] += 0.7;
+        editor.track.gates[2].yaw_deg += 15.0;
+        editor.add_gate();
+        editor.reorder(3, true);
+        editor.track.start.position[0] -= 1.0;
+        assert!(editor.unsaved() && editor.problem().is_none());
+        editor.save().unwrap();
+        assert!(!editor.unsaved());
+        assert_eq!(Track::load(&path).unwrap(), editor.track);
+        // Opening drops nothing silently: the file is what was saved.
+        editor.track.gates.clear();
+        editor.open().unwrap();
+        assert_eq!(editor.track, Track::load(&path).unwrap());
+    }
+
+    #[test]
+    fn an_invalid_edit_is_named_and_not_saved() {
+        let path = temp("invalid.ron");
+        let mut editor =
+            TrackEditor::new(&Track::resolve("circle").unwrap(), path.to_str().unwrap());
+        editor.save().unwrap();
+        let before = std::fs::read_to_string(&path).unwrap();
+        editor.track.gates[1].size[0] = -1.0;
+        let problem = editor.problem().unwrap();
+        assert!(problem.contains("gates[1].size"), "{problem}");
+        assert!(editor.save().is_err());
+        assert!(editor.unsaved());
+        assert_eq!(
+            std::fs::read_to_string(&path).unwrap(),
+            before,
+            "the file is untouched"
+        );
+        // Deleting down to one gate is refused as a track too.
+        while editor.track.gates.len() > 1 {
+            editor.delete_gate(0);
+        }
+        assert!(editor.problem().unwrap().contains("gates"));
+    }
+
+    #[test]
+    fn new_gates_follow_the_selected_one_and_reordering_keeps_the_selection() {
+        let mut editor = TrackEditor::new(&Track::resolve("split_s").unwrap(), "x.ron");
+        let n = editor.track.gates.len();
+        editor.selected = Some(1);
+        editor.add_gate();
+        assert_eq!(editor.track.gates.len(), n + 1);
+        assert_eq!(editor.selected, Some(2));
+        let (a, b) = (&editor.track.gates[1], &editor.track.gates[2]);
+        let d = glam::DVec3::from_array(a.position).distance(glam::DVec3::from_array(b.position));
+        assert!((d - NEW_GATE_SPACING_M).abs() < 1e-9);
+        let moved = editor.track.gates[2].clone();
+        editor.reorder(2, false);
+        assert_eq!((editor.selected, &editor.track.gates[3]), (Some(3), &moved));
+        editor.delete_gate(3);
+        assert_eq!(editor.track.gates.len(), n);
+    }
+}
