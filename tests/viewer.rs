@@ -1,6 +1,10 @@
 //! The renderer on the shared device: `gui --screenshot` flies on the GPU backend and draws the
 //! gates, the target highlighted, the drone and the fan of sampled trajectories straight from the
-//! rollout buffer. Runs on lavapipe in CI (`MPPI_RACING_REQUIRE_GPU=1` fails it without an adapter).
+//! rollout buffer; and the whole window driven headless by `egui_kittest` on the same device (a
+//! snapshot of a flight in progress, a slider retuning the running controller, the solver menu).
+//! Runs on lavapipe in CI (`MPPI_RACING_REQUIRE_GPU=1` fails it without an adapter). After an
+//! intended change of the window, `UPDATE_SNAPSHOTS=1 cargo test --release --test viewer`
+//! rewrites `tests/snapshots/`.
 
 use mppi_racing::gpu::GpuContext;
 use mppi_racing::mppi::MppiParams;
@@ -94,4 +98,125 @@ fn the_default_camera_frames_every_gate() {
             );
         }
     }
+}
+
+/// The whole window headless on the shared device (`egui_kittest` on lavapipe in CI).
+fn window(track: &str) -> egui_kittest::Harness<'static, mppi_racing::viewer::app::RaceApp> {
+    use mppi_racing::viewer::app::{RaceApp, shared_device};
+    let ctx = GpuContext::new().unwrap();
+    let track = Track::resolve(track).unwrap();
+    let params = MppiParams {
+        samples: 2048,
+        ..MppiParams::default()
+    };
+    egui_kittest::Harness::builder()
+        .with_size([1280.0, 720.0])
+        .wgpu_setup(shared_device(&ctx))
+        .build_eframe(move |_| RaceApp::new(ctx, &track, params).unwrap())
+}
+
+#[test]
+fn the_window_flies_with_the_fan_and_its_panels() {
+    if !have_gpu() {
+        return;
+    }
+    let mut harness = window("split_s");
+    // One control step per frame (more run while the harness starts): 40 frames fly 0.8 s.
+    harness.run_steps(40);
+    let t = harness.state().race_time_s();
+    assert!(t >= 0.8 - 1e-9, "race time {t}");
+    // The picture itself: the fan (blue, from the rollout buffer), the target gate (green) and
+    // the other gates' frames in the viewport, the panel's controls beside it.
+    let image = harness.render().unwrap();
+    let (w, pixels) = (image.width() as usize, image.as_raw());
+    let in_viewport = |i: usize| (i / 4) % w > 320 && (i / 4) / w < 540;
+    let count = |pick: &dyn Fn(i32, i32, i32) -> bool| {
+        pixels
+            .chunks(4)
+            .enumerate()
+            .filter(|(i, p)| {
+                in_viewport(i * 4) && pick(i32::from(p[0]), i32::from(p[1]), i32::from(p[2]))
+            })
+            .count()
+    };
+    let fan = count(&|r, _, b| b > r + 70);
+    let target = count(&|r, g, b| g > r + 80 && g > b + 40);
+    assert!(fan > 500, "fan: {fan} blue pixels");
+    assert!(target > 20, "target gate: {target} green pixels");
+    {
+        use egui_kittest::kittest::Queryable;
+        for label in ["solver", "objective", "Track editor", "Record"] {
+            assert!(
+                harness.query_by_label(label).is_some(),
+                "{label} in the panel"
+            );
+        }
+    }
+    // Timing labels and the solve-time plot change from run to run; everything else (viewport,
+    // fan, gates, drone, panels) must match the reference picture.
+    harness.snapshot_options(
+        "window_split_s_flying",
+        &egui_kittest::SnapshotOptions::new().max_failed_pixels(6000),
+    );
+}
+
+#[test]
+fn a_tuning_slider_retunes_the_running_controller() {
+    use eframe::egui::accesskit::Role;
+    use egui_kittest::kittest::Queryable;
+    if !have_gpu() {
+        return;
+    }
+    let mut harness = window("circle");
+    harness.run_steps(3);
+    assert_eq!(harness.state().mppi_params().horizon, 20);
+    assert!((harness.state().mppi_params().lambda - 1.0).abs() < 1e-12);
+    harness
+        .get_by_role_and_label(Role::Slider, "horizon K")
+        .set_value_accesskit(30.0);
+    harness
+        .get_by_role_and_label(Role::Slider, "λ")
+        .set_value_accesskit(3.0);
+    harness.run_steps(2);
+    // The running controller has them at the next control step, without a restart.
+    let t = harness.state().race_time_s();
+    assert_eq!(harness.state().mppi_params().horizon, 30);
+    assert!((harness.state().mppi_params().lambda - 3.0).abs() < 1e-9);
+    harness.run_steps(2);
+    assert!(harness.state().race_time_s() > t, "still flying");
+}
+
+#[test]
+fn the_solver_menu_switches_to_the_ocp_and_refuses_the_gate_objective() {
+    use egui_kittest::kittest::Queryable;
+    use mppi_racing::controller::SolverKind;
+    if !have_gpu() {
+        return;
+    }
+    let mut harness = window("circle");
+    harness.run_steps(3);
+    let choose = |harness: &mut egui_kittest::Harness<'_, _>, menu: &str, item: &str| {
+        harness
+            .get_by_role_and_label(eframe::egui::accesskit::Role::ComboBox, menu)
+            .click();
+        harness.run_steps(3);
+        harness.get_by_label(item).click();
+        harness.run_steps(2);
+    };
+    // Gate progress has no gradient: the OCP is refused, with the reason, and MPPI flies on.
+    choose(&mut harness, "solver", "OCP (SQP-RTI, CPU)");
+    assert_eq!(harness.state().solver(), SolverKind::Mppi);
+    assert!(
+        harness
+            .query_by_label_contains("cannot be solved by the OCP")
+            .is_some()
+    );
+    // Contouring first, then the OCP: it takes over mid-race.
+    choose(&mut harness, "objective", "contouring");
+    choose(&mut harness, "solver", "OCP (SQP-RTI, CPU)");
+    assert_eq!(harness.state().solver(), SolverKind::Ocp);
+    let t = harness.state().race_time_s();
+    harness.run_steps(5);
+    assert!(harness.state().race_time_s() > t);
+    assert!(harness.query_by_label_contains("QP solved").is_some());
 }

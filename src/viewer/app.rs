@@ -44,18 +44,25 @@ pub fn run(track: &Track, params: MppiParams) -> Result<(), ViewerError> {
             .with_title(format!("mppi-racing · {}", track.name)),
         renderer: eframe::Renderer::Wgpu,
         wgpu_options: egui_wgpu::WgpuConfiguration {
-            wgpu_setup: egui_wgpu::WgpuSetup::Existing(egui_wgpu::WgpuSetupExisting {
-                instance: ctx.instance.clone(),
-                adapter: ctx.adapter.clone(),
-                device: ctx.device.clone(),
-                queue: ctx.queue.clone(),
-            }),
+            wgpu_setup: shared_device(&ctx),
             ..Default::default()
         },
         ..Default::default()
     };
     eframe::run_native("mppi-racing", options, Box::new(|_| Ok(Box::new(state))))
         .map_err(|e| ViewerError::Window(e.to_string()))
+}
+
+/// eframe's (or a test harness's) wgpu setup that renders on `ctx`'s device: the one device the
+/// MPPI kernels run on and the viewport texture is made on.
+#[must_use]
+pub fn shared_device(ctx: &GpuContext) -> egui_wgpu::WgpuSetup {
+    egui_wgpu::WgpuSetup::Existing(egui_wgpu::WgpuSetupExisting {
+        instance: ctx.instance.clone(),
+        adapter: ctx.adapter.clone(),
+        device: ctx.device.clone(),
+        queue: ctx.queue.clone(),
+    })
 }
 
 /// Control steps kept in the live plots (10 s at 50 Hz).
@@ -100,8 +107,9 @@ impl Plots {
     }
 }
 
-/// The window's state: the race, its controller, and what the panel edits.
-struct RaceApp {
+/// The window's state: the race, its controller, and what the panel edits. `run` opens it in a
+/// window; tests drive it headless (`egui_kittest`) through the same `eframe::App`.
+pub struct RaceApp {
     ctx: Arc<GpuContext>,
     track: Track,
     frames: Vec<GateFrame>,
@@ -149,7 +157,16 @@ struct RaceApp {
 }
 
 impl RaceApp {
-    fn new(ctx: Arc<GpuContext>, track: &Track, params: MppiParams) -> Result<Self, ViewerError> {
+    /// The window's state for a race on `track` flown by MPPI with `params` on `ctx`, the device
+    /// eframe must render with (the viewport's texture lives on it).
+    ///
+    /// # Errors
+    /// The GPU backend or the renderer could not be built on `ctx`.
+    pub fn new(
+        ctx: Arc<GpuContext>,
+        track: &Track,
+        params: MppiParams,
+    ) -> Result<Self, ViewerError> {
         let quad = QuadParams::default();
         let objective_params = ObjectiveParams::default();
         let objective = objective::build(
@@ -327,8 +344,21 @@ impl RaceApp {
         }
     }
 
+    /// The parameters of the running MPPI controller (what the panel's sliders change).
+    #[must_use]
+    pub fn mppi_params(&self) -> &MppiParams {
+        self.mppi.params()
+    }
+
+    /// The simulated time of the race, s.
+    #[must_use]
+    pub fn race_time_s(&self) -> f64 {
+        self.sim.time_s()
+    }
+
     /// The solver flying.
-    fn solver(&self) -> SolverKind {
+    #[must_use]
+    pub fn solver(&self) -> SolverKind {
         if self.ocp.is_some() {
             SolverKind::Ocp
         } else {
