@@ -154,3 +154,21 @@ fn contouring_flies_three_laps_of_the_circle() {
     assert!(r.waypoint_dist_max_m.unwrap() < 0.75, "{}", r.summary());
     assert!(r.time_ratio.unwrap() < 1.2, "{:?}", r.time_ratio);
 }
+
+#[test]
+fn the_control_period_changes_mid_race_and_bad_periods_are_refused() {
+    let track = Track::resolve("circle").unwrap();
+    let mut mppi = controller(&track, 1024, 1);
+    let mut sim = sim::Simulation::new(&track, 1, &QuadParams::default(), &SimConfig::default());
+    sim.control(&mut mppi);
+    sim.advance(&mut |_| {});
+    assert!((sim.time_s() - 0.020).abs() < 1e-9);
+    sim.set_control_period(0.010).unwrap();
+    sim.control(&mut mppi);
+    sim.advance(&mut |_| {});
+    assert!((sim.time_s() - 0.030).abs() < 1e-9, "{}", sim.time_s());
+    // Not a whole number of 1 ms plant steps: refused, the period stays.
+    assert!(sim.set_control_period(0.0105).is_err());
+    assert!(sim.set_control_period(-0.01).is_err());
+    assert!((sim.control_period_s() - 0.010).abs() < 1e-12);
+}

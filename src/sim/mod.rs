@@ -136,8 +136,7 @@ impl Simulation {
             x: quad.hover_state(track.start.position, track.start.yaw_deg.to_radians()),
             u: [0.0; 4],
             step: 0,
-            steps_per_control: ((config.control_period_s / config.plant_dt_s).round() as u64)
-                .max(1),
+            steps_per_control: steps_per_control(config),
             progress_every: ((0.1 / config.plant_dt_s).round() as u64).max(1),
             time_limit_s: config.time_limit_per_lap_s * f64::from(laps),
             series: Series::default(),
@@ -145,6 +144,27 @@ impl Simulation {
             started: Instant::now(),
             failure: None,
         }
+    }
+
+    /// The controller period from the next control step on (the viewer's control-period field).
+    ///
+    /// # Errors
+    /// A period that is not a positive whole multiple of the plant step; the old one stays.
+    pub fn set_control_period(&mut self, period_s: f64) -> Result<(), String> {
+        let config = SimConfig {
+            control_period_s: period_s,
+            ..self.config.clone()
+        };
+        config.validate()?;
+        self.steps_per_control = steps_per_control(&config);
+        self.config = config;
+        Ok(())
+    }
+
+    /// The controller period, s.
+    #[must_use]
+    pub fn control_period_s(&self) -> f64 {
+        self.config.control_period_s
     }
 
     /// Simulated time, s.
@@ -303,6 +323,11 @@ pub fn run(
     }
     on_progress(sim.progress());
     sim.report(controller, interrupted)
+}
+
+/// Plant steps per control period.
+fn steps_per_control(config: &SimConfig) -> u64 {
+    ((config.control_period_s / config.plant_dt_s).round() as u64).max(1)
 }
 
 /// Speed of a state, m/s.

@@ -398,12 +398,12 @@ impl RaceApp {
         if self.recording.is_some() {
             self.toggle_recording(); // a recording holds one race
         }
-        self.sim = Simulation::new(
-            &self.track,
-            self.track.laps,
-            &self.quad,
-            &SimConfig::default(),
-        );
+        // A new race keeps the control period the panel set.
+        let config = SimConfig {
+            control_period_s: self.sim.control_period_s(),
+            ..SimConfig::default()
+        };
+        self.sim = Simulation::new(&self.track, self.track.laps, &self.quad, &config);
         self.mppi = self.controller(self.objective, &self.objective_params)?;
         if self.ocp.is_some() {
             self.ocp = Some(self.ocp_controller(self.objective, &self.objective_params)?);
@@ -441,6 +441,17 @@ impl RaceApp {
             }
         });
         ui.add(egui::Slider::new(&mut self.steps_per_frame, 1..=10).text("control steps / frame"));
+        let mut period_ms = self.sim.control_period_s() * 1e3;
+        if ui
+            .add(
+                egui::Slider::new(&mut period_ms, 1.0..=50.0)
+                    .step_by(1.0)
+                    .text("control period (ms)"),
+            )
+            .changed()
+        {
+            self.refused = self.sim.set_control_period(period_ms * 1e-3).err();
+        }
         ui.horizontal(|ui| {
             let label = if self.recording.is_some() {
                 "Stop recording"
