@@ -220,3 +220,24 @@ fn the_solver_menu_switches_to_the_ocp_and_refuses_the_gate_objective() {
     assert!(harness.state().race_time_s() > t);
     assert!(harness.query_by_label_contains("QP solved").is_some());
 }
+
+#[test]
+fn the_backend_menu_moves_mppi_to_the_cpu_mid_race() {
+    use eframe::egui::accesskit::Role;
+    use egui_kittest::kittest::Queryable;
+    if !have_gpu() {
+        return;
+    }
+    let mut harness = window("circle");
+    harness.run_steps(3);
+    harness
+        .get_by_role_and_label(Role::ComboBox, "MPPI backend")
+        .click();
+    harness.run_steps(3);
+    harness.get_by_label("CPU (lanes + rayon)").click();
+    harness.run_steps(3);
+    assert!(harness.query_by_label_contains("mppi on cpu").is_some());
+    let t = harness.state().race_time_s();
+    harness.run_steps(3);
+    assert!(harness.state().race_time_s() > t, "still flying on the CPU");
+}

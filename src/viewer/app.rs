@@ -119,6 +119,9 @@ pub struct RaceApp {
     /// The OCP flying instead of MPPI, when the solver menu chose it (MPPI then idles, keeping
     /// its parameters and plan for a switch back).
     ocp: Option<Box<dyn Controller>>,
+    /// MPPI runs on the CPU backend instead of the shared device (the fan, which is drawn from
+    /// the GPU's rollout buffer, is then not shown).
+    on_cpu: bool,
     trail: Trail,
     /// The parameters being edited; applied at the next control step when valid.
     edited: MppiParams,
@@ -183,6 +186,7 @@ impl RaceApp {
             objective: ObjectiveKind::Gate,
             objective_params,
             ocp: None,
+            on_cpu: false,
             pending_objective: None,
             objective_refused: None,
             reference_points: Vec::new(),
@@ -284,13 +288,12 @@ impl RaceApp {
             self.sim.progress().gates_passed,
         )
         .map_err(ViewerError::Input)?;
-        gpu_controller(
-            &self.ctx,
-            &self.track,
-            &self.quad,
-            self.mppi.params().clone(),
-            objective,
-        )
+        let params = self.mppi.params().clone();
+        if self.on_cpu {
+            return Mppi::for_track(&self.track, &self.quad, params, objective)
+                .map_err(|e| ViewerError::Input(e.to_string()));
+        }
+        gpu_controller(&self.ctx, &self.track, &self.quad, params, objective)
     }
 
     /// The controller flying: the OCP when chosen, otherwise MPPI.
@@ -517,8 +520,35 @@ impl RaceApp {
         }
     }
 
-    /// MPPI's parameters, applied at the next control step when valid (refused with the reason).
+    /// MPPI's backend and parameters, applied at the next control step when valid (refused with
+    /// the reason).
     fn mppi_panel(&mut self, ui: &mut egui::Ui) {
+        let mut on_cpu = self.on_cpu;
+        egui::ComboBox::from_label("MPPI backend")
+            .selected_text(if on_cpu {
+                "CPU (lanes + rayon)"
+            } else {
+                "GPU (shared device)"
+            })
+            .show_ui(ui, |ui| {
+                ui.selectable_value(&mut on_cpu, false, "GPU (shared device)");
+                ui.selectable_value(&mut on_cpu, true, "CPU (lanes + rayon)");
+            });
+        if on_cpu != self.on_cpu {
+            // Rebuilt on the other backend, warm-started from the running plan (it flies at the
+            // next control step, or when the solver menu returns to MPPI).
+            self.on_cpu = on_cpu;
+            match self.controller(self.objective, &self.objective_params) {
+                Ok(mut mppi) => {
+                    mppi.set_nominal(self.mppi.nominal(), self.mppi.aux_nominal());
+                    self.mppi = mppi;
+                }
+                Err(e) => {
+                    self.on_cpu = !on_cpu;
+                    self.refused = Some(e.to_string());
+                }
+            }
+        }
         ui.label("MPPI (applied at the next control step)");
         let mut edited = self.edited.clone();
         ui.add(
