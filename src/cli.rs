@@ -133,6 +133,10 @@ struct GuiArgs {
     /// Objective flown in the screenshot (the window has a menu).
     #[arg(long, value_enum, default_value_t = ObjectiveKind::Gate)]
     objective: ObjectiveKind,
+    /// With --screenshot: render the whole window headless (panel, plots, the viewport with the
+    /// fan), the gate objective flying; without it, the 3D view alone.
+    #[arg(long, requires = "screenshot")]
+    window: bool,
 }
 
 #[derive(Args, Debug)]
@@ -1043,6 +1047,23 @@ fn gui(args: &GuiArgs) -> Result<(), CliError> {
             screenshot.display(),
             dir.display()
         )));
+    }
+    if args.window {
+        let frame_ms = viewer::app::window_screenshot(
+            &track,
+            params,
+            args.frames,
+            (args.width, args.height),
+            screenshot,
+        )
+        .map_err(|e| CliError::Failed(e.into()))?;
+        return writeln!(
+            std::io::stdout(),
+            "{}: the window after {} frames, {frame_ms:.1} ms per frame (mean)",
+            screenshot.display(),
+            args.frames
+        )
+        .map_err(|e| CliError::Failed(e.into()));
     }
     let request = viewer::ScreenshotRequest {
         frames: args.frames,

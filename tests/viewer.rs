@@ -241,3 +241,29 @@ fn the_backend_menu_moves_mppi_to_the_cpu_mid_race() {
     harness.run_steps(3);
     assert!(harness.state().race_time_s() > t, "still flying on the CPU");
 }
+
+#[test]
+fn gui_screenshot_window_renders_the_panel_and_the_fan_headless() {
+    if !have_gpu() {
+        return;
+    }
+    let path = std::env::temp_dir().join(format!("mppi-window-{}.png", std::process::id()));
+    let params = MppiParams {
+        samples: 2048,
+        ..MppiParams::default()
+    };
+    let track = Track::resolve("circle").unwrap();
+    mppi_racing::viewer::app::window_screenshot(&track, params, 12, (960, 540), &path).unwrap();
+    let (w, h, pixels) = decode(&path);
+    assert_eq!((w, h), (960, 540));
+    // The fan's blue in the viewport, and the panel's grey on the left.
+    let fan = count(&pixels, |r, _, b| b > r + 70);
+    let panel = pixels
+        .chunks(4)
+        .enumerate()
+        .filter(|(i, p)| i % 960 < 250 && p[0] == p[1] && p[1] == p[2] && (20..45).contains(&p[0]))
+        .count();
+    assert!(fan > 200, "fan: {fan} blue pixels");
+    assert!(panel > 50_000, "panel: {panel} grey pixels");
+    std::fs::remove_file(&path).ok();
+}

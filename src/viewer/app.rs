@@ -729,7 +729,7 @@ impl RaceApp {
     }
 
     /// The 3D view: orbit with the left button, zoom with the wheel.
-    fn viewport(&mut self, ui: &mut egui::Ui, frame: &eframe::Frame) {
+    fn viewport(&mut self, ui: &mut egui::Ui, render_state: Option<&egui_wgpu::RenderState>) {
         let size = ui.available_size();
         let response = ui.allocate_rect(
             egui::Rect::from_min_size(ui.cursor().min, size),
@@ -746,7 +746,7 @@ impl RaceApp {
             let scroll = ui.input(|i| i.smooth_scroll_delta.y);
             self.camera.distance = (self.camera.distance * (-0.002 * scroll).exp()).max(1.0);
         }
-        let Some(render_state) = frame.wgpu_render_state() else {
+        let Some(render_state) = render_state else {
             return;
         };
         let ppp = ui.ctx().pixels_per_point();
@@ -824,6 +824,14 @@ impl RaceApp {
 
 impl eframe::App for RaceApp {
     fn ui(&mut self, ui: &mut egui::Ui, frame: &mut eframe::Frame) {
+        self.frame_ui(ui, frame.wgpu_render_state());
+    }
+}
+
+impl RaceApp {
+    /// One frame of the window: fly the frame's control steps, then the panel, the plots and the
+    /// viewport (rendered with `render_state`'s egui renderer, on the shared device).
+    fn frame_ui(&mut self, ui: &mut egui::Ui, render_state: Option<&egui_wgpu::RenderState>) {
         self.frame_ms = self.last_frame.elapsed().as_secs_f64() * 1e3;
         self.last_frame = Instant::now();
         if self.playing {
@@ -845,6 +853,108 @@ impl eframe::App for RaceApp {
                 egui::ScrollArea::vertical().show(ui, |ui| self.panel(ui));
             });
         egui::Panel::bottom("plots").show(ui, |ui| self.plots(ui));
-        egui::CentralPanel::no_frame().show(ui, |ui| self.viewport(ui, frame));
+        egui::CentralPanel::no_frame().show(ui, |ui| self.viewport(ui, render_state));
     }
+}
+
+/// Renders `frames` frames of the whole window (panel, plots, viewport with the fan) headless at
+/// `size` on the shared device and writes the last one to `path` as a PNG: `gui --screenshot
+/// --window`. Returns the mean frame time, ms.
+///
+/// # Errors
+/// No GPU adapter, the renderer or the readback failed, or the file cannot be written.
+pub fn window_screenshot(
+    track: &Track,
+    params: MppiParams,
+    frames: usize,
+    size: (u32, u32),
+    path: &std::path::Path,
+) -> Result<f64, ViewerError> {
+    let ctx = GpuContext::new()?;
+    let mut app = RaceApp::new(Arc::clone(&ctx), track, params)?;
+    // What eframe would hold: the egui renderer on our device, drawing into an offscreen target.
+    let render_state = egui_wgpu::RenderState {
+        adapter: ctx.adapter.clone(),
+        available_adapters: Vec::new(),
+        instance: ctx.instance.clone(),
+        device: ctx.device.clone(),
+        queue: ctx.queue.clone(),
+        target_format: OFFSCREEN_FORMAT,
+        renderer: Arc::new(egui::mutex::RwLock::new(egui_wgpu::Renderer::new(
+            &ctx.device,
+            OFFSCREEN_FORMAT,
+            egui_wgpu::RendererOptions::default(),
+        ))),
+    };
+    let target = Offscreen::new(&ctx, size.0, size.1);
+    let egui_ctx = egui::Context::default();
+    let screen = egui_wgpu::ScreenDescriptor {
+        size_in_pixels: [size.0, size.1],
+        pixels_per_point: 1.0,
+    };
+    let started = Instant::now();
+    for _ in 0..frames.max(1) {
+        let input = egui::RawInput {
+            screen_rect: Some(egui::Rect::from_min_size(
+                egui::Pos2::ZERO,
+                egui::vec2(size.0 as f32, size.1 as f32),
+            )),
+            ..Default::default()
+        };
+        let output = egui_ctx.run_ui(input, |ui| app.frame_ui(ui, Some(&render_state)));
+        let primitives = egui_ctx.tessellate(output.shapes, output.pixels_per_point);
+        let mut renderer = render_state.renderer.write();
+        for (id, deltas) in &output.textures_delta.set {
+            for delta in deltas {
+                renderer.update_texture(&ctx.device, &ctx.queue, *id, delta);
+            }
+        }
+        let mut frame_encoder =
+            ctx.device
+                .create_command_encoder(&eframe::wgpu::CommandEncoderDescriptor {
+                    label: Some("window screenshot"),
+                });
+        let callbacks = renderer.update_buffers(
+            &ctx.device,
+            &ctx.queue,
+            &mut frame_encoder,
+            &primitives,
+            &screen,
+        );
+        {
+            let mut pass = frame_encoder
+                .begin_render_pass(&eframe::wgpu::RenderPassDescriptor {
+                    label: Some("egui"),
+                    color_attachments: &[Some(eframe::wgpu::RenderPassColorAttachment {
+                        view: target.view(),
+                        resolve_target: None,
+                        depth_slice: None,
+                        ops: eframe::wgpu::Operations {
+                            load: eframe::wgpu::LoadOp::Clear(eframe::wgpu::Color::BLACK),
+                            store: eframe::wgpu::StoreOp::Store,
+                        },
+                    })],
+                    ..Default::default()
+                })
+                .forget_lifetime();
+            renderer.render(&mut pass, &primitives, &screen);
+        }
+        for id in &output.textures_delta.free {
+            renderer.free_texture(id);
+        }
+        ctx.queue
+            .submit(callbacks.into_iter().chain([frame_encoder.finish()]));
+    }
+    let frame_ms = started.elapsed().as_secs_f64() * 1e3 / frames.max(1) as f64;
+    let readback = ctx
+        .device
+        .create_command_encoder(&eframe::wgpu::CommandEncoderDescriptor {
+            label: Some("window screenshot readback"),
+        });
+    let pixels = target.read(&ctx, readback)?;
+    crate::render::write_png(path, size, &pixels).map_err(|source| ViewerError::Write {
+        path: path.display().to_string(),
+        source,
+    })?;
+    Ok(frame_ms)
 }
