@@ -559,10 +559,9 @@ impl RaceApp {
         ui.add(
             egui::Slider::new(&mut edited.sigma.collective, 0.0..=60.0).text("σ collective (N/s)"),
         );
-        let mut differential = edited.sigma.roll;
-        ui.add(egui::Slider::new(&mut differential, 0.0..=15.0).text("σ roll/pitch/yaw (N/s)"));
-        (edited.sigma.roll, edited.sigma.pitch, edited.sigma.yaw) =
-            (differential, differential, differential);
+        ui.add(egui::Slider::new(&mut edited.sigma.roll, 0.0..=15.0).text("σ roll (N/s)"));
+        ui.add(egui::Slider::new(&mut edited.sigma.pitch, 0.0..=15.0).text("σ pitch (N/s)"));
+        ui.add(egui::Slider::new(&mut edited.sigma.yaw, 0.0..=15.0).text("σ yaw (N/s)"));
         ui.add(
             egui::Slider::new(&mut edited.samples, 256..=32768)
                 .logarithmic(true)
@@ -740,8 +739,23 @@ impl RaceApp {
             self.camera.target = glam::Vec3::new(x[P] as f32, x[P + 1] as f32, x[P + 2] as f32);
         }
         let drag = response.drag_delta();
-        self.camera.yaw -= 0.01 * drag.x;
-        self.camera.pitch = (self.camera.pitch + 0.01 * drag.y).clamp(0.05, 1.5);
+        let panning = response.dragged_by(egui::PointerButton::Secondary)
+            || response.dragged_by(egui::PointerButton::Middle)
+            || ui.input(|i| i.modifiers.shift);
+        if panning {
+            // Pan: move the target in the ground plane, along the view's right and forward
+            // directions, by the drag scaled with the distance (a pixel is about the same
+            // ground distance at any zoom).
+            self.follow = false;
+            let scale = 0.0015 * self.camera.distance;
+            let (sin, cos) = self.camera.yaw.sin_cos();
+            let right = glam::Vec3::new(-sin, cos, 0.0);
+            let forward = glam::Vec3::new(-cos, -sin, 0.0);
+            self.camera.target += scale * (-drag.x * right + drag.y * forward);
+        } else {
+            self.camera.yaw -= 0.01 * drag.x;
+            self.camera.pitch = (self.camera.pitch + 0.01 * drag.y).clamp(0.05, 1.5);
+        }
         if response.hovered() {
             let scroll = ui.input(|i| i.smooth_scroll_delta.y);
             self.camera.distance = (self.camera.distance * (-0.002 * scroll).exp()).max(1.0);
