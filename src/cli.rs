@@ -135,7 +135,7 @@ struct GuiArgs {
     objective: ObjectiveKind,
     /// With --screenshot: render the whole window headless (panel, plots, the viewport with the
     /// fan), the gate objective flying; without it, the 3D view alone.
-    #[arg(long, requires = "screenshot")]
+    #[arg(long, requires = "screenshot", conflicts_with_all = ["objective", "fan_stride"])]
     window: bool,
 }
 
@@ -695,10 +695,9 @@ fn objective_params(args: &FlyArgs) -> ObjectiveParams {
             terminal: args.q_terminal,
         },
         contouring: ContouringParams {
-            progress: args.mu.unwrap_or(match args.solver {
-                SolverKind::Mppi => ContouringParams::default().progress,
-                SolverKind::Ocp => ocp::CONTOURING_PROGRESS_WEIGHT,
-            }),
+            progress: args
+                .mu
+                .unwrap_or_else(|| ocp::default_progress_weight(args.solver)),
             lag: args.q_lag,
             contour: args.q_contour,
             ..ContouringParams::default()
@@ -817,8 +816,19 @@ fn bench(args: &BenchArgs) -> Result<(), CliError> {
             "--tracks and --seeds need at least one value".to_owned(),
         ));
     }
+    // Every track must load and have a reference (tracking and contouring fly against it)
+    // before anything flies: a bench does not stop half-way on a track it could not finish.
+    let mut names = Vec::new();
     for track in &args.tracks {
-        Track::resolve(track).map_err(|e| CliError::BadInput(format!("--tracks: {e}")))?;
+        let t = Track::resolve(track).map_err(|e| CliError::BadInput(format!("--tracks: {e}")))?;
+        if Trajectory::builtin(&t.name).is_none() {
+            return Err(CliError::BadInput(format!(
+                "--tracks {track}: track '{}' has no shipped reference for the tracking and \
+                 contouring runs; plan one with `mppi-racing plan` and fly it with `fly --reference`",
+                t.name
+            )));
+        }
+        names.push(t.name);
     }
     std::fs::create_dir_all(&args.out)
         .map_err(|e| CliError::BadInput(format!("--out {}: {e}", args.out.display())))?;
@@ -851,15 +861,16 @@ fn bench(args: &BenchArgs) -> Result<(), CliError> {
             unreachable!("the command line starts with `fly`");
         };
         let report = fly_report(&fly_args, &ProgressBar::hidden())?;
-        runs.push(paper::BenchRun { command, report });
-        bar.inc(1);
         if stop.load(Ordering::Relaxed) {
+            // Ctrl-C: the interrupted run is not a result; the finished ones are written.
             break;
         }
+        runs.push(paper::BenchRun { command, report });
+        bar.inc(1);
     }
     bar.finish_and_clear();
 
-    write_bench_outputs(args, &runs)
+    write_bench_outputs(args, &names, &runs)
 }
 
 /// The `fly` command lines of a bench: every track × (solver, objective) × seed.
@@ -889,14 +900,18 @@ fn bench_commands(args: &BenchArgs, backend: &str) -> Vec<Vec<String>> {
 
 /// Writes the tables, the figure and `results.json` of `runs` into `--out`, and prints the
 /// tables.
-fn write_bench_outputs(args: &BenchArgs, runs: &[paper::BenchRun]) -> Result<(), CliError> {
+fn write_bench_outputs(
+    args: &BenchArgs,
+    tracks: &[String],
+    runs: &[paper::BenchRun],
+) -> Result<(), CliError> {
     let machine = format!(
         "{} ({} threads), {}",
         cpu_name(),
         rayon::current_num_threads(),
         std::env::consts::OS
     );
-    let (table2_md, table2_csv) = paper::table2(runs, &args.tracks);
+    let (table2_md, table2_csv) = paper::table2(runs, tracks);
     let table3_md = paper::table3(runs, &machine);
     let write = |name: &str, bytes: &[u8]| {
         let path = args.out.join(name);

@@ -30,7 +30,8 @@ impl SolverKind {
 pub struct Diagnostics {
     /// Wall time of the last step, s.
     pub solve_s: f64,
-    /// Lowest sampled cost of the last iteration.
+    /// Lowest sampled cost of the last iteration (MPPI), or the cost at the linearisation point
+    /// before the step (the OCP).
     pub min_cost: f64,
     /// Effective sample size `1 / Σ w²` of the last iteration.
     pub effective_samples: f64,

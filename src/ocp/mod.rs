@@ -33,6 +33,18 @@ use qp::{Mat, OcpQp, QpSettings, QpStatus};
 /// every track (the paper, too, tuned each solver's weights).
 pub const CONTOURING_PROGRESS_WEIGHT: f64 = 2.0;
 
+/// The contouring reward `μ` a solver starts from: MPPI's own default, or
+/// [`CONTOURING_PROGRESS_WEIGHT`] for the OCP (`fly` without `--mu`, the viewer's solver menu).
+#[must_use]
+pub fn default_progress_weight(solver: crate::controller::SolverKind) -> f64 {
+    match solver {
+        crate::controller::SolverKind::Mppi => {
+            crate::objective::ContouringParams::default().progress
+        }
+        crate::controller::SolverKind::Ocp => CONTOURING_PROGRESS_WEIGHT,
+    }
+}
+
 /// Horizon, step and QP settings of the NMPC.
 #[derive(Clone, Copy, Debug)]
 pub struct OcpSettings {
@@ -227,8 +239,8 @@ impl<F: Formulation<NX, NU>, const NX: usize, const NU: usize> Nmpc<F, NX, NU> {
     }
 
     /// The linearisation point for a step at `time_s` from `x0`: the last solution shifted by the
-    /// time since it was made (interpolated, extended by holding its last input), or at the
-    /// first step a rollout of zero inputs.
+    /// time since it was made (any number of steps, interpolated, extended by holding its last
+    /// input), or at the first step a rollout of zero inputs.
     fn warm_start(&mut self, time_s: f64, x0: [f64; NX]) {
         let k_max = self.settings.horizon;
         let Some(planned_at) = self.planned_at else {
@@ -240,18 +252,28 @@ impl<F: Formulation<NX, NU>, const NX: usize, const NU: usize> Nmpc<F, NX, NU> {
             }
             return;
         };
-        // One step beyond the horizon, so a shift of up to one step interpolates.
+        // The plan extended beyond its horizon by holding its last input, far enough for the
+        // shift (a control period may exceed Δt), then read `shift` steps later, interpolated.
+        let shift = ((time_s - planned_at) / self.settings.dt_s).max(0.0);
+        let whole = shift.floor() as usize;
+        let fraction = shift - whole as f64;
         let mut x = std::mem::take(&mut self.x);
         let mut u = std::mem::take(&mut self.u);
-        u.push(u[k_max - 1]);
-        x.push(self.formulation.step(&x[k_max], &u[k_max]));
-        let shift = ((time_s - planned_at) / self.settings.dt_s).clamp(0.0, 1.0);
-        let lerp = |a: &[f64], b: &[f64], i: usize| a[i] + shift * (b[i] - a[i]);
+        let last = u[k_max - 1];
+        while u.len() < k_max + whole + 1 {
+            u.push(last);
+        }
+        while x.len() < k_max + whole + 2 {
+            let k = x.len() - 1;
+            let next = self.formulation.step(&x[k], &u[k.min(u.len() - 1)]);
+            x.push(next);
+        }
+        let lerp = |a: &[f64], b: &[f64], i: usize| a[i] + fraction * (b[i] - a[i]);
         self.u = (0..k_max)
-            .map(|k| std::array::from_fn(|i| lerp(&u[k], &u[k + 1], i)))
+            .map(|k| std::array::from_fn(|i| lerp(&u[k + whole], &u[k + whole + 1], i)))
             .collect();
         self.x = (0..=k_max)
-            .map(|k| std::array::from_fn(|i| lerp(&x[k], &x[k + 1], i)))
+            .map(|k| std::array::from_fn(|i| lerp(&x[k + whole], &x[k + whole + 1], i)))
             .collect();
         self.x[0] = x0;
     }
@@ -273,10 +295,16 @@ impl<F: Formulation<NX, NU>, const NX: usize, const NU: usize> Nmpc<F, NX, NU> {
                 cost += f.state_cost(k, &self.x[k], &mut stage.q_xx, &mut stage.q);
                 cost += ground_cost(&self.x[k], &mut stage.q_xx, &mut stage.q);
             }
-            // Bounds on the step: the limits less the linearisation point.
+            // Bounds on the step: the limits less the linearisation point. The first predicted
+            // state is one step from the measurement: only its thrusts are sure to be reachable
+            // (a body rate already past its limit cannot be brought back in 30 ms), so its other
+            // bounds are left out rather than make the QP infeasible.
             for i in 0..NX {
-                stage.x_lo[i] = bounds.x_lo[i] - self.x[k][i];
-                stage.x_hi[i] = bounds.x_hi[i] - self.x[k][i];
+                let thrust = (crate::model::T..crate::model::T + 4).contains(&i);
+                if k > 1 || thrust {
+                    stage.x_lo[i] = bounds.x_lo[i] - self.x[k][i];
+                    stage.x_hi[i] = bounds.x_hi[i] - self.x[k][i];
+                }
             }
             for i in 0..NU {
                 stage.u_lo[i] = bounds.u_lo[i] - self.u[k][i];

@@ -12,7 +12,8 @@
 //! the barrier of every inequality is diagonal and folds into `Q_k`, `R_k`: each interior-point
 //! iteration factorises one Riccati recursion and runs its vector pass twice (predictor and
 //! corrector). The iterates satisfy the dynamics exactly; the slack and stationarity residuals
-//! shrink by `1 − α` with each step of length `α`, so both are tracked as scalars.
+//! shrink by `1 − α` with each step of length `α`; both are recomputed exactly at every iteration
+//! (stationarity with the dynamics' multipliers from a backward recursion).
 
 /// `NX × NX` and similar small dense matrices, row-major.
 pub type Mat<const R: usize, const C: usize> = [[f64; C]; R];
@@ -203,7 +204,7 @@ impl Default for QpSettings {
 pub struct QpSolution<const NX: usize, const NU: usize> {
     /// States `x_0..=x_N`.
     pub x: Vec<[f64; NX]>,
-    /// Inputs `u_0..u_N`.
+    /// Inputs `u_0..u_{N−1}`.
     pub u: Vec<[f64; NU]>,
     /// How it ended.
     pub status: QpStatus,
@@ -236,7 +237,7 @@ impl Bound {
 
 /// The Riccati factorisation of one Newton system, reused by both of its vector passes.
 struct Factor<const NX: usize, const NU: usize> {
-    /// `P_{k+1}` for each stage `k` (so `p[N − 1]` is the terminal Hessian).
+    /// `P_{k+1}` for each stage `k` (so `p_next[N − 1]` is `Q_N` plus its barrier diagonal).
     p_next: Vec<Mat<NX, NX>>,
     /// Cholesky factor of `G_k = R_k + D + B_kᵀ P_{k+1} B_k` (lower).
     chol: Vec<Mat<NU, NU>>,
@@ -288,6 +289,10 @@ struct Ipm<'a, const NX: usize, const NU: usize> {
     at: Vec<Mat<NX, NX>>,
     bt: Vec<Mat<NU, NX>>,
 }
+
+/// A slack residual this many times its tolerance at the iteration limit means infeasible
+/// (an interior-point method closes the residual by `1 − α` per step while it can).
+const INFEASIBLE_RESIDUAL: f64 = 1e3;
 
 /// How much larger than its tolerance the stationarity residual may be when the factorisation
 /// breaks down at the end of a solve (the Riccati step's round-off grows like `1/μ`).
@@ -410,23 +415,7 @@ impl<'a, const NX: usize, const NU: usize> Ipm<'a, NX, NU> {
             (self.x, self.u) = self.solve_lq(&factor, &vec![[0.0; MAX_DIM]; n + 1], true);
             return (QpStatus::Solved, 1);
         }
-        // Start from zero inputs and the states they give: in the NMPC that is the shifted last
-        // solution, which nearly satisfies the bounds (the unconstrained LQ optimum can be far
-        // outside them, e.g. an unbounded progress speed).
-        self.u = vec![[0.0; NU]; n];
-        self.x = vec![self.qp.x0; n + 1];
-        for k in 0..n {
-            let s = &self.qp.stages[k];
-            let ax = mat_vec(&s.a, &self.x[k]);
-            self.x[k + 1] = std::array::from_fn(|i| ax[i] + s.c[i]);
-        }
-        // Slacks at least 1 (or the bound's distance), multipliers 1.
-        for i in 0..self.bounds.len() {
-            let gap = self.bounds[i].gap(self.value(&self.bounds[i]));
-            let b = &mut self.bounds[i];
-            b.s = gap.max(1.0);
-            b.lambda = 1.0;
-        }
+        self.start();
         let m = self.bounds.len() as f64;
         // Buffers reused by every iteration.
         let mut factor = Factor::new(n);
@@ -442,7 +431,8 @@ impl<'a, const NX: usize, const NU: usize> Ipm<'a, NX, NU> {
             .flat_map(|s| s.q.iter().chain(&s.r))
             .chain(&self.qp.terminal.q)
             .fold(1.0f64, |m, v| m.max(v.abs()));
-        for iteration in 1..=settings.max_iterations {
+        // One pass more than the limit: the last step's iterate is judged too.
+        for iteration in 1..=settings.max_iterations + 1 {
             let mu = self.bounds.iter().map(|b| b.s * b.lambda).sum::<f64>() / m;
             let residual = self.bound_residual();
             let input_residuals = self.input_residuals();
@@ -465,6 +455,9 @@ impl<'a, const NX: usize, const NU: usize> Ipm<'a, NX, NU> {
             }
             if self.bounds.iter().any(|b| b.lambda > 1e12) {
                 return (QpStatus::Infeasible, iteration - 1);
+            }
+            if iteration > settings.max_iterations {
+                break;
             }
             // Barrier diagonal and factorisation, shared by predictor and corrector.
             for d in &mut self.diag {
@@ -509,7 +502,8 @@ impl<'a, const NX: usize, const NU: usize> Ipm<'a, NX, NU> {
             }
             self.take_step(&step, alpha);
         }
-        if self.bound_residual() > 1e-3 {
+        // Still far from the bounds after every iteration: no point meets them.
+        if self.bound_residual() > INFEASIBLE_RESIDUAL * settings.tol_residual {
             (QpStatus::Infeasible, settings.max_iterations)
         } else {
             (QpStatus::MaxIterations, settings.max_iterations)
@@ -532,6 +526,28 @@ impl<'a, const NX: usize, const NU: usize> Ipm<'a, NX, NU> {
         for (b, (ds, dl)) in self.bounds.iter_mut().zip(step.ds.iter().zip(&step.dl)) {
             b.s += alpha * ds;
             b.lambda += alpha * dl;
+        }
+    }
+
+    /// The interior-point start: zero inputs and the states they give, slacks at least 1.
+    fn start(&mut self) {
+        let n = self.qp.stages.len();
+        // Start from zero inputs and the states they give: in the NMPC that is the shifted last
+        // solution, which nearly satisfies the bounds (the unconstrained LQ optimum can be far
+        // outside them, e.g. an unbounded progress speed).
+        self.u = vec![[0.0; NU]; n];
+        self.x = vec![self.qp.x0; n + 1];
+        for k in 0..n {
+            let s = &self.qp.stages[k];
+            let ax = mat_vec(&s.a, &self.x[k]);
+            self.x[k + 1] = std::array::from_fn(|i| ax[i] + s.c[i]);
+        }
+        // Slacks at least 1 (or the bound's distance), multipliers 1.
+        for i in 0..self.bounds.len() {
+            let gap = self.bounds[i].gap(self.value(&self.bounds[i]));
+            let b = &mut self.bounds[i];
+            b.s = gap.max(1.0);
+            b.lambda = 1.0;
         }
     }
 

@@ -1,4 +1,4 @@
-//! The NMPC's pieces: exact Jacobians, and a hover it holds.
+//! The NMPC's pieces: exact Jacobians of the RK4 step.
 
 use super::*;
 use crate::model::{T, rk4};

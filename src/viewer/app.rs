@@ -20,7 +20,7 @@ use crate::controller::{Controller, SolverKind};
 use crate::gpu::GpuContext;
 use crate::model::{P, QuadParams, T};
 use crate::mppi::{Mppi, MppiParams};
-use crate::objective::{self, ContouringParams, ObjectiveKind, ObjectiveParams};
+use crate::objective::{self, ObjectiveKind, ObjectiveParams};
 use crate::ocp::{self, OcpSettings};
 use crate::record::{self, Sink};
 use crate::reference::Trajectory;
@@ -331,7 +331,11 @@ impl RaceApp {
         let built = match solver {
             SolverKind::Ocp => self.ocp_controller(kind, &params).map(Some),
             SolverKind::Mppi => self.controller(kind, &params).map(|mut mppi| {
-                mppi.set_nominal(self.mppi.nominal(), self.mppi.aux_nominal());
+                // From MPPI, its running plan; from the OCP, MPPI's plan is stale (it idled), so
+                // the new one starts from hover.
+                if self.ocp.is_none() {
+                    mppi.set_nominal(self.mppi.nominal(), self.mppi.aux_nominal());
+                }
                 self.mppi = mppi;
                 None
             }),
@@ -406,10 +410,24 @@ impl RaceApp {
             control_period_s: self.sim.control_period_s(),
             ..SimConfig::default()
         };
-        self.sim = Simulation::new(&self.track, self.track.laps, &self.quad, &config);
-        self.mppi = self.controller(self.objective, &self.objective_params)?;
-        if self.ocp.is_some() {
-            self.ocp = Some(self.ocp_controller(self.objective, &self.objective_params)?);
+        let race = Simulation::new(&self.track, self.track.laps, &self.quad, &config);
+        let old = std::mem::replace(&mut self.sim, race);
+        // The controllers for the new race; if one cannot be built, the old race goes on.
+        let built = self
+            .controller(self.objective, &self.objective_params)
+            .and_then(|mppi| {
+                let ocp = match self.ocp {
+                    Some(_) => Some(self.ocp_controller(self.objective, &self.objective_params)?),
+                    None => None,
+                };
+                Ok((mppi, ocp))
+            });
+        match built {
+            Ok((mppi, ocp)) => (self.mppi, self.ocp) = (mppi, ocp),
+            Err(e) => {
+                self.sim = old;
+                return Err(e);
+            }
         }
         self.trail = Trail::default();
         self.plots = Plots::default();
@@ -477,6 +495,36 @@ impl RaceApp {
         ui.add(egui::Slider::new(&mut self.fan_stride, 1..=64).text("draw every n-th sample"));
         ui.checkbox(&mut self.follow, "camera follows the drone");
         ui.separator();
+        self.status(ui);
+        ui.separator();
+        egui::CollapsingHeader::new("Track editor").show(ui, |ui| {
+            match self.editor.ui(ui, &self.quad) {
+                EditorAction::None => {}
+                EditorAction::Fly => self.fly_edited_track(),
+                EditorAction::Reference(trajectory) => {
+                    self.reference = Some(Arc::new(*trajectory));
+                    self.fly_edited_track();
+                    if self.reference.is_none() {
+                        self.editor.message = Some(
+                            "the track changed during the replan: its reference does not fly \
+                             the edit; replan again"
+                                .to_owned(),
+                        );
+                    }
+                }
+            }
+        });
+        ui.separator();
+        self.lap_timer(ui);
+        if let Some(report) = &self.report {
+            ui.separator();
+            ui.monospace(report.summary());
+        }
+    }
+
+    /// What the flying controller reports: solver, where it runs, step and frame time, and its
+    /// solver's own figures (the QP's status, or MPPI's cost and effective sample size).
+    fn status(&self, ui: &mut egui::Ui) {
         let active = self.active();
         let d = active.diagnostics();
         ui.label(format!(
@@ -501,23 +549,6 @@ impl RaceApp {
                 d.min_cost, d.effective_samples
             )),
         };
-        ui.separator();
-        egui::CollapsingHeader::new("Track editor").show(ui, |ui| {
-            match self.editor.ui(ui, &self.quad) {
-                EditorAction::None => {}
-                EditorAction::Fly => self.fly_edited_track(),
-                EditorAction::Reference(trajectory) => {
-                    self.reference = Some(Arc::new(*trajectory));
-                    self.fly_edited_track();
-                }
-            }
-        });
-        ui.separator();
-        self.lap_timer(ui);
-        if let Some(report) = &self.report {
-            ui.separator();
-            ui.monospace(report.summary());
-        }
     }
 
     /// MPPI's backend and parameters, applied at the next control step when valid (refused with
@@ -600,10 +631,7 @@ impl RaceApp {
             });
         if solver != was {
             // Each solver starts from its own default contouring reward (the OCP's is lower).
-            p.contouring.progress = match solver {
-                SolverKind::Mppi => ContouringParams::default().progress,
-                SolverKind::Ocp => ocp::CONTOURING_PROGRESS_WEIGHT,
-            };
+            p.contouring.progress = ocp::default_progress_weight(solver);
         }
         egui::ComboBox::from_label("objective")
             .selected_text(kind.name())
@@ -873,7 +901,8 @@ impl RaceApp {
 
 /// Renders `frames` frames of the whole window (panel, plots, viewport with the fan) headless at
 /// `size` on the shared device and writes the last one to `path` as a PNG: `gui --screenshot
-/// --window`. Returns the mean frame time, ms.
+/// --window`. Returns the mean wall time per frame, ms: building and submitting it (one frame's
+/// GPU work overlaps the next one's building).
 ///
 /// # Errors
 /// No GPU adapter, the renderer or the readback failed, or the file cannot be written.

@@ -107,13 +107,20 @@ impl TrackEditor {
         self.selected = Some(at);
     }
 
-    /// Deletes gate `i` (the selection moves to its neighbour).
+    /// Deletes gate `i`. A selected gate stays selected; when it is the one deleted, the
+    /// selection moves to its neighbour.
     pub fn delete_gate(&mut self, i: usize) {
-        if i < self.track.gates.len() {
-            self.track.gates.remove(i);
-            self.selected =
-                (!self.track.gates.is_empty()).then(|| i.min(self.track.gates.len() - 1));
+        if i >= self.track.gates.len() {
+            return;
         }
+        self.track.gates.remove(i);
+        let n = self.track.gates.len();
+        self.selected = match self.selected {
+            _ if n == 0 => None,
+            Some(s) if s > i => Some(s - 1),
+            Some(s) if s == i => Some(i.min(n - 1)),
+            other => other,
+        };
     }
 
     /// Moves gate `i` one place earlier (`earlier`) or later in the race order.
@@ -157,20 +164,14 @@ impl TrackEditor {
         let (tx, rx) = mpsc::channel();
         let problem = PlanProblem::for_track(&self.track, self.track.laps, quad, 1.0);
         let settings = PlanSettings::default();
-        let track = self.track.clone();
         std::thread::spawn(move || {
             let progress = tx.clone();
             let result = reference::plan(&problem, &settings, &mut |p| {
                 // The window may have closed or started another replan: nobody to tell.
                 let _ = progress.send(ReplanMessage::Progress(p));
             })
-            .map_err(|e| e.to_string())
-            .and_then(|plan| {
-                plan.trajectory
-                    .check_flies(&track, track.laps, Path::new("replanned reference"))
-                    .map_err(|e| e.to_string())?;
-                Ok(plan.trajectory)
-            });
+            .map(|plan| plan.trajectory)
+            .map_err(|e| e.to_string());
             let _ = tx.send(ReplanMessage::Done(result));
         });
         self.replan = Some(Replan {
@@ -195,10 +196,7 @@ impl TrackEditor {
         }
         match done? {
             Ok(trajectory) => {
-                self.message = Some(format!(
-                    "replanned: {:.2} s through every gate",
-                    trajectory.duration_s()
-                ));
+                self.message = Some(format!("replanned: {:.2} s", trajectory.duration_s()));
                 self.replan = None;
                 Some(trajectory)
             }

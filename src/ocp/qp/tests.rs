@@ -22,6 +22,23 @@ impl Rng {
     }
 }
 
+/// A random `n × n` PSD matrix `MᵀM / n + 1e-3 I` (state and input blocks with coupling).
+fn random_joint_psd(rng: &mut Rng, n: usize) -> Vec<Vec<f64>> {
+    let m: Vec<Vec<f64>> = (0..n)
+        .map(|_| (0..n).map(|_| rng.next()).collect())
+        .collect();
+    (0..n)
+        .map(|i| {
+            (0..n)
+                .map(|j| {
+                    let v = (0..n).map(|r| m[r][i] * m[r][j]).sum::<f64>() / n as f64;
+                    v + if i == j { 1e-3 } else { 0.0 }
+                })
+                .collect()
+        })
+        .collect()
+}
+
 /// A random PSD matrix `MᵀM / C + diag`.
 fn random_psd<const N: usize>(rng: &mut Rng, diag: f64) -> Mat<N, N> {
     let m: Mat<N, N> = std::array::from_fn(|_| std::array::from_fn(|_| rng.next()));
@@ -49,12 +66,23 @@ fn random_feasible<const NX: usize, const NU: usize>(seed: u64, horizon: usize) 
             }),
             b: std::array::from_fn(|_| std::array::from_fn(|_| 0.3 * rng.next())),
             c: std::array::from_fn(|_| 0.1 * rng.next()),
-            q_xx: random_psd(&mut rng, 0.1),
-            r_uu: random_psd(&mut rng, 1e-3),
             q: std::array::from_fn(|_| 5.0 * rng.next()),
             r: std::array::from_fn(|_| 5.0 * rng.next()),
             ..Stage::default()
         };
+        // The stage Hessian [Q Sᵀ; S R] as one PSD matrix, so S couples state and input.
+        let joint = random_joint_psd(&mut rng, NX + NU);
+        for i in 0..NX + NU {
+            for j in 0..NX + NU {
+                let v = joint[i][j];
+                match (i < NX, j < NX) {
+                    (true, true) => s.q_xx[i][j] = v,
+                    (false, true) => s.s_ux[i - NX][j] = v,
+                    (false, false) => s.r_uu[i - NX][j - NX] = v,
+                    (true, false) => {}
+                }
+            }
+        }
         // The feasible trajectory's input, and bounds around it (some one-sided, some absent).
         let u: [f64; NU] = std::array::from_fn(|_| 0.5 * rng.next());
         for i in 0..NU {
