@@ -14,7 +14,7 @@ use std::time::Instant;
 use eframe::egui;
 use eframe::egui_wgpu;
 
-use super::editor::{EditorAction, TrackEditor, default_path};
+use super::editor::{EditorAction, TrackEditor, default_path, pick_gate};
 use super::{LiveRecording, Trail, ViewerError, gpu_controller, reference_path, scene_lines};
 use crate::controller::{Controller, SolverKind};
 use crate::gpu::GpuContext;
@@ -65,6 +65,9 @@ pub fn shared_device(ctx: &GpuContext) -> egui_wgpu::WgpuSetup {
     })
 }
 
+/// How near a click must land to a gate's drawn centre to pick it, points.
+const PICK_RADIUS_PX: f32 = 30.0;
+
 /// Control steps kept in the live plots (10 s at 50 Hz).
 const PLOT_STEPS: usize = 500;
 
@@ -109,6 +112,10 @@ impl Plots {
 
 /// The window's state: the race, its controller, and what the panel edits. `run` opens it in a
 /// window; tests drive it headless (`egui_kittest`) through the same `eframe::App`.
+#[expect(
+    clippy::struct_excessive_bools,
+    reason = "independent switches of the window (playing, follow, CPU backend, open editor)"
+)]
 pub struct RaceApp {
     ctx: Arc<GpuContext>,
     track: Track,
@@ -157,6 +164,8 @@ pub struct RaceApp {
     last_frame: Instant,
     /// The track editor (its track is drawn while it differs from the one raced and is valid).
     editor: TrackEditor,
+    /// A gate was picked in the viewport: open the editor's section at the next frame.
+    open_editor: bool,
 }
 
 impl RaceApp {
@@ -213,6 +222,7 @@ impl RaceApp {
             frame_ms: 0.0,
             last_frame: Instant::now(),
             editor: TrackEditor::new(track, default_path(track).to_string_lossy()),
+            open_editor: false,
             ctx,
         })
     }
@@ -497,8 +507,9 @@ impl RaceApp {
         ui.separator();
         self.status(ui);
         ui.separator();
-        egui::CollapsingHeader::new("Track editor").show(ui, |ui| {
-            match self.editor.ui(ui, &self.quad) {
+        egui::CollapsingHeader::new("Track editor")
+            .open(std::mem::take(&mut self.open_editor).then_some(true))
+            .show(ui, |ui| match self.editor.ui(ui, &self.quad) {
                 EditorAction::None => {}
                 EditorAction::Fly => self.fly_edited_track(),
                 EditorAction::Reference(trajectory) => {
@@ -512,8 +523,7 @@ impl RaceApp {
                         );
                     }
                 }
-            }
-        });
+            });
         ui.separator();
         self.lap_timer(ui);
         if let Some(report) = &self.report {
@@ -756,12 +766,23 @@ impl RaceApp {
     }
 
     /// The 3D view: orbit with the left button, zoom with the wheel.
-    fn viewport(&mut self, ui: &mut egui::Ui, render_state: Option<&egui_wgpu::RenderState>) {
-        let size = ui.available_size();
-        let response = ui.allocate_rect(
-            egui::Rect::from_min_size(ui.cursor().min, size),
-            egui::Sense::drag(),
-        );
+    /// The viewport's pointer: a click picks a gate for the editor; drag orbits, right-, middle-
+    /// or shift-drag pans, scroll zooms; the follow camera keeps the drone at the centre.
+    fn camera_input(&mut self, ui: &egui::Ui, response: &egui::Response) {
+        // A click on a gate selects it in the track editor (and opens it).
+        if response.clicked()
+            && let Some(pointer) = response.interact_pointer_pos()
+            && let Some(i) = pick_gate(
+                &self.camera,
+                &self.editor.track.gates,
+                response.rect.size(),
+                pointer - response.rect.min,
+                PICK_RADIUS_PX,
+            )
+        {
+            self.editor.selected = Some(i);
+            self.open_editor = true;
+        }
         if self.follow {
             let x = self.sim.state();
             self.camera.target = glam::Vec3::new(x[P] as f32, x[P + 1] as f32, x[P + 2] as f32);
@@ -788,6 +809,15 @@ impl RaceApp {
             let scroll = ui.input(|i| i.smooth_scroll_delta.y);
             self.camera.distance = (self.camera.distance * (-0.002 * scroll).exp()).max(1.0);
         }
+    }
+
+    fn viewport(&mut self, ui: &mut egui::Ui, render_state: Option<&egui_wgpu::RenderState>) {
+        let size = ui.available_size();
+        let response = ui.allocate_rect(
+            egui::Rect::from_min_size(ui.cursor().min, size),
+            egui::Sense::click_and_drag(),
+        );
+        self.camera_input(ui, &response);
         let Some(render_state) = render_state else {
             return;
         };

@@ -11,6 +11,7 @@ use eframe::egui;
 
 use crate::model::QuadParams;
 use crate::reference::{self, PlanProblem, PlanSettings, Trajectory};
+use crate::render::Camera;
 use crate::track::{Gate, Track, TrackError};
 
 /// Distance of a new gate beyond the selected (or last) one, along its heading, m.
@@ -365,6 +366,34 @@ fn gate_fields(ui: &mut egui::Ui, i: usize, g: &mut Gate) {
     });
 }
 
+/// The gate whose centre is drawn nearest to `pointer` (pixels from the viewport's top-left
+/// corner of a viewport of `size` pixels), within `radius` pixels: a click in the viewport
+/// selects it.
+#[must_use]
+pub fn pick_gate(
+    camera: &Camera,
+    gates: &[Gate],
+    size: egui::Vec2,
+    pointer: egui::Vec2,
+    radius: f32,
+) -> Option<usize> {
+    let view_proj = camera.view_proj(size.x / size.y.max(1.0));
+    gates
+        .iter()
+        .enumerate()
+        .filter_map(|(i, g)| {
+            let clip = view_proj * glam::Vec3::from(g.position.map(|c| c as f32)).extend(1.0);
+            (clip.w > 0.0).then(|| {
+                let ndc = clip.truncate() / clip.w;
+                let screen = egui::vec2((ndc.x + 1.0) * 0.5 * size.x, (1.0 - ndc.y) * 0.5 * size.y);
+                (i, (screen - pointer).length())
+            })
+        })
+        .filter(|&(_, d)| d <= radius)
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .map(|(i, _)| i)
+}
+
 /// Where a track opened by name is saved by default: `tracks/<name>.ron`.
 #[must_use]
 pub fn default_path(track: &Track) -> PathBuf {
@@ -424,6 +453,24 @@ mod tests {
             editor.delete_gate(0);
         }
         assert!(editor.problem().unwrap().contains("gates"));
+    }
+
+    #[test]
+    fn a_click_on_a_drawn_gate_picks_it() {
+        let track = Track::resolve("figure8").unwrap();
+        let camera = Camera::framing(&track);
+        let size = egui::vec2(1280.0, 720.0);
+        let view_proj = camera.view_proj(size.x / size.y);
+        for (i, g) in track.gates.iter().enumerate() {
+            let clip = view_proj * glam::Vec3::from(g.position.map(|c| c as f32)).extend(1.0);
+            let ndc = clip.truncate() / clip.w;
+            let at = egui::vec2((ndc.x + 1.0) * 0.5 * size.x, (1.0 - ndc.y) * 0.5 * size.y);
+            let near = at + egui::vec2(3.0, -2.0);
+            assert_eq!(pick_gate(&camera, &track.gates, size, near, 25.0), Some(i));
+        }
+        // Empty sky picks nothing.
+        let corner = egui::vec2(2.0, 2.0);
+        assert_eq!(pick_gate(&camera, &track.gates, size, corner, 25.0), None);
     }
 
     #[test]
