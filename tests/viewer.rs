@@ -115,6 +115,22 @@ fn window(track: &str) -> egui_kittest::Harness<'static, mppi_racing::viewer::ap
         .build_eframe(move |_| RaceApp::new(ctx, &track, params).unwrap())
 }
 
+/// Opens the combo box labelled `menu` and picks `item`, letting the window run a few frames for
+/// the popup to open and the choice to take effect.
+fn choose_in_menu(
+    harness: &mut egui_kittest::Harness<'_, mppi_racing::viewer::app::RaceApp>,
+    menu: &str,
+    item: &str,
+) {
+    use egui_kittest::kittest::Queryable;
+    harness
+        .get_by_role_and_label(eframe::egui::accesskit::Role::ComboBox, menu)
+        .click();
+    harness.run_steps(3);
+    harness.get_by_label(item).click();
+    harness.run_steps(2);
+}
+
 #[test]
 fn the_window_flies_with_the_fan_and_its_panels() {
     if !have_gpu() {
@@ -197,16 +213,8 @@ fn the_solver_menu_switches_to_the_ocp_and_refuses_the_gate_objective() {
     }
     let mut harness = window("circle");
     harness.run_steps(3);
-    let choose = |harness: &mut egui_kittest::Harness<'_, _>, menu: &str, item: &str| {
-        harness
-            .get_by_role_and_label(eframe::egui::accesskit::Role::ComboBox, menu)
-            .click();
-        harness.run_steps(3);
-        harness.get_by_label(item).click();
-        harness.run_steps(2);
-    };
     // Gate progress has no gradient: the OCP is refused, with the reason, and MPPI flies on.
-    choose(&mut harness, "solver", "OCP (SQP-RTI, CPU)");
+    choose_in_menu(&mut harness, "solver", "OCP (SQP-RTI, CPU)");
     assert_eq!(harness.state().solver(), SolverKind::Mppi);
     assert!(
         harness
@@ -214,8 +222,8 @@ fn the_solver_menu_switches_to_the_ocp_and_refuses_the_gate_objective() {
             .is_some()
     );
     // Contouring first, then the OCP: it takes over mid-race.
-    choose(&mut harness, "objective", "contouring");
-    choose(&mut harness, "solver", "OCP (SQP-RTI, CPU)");
+    choose_in_menu(&mut harness, "objective", "contouring");
+    choose_in_menu(&mut harness, "solver", "OCP (SQP-RTI, CPU)");
     assert_eq!(harness.state().solver(), SolverKind::Ocp);
     let t = harness.state().race_time_s();
     harness.run_steps(5);
@@ -225,19 +233,13 @@ fn the_solver_menu_switches_to_the_ocp_and_refuses_the_gate_objective() {
 
 #[test]
 fn the_backend_menu_moves_mppi_to_the_cpu_mid_race() {
-    use eframe::egui::accesskit::Role;
     use egui_kittest::kittest::Queryable;
     if !have_gpu() {
         return;
     }
     let mut harness = window("circle");
     harness.run_steps(3);
-    harness
-        .get_by_role_and_label(Role::ComboBox, "MPPI backend")
-        .click();
-    harness.run_steps(3);
-    harness.get_by_label("CPU (lanes + rayon)").click();
-    harness.run_steps(3);
+    choose_in_menu(&mut harness, "MPPI backend", "CPU (lanes + rayon)");
     assert!(harness.query_by_label_contains("mppi on cpu").is_some());
     let t = harness.state().race_time_s();
     harness.run_steps(3);

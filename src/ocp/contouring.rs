@@ -25,6 +25,15 @@ const THETA: usize = STATE_DIM;
 /// Offset of `v_θ`.
 const SPEED: usize = STATE_DIM + 1;
 
+/// The augmented state of quadrotor state `quad` at progress `θ` with speed `v_θ`.
+fn augmented(quad: &State<f64>, (theta, speed): (f64, f64)) -> [f64; NX] {
+    std::array::from_fn(|i| match i {
+        THETA => theta,
+        SPEED => speed,
+        _ => quad[i],
+    })
+}
+
 /// Contouring along a reference's path.
 pub struct ContouringOcp {
     params: ContouringParams,
@@ -86,11 +95,7 @@ impl Formulation<NX, NU> for ContouringOcp {
             self.params.progress_speed_max,
         );
         self.theta0 = Some(theta);
-        std::array::from_fn(|i| match i {
-            THETA => theta,
-            SPEED => speed,
-            _ => state[i],
-        })
+        augmented(state, (theta, speed))
     }
 
     fn step(&self, x: &[f64; NX], u: &[f64; NU]) -> [f64; NX] {
@@ -101,12 +106,7 @@ impl Formulation<NX, NU> for ContouringOcp {
             &quad_u,
             self.model.dt,
         );
-        let (theta, speed) = self.progress_step(x, u[INPUT_DIM]);
-        std::array::from_fn(|i| match i {
-            THETA => theta,
-            SPEED => speed,
-            _ => next[i],
-        })
+        augmented(&next, self.progress_step(x, u[INPUT_DIM]))
     }
 
     fn linearize(&self, x: &[f64; NX], u: &[f64; NU]) -> ([f64; NX], Mat<NX, NX>, Mat<NX, NU>) {
@@ -117,7 +117,6 @@ impl Formulation<NX, NU> for ContouringOcp {
             &quad_u,
             self.model.dt,
         );
-        let (theta, speed) = self.progress_step(x, u[INPUT_DIM]);
         let dt = self.model.dt;
         let mut a = [[0.0; NX]; NX];
         let mut b = [[0.0; NU]; NX];
@@ -130,12 +129,7 @@ impl Formulation<NX, NU> for ContouringOcp {
         b[THETA][INPUT_DIM] = dt * dt;
         a[SPEED][SPEED] = 1.0;
         b[SPEED][INPUT_DIM] = dt;
-        let value = std::array::from_fn(|i| match i {
-            THETA => theta,
-            SPEED => speed,
-            _ => next[i],
-        });
-        (value, a, b)
+        (augmented(&next, self.progress_step(x, u[INPUT_DIM])), a, b)
     }
 
     fn state_cost(

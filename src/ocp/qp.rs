@@ -532,11 +532,9 @@ impl<'a, const NX: usize, const NU: usize> Ipm<'a, NX, NU> {
     /// The interior-point start: zero inputs and the states they give, slacks at least 1.
     fn start(&mut self) {
         let n = self.qp.stages.len();
-        // Start from zero inputs and the states they give: in the NMPC that is the shifted last
-        // solution, which nearly satisfies the bounds (the unconstrained LQ optimum can be far
-        // outside them, e.g. an unbounded progress speed).
-        self.u = vec![[0.0; NU]; n];
-        self.x = vec![self.qp.x0; n + 1];
+        // Start from zero inputs (as `new` left them) and the states they give: in the NMPC that
+        // is the shifted last solution, which nearly satisfies the bounds (the unconstrained LQ
+        // optimum can be far outside them, e.g. an unbounded progress speed).
         for k in 0..n {
             let s = &self.qp.stages[k];
             let ax = mat_vec(&s.a, &self.x[k]);
