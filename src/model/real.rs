@@ -1,10 +1,12 @@
 //! The scalar abstraction the dynamics are written over.
 //!
 //! One definition of the quadrotor model serves three users: the simulator (`f64`), the CPU MPPI
-//! backend ([`Lanes`], several samples at once in SIMD-friendly arrays) and, later, the OCP's
+//! backend ([`Lanes`], several samples at once in SIMD registers) and, later, the OCP's
 //! Jacobians (dual numbers). Each of them implements [`Real`].
 
 use std::ops::{Add, Div, Mul, Neg, Sub};
+
+use wide::f32x8;
 
 /// Arithmetic the quadrotor model needs from its scalar type.
 pub trait Real:
@@ -54,6 +56,7 @@ impl Real for f32 {
     fn cst(x: f64) -> Self {
         x as f32
     }
+
     fn sqrt(self) -> Self {
         f32::sqrt(self)
     }
@@ -68,29 +71,41 @@ impl Real for f32 {
 /// Number of MPPI samples advanced together by the CPU backend (one AVX2 register of `f32`).
 pub const LANES: usize = 8;
 
-/// `LANES` independent `f32` values operated on element-wise; plain arrays that LLVM vectorises.
+/// `LANES` independent `f32` values operated on element-wise, one AVX register (`wide::f32x8`:
+/// explicit SIMD instructions, not left to the auto-vectoriser, which scalarised parts of the
+/// RK4 step and cost 1.6x; measured in BENCHMARKS.md). Products and sums are not fused: the
+/// WGSL twin is not fused on lavapipe, and fusing only here moved CPU/GPU costs 1.6e-4 apart.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Lanes(pub [f32; LANES]);
+pub struct Lanes(f32x8);
 
 impl Lanes {
     /// All lanes set to `x`.
-    #[must_use]
-    pub const fn splat(x: f32) -> Self {
-        Self([x; LANES])
-    }
-
-    /// Applies `f` to every lane.
     #[inline(always)]
     #[must_use]
-    pub fn map(self, f: impl Fn(f32) -> f32) -> Self {
-        Self(self.0.map(f))
+    pub fn splat(x: f32) -> Self {
+        Self(f32x8::splat(x))
     }
 
-    /// Combines two lane sets element-wise with `f`.
+    /// The lanes from an array.
     #[inline(always)]
     #[must_use]
-    pub fn zip(self, o: Self, f: impl Fn(f32, f32) -> f32) -> Self {
-        Self(std::array::from_fn(|i| f(self.0[i], o.0[i])))
+    pub fn from_array(a: [f32; LANES]) -> Self {
+        Self(f32x8::from_array(a))
+    }
+
+    /// The 8 × 8 transpose: lane `l` of `rows[i]` becomes element `i` of the `l`-th array
+    /// (in-register shuffles; it turns sample-interleaved lanes back into per-sample vectors).
+    #[inline(always)]
+    #[must_use]
+    pub fn transpose(rows: [Self; LANES]) -> [[f32; LANES]; LANES] {
+        f32x8::transpose(rows.map(|r| r.0)).map(f32x8::to_array)
+    }
+
+    /// The lanes as an array.
+    #[inline(always)]
+    #[must_use]
+    pub fn to_array(self) -> [f32; LANES] {
+        self.0.to_array()
     }
 }
 
@@ -100,7 +115,7 @@ macro_rules! lanes_binop {
             type Output = Self;
             #[inline(always)]
             fn $m(self, o: Self) -> Self {
-                self.zip(o, |a, b| a $op b)
+                Self(self.0 $op o.0)
             }
         }
     };
@@ -114,7 +129,7 @@ impl Neg for Lanes {
     type Output = Self;
     #[inline(always)]
     fn neg(self) -> Self {
-        self.map(|a| -a)
+        Self(-self.0)
     }
 }
 
@@ -125,14 +140,14 @@ impl Real for Lanes {
     }
     #[inline(always)]
     fn sqrt(self) -> Self {
-        self.map(f32::sqrt)
+        Self(self.0.sqrt())
     }
     #[inline(always)]
     fn min(self, other: Self) -> Self {
-        self.zip(other, f32::min)
+        Self(self.0.min(other.0))
     }
     #[inline(always)]
     fn max(self, other: Self) -> Self {
-        self.zip(other, f32::max)
+        Self(self.0.max(other.0))
     }
 }

@@ -144,15 +144,17 @@ fn lanes_match_scalar_f32() {
         xs[l][W] = 0.3 * l as f32;
         us[l] = [l as f32, -2.0, 5.0, 0.5];
     }
-    let xl: State<Lanes> = std::array::from_fn(|i| Lanes(std::array::from_fn(|l| xs[l][i])));
-    let ul: Input<Lanes> = std::array::from_fn(|i| Lanes(std::array::from_fn(|l| us[l][i])));
+    let xl: State<Lanes> =
+        std::array::from_fn(|i| Lanes::from_array(std::array::from_fn(|l| xs[l][i])));
+    let ul: Input<Lanes> =
+        std::array::from_fn(|i| Lanes::from_array(std::array::from_fn(|l| us[l][i])));
     let (nl, _) = rk4_step(&cl, &xl, &ul, Lanes::splat(0.03));
     for l in 0..LANES {
         let (ns, _) = rk4_step(&cs, &xs[l], &us[l], 0.03);
         for i in 0..STATE_DIM {
             assert_eq!(
                 ns[i].to_bits(),
-                nl[i].0[l].to_bits(),
+                nl[i].to_array()[l].to_bits(),
                 "lane {l} component {i}"
             );
         }

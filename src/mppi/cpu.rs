@@ -6,7 +6,9 @@ use rayon::prelude::*;
 
 use super::{AUX_NOISE_KEY, Backend, Job, MIX, Samples, Stats};
 use crate::gpu::GpuError;
-use crate::model::{Constants, INPUT_DIM, Input, LANES, Lanes, QuadParams, STATE_DIM, rk4_step};
+use crate::model::{
+    Constants, INPUT_DIM, Input, LANES, Lanes, QuadParams, STATE_DIM, State, rk4_step,
+};
 use crate::mppi::normals;
 use crate::objective::Rollout;
 
@@ -60,12 +62,14 @@ impl CpuBackend {
                 .for_each(|(block, aux_block)| {
                     let first = (block * LANES) as u32;
                     for k in 0..k_len {
-                        let n = normals(seed, iteration ^ AUX_NOISE_KEY, first, (k / hold) as u32);
+                        let n = normals(seed, iteration ^ AUX_NOISE_KEY, first, (k / hold) as u32)
+                            [0]
+                        .to_array();
                         for l in 0..LANES {
                             let noise = if first == 0 && l == 0 {
                                 0.0
                             } else {
-                                n[0].0[l] * a.sigma
+                                n[l] * a.sigma
                             };
                             aux_block[l * k_len + k] = (aux_nominal[k] + noise).clamp(a.min, a.max);
                         }
@@ -81,7 +85,7 @@ impl CpuBackend {
                 || {
                     (
                         vec![[Lanes::splat(0.0); STATE_DIM]; k_len + 1],
-                        vec![[0f32; STATE_DIM]; k_len + 1],
+                        vec![vec![[0f32; STATE_DIM]; k_len + 1]; LANES],
                     )
                 },
                 |(lane_states, states), (block, (inputs, costs))| {
@@ -94,22 +98,28 @@ impl CpuBackend {
                                 + n[1] * Lanes::splat(sigma[1] * MIX[0][r])
                                 + n[2] * Lanes::splat(sigma[2] * MIX[1][r])
                                 + n[3] * Lanes::splat(sigma[3] * MIX[2][r]);
-                            let mut v = Lanes::splat(nominal[k][r]) + noise;
+                            let v = Lanes::splat(nominal[k][r]) + noise;
                             if first == 0 {
-                                v.0[0] = nominal[k][r]; // sample 0 is the nominal itself
+                                // Sample 0 is the nominal itself.
+                                let mut lanes = v.to_array();
+                                lanes[0] = nominal[k][r];
+                                Lanes::from_array(lanes)
+                            } else {
+                                v
                             }
-                            v
                         });
                         let (next, acted) = rk4_step(model, &lane_states[k], &u, dt);
                         lane_states[k + 1] = next;
+                        let acted = acted.map(Lanes::to_array);
                         for l in 0..LANES {
-                            inputs[l * k_len + k] = std::array::from_fn(|r| acted[r].0[l]);
+                            inputs[l * k_len + k] = std::array::from_fn(|r| acted[r][l]);
                         }
                     }
+                    for (k, x) in lane_states.iter().enumerate() {
+                        unpack_state(x, k, states);
+                    }
                     for l in 0..LANES {
-                        for (s, ls) in states.iter_mut().zip(lane_states.iter()) {
-                            *s = std::array::from_fn(|i| ls[i].0[l]);
-                        }
+                        let states = &states[l];
                         let rollout = Rollout {
                             states,
                             inputs: &inputs[l * k_len..(l + 1) * k_len],
@@ -193,6 +203,24 @@ impl CpuBackend {
             } else {
                 0.0
             },
+        }
+    }
+}
+
+/// Writes the lanes of `x` into step `k` of each lane's own state sequence, by 8 × 8 register
+/// transposes (element by element it took a fifth of the iteration).
+#[inline(always)]
+fn unpack_state(x: &State<Lanes>, k: usize, states: &mut [Vec<State<f32>>]) {
+    const FULL: usize = STATE_DIM / LANES * LANES;
+    for first in (0..FULL).step_by(LANES) {
+        let columns = Lanes::transpose(std::array::from_fn(|i| x[first + i]));
+        for (lane_states, column) in states.iter_mut().zip(columns) {
+            lane_states[k][first..first + LANES].copy_from_slice(&column);
+        }
+    }
+    for i in FULL..STATE_DIM {
+        for (lane_states, value) in states.iter_mut().zip(x[i].to_array()) {
+            lane_states[k][i] = value;
         }
     }
 }

@@ -16,7 +16,7 @@ mod params;
 
 pub use cpu::CpuBackend;
 pub use gpu::GpuBackend;
-pub use noise::{normals, pcg4d};
+pub use noise::normals;
 pub use params::{MppiParams, NoiseSigma, ParamError};
 
 use std::time::Instant;

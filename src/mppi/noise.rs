@@ -3,17 +3,19 @@
 //! Every number is a pure function of (seed, iteration, sample, step), so runs are reproducible,
 //! samples can be generated in any order or in parallel, and a GPU kernel can draw the same
 //! numbers. Uniforms come from the `pcg4d` hash (Jarzynski & Olano, "Hash Functions for GPU
-//! Rendering", JCGT 2020); normals from Box–Muller with polynomial `ln`/`sincos`, written over
-//! lane arrays so that LLVM vectorises them.
+//! Rendering", JCGT 2020); normals from Box–Muller with polynomial `ln`/`sincos`, computed for
+//! `LANES` samples at once in SIMD vectors.
 
-use crate::model::{LANES, Lanes};
+use wide::{f32x8, i32x8, u32x8};
 
-/// The `pcg4d` hash of a 4-vector of counters.
+use crate::model::Lanes;
+
+/// The `pcg4d` hash of a 4-vector of counters, for `LANES` counters at once (the integer
+/// operators of `u32x8` wrap, as the hash needs).
 #[inline(always)]
-#[must_use]
-pub fn pcg4d(mut v: [u32; 4]) -> [u32; 4] {
+fn pcg4d(mut v: [u32x8; 4]) -> [u32x8; 4] {
     for c in &mut v {
-        *c = c.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+        *c = *c * u32x8::splat(1_664_525) + u32x8::splat(1_013_904_223);
     }
     mix(&mut v);
     for c in &mut v {
@@ -24,47 +26,62 @@ pub fn pcg4d(mut v: [u32; 4]) -> [u32; 4] {
 }
 
 #[inline(always)]
-fn mix(v: &mut [u32; 4]) {
-    v[0] = v[0].wrapping_add(v[1].wrapping_mul(v[3]));
-    v[1] = v[1].wrapping_add(v[2].wrapping_mul(v[0]));
-    v[2] = v[2].wrapping_add(v[0].wrapping_mul(v[1]));
-    v[3] = v[3].wrapping_add(v[1].wrapping_mul(v[2]));
+fn mix(v: &mut [u32x8; 4]) {
+    v[0] += v[1] * v[3];
+    v[1] += v[2] * v[0];
+    v[2] += v[0] * v[1];
+    v[3] += v[1] * v[2];
 }
 
-/// Uniform in the open interval (0, 1) from the top 24 bits of `x`.
+/// Uniform in the open interval (0, 1) from the top 24 bits of each lane.
 #[inline(always)]
-fn unit(x: u32) -> f32 {
-    ((x >> 8) as f32 + 0.5) * (1.0 / 16_777_216.0)
+fn unit(x: u32x8) -> f32x8 {
+    let top: i32x8 = bytemuck::cast(x >> 8);
+    (top.round_float() + f32x8::splat(0.5)) * f32x8::splat(1.0 / 16_777_216.0)
 }
 
 /// Natural log of `x > 0`, relative error below 1e-7 (exponent split + atanh series).
 #[inline(always)]
-fn ln(x: f32) -> f32 {
-    let bits = x.to_bits();
-    let mut exponent = ((bits >> 23) & 0xff) as u8 as i32 - 127;
-    let mut m = f32::from_bits((bits & 0x007f_ffff) | 0x3f80_0000); // in [1, 2)
-    if m > std::f32::consts::SQRT_2 {
-        m *= 0.5;
-        exponent += 1;
-    }
-    let t = (m - 1.0) / (m + 1.0);
+fn ln(x: f32x8) -> f32x8 {
+    let bits: i32x8 = bytemuck::cast(x);
+    let exponent: i32x8 = ((bits >> 23u32) & i32x8::splat(0xff)) - i32x8::splat(127);
+    let m: f32x8 = bytemuck::cast((bits & i32x8::splat(0x007f_ffff)) | i32x8::splat(0x3f80_0000));
+    // m in [1, 2); fold it into [√½, √2) so the series converges fast.
+    let high = m.simd_gt(f32x8::splat(std::f32::consts::SQRT_2));
+    let m = high.select(m * f32x8::splat(0.5), m);
+    let exponent = exponent.round_float() + high.select(f32x8::splat(1.0), f32x8::splat(0.0));
+    let one = f32x8::splat(1.0);
+    let t = (m - one) / (m + one);
     let t2 = t * t;
-    let series = 2.0 * t * (1.0 + t2 * (1.0 / 3.0 + t2 * (1.0 / 5.0 + t2 * (1.0 / 7.0))));
-    exponent as f32 * std::f32::consts::LN_2 + series
+    let c = |v: f32| f32x8::splat(v);
+    let series = c(2.0) * t * (one + t2 * (c(1.0 / 3.0) + t2 * (c(1.0 / 5.0) + t2 * c(1.0 / 7.0))));
+    exponent * c(std::f32::consts::LN_2) + series
 }
 
-/// `(cos a, sin a)` for `a` in [−π, π], absolute error below 2e-6 (half-angle Taylor series).
+/// `(cos a, sin a)` for `a` in [−π, π], absolute error below 2e-6 (half-angle Taylor series;
+/// products with reciprocals, since a vector division costs as much as the rest together).
 #[inline(always)]
-fn cos_sin(a: f32) -> (f32, f32) {
-    let h = 0.5 * a;
+fn cos_sin(a: f32x8) -> (f32x8, f32x8) {
+    let c = |v: f32| f32x8::splat(v);
+    let one = c(1.0);
+    let h = c(0.5) * a;
     let h2 = h * h;
     let s = h
-        * (1.0
-            - h2 / 6.0
-                * (1.0 - h2 / 20.0 * (1.0 - h2 / 42.0 * (1.0 - h2 / 72.0 * (1.0 - h2 / 110.0)))));
-    let c = 1.0
-        - h2 / 2.0 * (1.0 - h2 / 12.0 * (1.0 - h2 / 30.0 * (1.0 - h2 / 56.0 * (1.0 - h2 / 90.0))));
-    (1.0 - 2.0 * s * s, 2.0 * s * c)
+        * (one
+            - h2 * c(1.0 / 6.0)
+                * (one
+                    - h2 * c(1.0 / 20.0)
+                        * (one
+                            - h2 * c(1.0 / 42.0)
+                                * (one - h2 * c(1.0 / 72.0) * (one - h2 * c(1.0 / 110.0))))));
+    let co = one
+        - h2 * c(1.0 / 2.0)
+            * (one
+                - h2 * c(1.0 / 12.0)
+                    * (one
+                        - h2 * c(1.0 / 30.0)
+                            * (one - h2 * c(1.0 / 56.0) * (one - h2 * c(1.0 / 90.0)))));
+    (one - c(2.0) * s * s, c(2.0) * s * co)
 }
 
 /// Four independent standard normals for each of `LANES` consecutive samples starting at
@@ -72,16 +89,21 @@ fn cos_sin(a: f32) -> (f32, f32) {
 #[inline(always)]
 #[must_use]
 pub fn normals(seed: u32, iteration: u32, first_sample: u32, step: u32) -> [Lanes; 4] {
+    let samples = u32x8::splat(first_sample) + u32x8::from_array(std::array::from_fn(|l| l as u32));
+    let h = pcg4d([
+        samples,
+        u32x8::splat(step),
+        u32x8::splat(iteration),
+        u32x8::splat(seed),
+    ]);
     let mut out = [Lanes::splat(0.0); 4];
-    for l in 0..LANES {
-        let h = pcg4d([first_sample + l as u32, step, iteration, seed]);
-        for pair in 0..2 {
-            let r = (-2.0 * ln(unit(h[2 * pair]))).sqrt();
-            let angle = std::f32::consts::TAU * (unit(h[2 * pair + 1]) - 0.5);
-            let (c, s) = cos_sin(angle);
-            out[2 * pair].0[l] = r * c;
-            out[2 * pair + 1].0[l] = r * s;
-        }
+    for pair in 0..2 {
+        let r = (f32x8::splat(-2.0) * ln(unit(h[2 * pair]))).sqrt();
+        let angle =
+            f32x8::splat(std::f32::consts::TAU) * (unit(h[2 * pair + 1]) - f32x8::splat(0.5));
+        let (c, s) = cos_sin(angle);
+        out[2 * pair] = Lanes::from_array((r * c).to_array());
+        out[2 * pair + 1] = Lanes::from_array((r * s).to_array());
     }
     out
 }
@@ -89,17 +111,20 @@ pub fn normals(seed: u32, iteration: u32, first_sample: u32, step: u32) -> [Lane
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::LANES;
 
     #[test]
     fn approximations_are_accurate() {
         for i in 1..1000 {
             let x = i as f32 / 1000.0;
+            let ln_x = ln(f32x8::splat(x)).to_array()[0];
             assert!(
-                (ln(x) - x.ln()).abs() < 1e-6 * x.ln().abs().max(1.0),
+                (ln_x - x.ln()).abs() < 1e-6 * x.ln().abs().max(1.0),
                 "ln {x}"
             );
             let a = std::f32::consts::PI * (2.0 * x - 1.0);
-            let (c, s) = cos_sin(a);
+            let (c, s) = cos_sin(f32x8::splat(a));
+            let (c, s) = (c.to_array()[0], s.to_array()[0]);
             assert!(
                 (c - a.cos()).abs() < 2e-6 && (s - a.sin()).abs() < 2e-6,
                 "sincos {a}"
@@ -113,7 +138,7 @@ mod tests {
         for step in 0..50 {
             for block in 0..200 {
                 for lanes in normals(7, 3, block * LANES as u32, step) {
-                    for v in lanes.0 {
+                    for v in lanes.to_array() {
                         let v = f64::from(v);
                         sum += v;
                         sq += v * v;
