@@ -34,8 +34,9 @@ use crate::track::Track;
 /// Variables of one shooting interval: its start state, its input and its segment's duration.
 const NZ: usize = STATE_DIM + INPUT_DIM + 1;
 
-/// CPC's ramp-up: near the start the limits grow linearly with the distance flown along the
-/// waypoint polyline, from a gentler value to the full one.
+/// CPC's ramp-up: near the start the limits grow linearly along the waypoint polyline, from a
+/// gentler value to the full one. As in CPC, node `k` of `N` stands for `k · L / N` metres of the
+/// polyline's length `L`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Ramp {
     /// Distance over which the limits reach their full values, m.
@@ -167,7 +168,7 @@ struct Layout {
     per_segment: Vec<usize>,
     /// Node index ending each segment.
     segment_end: Vec<usize>,
-    /// Distance along the waypoint polyline at each node, m (for the ramp-up).
+    /// Ramp-up coordinate of each node, m of the waypoint polyline (see `PlanProblem::layout`).
     distance_at: Vec<f64>,
 }
 
@@ -351,18 +352,19 @@ impl PlanProblem {
         let per_segment = per_segment.to_vec();
         let mut segment_of = Vec::new();
         let mut segment_end = Vec::new();
-        let mut distance_at = vec![0.0];
-        let mut travelled = 0.0;
-        for (s, (&n_s, &len)) in per_segment.iter().zip(&lengths).enumerate() {
-            for i in 0..n_s {
-                segment_of.push(s);
-                distance_at.push(travelled + len * (i + 1) as f64 / n_s as f64);
-            }
-            travelled += len;
+        for (s, &n_s) in per_segment.iter().enumerate() {
+            segment_of.extend(std::iter::repeat_n(s, n_s));
             segment_end.push(segment_of.len());
         }
+        let n = segment_of.len();
+        // CPC's ramp coordinate: node k counts as k · L / N metres of the polyline of length L,
+        // its N nodes being uniform in time. The final mesh is spread by time, so this is the
+        // same measure; the distance actually flown lags it while the drone speeds up, and
+        // ramping over that was 0.5 s slower than CPC (18.10 s).
+        let length: f64 = lengths.iter().sum();
+        let distance_at = (0..=n).map(|k| length * k as f64 / n as f64).collect();
         Layout {
-            n: segment_of.len(),
+            n,
             segment_of,
             per_segment,
             segment_end,
@@ -1075,6 +1077,26 @@ fn finish(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn ramp_follows_cpcs_node_coordinate() {
+        // CPC counts node k of N as k · L / N metres: the limits reach their full values at node
+        // 35 N / L, whatever the segments' lengths, and grow linearly in the node index before.
+        let p = PlanProblem::cpc_split_s();
+        let layout = p.layout(&p.spread(&p.segment_lengths()));
+        let length: f64 = p.segment_lengths().iter().sum();
+        let (_, hi) = p.bounds(&layout);
+        let rate_xy = |k: usize| hi[layout.x(k) + W];
+        let node_at = |m: f64| (m / length * layout.n as f64).round() as usize;
+        assert!((rate_xy(0) - 4.5).abs() < 1e-12);
+        let half = node_at(17.5);
+        let expected = 4.5 + (15.0 - 4.5) * (half as f64 * length / layout.n as f64) / 35.0;
+        assert!((rate_xy(half) - expected).abs() < 1e-9, "{}", rate_xy(half));
+        let full = node_at(35.0) + 1;
+        assert!((rate_xy(full) - 15.0).abs() < 1e-12);
+        assert!((hi[layout.x(full) + T] - p.quad.thrust_max_n).abs() < 1e-12);
+        assert!(rate_xy(full - 2) < 15.0);
+    }
 
     #[test]
     fn psd_projection_keeps_psd_and_drops_negative_directions() {
