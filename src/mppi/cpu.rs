@@ -1,6 +1,6 @@
-//! The CPU backend: samples advanced `LANES` at a time in structure-of-arrays form (vectorised
-//! by the compiler), blocks of lanes in parallel with rayon, and a weighted update summed over
-//! fixed chunks so the result does not depend on the thread count.
+//! The CPU backend: samples advanced `LANES` at a time in structure-of-arrays form (one SIMD
+//! register per state component), blocks of lanes in parallel with rayon, and a weighted update
+//! summed over fixed chunks so the result does not depend on the thread count.
 
 use rayon::prelude::*;
 
