@@ -131,6 +131,20 @@ fn choose_in_menu(
     harness.run_steps(2);
 }
 
+/// Runs `steps` frames and checks the race clock moved: the window is still flying.
+fn assert_still_flying(
+    harness: &mut egui_kittest::Harness<'_, mppi_racing::viewer::app::RaceApp>,
+    steps: usize,
+    what: &str,
+) {
+    let t = harness.state().race_time_s();
+    harness.run_steps(steps);
+    assert!(
+        harness.state().race_time_s() > t,
+        "{what}: the race stopped at {t} s"
+    );
+}
+
 #[test]
 fn the_window_flies_with_the_fan_and_its_panels() {
     if !have_gpu() {
@@ -197,11 +211,9 @@ fn a_tuning_slider_retunes_the_running_controller() {
         .set_value_accesskit(3.0);
     harness.run_steps(2);
     // The running controller has them at the next control step, without a restart.
-    let t = harness.state().race_time_s();
     assert_eq!(harness.state().mppi_params().horizon, 30);
     assert!((harness.state().mppi_params().lambda - 3.0).abs() < 1e-9);
-    harness.run_steps(2);
-    assert!(harness.state().race_time_s() > t, "still flying");
+    assert_still_flying(&mut harness, 2, "after the retune");
 }
 
 #[test]
@@ -225,9 +237,7 @@ fn the_solver_menu_switches_to_the_ocp_and_refuses_the_gate_objective() {
     choose_in_menu(&mut harness, "objective", "contouring");
     choose_in_menu(&mut harness, "solver", "OCP (SQP-RTI, CPU)");
     assert_eq!(harness.state().solver(), SolverKind::Ocp);
-    let t = harness.state().race_time_s();
-    harness.run_steps(5);
-    assert!(harness.state().race_time_s() > t);
+    assert_still_flying(&mut harness, 5, "on the OCP");
     assert!(harness.query_by_label_contains("QP solved").is_some());
 }
 
@@ -241,9 +251,7 @@ fn the_backend_menu_moves_mppi_to_the_cpu_mid_race() {
     harness.run_steps(3);
     choose_in_menu(&mut harness, "MPPI backend", "CPU (lanes + rayon)");
     assert!(harness.query_by_label_contains("mppi on cpu").is_some());
-    let t = harness.state().race_time_s();
-    harness.run_steps(3);
-    assert!(harness.state().race_time_s() > t, "still flying on the CPU");
+    assert_still_flying(&mut harness, 3, "on the CPU");
 }
 
 #[test]
