@@ -290,7 +290,7 @@ pub fn rk4<S: Real>(c: &Constants<S>, x: &State<S>, u: &Input<S>, h: S) -> State
     let sixth = h / S::cst(6.0);
     let two = S::cst(2.0);
     let mut next: State<S> =
-        std::array::from_fn(|i| x[i] + sixth * (k1[i] + two * (k2[i] + k3[i]) + k4[i]));
+        each_component(|i| x[i] + sixth * (k1[i] + two * (k2[i] + k3[i]) + k4[i]));
     let norm = (next[Q] * next[Q]
         + next[Q + 1] * next[Q + 1]
         + next[Q + 2] * next[Q + 2]
@@ -306,7 +306,32 @@ pub fn rk4<S: Real>(c: &Constants<S>, x: &State<S>, u: &Input<S>, h: S) -> State
 /// `x + h k`.
 #[inline(always)]
 fn axpy<S: Real>(x: &State<S>, k: &State<S>, h: S) -> State<S> {
-    std::array::from_fn(|i| x[i] + h * k[i])
+    each_component(|i| x[i] + h * k[i])
+}
+
+/// The state `[f(0), …, f(16)]`, written out: `std::array::from_fn` stays a loop over memory
+/// in the lanes' RK4 step, which then keeps every stage on the stack.
+#[inline(always)]
+fn each_component<S>(f: impl Fn(usize) -> S) -> State<S> {
+    [
+        f(0),
+        f(1),
+        f(2),
+        f(3),
+        f(4),
+        f(5),
+        f(6),
+        f(7),
+        f(8),
+        f(9),
+        f(10),
+        f(11),
+        f(12),
+        f(13),
+        f(14),
+        f(15),
+        f(16),
+    ]
 }
 
 #[cfg(test)]

@@ -7,7 +7,7 @@ use rayon::prelude::*;
 use super::{AUX_NOISE_KEY, Backend, Job, MIX, Samples, Stats};
 use crate::gpu::GpuError;
 use crate::model::{
-    Constants, INPUT_DIM, Input, LANES, Lanes, QuadParams, STATE_DIM, State, rk4_step,
+    Constants, INPUT_DIM, Input, LANES, Lanes, QuadParams, Real, STATE_DIM, State, rk4_step,
 };
 use crate::mppi::normals;
 use crate::objective::Rollout;
@@ -18,10 +18,12 @@ const REDUCE_CHUNK: usize = 256;
 /// MPPI sampling, rollouts and update on the CPU.
 pub struct CpuBackend {
     model: Constants<Lanes>,
-    /// Effective inputs of every sample, sample-major: `M × K`.
-    sampled: Vec<Input<f32>>,
-    /// The auxiliary input of every sample, `M × K` (zeros without one).
-    sampled_aux: Vec<f32>,
+    /// Effective inputs of every block of `LANES` samples, block-major: `M / LANES × K`, lane
+    /// `l` of a block holding its sample `l` (the layout the rollout produces and the SIMD
+    /// update reads, so neither transposes).
+    sampled: Vec<Input<Lanes>>,
+    /// The auxiliary input of every block, `M / LANES × K` (zeros without one).
+    sampled_aux: Vec<Lanes>,
     costs: Vec<f64>,
 }
 
@@ -42,9 +44,10 @@ impl CpuBackend {
         let params = job.params;
         let k_len = params.horizon;
         let m = params.padded_samples();
-        self.sampled.resize(m * k_len, [0.0; INPUT_DIM]);
+        let zero = Lanes::splat(0.0);
+        self.sampled.resize(m / LANES * k_len, [zero; INPUT_DIM]);
         // Sized the same with or without an auxiliary input, so blocks line up (it is small).
-        self.sampled_aux.resize(m * k_len, 0.0);
+        self.sampled_aux.resize(m / LANES * k_len, zero);
         let aux_len = if job.aux.is_some() { k_len } else { 0 };
         self.costs.resize(m, 0.0);
         let dt = Lanes::splat(params.dt_s as f32);
@@ -56,29 +59,30 @@ impl CpuBackend {
 
         if let Some(a) = job.aux {
             // Sampled like the rotor inputs, clamped to its range; sample 0 is the nominal.
+            let (lo, hi, sigma) = (
+                Lanes::splat(a.min),
+                Lanes::splat(a.max),
+                Lanes::splat(a.sigma),
+            );
             self.sampled_aux
-                .par_chunks_mut(LANES * k_len)
+                .par_chunks_mut(k_len)
                 .enumerate()
                 .for_each(|(block, aux_block)| {
                     let first = (block * LANES) as u32;
-                    for k in 0..k_len {
-                        let n = normals(seed, iteration ^ AUX_NOISE_KEY, first, (k / hold) as u32)
-                            [0]
-                        .to_array();
-                        for l in 0..LANES {
-                            let noise = if first == 0 && l == 0 {
-                                0.0
-                            } else {
-                                n[l] * a.sigma
-                            };
-                            aux_block[l * k_len + k] = (aux_nominal[k] + noise).clamp(a.min, a.max);
-                        }
+                    for (k, out) in aux_block.iter_mut().enumerate() {
+                        let n = normals(seed, iteration ^ AUX_NOISE_KEY, first, (k / hold) as u32);
+                        let v = nominal_in_lane_0(
+                            first,
+                            Lanes::splat(aux_nominal[k]) + n[0] * sigma,
+                            aux_nominal[k],
+                        );
+                        *out = v.clamp_to(lo, hi);
                     }
                 });
         }
         let sampled_aux = &self.sampled_aux;
         self.sampled
-            .par_chunks_mut(LANES * k_len)
+            .par_chunks_mut(k_len)
             .zip(self.costs.par_chunks_mut(LANES))
             .enumerate()
             .for_each_init(
@@ -86,9 +90,11 @@ impl CpuBackend {
                     (
                         vec![[Lanes::splat(0.0); STATE_DIM]; k_len + 1],
                         vec![vec![[0f32; STATE_DIM]; k_len + 1]; LANES],
+                        vec![vec![[0f32; INPUT_DIM]; k_len]; LANES],
+                        vec![vec![0f32; aux_len]; LANES],
                     )
                 },
-                |(lane_states, states), (block, (inputs, costs))| {
+                |(lane_states, states, lane_inputs, lane_aux), (block, (inputs, costs))| {
                     let first = (block * LANES) as u32;
                     lane_states[0] = x0_lanes;
                     for k in 0..k_len {
@@ -98,32 +104,35 @@ impl CpuBackend {
                                 + n[1] * Lanes::splat(sigma[1] * MIX[0][r])
                                 + n[2] * Lanes::splat(sigma[2] * MIX[1][r])
                                 + n[3] * Lanes::splat(sigma[3] * MIX[2][r]);
-                            let v = Lanes::splat(nominal[k][r]) + noise;
-                            if first == 0 {
-                                // Sample 0 is the nominal itself.
-                                let mut lanes = v.to_array();
-                                lanes[0] = nominal[k][r];
-                                Lanes::from_array(lanes)
-                            } else {
-                                v
-                            }
+                            nominal_in_lane_0(
+                                first,
+                                Lanes::splat(nominal[k][r]) + noise,
+                                nominal[k][r],
+                            )
                         });
                         let (next, acted) = rk4_step(model, &lane_states[k], &u, dt);
                         lane_states[k + 1] = next;
-                        let acted = acted.map(Lanes::to_array);
-                        for l in 0..LANES {
-                            inputs[l * k_len + k] = std::array::from_fn(|r| acted[r][l]);
-                        }
+                        inputs[k] = acted;
                     }
                     for (k, x) in lane_states.iter().enumerate() {
                         unpack_state(x, k, states);
                     }
+                    for (k, u) in inputs.iter().enumerate() {
+                        let u = u.map(Lanes::to_array);
+                        for (l, seq) in lane_inputs.iter_mut().enumerate() {
+                            seq[k] = std::array::from_fn(|r| u[r][l]);
+                        }
+                    }
+                    for (k, v) in sampled_aux[block * k_len..][..aux_len].iter().enumerate() {
+                        for (seq, value) in lane_aux.iter_mut().zip(v.to_array()) {
+                            seq[k] = value;
+                        }
+                    }
                     for l in 0..LANES {
-                        let states = &states[l];
                         let rollout = Rollout {
-                            states,
-                            inputs: &inputs[l * k_len..(l + 1) * k_len],
-                            aux: &sampled_aux[(first as usize + l) * k_len..][..aux_len],
+                            states: &states[l],
+                            inputs: &lane_inputs[l],
+                            aux: &lane_aux[l],
                         };
                         costs[l] = feasibility.cost(&rollout) + objective.cost(&rollout);
                     }
@@ -134,41 +143,56 @@ impl CpuBackend {
     /// Softmax weights of the sampled costs at temperature λ, and the weighted-average update.
     fn update_nominal(&self, job: &Job<'_>, nominal: &mut [Input<f32>], aux: &mut [f32]) -> Stats {
         let k_len = job.params.horizon;
-        let costs = &self.costs[..job.params.samples];
-        let min_cost = costs.iter().copied().fold(f64::INFINITY, f64::min);
+        let samples = job.params.samples;
+        let min_cost = self.costs[..samples]
+            .iter()
+            .copied()
+            .fold(f64::INFINITY, f64::min);
         let inv_lambda = 1.0 / job.params.lambda;
+        let weight = |sample: usize, c: f64| {
+            if sample < samples && c.is_finite() {
+                (-(c - min_cost) * inv_lambda).exp()
+            } else {
+                0.0 // padding of the last block, or a rollout that blew up
+            }
+        };
         // Partial sums over fixed chunks, added in order: the result does not depend on how
-        // rayon splits the work, so a seed fixes the run whatever the thread count.
+        // rayon splits the work, so a seed fixes the run whatever the thread count. Within a
+        // chunk each lane sums its own samples in `f32` (at most REDUCE_CHUNK / LANES terms of
+        // weights in [0, 1]); the lanes and the chunks are then added in `f64`.
         // Each weighted step holds the rotor inputs and the auxiliary input (zero without one,
         // and then its buffer is not read).
         let has_aux = job.aux.is_some();
-        let partials: Vec<(f64, f64, Vec<[f64; INPUT_DIM + 1]>)> = costs
+        let blocks_per_chunk = REDUCE_CHUNK / LANES;
+        let partials: Vec<(f64, f64, Vec<[Lanes; INPUT_DIM + 1]>)> = self
+            .costs
             .par_chunks(REDUCE_CHUNK)
-            .zip(self.sampled.par_chunks(REDUCE_CHUNK * k_len))
-            .zip(self.sampled_aux.par_chunks(REDUCE_CHUNK * k_len))
-            .map(|((chunk_costs, chunk_inputs), chunk_aux)| {
+            .zip(self.sampled.par_chunks(blocks_per_chunk * k_len))
+            .zip(self.sampled_aux.par_chunks(blocks_per_chunk * k_len))
+            .enumerate()
+            .map(|(chunk, ((chunk_costs, chunk_inputs), chunk_aux))| {
                 let (mut s, mut s2) = (0.0f64, 0.0f64);
-                let mut acc = vec![[0.0f64; INPUT_DIM + 1]; k_len];
-                for ((&c, seq), aux_seq) in chunk_costs
-                    .iter()
+                let mut acc = vec![[Lanes::splat(0.0); INPUT_DIM + 1]; k_len];
+                for (b, ((block_costs, seq), aux_seq)) in chunk_costs
+                    .chunks(LANES)
                     .zip(chunk_inputs.chunks(k_len))
                     .zip(chunk_aux.chunks(k_len))
+                    .enumerate()
                 {
-                    let w = if c.is_finite() {
-                        (-(c - min_cost) * inv_lambda).exp()
-                    } else {
-                        0.0
-                    };
-                    s += w;
-                    s2 += w * w;
+                    let first = chunk * REDUCE_CHUNK + b * LANES;
+                    let w: [f64; LANES] =
+                        std::array::from_fn(|l| weight(first + l, block_costs[l]));
+                    s += w.iter().sum::<f64>();
+                    s2 += w.iter().map(|w| w * w).sum::<f64>();
+                    let w = Lanes::from_array(w.map(|w| w as f32));
                     for (a, u) in acc.iter_mut().zip(seq) {
                         for i in 0..INPUT_DIM {
-                            a[i] += w * f64::from(u[i]);
+                            a[i] = a[i] + w * u[i];
                         }
                     }
                     if has_aux {
                         for (a, &e) in acc.iter_mut().zip(aux_seq) {
-                            a[INPUT_DIM] += w * f64::from(e);
+                            a[INPUT_DIM] = a[INPUT_DIM] + w * e;
                         }
                     }
                 }
@@ -182,7 +206,7 @@ impl CpuBackend {
             sum_sq += s2;
             for (a, b) in weighted.iter_mut().zip(acc) {
                 for i in 0..=INPUT_DIM {
-                    a[i] += b[i];
+                    a[i] += b[i].to_array().iter().map(|&v| f64::from(v)).sum::<f64>();
                 }
             }
         }
@@ -204,6 +228,18 @@ impl CpuBackend {
                 0.0
             },
         }
+    }
+}
+
+/// `v` with lane 0 replaced by `nominal` in the first block: sample 0 is the nominal itself.
+#[inline(always)]
+fn nominal_in_lane_0(first_sample: u32, v: Lanes, nominal: f32) -> Lanes {
+    if first_sample == 0 {
+        let mut lanes = v.to_array();
+        lanes[0] = nominal;
+        Lanes::from_array(lanes)
+    } else {
+        v
     }
 }
 
@@ -248,9 +284,15 @@ impl Backend for CpuBackend {
     }
 
     fn samples(&mut self, samples: usize, horizon: usize) -> Result<Samples, GpuError> {
+        let samples = samples.min(self.costs.len());
+        let mut inputs = Vec::with_capacity(samples * horizon);
+        for s in 0..samples {
+            let block = &self.sampled[s / LANES * horizon..][..horizon];
+            inputs.extend(block.iter().map(|u| u.map(|r| r.to_array()[s % LANES])));
+        }
         Ok(Samples {
-            costs: self.costs[..samples.min(self.costs.len())].to_vec(),
-            inputs: self.sampled[..(samples * horizon).min(self.sampled.len())].to_vec(),
+            costs: self.costs[..samples].to_vec(),
+            inputs,
         })
     }
 }
