@@ -9,7 +9,7 @@ mod dual;
 mod real;
 
 pub use dual::{Dual, Value, hessian_of_weighted, jacobian};
-pub use real::{LANES, Lanes, Real};
+pub use real::{LANES, LaneMask, Lanes, Real};
 
 use glam::DVec3;
 use serde::{Deserialize, Serialize};

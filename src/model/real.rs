@@ -107,6 +107,73 @@ impl Lanes {
     pub fn to_array(self) -> [f32; LANES] {
         self.0.to_array()
     }
+
+    /// Lane `l`.
+    #[inline(always)]
+    #[must_use]
+    pub fn lane(self, l: usize) -> f32 {
+        self.0.to_array()[l]
+    }
+
+    /// `self` with lane `l` replaced by `value`.
+    #[inline(always)]
+    #[must_use]
+    pub fn with_lane(self, l: usize, value: f32) -> Self {
+        let mut a = self.0.to_array();
+        a[l] = value;
+        Self::from_array(a)
+    }
+
+    /// Absolute values.
+    #[inline(always)]
+    #[must_use]
+    pub fn abs(self) -> Self {
+        Self(self.0.abs())
+    }
+
+    /// Lanes where `self < other`.
+    #[inline(always)]
+    #[must_use]
+    pub fn lt(self, other: Self) -> LaneMask {
+        LaneMask(self.0.simd_lt(other.0))
+    }
+
+    /// Lanes where `self <= other`.
+    #[inline(always)]
+    #[must_use]
+    pub fn le(self, other: Self) -> LaneMask {
+        LaneMask(self.0.simd_le(other.0))
+    }
+
+    /// `if_true` in the lanes of `mask`, `if_false` in the others (branch-free `if`).
+    #[inline(always)]
+    #[must_use]
+    pub fn select(mask: LaneMask, if_true: Self, if_false: Self) -> Self {
+        Self(mask.0.select(if_true.0, if_false.0))
+    }
+}
+
+/// The per-lane truth value of a comparison of [`Lanes`].
+#[derive(Clone, Copy, Debug)]
+pub struct LaneMask(f32x8);
+
+impl LaneMask {
+    /// The mask of the lanes whose bit is set in `bits` (lane `l` is bit `l`).
+    #[inline(always)]
+    #[must_use]
+    pub fn from_bits(bits: u32) -> Self {
+        Self(
+            f32x8::from_array(std::array::from_fn(|l| (bits >> l & 1) as f32))
+                .simd_eq(f32x8::splat(1.0)),
+        )
+    }
+
+    /// One bit per lane, lane `l` in bit `l`.
+    #[inline(always)]
+    #[must_use]
+    pub fn bits(self) -> u32 {
+        self.0.to_bitmask()
+    }
 }
 
 macro_rules! lanes_binop {

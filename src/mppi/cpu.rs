@@ -114,27 +114,33 @@ impl CpuBackend {
                         lane_states[k + 1] = next;
                         inputs[k] = acted;
                     }
-                    for (k, x) in lane_states.iter().enumerate() {
-                        unpack_state(x, k, states);
-                    }
-                    for (k, u) in inputs.iter().enumerate() {
-                        let u = u.map(Lanes::to_array);
-                        for (l, seq) in lane_inputs.iter_mut().enumerate() {
-                            seq[k] = std::array::from_fn(|r| u[r][l]);
+                    let feasible = feasibility.lane_costs(lane_states);
+                    let task = objective.lane_costs(lane_states).unwrap_or_else(|| {
+                        // No SIMD form: each lane's rollout on its own.
+                        for (k, x) in lane_states.iter().enumerate() {
+                            unpack_state(x, k, states);
                         }
-                    }
-                    for (k, v) in sampled_aux[block * k_len..][..aux_len].iter().enumerate() {
-                        for (seq, value) in lane_aux.iter_mut().zip(v.to_array()) {
-                            seq[k] = value;
+                        for (k, u) in inputs.iter().enumerate() {
+                            let u = u.map(Lanes::to_array);
+                            for (l, seq) in lane_inputs.iter_mut().enumerate() {
+                                seq[k] = std::array::from_fn(|r| u[r][l]);
+                            }
                         }
-                    }
-                    for l in 0..LANES {
-                        let rollout = Rollout {
-                            states: &states[l],
-                            inputs: &lane_inputs[l],
-                            aux: &lane_aux[l],
-                        };
-                        costs[l] = feasibility.cost(&rollout) + objective.cost(&rollout);
+                        for (k, v) in sampled_aux[block * k_len..][..aux_len].iter().enumerate() {
+                            for (seq, value) in lane_aux.iter_mut().zip(v.to_array()) {
+                                seq[k] = value;
+                            }
+                        }
+                        std::array::from_fn(|l| {
+                            objective.cost(&Rollout {
+                                states: &states[l],
+                                inputs: &lane_inputs[l],
+                                aux: &lane_aux[l],
+                            })
+                        })
+                    });
+                    for (c, (f, t)) in costs.iter_mut().zip(feasible.into_iter().zip(task)) {
+                        *c = f + t;
                     }
                 },
             );
@@ -235,9 +241,7 @@ impl CpuBackend {
 #[inline(always)]
 fn nominal_in_lane_0(first_sample: u32, v: Lanes, nominal: f32) -> Lanes {
     if first_sample == 0 {
-        let mut lanes = v.to_array();
-        lanes[0] = nominal;
-        Lanes::from_array(lanes)
+        v.with_lane(0, nominal)
     } else {
         v
     }

@@ -7,9 +7,8 @@
 use glam::DVec3;
 use serde::{Deserialize, Serialize};
 
-use super::Rollout;
-use crate::model::{QuadParams, W};
-use crate::track::{Crossing, GateFrame};
+use crate::model::{LANES, Lanes, P, QuadParams, Real, State, W};
+use crate::track::{Crossing, GateFrame, LaneFrame, lane_point};
 
 /// Weights of the feasibility costs (in the objective's cost units).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -42,6 +41,8 @@ pub struct Feasibility {
     params: FeasibilityParams,
     body_rate_max: f64,
     frames: Vec<GateFrame>,
+    /// The frames in SIMD lanes.
+    lane_frames: Vec<LaneFrame>,
     /// Indices of the gates a rollout of this iteration can reach.
     nearby: Vec<usize>,
 }
@@ -53,6 +54,7 @@ impl Feasibility {
         Self {
             params,
             body_rate_max: quad.body_rate_max_rad_s,
+            lane_frames: frames.iter().map(LaneFrame::new).collect(),
             frames,
             nearby: Vec::new(),
         }
@@ -89,47 +91,72 @@ impl Feasibility {
         }
     }
 
-    /// The feasibility cost of one rollout.
+    /// The feasibility costs of `LANES` rollouts at once (lane `l` of `states[k]` is step `k`
+    /// of rollout `l`): the smooth terms in SIMD lanes, the frame test one lane at a time
+    /// where a path changes side of a gate's plane.
     #[must_use]
-    pub fn cost(&self, rollout: &Rollout<'_>) -> f64 {
+    pub fn lane_costs(&self, states: &[State<Lanes>]) -> [f64; LANES] {
         let p = &self.params;
-        let mut cost = 0.0;
-        let mut crashed = false;
-        let (mut lo, mut hi) = (rollout.position(0), rollout.position(0));
-        for (k, s) in rollout.states.iter().enumerate().skip(1) {
+        let splat = |v: f64| Lanes::splat(v as f32);
+        let zero = Lanes::splat(0.0);
+        let (rate_max, rate_weight) = (splat(self.body_rate_max), splat(p.body_rate_weight));
+        let (margin, ground_weight) = (splat(p.ground_margin_m), splat(p.ground_weight));
+        let position = |s: &State<Lanes>| [s[P], s[P + 1], s[P + 2]];
+        let mut cost = zero;
+        let mut crashed = 0u32;
+        let (mut lo, mut hi) = (position(&states[0]), position(&states[0]));
+        for s in &states[1..] {
             for &rate in &s[W..W + 3] {
-                let excess = (f64::from(rate).abs() - self.body_rate_max).max(0.0);
-                cost += p.body_rate_weight * excess * excess;
+                let excess = (rate.abs() - rate_max).max(zero);
+                cost = cost + rate_weight * excess * excess;
             }
-            let b = rollout.position(k);
-            (lo, hi) = (lo.min(b), hi.max(b));
-            let below = (p.ground_margin_m - b.z).max(0.0);
-            cost += p.ground_weight * below * below;
-            crashed |= b.z < 0.0;
+            let b = position(s);
+            for i in 0..3 {
+                (lo[i], hi[i]) = (lo[i].min(b[i]), hi[i].max(b[i]));
+            }
+            let below = (margin - b[2]).max(zero);
+            cost = cost + ground_weight * below * below;
+            crashed |= b[2].lt(zero).bits();
         }
         // Gate by gate, carrying each point's signed distance to the next segment: the full
-        // crossing test runs only where the path changes side of a gate's plane. A path inside
+        // crossing test runs only where a path changes side of a gate's plane. A path inside
         // its bounding box cannot touch a frame whose bounding sphere misses that box.
         for &g in &self.nearby {
-            let frame = &self.frames[g];
-            if frame.center.clamp(lo, hi).distance_squared(frame.center) > frame.outer_radius2() {
+            let (frame, lanes) = (&self.frames[g], &self.lane_frames[g]);
+            let center = frame.center.to_array().map(splat);
+            let gap: [Lanes; 3] =
+                std::array::from_fn(|i| center[i].max(lo[i]).min(hi[i]) - center[i]);
+            let reach = splat(frame.outer_radius2());
+            let near = (gap[0] * gap[0] + gap[1] * gap[1] + gap[2] * gap[2])
+                .le(reach)
+                .bits();
+            if near & !crashed == 0 {
                 continue;
             }
-            let mut a = rollout.position(0);
-            let mut sa = frame.signed_distance(a);
-            for k in 1..rollout.states.len() {
-                let b = rollout.position(k);
-                let sb = frame.signed_distance(b);
-                if (sa < 0.0) != (sb < 0.0) {
-                    crashed |= frame.classify_signed(a, b, sa, sb) == Crossing::Frame;
+            let mut a = position(&states[0]);
+            let mut sa = lanes.signed_distance(&a);
+            for s in &states[1..] {
+                let b = position(s);
+                let sb = lanes.signed_distance(&b);
+                let crossed = (sa.lt(zero).bits() ^ sb.lt(zero).bits()) & near & !crashed;
+                for l in (0..LANES).filter(|&l| crossed >> l & 1 == 1) {
+                    let (pa, pb) = (lane_point(&a, l), lane_point(&b, l));
+                    let (sa, sb) = (f64::from(sa.lane(l)), f64::from(sb.lane(l)));
+                    if frame.classify_signed(pa, pb, sa, sb) == Crossing::Frame {
+                        crashed |= 1 << l;
+                    }
                 }
                 (a, sa) = (b, sb);
             }
         }
-        if crashed {
-            cost + p.crash_penalty
-        } else {
-            cost
-        }
+        let cost = cost.to_array();
+        std::array::from_fn(|l| {
+            let crash = if crashed >> l & 1 == 1 {
+                p.crash_penalty
+            } else {
+                0.0
+            };
+            f64::from(cost[l]) + crash
+        })
     }
 }

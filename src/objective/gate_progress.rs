@@ -17,8 +17,8 @@ use glam::DVec3;
 use serde::{Deserialize, Serialize};
 
 use super::{IterationContext, Objective, Rollout};
-use crate::model::position_of;
-use crate::track::{Crossing, GateFrame};
+use crate::model::{LANES, LaneMask, Lanes, P, Real, State, position_of};
+use crate::track::{Crossing, GateFrame, LaneFrame, LanePoint, lane_point};
 
 /// How the `Q_near` term measures nearness to the current gate.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -110,6 +110,8 @@ impl Default for GateProgressParams {
 pub struct GateProgress {
     params: GateProgressParams,
     frames: Vec<GateFrame>,
+    /// The frames in SIMD lanes, for [`GateProgress::evaluate_lanes`].
+    lane_frames: Vec<LaneFrame>,
     /// Gates passed so far by the real quadrotor; the target is `passed % gates`.
     passed: usize,
     last_position: Option<DVec3>,
@@ -125,6 +127,7 @@ impl GateProgress {
     pub fn new(params: GateProgressParams, frames: Vec<GateFrame>) -> Self {
         Self {
             params,
+            lane_frames: frames.iter().map(LaneFrame::new).collect(),
             frames,
             passed: 0,
             last_position: None,
@@ -147,77 +150,145 @@ impl GateProgress {
     /// The potential whose decrease is progress: (squared, as in paper eq. 7, or scaled) distance
     /// to the gate centre, or, with `detour_behind`, along the way around the frame for states
     /// behind the gate.
-    fn potential(&self, frame: &GateFrame, p: DVec3) -> f64 {
+    #[inline(always)]
+    fn potential(&self, frame: &LaneFrame, p: &LanePoint) -> Lanes {
         let distance = if self.params.detour_behind {
-            frame.distance_from_front(p, DETOUR_CLEARANCE_M)
+            frame.distance_from_front(p, DETOUR_CLEARANCE_M as f32)
         } else {
-            p.distance(frame.center)
+            let d = frame.offset(p);
+            (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt()
         };
         match self.params.progress {
             ProgressMeasure::Squared => distance * distance,
-            ProgressMeasure::Linear => self.params.linear_progress_weight * distance,
-        }
-    }
-
-    fn near_cost(&self, frame: &GateFrame, p: DVec3) -> f64 {
-        let r = self.params.near_threshold_m;
-        let d = p - frame.center;
-        let d2 = d.length_squared();
-        if self.params.q_near == 0.0 || d2 >= r * r {
-            return 0.0;
-        }
-        match self.params.q_near_mode {
-            QNearMode::Distance => self.params.q_near * d2,
-            QNearMode::Lateral => {
-                let axial = frame.normal.dot(d);
-                if axial >= 0.0 {
-                    return 0.0;
-                }
-                let lateral2 = d2 - axial * axial;
-                self.params.q_near * (1.0 - d2 / (r * r)) * lateral2
+            ProgressMeasure::Linear => {
+                Lanes::splat(self.params.linear_progress_weight as f32) * distance
             }
         }
     }
 
-    /// The cost of a rollout and the number of gates it passes (with its target switches).
+    #[inline(always)]
+    fn near_cost(&self, frame: &LaneFrame, p: &LanePoint) -> Lanes {
+        let zero = Lanes::splat(0.0);
+        if self.params.q_near == 0.0 {
+            return zero;
+        }
+        let q = Lanes::splat(self.params.q_near as f32);
+        let r = self.params.near_threshold_m as f32;
+        let r2 = Lanes::splat(r * r);
+        let d = frame.offset(p);
+        let d2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+        let cost = match self.params.q_near_mode {
+            QNearMode::Distance => q * d2,
+            QNearMode::Lateral => {
+                // Only in front of the gate, fading to zero at the threshold.
+                let axial = frame.axial(&d);
+                let lateral2 = d2 - axial * axial;
+                let faded = q * (Lanes::splat(1.0) - d2 / r2) * lateral2;
+                Lanes::select(axial.lt(zero), faded, zero)
+            }
+        };
+        Lanes::select(d2.lt(r2), cost, zero)
+    }
+
+    /// `f` of each lane's own target gate, `ahead[l]` gates past the race's: one evaluation
+    /// when every lane flies to the same gate (nearly always), else one per target, blended.
+    #[inline(always)]
+    fn per_target<const N: usize>(
+        &self,
+        ahead: &[usize; LANES],
+        f: impl Fn(&LaneFrame) -> [Lanes; N],
+    ) -> [Lanes; N] {
+        let frame = |j: usize| &self.lane_frames[(self.passed + j) % self.frames.len()];
+        let (lo, hi) = (ahead.iter().min(), ahead.iter().max());
+        let (Some(&lo), Some(&hi)) = (lo, hi) else {
+            unreachable!("LANES > 0")
+        };
+        let mut out = f(frame(lo));
+        for j in lo + 1..=hi {
+            let bits = (0..LANES)
+                .filter(|&l| ahead[l] == j)
+                .fold(0, |b, l| b | 1 << l);
+            if bits != 0 {
+                let mask = LaneMask::from_bits(bits);
+                let v = f(frame(j));
+                for (o, v) in out.iter_mut().zip(v) {
+                    *o = Lanes::select(mask, v, *o);
+                }
+            }
+        }
+        out
+    }
+
+    /// The cost of a rollout and the number of gates it passes (with its target switches):
+    /// [`GateProgress::evaluate_lanes`] of the rollout in every lane.
     #[must_use]
     pub fn evaluate(&self, rollout: &Rollout<'_>) -> (f64, usize) {
-        let mut passes = self.passed;
-        let mut cost = 0.0;
-        let mut frame = self.frame(passes);
-        let mut a = rollout.position(0);
+        let lanes: Vec<State<Lanes>> = rollout.states.iter().map(|s| s.map(Lanes::splat)).collect();
+        let (costs, passes) = self.evaluate_lanes(&lanes);
+        (costs[0], passes[0])
+    }
+
+    /// The costs of `LANES` rollouts at once (lane `l` of `states[k]` is step `k` of rollout
+    /// `l`) and the number of gates each passes. The smooth terms run in SIMD lanes; the few
+    /// steps that change side of a lane's target plane are classified one lane at a time.
+    #[must_use]
+    pub fn evaluate_lanes(&self, states: &[State<Lanes>]) -> ([f64; LANES], [usize; LANES]) {
+        let position = |s: &State<Lanes>| [s[P], s[P + 1], s[P + 2]];
+        let zero = Lanes::splat(0.0);
+        // Each lane's target, as gates beyond the race's; pass rewards and miss penalties.
+        let mut ahead = [0usize; LANES];
+        let mut events = [0f64; LANES];
+        let mut cost = zero;
+        let mut a = position(&states[0]);
         // Carried from one step to the next: the point's signed distance and potential.
-        let mut sa = frame.signed_distance(a);
-        let mut potential_a = self.potential(frame, a);
-        for k in 1..rollout.states.len() {
-            let b = rollout.position(k);
-            let mut sb = frame.signed_distance(b);
-            let mut potential_b = self.potential(frame, b);
-            cost += potential_b - potential_a + self.near_cost(frame, a);
-            if (sa < 0.0) != (sb < 0.0) {
-                match frame.classify_signed(a, b, sa, sb) {
+        let [mut sa, mut potential_a] =
+            self.per_target(&ahead, |f| [f.signed_distance(&a), self.potential(f, &a)]);
+        for (k, state) in states.iter().enumerate().skip(1) {
+            let b = position(state);
+            let [mut sb, mut potential_b, near_a] = self.per_target(&ahead, |f| {
+                [
+                    f.signed_distance(&b),
+                    self.potential(f, &b),
+                    self.near_cost(f, &a),
+                ]
+            });
+            cost = cost + (potential_b - potential_a) + near_a;
+            let crossed = sa.lt(zero).bits() ^ sb.lt(zero).bits();
+            let mut switched = false;
+            for l in (0..LANES).filter(|&l| crossed >> l & 1 == 1) {
+                let frame = self.frame(self.passed + ahead[l]);
+                let (pa, pb) = (lane_point(&a, l), lane_point(&b, l));
+                let (sa, sb) = (f64::from(sa.lane(l)), f64::from(sb.lane(l)));
+                match frame.classify_signed(pa, pb, sa, sb) {
                     Crossing::Through { offset_m, .. } => {
                         // Measured from the opening's corner: every pass lowers the cost, central
                         // passes most, so waiting in front of a gate never beats flying through.
-                        cost += self.params.center_weight
+                        events[l] += self.params.center_weight
                             * (offset_m * offset_m - frame.corner_radius2());
                         if self.registers(frame, k) {
-                            passes += 1;
-                            frame = self.frame(passes);
-                            sb = frame.signed_distance(b);
-                            potential_b = self.potential(frame, b);
+                            ahead[l] += 1;
+                            switched = true;
                         }
                     }
                     Crossing::Beside { offset_m } if offset_m <= self.params.miss_radius_m => {
-                        cost += self.params.miss_penalty;
+                        events[l] += self.params.miss_penalty;
                     }
-                    Crossing::WrongWay => cost += self.params.miss_penalty,
+                    Crossing::WrongWay => events[l] += self.params.miss_penalty,
                     Crossing::Beside { .. } | Crossing::Clear | Crossing::Frame => {}
                 }
             }
+            if switched {
+                // From here on the switched lanes measure toward their new target.
+                [sb, potential_b] =
+                    self.per_target(&ahead, |f| [f.signed_distance(&b), self.potential(f, &b)]);
+            }
             (a, sa, potential_a) = (b, sb, potential_b);
         }
-        (cost, passes - self.passed)
+        let cost = cost.to_array();
+        (
+            std::array::from_fn(|l| f64::from(cost[l]) + events[l]),
+            ahead,
+        )
     }
 
     /// Whether a predicted crossing of gate `frame` arriving at step `k` may switch the target.
@@ -269,6 +340,10 @@ impl Objective for GateProgress {
 
     fn cost(&self, rollout: &Rollout<'_>) -> f64 {
         self.evaluate(rollout).0
+    }
+
+    fn lane_costs(&self, states: &[State<Lanes>]) -> Option<[f64; LANES]> {
+        Some(self.evaluate_lanes(states).0)
     }
 
     fn end_iteration(&mut self, ctx: &IterationContext<'_>, nominal: &Rollout<'_>) {
@@ -327,7 +402,7 @@ impl Objective for GateProgress {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::{P, STATE_DIM, State};
+    use crate::model::STATE_DIM;
     use crate::track::Gate;
 
     /// Two gates facing +x at x = 0 and x = 4.

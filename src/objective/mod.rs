@@ -22,7 +22,7 @@ use std::sync::Arc;
 use glam::DVec3;
 use serde::{Deserialize, Serialize};
 
-use crate::model::{Input, State, position_of};
+use crate::model::{Input, LANES, Lanes, State, position_of};
 use crate::reference::Trajectory;
 use crate::track::GateFrame;
 
@@ -158,6 +158,13 @@ pub trait Objective: Send + Sync {
 
     /// The task cost of one rollout. Called concurrently for many rollouts.
     fn cost(&self, rollout: &Rollout<'_>) -> f64;
+
+    /// The task costs of `LANES` rollouts at once, lane `l` of `states[k]` being step `k` of
+    /// rollout `l` (the CPU backend's layout), for objectives with a SIMD form; the backend
+    /// then skips unpacking the lanes. `None`: it calls [`Objective::cost`] lane by lane.
+    fn lane_costs(&self, _states: &[State<Lanes>]) -> Option<[f64; LANES]> {
+        None
+    }
 
     /// Called once per iteration with the rollout of the new nominal input sequence.
     fn end_iteration(&mut self, ctx: &IterationContext<'_>, nominal: &Rollout<'_>);

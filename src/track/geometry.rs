@@ -6,6 +6,8 @@
 
 use glam::DVec3;
 
+use crate::model::{Lanes, Real};
+
 use super::Gate;
 
 /// How far beside a gate's opening (from its centre, in its plane) a crossing of its plane still
@@ -139,36 +141,6 @@ impl GateFrame {
         }
     }
 
-    /// Length of a path from `p` to the gate centre that reaches it from the front.
-    ///
-    /// In front of the gate's plane this is the straight distance. Behind it, the path goes
-    /// radially out and around the frame (kept `clearance_m` away from its outer edge) and back through the plane:
-    /// `|p − e| + |e − c|` with `e` the point on the plane where it passes.
-    #[must_use]
-    pub fn distance_from_front(&self, p: DVec3, clearance_m: f64) -> f64 {
-        let behind = self.signed_distance(p);
-        if behind <= 0.0 {
-            return p.distance(self.center);
-        }
-        let (y, z) = self.in_plane(p);
-        let (outer_w, outer_h) = (
-            self.half_w + self.border + clearance_m,
-            self.half_h + self.border + clearance_m,
-        );
-        let scale = (y.abs() / outer_w).max(z.abs() / outer_h);
-        if scale >= 1.0 {
-            // Already beside the frame: straight back through the plane, then in to the centre.
-            return behind + norm(y, z);
-        }
-        // Behind the frame: out to its edge, radially from the centre, then around.
-        let (ey, ez) = if scale > 1e-9 {
-            (y / scale, z / scale)
-        } else {
-            (outer_w, 0.0)
-        };
-        norm(behind, norm(ey - y, ez - z)) + norm(ey, ez)
-    }
-
     /// Appends the frame in the layout of `Frame` in `shaders/gate_geometry.wgsl` (16 words).
     pub fn push_gpu_words(&self, out: &mut Vec<f32>) {
         for v in [self.center, self.normal, self.axis_w, self.axis_h] {
@@ -192,9 +164,104 @@ impl GateFrame {
     }
 }
 
+/// A point for each of `LANES` samples, one register per coordinate.
+pub type LanePoint = [Lanes; 3];
+
+/// A gate's geometry in [`Lanes`], for costing `LANES` rollouts at once (the CPU backend's
+/// objectives; `f32`, like their WGSL twins).
+#[derive(Clone, Copy, Debug)]
+pub struct LaneFrame {
+    center: LanePoint,
+    normal: LanePoint,
+    axis_w: LanePoint,
+    axis_h: LanePoint,
+    outer: [f32; 2],
+}
+
+impl LaneFrame {
+    /// `frame` broadcast to every lane.
+    #[must_use]
+    pub fn new(frame: &GateFrame) -> Self {
+        let splat = |v: DVec3| v.to_array().map(|c| Lanes::splat(c as f32));
+        Self {
+            center: splat(frame.center),
+            normal: splat(frame.normal),
+            axis_w: splat(frame.axis_w),
+            axis_h: splat(frame.axis_h),
+            outer: [
+                (frame.half_w + frame.border) as f32,
+                (frame.half_h + frame.border) as f32,
+            ],
+        }
+    }
+
+    /// `p` relative to the gate centre.
+    #[inline(always)]
+    #[must_use]
+    pub fn offset(&self, p: &LanePoint) -> LanePoint {
+        std::array::from_fn(|i| p[i] - self.center[i])
+    }
+
+    /// Signed distance from the gate's plane: negative in front (not yet passed).
+    #[inline(always)]
+    #[must_use]
+    pub fn signed_distance(&self, p: &LanePoint) -> Lanes {
+        dot(&self.normal, &self.offset(p))
+    }
+
+    /// The component along the traversal direction of an offset from the centre.
+    #[inline(always)]
+    #[must_use]
+    pub fn axial(&self, d: &LanePoint) -> Lanes {
+        dot(&self.normal, d)
+    }
+
+    /// Length of a path from `p` to the gate centre that reaches it from the front.
+    ///
+    /// In front of the gate's plane this is the straight distance. Behind it, the path goes
+    /// radially out and around the frame (kept `clearance_m` away from its outer edge) and back
+    /// through the plane: `|p − e| + |e − c|` with `e` the point on the plane where it passes.
+    #[inline(always)]
+    #[must_use]
+    pub fn distance_from_front(&self, p: &LanePoint, clearance_m: f32) -> Lanes {
+        let d = self.offset(p);
+        let behind = dot(&self.normal, &d);
+        let (y, z) = (dot(&self.axis_w, &d), dot(&self.axis_h, &d));
+        let straight = dot(&d, &d).sqrt();
+        let outer_w = Lanes::splat(self.outer[0] + clearance_m);
+        let outer_h = Lanes::splat(self.outer[1] + clearance_m);
+        let scale = (y.abs() / outer_w).max(z.abs() / outer_h);
+        // Already beside the frame: straight back through the plane, then in to the centre.
+        let beside = behind + norm(y, z);
+        // Behind the frame: out to its edge, radially from the centre, then around.
+        let radial = Lanes::splat(1e-9).lt(scale);
+        let safe = scale.max(Lanes::splat(1e-9));
+        let ey = Lanes::select(radial, y / safe, outer_w);
+        let ez = Lanes::select(radial, z / safe, Lanes::splat(0.0));
+        let around = norm(behind, norm(ey - y, ez - z)) + norm(ey, ez);
+        let behind_distance = Lanes::select(Lanes::splat(1.0).le(scale), beside, around);
+        Lanes::select(behind.le(Lanes::splat(0.0)), straight, behind_distance)
+    }
+}
+
+/// The position of lane `l` of `p`, in `f64` for the exact crossing tests.
+#[must_use]
+pub fn lane_point(p: &LanePoint, l: usize) -> DVec3 {
+    DVec3::new(
+        f64::from(p[0].lane(l)),
+        f64::from(p[1].lane(l)),
+        f64::from(p[2].lane(l)),
+    )
+}
+
+#[inline(always)]
+fn dot(a: &LanePoint, b: &LanePoint) -> Lanes {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
 /// `√(a² + b²)`; `f64::hypot` guards against overflow at a cost the hot loops do not need.
 #[inline]
-fn norm(a: f64, b: f64) -> f64 {
+fn norm<S: Real>(a: S, b: S) -> S {
     (a * a + b * b).sqrt()
 }
 
@@ -271,27 +338,31 @@ mod tests {
     #[test]
     fn distance_from_front_goes_around_the_frame() {
         let g = gate_facing_x();
+        let lanes = LaneFrame::new(&g);
         let c = g.center;
+        let at = |p: DVec3| {
+            let p = p.to_array().map(|v| Lanes::splat(v as f32));
+            f64::from(lanes.distance_from_front(&p, 0.3).lane(0))
+        };
         // In front: straight distance.
         let p = c + DVec3::new(-2.0, 0.5, 0.0);
-        assert!((g.distance_from_front(p, 0.3) - p.distance(c)).abs() < 1e-12);
+        assert!((at(p) - p.distance(c)).abs() < 1e-5);
         // Just behind the centre: out to the edge (0.75 + 0.2 + 0.3 = 1.25 m) and back in.
         let p = c + DVec3::new(0.1, 0.0, 0.0);
-        let d = g.distance_from_front(p, 0.3);
-        assert!((d - (0.1f64.hypot(1.25) + 1.25)).abs() < 1e-12, "{d}");
+        let d = at(p);
+        assert!((d - (0.1f64.hypot(1.25) + 1.25)).abs() < 1e-5, "{d}");
         assert!(
             d > 2.0 * p.distance(c),
             "behind the gate is far from its front"
         );
+        // On the axis behind the gate (no radial direction): out along the width.
+        assert!((at(c + DVec3::new(0.5, 0.0, 0.0)) - (0.5f64.hypot(1.25) + 1.25)).abs() < 1e-5);
         // Behind and beside the frame: through the plane and in.
         let p = c + DVec3::new(0.5, 3.0, 0.0);
-        assert!((g.distance_from_front(p, 0.3) - 3.5).abs() < 1e-12);
+        assert!((at(p) - 3.5).abs() < 1e-5);
         // Continuous where the plane is crossed beside the frame.
-        let q = c + DVec3::new(1e-9, 3.0, 0.0);
-        assert!(
-            (g.distance_from_front(q, 0.3) - (c + DVec3::new(-1e-9, 3.0, 0.0)).distance(c)).abs()
-                < 1e-6
-        );
+        let q = c + DVec3::new(1e-4, 3.0, 0.0);
+        assert!((at(q) - (c + DVec3::new(-1e-4, 3.0, 0.0)).distance(c)).abs() < 1e-3);
     }
 
     #[test]

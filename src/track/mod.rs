@@ -6,7 +6,7 @@
 
 mod geometry;
 
-pub use geometry::{Crossing, GateFrame, MISS_RADIUS_M};
+pub use geometry::{Crossing, GateFrame, LaneFrame, LanePoint, MISS_RADIUS_M, lane_point};
 
 use std::path::{Path, PathBuf};
 
