@@ -177,17 +177,21 @@ impl GateProgress {
         let r2 = Lanes::splat(r * r);
         let d = frame.offset(p);
         let d2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+        let within = d2.lt(r2);
+        if within.bits() == 0 {
+            return zero;
+        }
         let cost = match self.params.q_near_mode {
             QNearMode::Distance => q * d2,
             QNearMode::Lateral => {
                 // Only in front of the gate, fading to zero at the threshold.
                 let axial = frame.axial(&d);
                 let lateral2 = d2 - axial * axial;
-                let faded = q * (Lanes::splat(1.0) - d2 / r2) * lateral2;
+                let faded = q * (Lanes::splat(1.0) - d2 * Lanes::splat(1.0 / (r * r))) * lateral2;
                 Lanes::select(axial.lt(zero), faded, zero)
             }
         };
-        Lanes::select(d2.lt(r2), cost, zero)
+        Lanes::select(within, cost, zero)
     }
 
     /// `f` of each lane's own target gate, `ahead[l]` gates past the race's: one evaluation

@@ -225,22 +225,26 @@ impl LaneFrame {
     #[must_use]
     pub fn distance_from_front(&self, p: &LanePoint, clearance_m: f32) -> Lanes {
         let d = self.offset(p);
-        let behind = dot(&self.normal, &d);
-        let (y, z) = (dot(&self.axis_w, &d), dot(&self.axis_h, &d));
         let straight = dot(&d, &d).sqrt();
+        let behind = dot(&self.normal, &d);
+        let zero = Lanes::splat(0.0);
+        if zero.lt(behind).bits() == 0 {
+            return straight; // every lane in front: the common case, and a cheap one
+        }
+        let (y, z) = (dot(&self.axis_w, &d), dot(&self.axis_h, &d));
         let outer_w = Lanes::splat(self.outer[0] + clearance_m);
-        let outer_h = Lanes::splat(self.outer[1] + clearance_m);
-        let scale = (y.abs() / outer_w).max(z.abs() / outer_h);
+        let scale = (y.abs() * Lanes::splat(1.0 / (self.outer[0] + clearance_m)))
+            .max(z.abs() * Lanes::splat(1.0 / (self.outer[1] + clearance_m)));
         // Already beside the frame: straight back through the plane, then in to the centre.
         let beside = behind + norm(y, z);
         // Behind the frame: out to its edge, radially from the centre, then around.
         let radial = Lanes::splat(1e-9).lt(scale);
-        let safe = scale.max(Lanes::splat(1e-9));
-        let ey = Lanes::select(radial, y / safe, outer_w);
-        let ez = Lanes::select(radial, z / safe, Lanes::splat(0.0));
+        let inv_scale = Lanes::splat(1.0) / scale.max(Lanes::splat(1e-9));
+        let ey = Lanes::select(radial, y * inv_scale, outer_w);
+        let ez = Lanes::select(radial, z * inv_scale, zero);
         let around = norm(behind, norm(ey - y, ez - z)) + norm(ey, ez);
         let behind_distance = Lanes::select(Lanes::splat(1.0).le(scale), beside, around);
-        Lanes::select(behind.le(Lanes::splat(0.0)), straight, behind_distance)
+        Lanes::select(behind.le(zero), straight, behind_distance)
     }
 }
 
