@@ -10,7 +10,7 @@ use crate::model::{
     Constants, INPUT_DIM, Input, LANES, Lanes, QuadParams, Real, STATE_DIM, State, rk4_step,
 };
 use crate::mppi::normals;
-use crate::objective::Rollout;
+use crate::objective::{AuxInput, LaneRollouts, Objective, Rollout};
 
 /// Samples per partial sum of the weighted update (fixed, for a thread-independent result).
 const REDUCE_CHUNK: usize = 256;
@@ -49,37 +49,17 @@ impl CpuBackend {
         // Sized the same with or without an auxiliary input, so blocks line up (it is small).
         self.sampled_aux.resize(m / LANES * k_len, zero);
         let aux_len = if job.aux.is_some() { k_len } else { 0 };
+        if let Some(a) = job.aux {
+            self.sample_aux(job, a, aux_nominal);
+        }
         self.costs.resize(m, 0.0);
         let dt = Lanes::splat(params.dt_s as f32);
         let sigma = params.sigma.as_array();
         let seed = params.seed_u32();
         let (iteration, hold) = (job.iteration, params.noise_hold_steps);
         let (model, objective, feasibility) = (&self.model, job.objective, job.feasibility);
-        let x0_lanes: crate::model::State<Lanes> = job.x0.map(Lanes::splat);
+        let x0_lanes: State<Lanes> = job.x0.map(Lanes::splat);
 
-        if let Some(a) = job.aux {
-            // Sampled like the rotor inputs, clamped to its range; sample 0 is the nominal.
-            let (lo, hi, sigma) = (
-                Lanes::splat(a.min),
-                Lanes::splat(a.max),
-                Lanes::splat(a.sigma),
-            );
-            self.sampled_aux
-                .par_chunks_mut(k_len)
-                .enumerate()
-                .for_each(|(block, aux_block)| {
-                    let first = (block * LANES) as u32;
-                    for (k, out) in aux_block.iter_mut().enumerate() {
-                        let n = normals(seed, iteration ^ AUX_NOISE_KEY, first, (k / hold) as u32);
-                        let v = nominal_in_lane_0(
-                            first,
-                            Lanes::splat(aux_nominal[k]) + n[0] * sigma,
-                            aux_nominal[k],
-                        );
-                        *out = v.clamp_to(lo, hi);
-                    }
-                });
-        }
         let sampled_aux = &self.sampled_aux;
         self.sampled
             .par_chunks_mut(k_len)
@@ -89,12 +69,10 @@ impl CpuBackend {
                 || {
                     (
                         vec![[Lanes::splat(0.0); STATE_DIM]; k_len + 1],
-                        vec![vec![[0f32; STATE_DIM]; k_len + 1]; LANES],
-                        vec![vec![[0f32; INPUT_DIM]; k_len]; LANES],
-                        vec![vec![0f32; aux_len]; LANES],
+                        PerLane::new(k_len, aux_len),
                     )
                 },
-                |(lane_states, states, lane_inputs, lane_aux), (block, (inputs, costs))| {
+                |(lane_states, per_lane), (block, (inputs, costs))| {
                     let first = (block * LANES) as u32;
                     lane_states[0] = x0_lanes;
                     for k in 0..k_len {
@@ -115,35 +93,47 @@ impl CpuBackend {
                         inputs[k] = acted;
                     }
                     let feasible = feasibility.lane_costs(lane_states);
-                    let task = objective.lane_costs(lane_states).unwrap_or_else(|| {
-                        // No SIMD form: each lane's rollout on its own.
-                        for (k, x) in lane_states.iter().enumerate() {
-                            unpack_state(x, k, states);
-                        }
-                        for (k, u) in inputs.iter().enumerate() {
-                            let u = u.map(Lanes::to_array);
-                            for (l, seq) in lane_inputs.iter_mut().enumerate() {
-                                seq[k] = std::array::from_fn(|r| u[r][l]);
-                            }
-                        }
-                        for (k, v) in sampled_aux[block * k_len..][..aux_len].iter().enumerate() {
-                            for (seq, value) in lane_aux.iter_mut().zip(v.to_array()) {
-                                seq[k] = value;
-                            }
-                        }
-                        std::array::from_fn(|l| {
-                            objective.cost(&Rollout {
-                                states: &states[l],
-                                inputs: &lane_inputs[l],
-                                aux: &lane_aux[l],
-                            })
-                        })
-                    });
+                    let lanes = LaneRollouts {
+                        states: lane_states,
+                        inputs,
+                        aux: &sampled_aux[block * k_len..][..aux_len],
+                    };
+                    let task = objective
+                        .lane_costs(&lanes)
+                        .unwrap_or_else(|| per_lane.costs(objective, &lanes));
                     for (c, (f, t)) in costs.iter_mut().zip(feasible.into_iter().zip(task)) {
                         *c = f + t;
                     }
                 },
             );
+    }
+
+    /// Samples the auxiliary input `a` around its nominal into `self.sampled_aux`.
+    /// Sampled like the rotor inputs, clamped to its range; sample 0 is the nominal.
+    fn sample_aux(&mut self, job: &Job<'_>, a: AuxInput, aux_nominal: &[f32]) {
+        let k_len = job.params.horizon;
+        let (seed, iteration) = (job.params.seed_u32(), job.iteration);
+        let hold = job.params.noise_hold_steps;
+        let (lo, hi, sigma) = (
+            Lanes::splat(a.min),
+            Lanes::splat(a.max),
+            Lanes::splat(a.sigma),
+        );
+        self.sampled_aux
+            .par_chunks_mut(k_len)
+            .enumerate()
+            .for_each(|(block, aux_block)| {
+                let first = (block * LANES) as u32;
+                for (k, out) in aux_block.iter_mut().enumerate() {
+                    let n = normals(seed, iteration ^ AUX_NOISE_KEY, first, (k / hold) as u32);
+                    let v = nominal_in_lane_0(
+                        first,
+                        Lanes::splat(aux_nominal[k]) + n[0] * sigma,
+                        aux_nominal[k],
+                    );
+                    *out = v.clamp_to(lo, hi);
+                }
+            });
     }
 
     /// Softmax weights of the sampled costs at temperature λ, and the weighted-average update.
@@ -244,6 +234,48 @@ fn nominal_in_lane_0(first_sample: u32, v: Lanes, nominal: f32) -> Lanes {
         v.with_lane(0, nominal)
     } else {
         v
+    }
+}
+
+/// Each lane's rollout on its own, for an objective without a SIMD form.
+struct PerLane {
+    states: Vec<Vec<State<f32>>>,
+    inputs: Vec<Vec<Input<f32>>>,
+    aux: Vec<Vec<f32>>,
+}
+
+impl PerLane {
+    fn new(k_len: usize, aux_len: usize) -> Self {
+        Self {
+            states: vec![vec![[0.0; STATE_DIM]; k_len + 1]; LANES],
+            inputs: vec![vec![[0.0; INPUT_DIM]; k_len]; LANES],
+            aux: vec![vec![0.0; aux_len]; LANES],
+        }
+    }
+
+    /// [`Objective::cost`] of each lane of `lanes`.
+    fn costs(&mut self, objective: &dyn Objective, lanes: &LaneRollouts<'_>) -> [f64; LANES] {
+        for (k, x) in lanes.states.iter().enumerate() {
+            unpack_state(x, k, &mut self.states);
+        }
+        for (k, u) in lanes.inputs.iter().enumerate() {
+            let u = u.map(Lanes::to_array);
+            for (l, seq) in self.inputs.iter_mut().enumerate() {
+                seq[k] = std::array::from_fn(|r| u[r][l]);
+            }
+        }
+        for (k, v) in lanes.aux.iter().enumerate() {
+            for (seq, value) in self.aux.iter_mut().zip(v.to_array()) {
+                seq[k] = value;
+            }
+        }
+        std::array::from_fn(|l| {
+            objective.cost(&Rollout {
+                states: &self.states[l],
+                inputs: &self.inputs[l],
+                aux: &self.aux[l],
+            })
+        })
     }
 }
 

@@ -14,8 +14,8 @@ use std::sync::Arc;
 use glam::DVec3;
 use serde::{Deserialize, Serialize};
 
-use super::{AuxInput, IterationContext, Objective, Rollout};
-use crate::model::{W, position_of};
+use super::{AuxInput, IterationContext, LaneRollouts, Objective, Rollout};
+use crate::model::{Input, LANES, Lanes, P, Real, State, W, position_of};
 use crate::reference::{ArcPath, Trajectory};
 
 /// Weights and limits of the contouring cost.
@@ -123,6 +123,40 @@ impl Contouring {
     }
 }
 
+impl Contouring {
+    /// The costs of `LANES` rollouts: `θ` integrated as its advance from `θ_0`, so that `f32`
+    /// keeps its precision on long paths (as in the WGSL twin).
+    fn lane_cost(&self, rollouts: &LaneRollouts<'_>) -> Lanes {
+        let p = &self.params;
+        let c = |v: f64| Lanes::splat(v as f32);
+        let (zero, dt, speed_max) = (c(0.0), c(self.dt), c(p.progress_speed_max));
+        let (mut advanced, mut speed) = (zero, c(self.speed0));
+        let mut cost = zero;
+        for (k, state) in rollouts.states.iter().enumerate().skip(1) {
+            let accel = rollouts.aux[k - 1];
+            speed = (speed + accel * dt).clamp_to(zero, speed_max);
+            advanced = advanced + speed * dt;
+            let (on_path, tangent) = self.path.sample_lanes(self.theta0, advanced);
+            let error: [Lanes; 3] = std::array::from_fn(|i| state[P + i] - on_path[i]);
+            let lag = error[0] * tangent[0] + error[1] * tangent[1] + error[2] * tangent[2];
+            let across: [Lanes; 3] = std::array::from_fn(|i| error[i] - lag * tangent[i]);
+            let contour = across[0] * across[0] + across[1] * across[1] + across[2] * across[2];
+            let w = &state[W..W + 3];
+            let rates = w[0] * w[0] + w[1] * w[1] + w[2] * w[2];
+            let u = &rollouts.inputs[k - 1];
+            let thrust_rates = u[0] * u[0] + u[1] * u[1] + u[2] * u[2] + u[3] * u[3];
+            cost = cost
+                + c(p.lag) * lag * lag
+                + c(p.contour) * contour
+                + c(p.body_rate) * rates
+                + c(p.progress_accel) * accel * accel
+                + c(p.thrust_rate) * thrust_rates
+                - c(p.progress) * speed;
+        }
+        cost
+    }
+}
+
 impl Objective for Contouring {
     fn name(&self) -> &'static str {
         "contouring"
@@ -143,30 +177,23 @@ impl Objective for Contouring {
     }
 
     fn cost(&self, rollout: &Rollout<'_>) -> f64 {
-        let p = &self.params;
-        let (mut theta, mut speed) = (self.theta0, self.speed0);
-        let mut cost = 0.0;
-        for (k, state) in rollout.states.iter().enumerate().skip(1) {
-            let accel = f64::from(rollout.aux[k - 1]);
-            speed = (speed + accel * self.dt).clamp(0.0, p.progress_speed_max);
-            theta += speed * self.dt;
-            let (on_path, tangent) = self.path.sample(theta);
-            let error = position_of(state) - on_path;
-            let lag = error.dot(tangent);
-            let contour = (error - lag * tangent).length_squared();
-            let rates: f64 = state[W..W + 3].iter().map(|w| f64::from(*w).powi(2)).sum();
-            let thrust_rates: f64 = rollout.inputs[k - 1]
-                .iter()
-                .map(|u| f64::from(*u).powi(2))
-                .sum();
-            cost += p.lag * lag * lag
-                + p.contour * contour
-                + p.body_rate * rates
-                + p.progress_accel * accel * accel
-                + p.thrust_rate * thrust_rates
-                - p.progress * speed;
-        }
-        cost
+        // The rollout in every lane of the SIMD form.
+        let splat = |v: &[f32]| v.iter().map(|&x| Lanes::splat(x)).collect::<Vec<_>>();
+        let states: Vec<State<Lanes>> =
+            rollout.states.iter().map(|s| s.map(Lanes::splat)).collect();
+        let inputs: Vec<Input<Lanes>> =
+            rollout.inputs.iter().map(|u| u.map(Lanes::splat)).collect();
+        let aux = splat(rollout.aux);
+        let lanes = LaneRollouts {
+            states: &states,
+            inputs: &inputs,
+            aux: &aux,
+        };
+        self.lane_cost(&lanes).lane(0).into()
+    }
+
+    fn lane_costs(&self, rollouts: &LaneRollouts<'_>) -> Option<[f64; LANES]> {
+        Some(self.lane_cost(rollouts).to_array().map(f64::from))
     }
 
     fn end_iteration(&mut self, _ctx: &IterationContext<'_>, _nominal: &Rollout<'_>) {}
@@ -225,7 +252,7 @@ impl Objective for Contouring {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::{QuadParams, State};
+    use crate::model::QuadParams;
     use crate::reference::Sample;
 
     /// A straight 20 m path along +x at 10 m/s.

@@ -16,7 +16,7 @@
 use glam::DVec3;
 use serde::{Deserialize, Serialize};
 
-use super::{IterationContext, Objective, Rollout};
+use super::{IterationContext, LaneRollouts, Objective, Rollout};
 use crate::model::{LANES, LaneMask, Lanes, P, Real, State, position_of};
 use crate::track::{Crossing, GateFrame, LaneFrame, LanePoint, lane_point};
 
@@ -346,8 +346,8 @@ impl Objective for GateProgress {
         self.evaluate(rollout).0
     }
 
-    fn lane_costs(&self, states: &[State<Lanes>]) -> Option<[f64; LANES]> {
-        Some(self.evaluate_lanes(states).0)
+    fn lane_costs(&self, rollouts: &LaneRollouts<'_>) -> Option<[f64; LANES]> {
+        Some(self.evaluate_lanes(rollouts.states).0)
     }
 
     fn end_iteration(&mut self, ctx: &IterationContext<'_>, nominal: &Rollout<'_>) {

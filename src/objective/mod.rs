@@ -140,6 +140,18 @@ pub struct AuxInput {
     pub max: f32,
 }
 
+/// `LANES` predicted trajectories in SIMD lanes, lane `l` of every register belonging to
+/// rollout `l`: the CPU backend's form of [`Rollout`].
+#[derive(Clone, Copy, Debug)]
+pub struct LaneRollouts<'a> {
+    /// Predicted states, `K + 1` of them.
+    pub states: &'a [State<Lanes>],
+    /// Inputs that acted, `K` of them.
+    pub inputs: &'a [Input<Lanes>],
+    /// The objective's auxiliary input at each step (`K`), or empty without one.
+    pub aux: &'a [Lanes],
+}
+
 impl Rollout<'_> {
     /// Position at step `k`, in `f64` for the geometry.
     #[must_use]
@@ -159,10 +171,10 @@ pub trait Objective: Send + Sync {
     /// The task cost of one rollout. Called concurrently for many rollouts.
     fn cost(&self, rollout: &Rollout<'_>) -> f64;
 
-    /// The task costs of `LANES` rollouts at once, lane `l` of `states[k]` being step `k` of
-    /// rollout `l` (the CPU backend's layout), for objectives with a SIMD form; the backend
-    /// then skips unpacking the lanes. `None`: it calls [`Objective::cost`] lane by lane.
-    fn lane_costs(&self, _states: &[State<Lanes>]) -> Option<[f64; LANES]> {
+    /// The task costs of `LANES` rollouts at once (the CPU backend's layout), for objectives
+    /// with a SIMD form; the backend then skips unpacking the lanes. `None`: it calls
+    /// [`Objective::cost`] lane by lane.
+    fn lane_costs(&self, _rollouts: &LaneRollouts<'_>) -> Option<[f64; LANES]> {
         None
     }
 

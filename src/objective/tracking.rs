@@ -9,8 +9,8 @@ use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
-use super::{IterationContext, Objective, Rollout};
-use crate::model::{P, Q as QUAT, State, V, W};
+use super::{IterationContext, LaneRollouts, Objective, Rollout};
+use crate::model::{Input, LANES, P, Q as QUAT, Real, State, V, W};
 use crate::reference::Trajectory;
 
 /// Weights of the tracking cost.
@@ -72,24 +72,44 @@ impl Tracking {
 
     /// The cost of state `x` against reference point `r` with the weight scale `scale`
     /// (1 for stages, `terminal` for the last state), in `f32` like the WGSL twin.
-    fn state_cost(&self, x: &State<f32>, r: &RefPoint, scale: f32) -> f32 {
+    #[inline(always)]
+    fn state_cost<S: Real>(&self, x: &State<S>, r: &RefPoint, scale: f32) -> S {
         let p = &self.params;
-        let squared =
-            |a: &[f32], b: &[f32]| -> f32 { a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum() };
-        let e_p = squared(&x[P..P + 3], &r[0..3]);
-        let e_v = squared(&x[V..V + 3], &r[3..6]);
-        let dot: f32 = x[QUAT..QUAT + 4]
-            .iter()
-            .zip(&r[6..10])
-            .map(|(a, b)| a * b)
-            .sum();
-        let e_q = 1.0 - dot * dot;
-        let e_w = squared(&x[W..W + 3], &r[10..13]);
-        scale
-            * (p.position as f32 * e_p
-                + p.velocity as f32 * e_v
-                + p.attitude as f32 * e_q
-                + p.body_rate as f32 * e_w)
+        let c = |v: f32| S::cst(f64::from(v));
+        let squared = |at: usize, from: usize| {
+            let e = |i: usize| x[at + i] - c(r[from + i]);
+            e(0) * e(0) + e(1) * e(1) + e(2) * e(2)
+        };
+        let (e_p, e_v, e_w) = (squared(P, 0), squared(V, 3), squared(W, 10));
+        let q = |i: usize| x[QUAT + i] * c(r[6 + i]);
+        let dot = q(0) + q(1) + q(2) + q(3);
+        let e_q = c(1.0) - dot * dot;
+        let w = |v: f64| c(v as f32);
+        c(scale)
+            * (w(p.position) * e_p
+                + w(p.velocity) * e_v
+                + w(p.attitude) * e_q
+                + w(p.body_rate) * e_w)
+    }
+
+    /// The cost of the rollout of `inputs` through `states`, for one rollout (`f32`) or for
+    /// `LANES` of them at once (`Lanes`).
+    #[inline(always)]
+    fn rollout_cost<S: Real>(&self, states: &[State<S>], inputs: &[Input<S>]) -> S {
+        let horizon = inputs.len();
+        let r = S::cst(f64::from(self.params.input as f32));
+        let mut cost = self.state_cost(&states[0], &self.at_steps[0], 1.0);
+        for k in 1..=horizon {
+            let u = &inputs[k - 1];
+            cost = cost + r * (u[0] * u[0] + u[1] * u[1] + u[2] * u[2] + u[3] * u[3]);
+            let scale = if k == horizon {
+                self.params.terminal as f32
+            } else {
+                1.0
+            };
+            cost = cost + self.state_cost(&states[k], &self.at_steps[k], scale);
+        }
+        cost
     }
 }
 
@@ -107,20 +127,12 @@ impl Objective for Tracking {
     }
 
     fn cost(&self, rollout: &Rollout<'_>) -> f64 {
-        let horizon = rollout.inputs.len();
-        let r = self.params.input as f32;
-        let mut cost = self.state_cost(&rollout.states[0], &self.at_steps[0], 1.0);
-        for k in 1..=horizon {
-            let u = &rollout.inputs[k - 1];
-            cost += r * u.iter().map(|v| v * v).sum::<f32>();
-            let scale = if k == horizon {
-                self.params.terminal as f32
-            } else {
-                1.0
-            };
-            cost += self.state_cost(&rollout.states[k], &self.at_steps[k], scale);
-        }
-        f64::from(cost)
+        f64::from(self.rollout_cost(rollout.states, rollout.inputs))
+    }
+
+    fn lane_costs(&self, rollouts: &LaneRollouts<'_>) -> Option<[f64; LANES]> {
+        let cost = self.rollout_cost(rollouts.states, rollouts.inputs);
+        Some(cost.to_array().map(f64::from))
     }
 
     fn end_iteration(&mut self, _ctx: &IterationContext<'_>, _nominal: &Rollout<'_>) {}

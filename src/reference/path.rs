@@ -8,6 +8,8 @@
 
 use glam::DVec3;
 
+use crate::model::{LANES, Lanes, Real};
+
 use super::Trajectory;
 
 /// Arc-length step of the table, m.
@@ -104,14 +106,61 @@ impl ArcPath {
     /// Position and unit tangent at arc length `theta` (clamped to the path).
     #[must_use]
     pub fn sample(&self, theta: f64) -> (DVec3, DVec3) {
-        let x = (theta / ARC_STEP_M).clamp(0.0, (self.points.len() - 1) as f64);
-        let i = (x.floor() as usize).min(self.points.len() - 2);
-        let f = x - i as f64;
+        let (i, f) = self.segment(theta);
         (
             self.points[i].lerp(self.points[i + 1], f),
             self.tangents[i]
                 .lerp(self.tangents[i + 1], f)
                 .normalize_or_zero(),
+        )
+    }
+
+    /// The table interval holding arc length `theta` (clamped to the path) and the fraction of
+    /// it before `theta`.
+    fn segment(&self, theta: f64) -> (usize, f64) {
+        let x = (theta / ARC_STEP_M).clamp(0.0, (self.points.len() - 1) as f64);
+        let i = (x.floor() as usize).min(self.points.len() - 2);
+        (i, x - i as f64)
+    }
+
+    /// [`ArcPath::sample`] at `theta0 + advanced` for each of `LANES` progress values, in `f32`
+    /// lanes (the CPU backend's rollouts): the point and the unit tangent.
+    #[must_use]
+    pub fn sample_lanes(&self, theta0: f64, advanced: Lanes) -> ([Lanes; 3], [Lanes; 3]) {
+        // Columns: this point, the next, this tangent, the next (xyz each), then the fraction.
+        let mut columns = [[0f32; LANES]; 13];
+        for (l, a) in advanced.to_array().into_iter().enumerate() {
+            let (i, f) = self.segment(theta0 + f64::from(a));
+            let ends = [
+                self.points[i],
+                self.points[i + 1],
+                self.tangents[i],
+                self.tangents[i + 1],
+            ];
+            for (e, v) in ends.iter().enumerate() {
+                for c in 0..3 {
+                    columns[3 * e + c][l] = v[c] as f32;
+                }
+            }
+            columns[12][l] = f as f32;
+        }
+        let f = Lanes::from_array(columns[12]);
+        let lerp = |at: usize| {
+            let (a, b) = (
+                Lanes::from_array(columns[at]),
+                Lanes::from_array(columns[at + 3]),
+            );
+            a + (b - a) * f
+        };
+        let point = [lerp(0), lerp(1), lerp(2)];
+        let tangent = [lerp(6), lerp(7), lerp(8)];
+        let length2 = tangent[0] * tangent[0] + tangent[1] * tangent[1] + tangent[2] * tangent[2];
+        let zero = Lanes::splat(0.0);
+        let inv = Lanes::splat(1.0) / length2.max(Lanes::splat(f32::MIN_POSITIVE)).sqrt();
+        let nonzero = zero.lt(length2);
+        (
+            point,
+            tangent.map(|t| Lanes::select(nonzero, t * inv, zero)),
         )
     }
 
