@@ -203,10 +203,8 @@ impl GateProgress {
         f: impl Fn(&LaneFrame) -> [Lanes; N],
     ) -> [Lanes; N] {
         let frame = |j: usize| &self.lane_frames[(self.passed + j) % self.frames.len()];
-        let (lo, hi) = (ahead.iter().min(), ahead.iter().max());
-        let (Some(&lo), Some(&hi)) = (lo, hi) else {
-            unreachable!("LANES > 0")
-        };
+        let lo = ahead.iter().copied().fold(usize::MAX, usize::min);
+        let hi = ahead.iter().copied().fold(0, usize::max);
         let mut out = f(frame(lo));
         for j in lo + 1..=hi {
             let bits = (0..LANES)
@@ -539,6 +537,38 @@ mod tests {
         x[P] = 0.1;
         o.begin_iteration(&context(&x, 0.02));
         assert_eq!(o.target_gate(), Some(1));
+    }
+
+    #[test]
+    fn lanes_are_costed_independently_of_each_other() {
+        // Eight different rollouts side by side: through gate 0 at different steps (so the
+        // lanes fly to different targets), beside it, backwards, short of it, behind it.
+        let o = objective(GateProgressParams::default());
+        let paths: [Vec<(f64, f64)>; LANES] = std::array::from_fn(|l| {
+            let y = [0.0, 0.2, 1.5, 0.0, -0.4, 0.0, 0.3, 2.5][l];
+            let step = [0.5, 0.9, 0.5, -0.5, 0.3, 0.05, 1.2, 0.7][l];
+            let x0 = [-1.0, -2.5, -1.0, 1.0, -0.8, -0.3, 0.3, -1.2][l];
+            (0..6).map(|k| (x0 + step * f64::from(k), y)).collect()
+        });
+        let states: Vec<State<Lanes>> = (0..6)
+            .map(|k| {
+                let each: [State<f32>; LANES] = std::array::from_fn(|l| states_at(&paths[l])[k]);
+                std::array::from_fn(|i| Lanes::from_array(std::array::from_fn(|l| each[l][i])))
+            })
+            .collect();
+        let (costs, passes) = o.evaluate_lanes(&states);
+        let mut targets = std::collections::BTreeSet::new();
+        for l in 0..LANES {
+            let (cost, passed) = evaluate_at(&o, &paths[l]);
+            assert_eq!(passes[l], passed, "lane {l}");
+            assert!(
+                (costs[l] - cost).abs() <= 1e-9 * cost.abs().max(1.0),
+                "lane {l}: {} vs {cost}",
+                costs[l]
+            );
+            targets.insert(passed);
+        }
+        assert!(targets.len() > 1, "the lanes fly to different targets");
     }
 
     #[test]
