@@ -160,3 +160,71 @@ impl Feasibility {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::STATE_DIM;
+    use crate::track::Gate;
+
+    /// Rollouts along +x at height `z` and lateral offset `y`, from `x0` in steps of `step`,
+    /// with roll rate `rate`, one per lane, packed into lanes.
+    fn lanes(rollouts: &[(f32, f32, f32, f32, f32); LANES]) -> Vec<State<Lanes>> {
+        (0..6)
+            .map(|k| {
+                let each: [State<f32>; LANES] = std::array::from_fn(|l| {
+                    let (x0, step, y, z, rate) = rollouts[l];
+                    let mut s = [0.0; STATE_DIM];
+                    s[P..P + 3].copy_from_slice(&[x0 + step * k as f32, y, z]);
+                    s[W] = rate;
+                    s
+                });
+                std::array::from_fn(|i| Lanes::from_array(std::array::from_fn(|l| each[l][i])))
+            })
+            .collect()
+    }
+
+    #[test]
+    fn crashes_and_limits_are_charged_lane_by_lane() {
+        let quad = QuadParams::default();
+        let gate = GateFrame::new(&Gate::new([0.0, 0.0, 2.0], 1.5));
+        let mut f = Feasibility::new(FeasibilityParams::default(), &quad, vec![gate]);
+        f.prepare(DVec3::new(-1.0, 0.0, 2.0), 10.0);
+        let crash = FeasibilityParams::default().crash_penalty;
+        // Through the opening; through the frame; beside it; into the ground; skimming the
+        // ground; spinning beyond the body-rate limit; backwards through the frame; hovering.
+        let rollouts = [
+            (-1.0, 0.5, 0.0, 2.0, 0.0),
+            (-1.0, 0.5, 0.85, 2.0, 0.0),
+            (-1.0, 0.5, 3.0, 2.0, 0.0),
+            (-1.0, 0.5, 5.0, -0.1, 0.0),
+            (-1.0, 0.5, 5.0, 0.1, 0.0),
+            (-1.0, 0.5, 5.0, 2.0, 12.0),
+            (1.0, -0.5, 0.0, 2.9, 0.0),
+            (-3.0, 0.0, 0.0, 2.0, 0.0),
+        ];
+        let costs = f.lane_costs(&lanes(&rollouts));
+        let expected = [
+            Some(0.0),
+            None,
+            Some(0.0),
+            None,
+            Some(5.0 * 200.0 * 0.2f64.powi(2)),
+            Some(5.0 * 10.0 * 2.0f64.powi(2)),
+            None,
+            Some(0.0),
+        ];
+        for (l, (cost, expected)) in costs.iter().zip(expected).enumerate() {
+            match expected {
+                Some(e) => assert!((cost - e).abs() < 1e-3, "lane {l}: {cost} vs {e}"),
+                None => assert!(*cost >= crash, "lane {l} crashed: {cost}"),
+            }
+            // The same rollout in every lane costs the same: no lane leaks into another.
+            let alone = f.lane_costs(&lanes(&[rollouts[l]; LANES]))[0];
+            assert!(
+                (cost - alone).abs() < 1e-9,
+                "lane {l}: {cost} vs {alone} alone"
+            );
+        }
+    }
+}
