@@ -317,6 +317,73 @@ mod tests {
     }
 
     #[test]
+    fn lanes_are_costed_independently_of_each_other() {
+        // Eight rollouts with different offsets, speeds and progress accelerations, so each lane
+        // samples the path at its own progress.
+        let mut o = Contouring::new(ContouringParams::default(), straight());
+        let x = QuadParams::default().hover_state([1.0, 0.0, 1.0], 0.0);
+        o.begin_iteration(&IterationContext {
+            time_s: 0.1,
+            state: &x,
+            dt_s: 0.03,
+            horizon: 10,
+        });
+        let case = |l: usize| (0.1 * l as f32, 2.0 + 2.0 * l as f32, 4.0 * l as f32 - 14.0);
+        let rollout = |l: usize| {
+            let (offset_y, speed, aux) = case(l);
+            let states: Vec<State<f32>> = (0..=10)
+                .map(|k| {
+                    let mut s = [0.0f32; crate::model::STATE_DIM];
+                    s[0] = 1.0 + speed * 0.03 * k as f32;
+                    s[1] = offset_y;
+                    s[2] = 1.0;
+                    s[6] = 1.0;
+                    s[W] = 0.5 * l as f32;
+                    s
+                })
+                .collect();
+            (states, [[l as f32; 4]; 10], [aux; 10])
+        };
+        let each: Vec<_> = (0..LANES).map(rollout).collect();
+        let states: Vec<State<Lanes>> = (0..=10)
+            .map(|k| {
+                std::array::from_fn(|i| Lanes::from_array(std::array::from_fn(|l| each[l].0[k][i])))
+            })
+            .collect();
+        let inputs: Vec<Input<Lanes>> = (0..10)
+            .map(|k| {
+                std::array::from_fn(|r| Lanes::from_array(std::array::from_fn(|l| each[l].1[k][r])))
+            })
+            .collect();
+        let aux: Vec<Lanes> = (0..10)
+            .map(|k| Lanes::from_array(std::array::from_fn(|l| each[l].2[k])))
+            .collect();
+        let costs = o
+            .lane_costs(&LaneRollouts {
+                states: &states,
+                inputs: &inputs,
+                aux: &aux,
+            })
+            .unwrap();
+        for (l, (states, inputs, aux)) in each.iter().enumerate() {
+            let alone = o.cost(&Rollout {
+                states,
+                inputs,
+                aux,
+            });
+            assert!(
+                (costs[l] - alone).abs() <= 1e-6 * alone.abs().max(1.0),
+                "lane {l}: {} vs {alone}",
+                costs[l]
+            );
+        }
+        assert!(
+            costs[7] > costs[0] + 10.0,
+            "the farther lanes pay their contour error"
+        );
+    }
+
+    #[test]
     fn switched_on_mid_race_it_finds_the_lap_being_flown() {
         // The circle repeats itself each lap: a nearest-point search alone would find lap 1.
         let reference = Arc::new(Trajectory::builtin("circle").unwrap());
