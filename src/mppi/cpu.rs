@@ -25,6 +25,8 @@ pub struct CpuBackend {
     /// The auxiliary input of every block, `M / LANES × K` (zeros without one).
     sampled_aux: Vec<Lanes>,
     costs: Vec<f64>,
+    /// The horizon `K` of the last iteration (the stride of `sampled`).
+    horizon: usize,
 }
 
 impl CpuBackend {
@@ -36,6 +38,7 @@ impl CpuBackend {
             sampled: Vec::new(),
             sampled_aux: Vec::new(),
             costs: Vec::new(),
+            horizon: 0,
         }
     }
 
@@ -48,6 +51,7 @@ impl CpuBackend {
         self.sampled.resize(m / LANES * k_len, [zero; INPUT_DIM]);
         // Sized the same with or without an auxiliary input, so blocks line up (it is small).
         self.sampled_aux.resize(m / LANES * k_len, zero);
+        self.horizon = k_len;
         let aux_len = if job.aux.is_some() { k_len } else { 0 };
         if let Some(a) = job.aux {
             self.sample_aux(job, a, aux_nominal);
@@ -320,11 +324,15 @@ impl Backend for CpuBackend {
     }
 
     fn samples(&mut self, samples: usize, horizon: usize) -> Result<Samples, GpuError> {
+        // Laid out for `horizon` steps even when the parameters changed since the last
+        // iteration: steps it did not sample are zero.
         let samples = samples.min(self.costs.len());
-        let mut inputs = Vec::with_capacity(samples * horizon);
-        for s in 0..samples {
-            let block = &self.sampled[s / LANES * horizon..][..horizon];
-            inputs.extend(block.iter().map(|u| u.map(|r| r.to_array()[s % LANES])));
+        let mut inputs = vec![[0.0; INPUT_DIM]; samples * horizon];
+        for (s, row) in inputs.chunks_mut(horizon.max(1)).enumerate() {
+            let block = &self.sampled[s / LANES * self.horizon..][..self.horizon];
+            for (u, lanes) in row.iter_mut().zip(block) {
+                *u = lanes.map(|r| r.lane(s % LANES));
+            }
         }
         Ok(Samples {
             costs: self.costs[..samples].to_vec(),

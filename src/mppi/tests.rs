@@ -113,3 +113,30 @@ fn rejects_invalid_parameters() {
         assert!(Mppi::new(params, &quad, Box::new(ReachPoint), feas()).is_err());
     }
 }
+
+#[test]
+fn samples_keep_their_layout_when_the_horizon_is_retuned() {
+    // The viewer may ask for the fan between a retune and the next iteration.
+    let mut mppi = controller(1);
+    let x = QuadParams::default().hover_state([0.0, 0.0, 2.0], 0.0);
+    mppi.step(0.0, &x).unwrap();
+    let before = mppi.samples().unwrap();
+    let k = mppi.params().horizon;
+    let mut longer = mppi.params().clone();
+    longer.horizon = k + 5;
+    mppi.set_params(longer).unwrap();
+    let after = mppi.samples().unwrap();
+    assert_eq!(after.inputs.len(), after.costs.len() * (k + 5));
+    for (m, (old, new)) in before
+        .inputs
+        .chunks(k)
+        .zip(after.inputs.chunks(k + 5))
+        .enumerate()
+    {
+        assert_eq!(old, &new[..k], "sample {m}: the sampled steps are kept");
+        assert!(
+            new[k..].iter().all(|u| *u == [0.0; 4]),
+            "sample {m}: unsampled steps are zero"
+        );
+    }
+}
