@@ -135,7 +135,7 @@ fn samples_keep_their_layout_when_the_horizon_is_retuned() {
     {
         assert_eq!(old, &new[..k], "sample {m}: the sampled steps are kept");
         assert!(
-            new[k..].iter().all(|u| *u == [0.0; 4]),
+            new[k..].iter().flatten().all(|v| v.to_bits() == 0),
             "sample {m}: unsampled steps are zero"
         );
     }
