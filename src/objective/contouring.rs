@@ -14,9 +14,10 @@ use std::sync::Arc;
 use glam::DVec3;
 use serde::{Deserialize, Serialize};
 
-use super::{AuxInput, IterationContext, LaneRollouts, Objective, Rollout};
-use crate::model::{Input, LANES, Lanes, P, Real, State, W, position_of};
+use super::{AuxInput, IterationContext, LaneRollouts, Objective, PackedRollouts, Rollout};
+use crate::model::{LANES, Lanes, Real, W, position_of};
 use crate::reference::{ArcPath, Trajectory};
+use crate::track::{LanePoint, dot, lane_position};
 
 /// Weights and limits of the contouring cost.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -137,10 +138,11 @@ impl Contouring {
             speed = (speed + accel * dt).clamp_to(zero, speed_max);
             advanced = advanced + speed * dt;
             let (on_path, tangent) = self.path.sample_lanes(self.theta0, advanced);
-            let error: [Lanes; 3] = std::array::from_fn(|i| state[P + i] - on_path[i]);
-            let lag = error[0] * tangent[0] + error[1] * tangent[1] + error[2] * tangent[2];
-            let across: [Lanes; 3] = std::array::from_fn(|i| error[i] - lag * tangent[i]);
-            let contour = across[0] * across[0] + across[1] * across[1] + across[2] * across[2];
+            let position = lane_position(state);
+            let error: LanePoint = std::array::from_fn(|i| position[i] - on_path[i]);
+            let lag = dot(&error, &tangent);
+            let across: LanePoint = std::array::from_fn(|i| error[i] - lag * tangent[i]);
+            let contour = dot(&across, &across);
             let w = &state[W..W + 3];
             let rates = w[0] * w[0] + w[1] * w[1] + w[2] * w[2];
             let u = &rollouts.inputs[k - 1];
@@ -178,18 +180,9 @@ impl Objective for Contouring {
 
     fn cost(&self, rollout: &Rollout<'_>) -> f64 {
         // The rollout in every lane of the SIMD form.
-        let splat = |v: &[f32]| v.iter().map(|&x| Lanes::splat(x)).collect::<Vec<_>>();
-        let states: Vec<State<Lanes>> =
-            rollout.states.iter().map(|s| s.map(Lanes::splat)).collect();
-        let inputs: Vec<Input<Lanes>> =
-            rollout.inputs.iter().map(|u| u.map(Lanes::splat)).collect();
-        let aux = splat(rollout.aux);
-        let lanes = LaneRollouts {
-            states: &states,
-            inputs: &inputs,
-            aux: &aux,
-        };
-        self.lane_cost(&lanes).lane(0).into()
+        self.lane_cost(&PackedRollouts::splat(rollout).view())
+            .lane(0)
+            .into()
     }
 
     fn lane_costs(&self, rollouts: &LaneRollouts<'_>) -> Option<[f64; LANES]> {
@@ -252,7 +245,7 @@ impl Objective for Contouring {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::QuadParams;
+    use crate::model::{QuadParams, State};
     use crate::reference::Sample;
 
     /// A straight 20 m path along +x at 10 m/s.
@@ -345,32 +338,16 @@ mod tests {
             (states, [[l as f32; 4]; 10], [aux; 10])
         };
         let each: Vec<_> = (0..LANES).map(rollout).collect();
-        let states: Vec<State<Lanes>> = (0..=10)
-            .map(|k| {
-                std::array::from_fn(|i| Lanes::from_array(std::array::from_fn(|l| each[l].0[k][i])))
-            })
-            .collect();
-        let inputs: Vec<Input<Lanes>> = (0..10)
-            .map(|k| {
-                std::array::from_fn(|r| Lanes::from_array(std::array::from_fn(|l| each[l].1[k][r])))
-            })
-            .collect();
-        let aux: Vec<Lanes> = (0..10)
-            .map(|k| Lanes::from_array(std::array::from_fn(|l| each[l].2[k])))
-            .collect();
+        let rollouts: [Rollout<'_>; LANES] = std::array::from_fn(|l| Rollout {
+            states: &each[l].0,
+            inputs: &each[l].1,
+            aux: &each[l].2,
+        });
         let costs = o
-            .lane_costs(&LaneRollouts {
-                states: &states,
-                inputs: &inputs,
-                aux: &aux,
-            })
+            .lane_costs(&PackedRollouts::pack(&rollouts).view())
             .unwrap();
-        for (l, (states, inputs, aux)) in each.iter().enumerate() {
-            let alone = o.cost(&Rollout {
-                states,
-                inputs,
-                aux,
-            });
+        for (l, rollout) in rollouts.iter().enumerate() {
+            let alone = o.cost(rollout);
             assert!(
                 (costs[l] - alone).abs() <= 1e-6 * alone.abs().max(1.0),
                 "lane {l}: {} vs {alone}",

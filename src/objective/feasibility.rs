@@ -7,8 +7,8 @@
 use glam::DVec3;
 use serde::{Deserialize, Serialize};
 
-use crate::model::{LANES, Lanes, P, QuadParams, Real, State, W};
-use crate::track::{Crossing, GateFrame, LaneFrame, lane_point};
+use crate::model::{LANES, Lanes, QuadParams, Real, State, W};
+use crate::track::{Crossing, GateFrame, LaneFrame, dot, lane_point, lane_position};
 
 /// Weights of the feasibility costs (in the objective's cost units).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -101,16 +101,15 @@ impl Feasibility {
         let zero = Lanes::splat(0.0);
         let (rate_max, rate_weight) = (splat(self.body_rate_max), splat(p.body_rate_weight));
         let (margin, ground_weight) = (splat(p.ground_margin_m), splat(p.ground_weight));
-        let position = |s: &State<Lanes>| [s[P], s[P + 1], s[P + 2]];
         let mut cost = zero;
         let mut crashed = 0u32;
-        let (mut lo, mut hi) = (position(&states[0]), position(&states[0]));
+        let (mut lo, mut hi) = (lane_position(&states[0]), lane_position(&states[0]));
         for s in &states[1..] {
             for &rate in &s[W..W + 3] {
                 let excess = (rate.abs() - rate_max).max(zero);
                 cost = cost + rate_weight * excess * excess;
             }
-            let b = position(s);
+            let b = lane_position(s);
             for i in 0..3 {
                 (lo[i], hi[i]) = (lo[i].min(b[i]), hi[i].max(b[i]));
             }
@@ -127,16 +126,14 @@ impl Feasibility {
             let gap: [Lanes; 3] =
                 std::array::from_fn(|i| center[i].max(lo[i]).min(hi[i]) - center[i]);
             let reach = splat(frame.outer_radius2());
-            let near = (gap[0] * gap[0] + gap[1] * gap[1] + gap[2] * gap[2])
-                .le(reach)
-                .bits();
+            let near = dot(&gap, &gap).le(reach).bits();
             if near & !crashed == 0 {
                 continue;
             }
-            let mut a = position(&states[0]);
+            let mut a = lane_position(&states[0]);
             let mut sa = lanes.signed_distance(&a);
             for s in &states[1..] {
-                let b = position(s);
+                let b = lane_position(s);
                 let sb = lanes.signed_distance(&b);
                 let crossed = (sa.lt(zero).bits() ^ sb.lt(zero).bits()) & near & !crashed;
                 for l in (0..LANES).filter(|&l| crossed >> l & 1 == 1) {
@@ -164,24 +161,32 @@ impl Feasibility {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::STATE_DIM;
+    use crate::model::{P, STATE_DIM};
+    use crate::objective::{PackedRollouts, Rollout};
     use crate::track::Gate;
 
-    /// Rollouts along +x at height `z` and lateral offset `y`, from `x0` in steps of `step`,
-    /// with roll rate `rate`, one per lane, packed into lanes.
-    fn lanes(rollouts: &[(f32, f32, f32, f32, f32); LANES]) -> Vec<State<Lanes>> {
-        (0..6)
-            .map(|k| {
-                let each: [State<f32>; LANES] = std::array::from_fn(|l| {
-                    let (x0, step, y, z, rate) = rollouts[l];
-                    let mut s = [0.0; STATE_DIM];
-                    s[P..P + 3].copy_from_slice(&[x0 + step * k as f32, y, z]);
-                    s[W] = rate;
-                    s
-                });
-                std::array::from_fn(|i| Lanes::from_array(std::array::from_fn(|l| each[l][i])))
+    /// The costs of rollouts along +x at height `z` and lateral offset `y`, from `x0` in steps
+    /// of `step`, with roll rate `rate`, one per lane.
+    fn costs_of(f: &Feasibility, rollouts: &[(f32, f32, f32, f32, f32); LANES]) -> [f64; LANES] {
+        let states: Vec<Vec<State<f32>>> = rollouts
+            .iter()
+            .map(|&(x0, step, y, z, rate)| {
+                (0..6)
+                    .map(|k| {
+                        let mut s = [0.0; STATE_DIM];
+                        s[P..P + 3].copy_from_slice(&[x0 + step * k as f32, y, z]);
+                        s[W] = rate;
+                        s
+                    })
+                    .collect()
             })
-            .collect()
+            .collect();
+        let packed = PackedRollouts::pack(&std::array::from_fn(|l| Rollout {
+            states: &states[l],
+            inputs: &[],
+            aux: &[],
+        }));
+        f.lane_costs(packed.view().states)
     }
 
     #[test]
@@ -203,7 +208,7 @@ mod tests {
             (1.0, -0.5, 0.0, 2.9, 0.0),
             (-3.0, 0.0, 0.0, 2.0, 0.0),
         ];
-        let costs = f.lane_costs(&lanes(&rollouts));
+        let costs = costs_of(&f, &rollouts);
         let expected = [
             Some(0.0),
             None,
@@ -220,7 +225,7 @@ mod tests {
                 None => assert!(*cost >= crash, "lane {l} crashed: {cost}"),
             }
             // The same rollout in every lane costs the same: no lane leaks into another.
-            let alone = f.lane_costs(&lanes(&[rollouts[l]; LANES]))[0];
+            let alone = costs_of(&f, &[rollouts[l]; LANES])[0];
             assert!(
                 (cost - alone).abs() < 1e-9,
                 "lane {l}: {cost} vs {alone} alone"

@@ -16,9 +16,9 @@
 use glam::DVec3;
 use serde::{Deserialize, Serialize};
 
-use super::{IterationContext, LaneRollouts, Objective, Rollout};
-use crate::model::{LANES, LaneMask, Lanes, P, Real, State, position_of};
-use crate::track::{Crossing, GateFrame, LaneFrame, LanePoint, lane_point};
+use super::{IterationContext, LaneRollouts, Objective, PackedRollouts, Rollout};
+use crate::model::{LANES, LaneMask, Lanes, Real, State, position_of};
+use crate::track::{Crossing, GateFrame, LaneFrame, LanePoint, dot, lane_point, lane_position};
 
 /// How the `Q_near` term measures nearness to the current gate.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -156,7 +156,7 @@ impl GateProgress {
             frame.distance_from_front(p, DETOUR_CLEARANCE_M as f32)
         } else {
             let d = frame.offset(p);
-            (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt()
+            dot(&d, &d).sqrt()
         };
         match self.params.progress {
             ProgressMeasure::Squared => distance * distance,
@@ -176,7 +176,7 @@ impl GateProgress {
         let r = self.params.near_threshold_m as f32;
         let r2 = Lanes::splat(r * r);
         let d = frame.offset(p);
-        let d2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+        let d2 = dot(&d, &d);
         let within = d2.lt(r2);
         if within.bits() == 0 {
             return zero;
@@ -225,8 +225,7 @@ impl GateProgress {
     /// [`GateProgress::evaluate_lanes`] of the rollout in every lane.
     #[must_use]
     pub fn evaluate(&self, rollout: &Rollout<'_>) -> (f64, usize) {
-        let lanes: Vec<State<Lanes>> = rollout.states.iter().map(|s| s.map(Lanes::splat)).collect();
-        let (costs, passes) = self.evaluate_lanes(&lanes);
+        let (costs, passes) = self.evaluate_lanes(PackedRollouts::splat(rollout).view().states);
         (costs[0], passes[0])
     }
 
@@ -235,18 +234,17 @@ impl GateProgress {
     /// steps that change side of a lane's target plane are classified one lane at a time.
     #[must_use]
     pub fn evaluate_lanes(&self, states: &[State<Lanes>]) -> ([f64; LANES], [usize; LANES]) {
-        let position = |s: &State<Lanes>| [s[P], s[P + 1], s[P + 2]];
         let zero = Lanes::splat(0.0);
         // Each lane's target, as gates beyond the race's; pass rewards and miss penalties.
         let mut ahead = [0usize; LANES];
         let mut events = [0f64; LANES];
         let mut cost = zero;
-        let mut a = position(&states[0]);
+        let mut a = lane_position(&states[0]);
         // Carried from one step to the next: the point's signed distance and potential.
         let [mut sa, mut potential_a] =
             self.per_target(&ahead, |f| [f.signed_distance(&a), self.potential(f, &a)]);
         for (k, state) in states.iter().enumerate().skip(1) {
-            let b = position(state);
+            let b = lane_position(state);
             let [mut sb, mut potential_b, near_a] = self.per_target(&ahead, |f| {
                 [
                     f.signed_distance(&b),
@@ -404,7 +402,7 @@ impl Objective for GateProgress {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::STATE_DIM;
+    use crate::model::{P, STATE_DIM};
     use crate::track::Gate;
 
     /// Two gates facing +x at x = 0 and x = 4.
@@ -550,13 +548,13 @@ mod tests {
             let x0 = [-1.0, -2.5, -1.0, 1.0, -0.8, -0.3, 0.3, -1.2][l];
             (0..6).map(|k| (x0 + step * f64::from(k), y)).collect()
         });
-        let states: Vec<State<Lanes>> = (0..6)
-            .map(|k| {
-                let each: [State<f32>; LANES] = std::array::from_fn(|l| states_at(&paths[l])[k]);
-                std::array::from_fn(|i| Lanes::from_array(std::array::from_fn(|l| each[l][i])))
-            })
-            .collect();
-        let (costs, passes) = o.evaluate_lanes(&states);
+        let states: Vec<Vec<State<f32>>> = paths.iter().map(|p| states_at(p)).collect();
+        let packed = PackedRollouts::pack(&std::array::from_fn(|l| Rollout {
+            states: &states[l],
+            inputs: &[],
+            aux: &[],
+        }));
+        let (costs, passes) = o.evaluate_lanes(packed.view().states);
         let mut targets = std::collections::BTreeSet::new();
         for l in 0..LANES {
             let (cost, passed) = evaluate_at(&o, &paths[l]);

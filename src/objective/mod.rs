@@ -152,6 +152,51 @@ pub struct LaneRollouts<'a> {
     pub aux: &'a [Lanes],
 }
 
+/// Rollouts packed into lanes and owned: `LANES` rollouts side by side, or one broadcast to
+/// every lane (the scalar [`Objective::cost`] of an objective written in SIMD form).
+#[derive(Clone, Debug)]
+pub struct PackedRollouts {
+    states: Vec<State<Lanes>>,
+    inputs: Vec<Input<Lanes>>,
+    aux: Vec<Lanes>,
+}
+
+impl PackedRollouts {
+    /// Rollout `l` in lane `l` (all of the same length).
+    #[must_use]
+    pub fn pack(rollouts: &[Rollout<'_>; LANES]) -> Self {
+        let lanes = |f: &dyn Fn(&Rollout<'_>) -> f32| {
+            Lanes::from_array(std::array::from_fn(|l| f(&rollouts[l])))
+        };
+        let first = &rollouts[0];
+        Self {
+            states: (0..first.states.len())
+                .map(|k| std::array::from_fn(|i| lanes(&|r| r.states[k][i])))
+                .collect(),
+            inputs: (0..first.inputs.len())
+                .map(|k| std::array::from_fn(|i| lanes(&|r| r.inputs[k][i])))
+                .collect(),
+            aux: (0..first.aux.len()).map(|k| lanes(&|r| r.aux[k])).collect(),
+        }
+    }
+
+    /// `rollout` in every lane.
+    #[must_use]
+    pub fn splat(rollout: &Rollout<'_>) -> Self {
+        Self::pack(&[*rollout; LANES])
+    }
+
+    /// The packed rollouts as the CPU backend hands them to [`Objective::lane_costs`].
+    #[must_use]
+    pub fn view(&self) -> LaneRollouts<'_> {
+        LaneRollouts {
+            states: &self.states,
+            inputs: &self.inputs,
+            aux: &self.aux,
+        }
+    }
+}
+
 impl Rollout<'_> {
     /// Position at step `k`, in `f64` for the geometry.
     #[must_use]

@@ -9,6 +9,7 @@
 use glam::DVec3;
 
 use crate::model::{LANES, Lanes, Real};
+use crate::track::{LanePoint, dot};
 
 use super::Trajectory;
 
@@ -126,7 +127,7 @@ impl ArcPath {
     /// [`ArcPath::sample`] at `theta0 + advanced` for each of `LANES` progress values, in `f32`
     /// lanes (the CPU backend's rollouts): the point and the unit tangent.
     #[must_use]
-    pub fn sample_lanes(&self, theta0: f64, advanced: Lanes) -> ([Lanes; 3], [Lanes; 3]) {
+    pub fn sample_lanes(&self, theta0: f64, advanced: Lanes) -> (LanePoint, LanePoint) {
         // Columns: this point, the next, this tangent, the next (xyz each), then the fraction.
         let mut columns = [[0f32; LANES]; 13];
         for (l, a) in advanced.to_array().into_iter().enumerate() {
@@ -154,7 +155,7 @@ impl ArcPath {
         };
         let point = [lerp(0), lerp(1), lerp(2)];
         let tangent = [lerp(6), lerp(7), lerp(8)];
-        let length2 = tangent[0] * tangent[0] + tangent[1] * tangent[1] + tangent[2] * tangent[2];
+        let length2 = dot(&tangent, &tangent);
         let zero = Lanes::splat(0.0);
         let inv = Lanes::splat(1.0) / length2.max(Lanes::splat(f32::MIN_POSITIVE)).sqrt();
         let nonzero = zero.lt(length2);

@@ -6,7 +6,7 @@
 
 use glam::DVec3;
 
-use crate::model::{Lanes, Real};
+use crate::model::{Lanes, P, Real, State};
 
 use super::Gate;
 
@@ -258,8 +258,17 @@ pub fn lane_point(p: &LanePoint, l: usize) -> DVec3 {
     )
 }
 
+/// The position of every lane of a state.
 #[inline(always)]
-fn dot(a: &LanePoint, b: &LanePoint) -> Lanes {
+#[must_use]
+pub fn lane_position(s: &State<Lanes>) -> LanePoint {
+    [s[P], s[P + 1], s[P + 2]]
+}
+
+/// The dot product of two lane points, lane by lane.
+#[inline(always)]
+#[must_use]
+pub fn dot(a: &LanePoint, b: &LanePoint) -> Lanes {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 

@@ -6,7 +6,9 @@
 
 mod geometry;
 
-pub use geometry::{Crossing, GateFrame, LaneFrame, LanePoint, MISS_RADIUS_M, lane_point};
+pub use geometry::{
+    Crossing, GateFrame, LaneFrame, LanePoint, MISS_RADIUS_M, dot, lane_point, lane_position,
+};
 
 use std::path::{Path, PathBuf};
 
