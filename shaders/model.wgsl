@@ -13,19 +13,17 @@ struct State {
 
 // Model constants as the Rust `Constants<f32>` holds them (converted from f64 on the host).
 struct Model {
-    inertia: vec4f,     // jx, jy, jz, -
-    inv_inertia: vec4f, // 1/jx, 1/jy, 1/jz, -
+    torque_gain: vec4f, // angular acceleration per roll, pitch, yaw rotor sum; -
+    gyro_gain: vec4f,   // (Jy-Jz)/Jx, (Jz-Jx)/Jy, (Jx-Jy)/Jz; -
     drag: vec4f,        // dx, dy, dz, 1 if any drag else 0
-    mass_arm: vec4f,    // 1/m, arm/√2, c_τ, g
+    mass_gravity: vec4f,    // 1/m, 2/m, -, g
     limits: vec4f,      // T_min, T_max, |dT/dt|_max, -
 }
 
-fn torques(m: Model, t: vec4f) -> vec3f {
-    return vec3f(
-        m.mass_arm.y * (t.x + t.y - t.z - t.w),
-        m.mass_arm.y * (-t.x + t.y + t.z - t.w),
-        m.mass_arm.z * (t.x - t.y + t.z - t.w),
-    );
+// The roll, pitch and yaw combinations of the rotor thrusts (Rust `rotor_sums`), from the
+// pairwise sums `front` = T1 + T2 and `back` = T3 + T4.
+fn rotor_moments(t: vec4f, front: f32, back: f32) -> vec3f {
+    return vec3f(front - back, (t.y + t.z) - (t.x + t.w), (t.x + t.z) - (t.y + t.w));
 }
 
 // Rotates body vector `b` into the world by the unit quaternion `q` = (w, x, y, z).
@@ -45,37 +43,44 @@ fn rotate(q: vec4f, b: vec3f) -> vec3f {
 
 fn derivative(m: Model, s: State, u: vec4f) -> State {
     let qw = s.q.x; let qx = s.q.y; let qy = s.q.z; let qz = s.q.w;
-    let collective = (s.t.x + s.t.y + s.t.z + s.t.w) * m.mass_arm.x;
-    let z_axis = vec3f(
-        2.0 * (qx * qz + qw * qy),
-        2.0 * (qy * qz - qw * qx),
-        1.0 - 2.0 * (qx * qx + qy * qy),
+    let front = s.t.x + s.t.y;
+    let back = s.t.z + s.t.w;
+    let thrust_sum = front + back;
+    let collective = thrust_sum * m.mass_gravity.x;
+    let twice = thrust_sum * m.mass_gravity.y;
+    var acc = vec3f(
+        twice * (qx * qz + qw * qy),
+        twice * (qy * qz - qw * qx),
+        (collective - twice * (qx * qx + qy * qy)) - m.mass_gravity.w,
     );
-    var acc = vec3f(z_axis.x * collective, z_axis.y * collective, z_axis.z * collective - m.mass_arm.w);
     if m.drag.w != 0.0 {
         let vb = rotate(vec4f(qw, -qx, -qy, -qz), s.v);
         acc = acc - rotate(s.q, m.drag.xyz * vb);
     }
-    let w = s.w;
+    let h = 0.5 * s.w;
     let q_dot = vec4f(
-        0.5 * (-qx * w.x - qy * w.y - qz * w.z),
-        0.5 * (qw * w.x + qy * w.z - qz * w.y),
-        0.5 * (qw * w.y - qx * w.z + qz * w.x),
-        0.5 * (qw * w.z + qx * w.y - qy * w.x),
+        -(qx * h.x + qy * h.y + qz * h.z),
+        qw * h.x + qy * h.z - qz * h.y,
+        qw * h.y - qx * h.z + qz * h.x,
+        qw * h.z + qx * h.y - qy * h.x,
     );
-    let tau = torques(m, s.t);
-    let jw = m.inertia.xyz * w;
-    let gyro = vec3f(w.y * jw.z - w.z * jw.y, w.z * jw.x - w.x * jw.z, w.x * jw.y - w.y * jw.x);
-    return State(s.v, acc, q_dot, m.inv_inertia.xyz * (tau - gyro), u);
+    let w = s.w;
+    let w_dot = m.torque_gain.xyz * rotor_moments(s.t, front, back) + m.gyro_gain.xyz * vec3f(w.y * w.z, w.z * w.x, w.x * w.y);
+    return State(s.v, acc, q_dot, w_dot, u);
 }
 
-// The rotor-thrust rates that act over a step of `h`: rate-limited and kept inside the thrust
-// bounds (the Rust `saturate_input`).
-fn saturate_input(m: Model, s: State, u: vec4f, h: f32) -> vec4f {
+// The rotor-thrust rates that act over a step of `h` and the thrusts they reach: rate-limited
+// and kept inside the thrust bounds (the Rust `saturate_input`).
+struct Saturated {
+    rate: vec4f,
+    reached: vec4f,
+}
+
+fn saturate_input(m: Model, s: State, u: vec4f, h: f32) -> Saturated {
     let inv_h = 1.0 / h;
     let rate = min(max(u, vec4f(-m.limits.z)), vec4f(m.limits.z));
     let reached = min(max(s.t + rate * h, vec4f(m.limits.x)), vec4f(m.limits.y));
-    return (reached - s.t) * inv_h;
+    return Saturated((reached - s.t) * inv_h, reached);
 }
 
 fn axpy(s: State, k: State, h: f32) -> State {
@@ -92,9 +97,11 @@ struct Step {
     acted: vec4f,
 }
 
-// One RK4 step of `h` seconds with the input held; quaternion renormalised, thrusts clamped.
+// One RK4 step of `h` seconds with the input held; quaternion renormalised, thrusts the bounded
+// values they reach (exact: thrust is linear in time).
 fn rk4_step(m: Model, x: State, u_raw: vec4f, h: f32) -> Step {
-    let u = saturate_input(m, x, u_raw, h);
+    let sat = saturate_input(m, x, u_raw, h);
+    let u = sat.rate;
     let half = h * 0.5;
     let k1 = derivative(m, x, u);
     let k2 = derivative(m, axpy(x, k1, half), u);
@@ -105,8 +112,6 @@ fn rk4_step(m: Model, x: State, u_raw: vec4f, h: f32) -> Step {
     let v = rk4_combine(vec4f(x.v, 0.0), vec4f(k1.v, 0.0), vec4f(k2.v, 0.0), vec4f(k3.v, 0.0), vec4f(k4.v, 0.0), sixth).xyz;
     let q = rk4_combine(x.q, k1.q, k2.q, k3.q, k4.q, sixth);
     let w = rk4_combine(vec4f(x.w, 0.0), vec4f(k1.w, 0.0), vec4f(k2.w, 0.0), vec4f(k3.w, 0.0), vec4f(k4.w, 0.0), sixth).xyz;
-    let t = rk4_combine(x.t, k1.t, k2.t, k3.t, k4.t, sixth);
     let inv_norm = 1.0 / sqrt(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w);
-    let thrust = min(max(t, vec4f(m.limits.x)), vec4f(m.limits.y));
-    return Step(State(p, v, q * inv_norm, w, thrust), u);
+    return Step(State(p, v, q * inv_norm, w, sat.reached), u);
 }

@@ -108,12 +108,22 @@ impl QuadParams {
     #[must_use]
     pub fn constants<S: Real>(&self) -> Constants<S> {
         let [jx, jy, jz] = self.inertia;
+        let arm_diag = self.arm_m / std::f64::consts::SQRT_2;
         Constants {
             inv_mass: S::cst(1.0 / self.mass_kg),
-            arm_diag: S::cst(self.arm_m / std::f64::consts::SQRT_2),
+            two_inv_mass: S::cst(2.0 / self.mass_kg),
+            arm_diag: S::cst(arm_diag),
             c_tau: S::cst(self.c_tau),
-            j: [S::cst(jx), S::cst(jy), S::cst(jz)],
-            inv_j: [S::cst(1.0 / jx), S::cst(1.0 / jy), S::cst(1.0 / jz)],
+            torque_gain: [
+                S::cst(arm_diag / jx),
+                S::cst(arm_diag / jy),
+                S::cst(self.c_tau / jz),
+            ],
+            gyro_gain: [
+                S::cst((jy - jz) / jx),
+                S::cst((jz - jx) / jy),
+                S::cst((jx - jy) / jz),
+            ],
             gravity: S::cst(GRAVITY),
             drag: self
                 .drag
@@ -127,14 +137,21 @@ impl QuadParams {
     }
 }
 
-/// [`QuadParams`] in the scalar type of a computation.
+/// [`QuadParams`] in the scalar type of a computation, folded into the factors the dynamics
+/// multiply by (the rollout's inner loop then spends no operation on combining parameters).
 #[derive(Clone, Copy, Debug)]
 pub struct Constants<S> {
     pub(crate) inv_mass: S,
+    /// `2 / m`: the thrust direction's factor 2 folded into the collective acceleration.
+    pub(crate) two_inv_mass: S,
     pub(crate) arm_diag: S,
     pub(crate) c_tau: S,
-    pub(crate) j: [S; 3],
-    pub(crate) inv_j: [S; 3],
+    /// Angular acceleration per unit of the roll, pitch and yaw rotor sums of [`rotor_sums`]:
+    /// `(l/√2 / J_x, l/√2 / J_y, c_τ / J_z)`.
+    pub(crate) torque_gain: [S; 3],
+    /// The gyroscopic term `−J⁻¹ (ω × J ω)` for a diagonal `J` is `gyro_gain ⊙ (ω_y ω_z, ω_z ω_x,
+    /// ω_x ω_y)` with `((J_y − J_z)/J_x, (J_z − J_x)/J_y, (J_x − J_y)/J_z)`.
+    pub(crate) gyro_gain: [S; 3],
     pub(crate) gravity: S,
     /// `None` when there is no drag, so the common case skips the two rotations.
     pub(crate) drag: Option<[S; 3]>,
@@ -143,17 +160,25 @@ pub struct Constants<S> {
     pub(crate) rate_max: S,
 }
 
-/// Body torques from the four rotor thrusts (X configuration, arms on the diagonals).
-///
-/// Rotor 1 rolls positive, pitches negative and yaws positive; see the paper's eq. 2.
+/// The sums of rotor thrusts the dynamics need: `T1 + T2 + T3 + T4`, and the roll, pitch and
+/// yaw combinations `(T1 + T2 − T3 − T4, −T1 + T2 + T3 − T4, T1 − T2 + T3 − T4)` (X configuration,
+/// arms on the diagonals; rotor 1 rolls positive, pitches negative and yaws positive, paper
+/// eq. 2), from six pairwise sums.
+#[inline(always)]
+fn rotor_sums<S: Real>(t: [S; 4]) -> (S, [S; 3]) {
+    let [t1, t2, t3, t4] = t;
+    let (front, back) = (t1 + t2, t3 + t4);
+    (
+        front + back,
+        [front - back, (t2 + t3) - (t1 + t4), (t1 + t3) - (t2 + t4)],
+    )
+}
+
+/// Body torques from the four rotor thrusts; see [`rotor_sums`] for the signs.
 #[inline(always)]
 pub fn torques<S: Real>(c: &Constants<S>, t: [S; 4]) -> [S; 3] {
-    let [t1, t2, t3, t4] = t;
-    [
-        c.arm_diag * (t1 + t2 - t3 - t4),
-        c.arm_diag * (-t1 + t2 + t3 - t4),
-        c.c_tau * (t1 - t2 + t3 - t4),
-    ]
+    let (_, [roll, pitch, yaw]) = rotor_sums(t);
+    [c.arm_diag * roll, c.arm_diag * pitch, c.c_tau * yaw]
 }
 
 /// Rotates the body-frame vector `b` into the world frame by the unit quaternion `q = (w, x, y, z)`.
@@ -174,54 +199,36 @@ pub fn rotate<S: Real>(q: [S; 4], b: [S; 3]) -> [S; 3] {
     ]
 }
 
-/// The continuous dynamics `ẋ = f(x, u)` of paper eq. 2.
+/// The continuous dynamics `ẋ = f(x, u)` of paper eq. 2, written with the parameters folded
+/// into [`Constants`] (the WGSL twin is written operation for operation the same).
 #[inline(always)]
 pub fn derivative<S: Real>(c: &Constants<S>, x: &State<S>, u: &Input<S>) -> State<S> {
-    let q = [x[Q], x[Q + 1], x[Q + 2], x[Q + 3]];
-    let w = [x[W], x[W + 1], x[W + 2]];
-    let thrust = [x[T], x[T + 1], x[T + 2], x[T + 3]];
-    let collective = (thrust[0] + thrust[1] + thrust[2] + thrust[3]) * c.inv_mass;
+    let [qw, qx, qy, qz] = [x[Q], x[Q + 1], x[Q + 2], x[Q + 3]];
+    let [wx, wy, wz] = [x[W], x[W + 1], x[W + 2]];
+    let (thrust_sum, [roll, pitch, yaw]) = rotor_sums([x[T], x[T + 1], x[T + 2], x[T + 3]]);
 
-    // Thrust acts along body z: its world direction is the third column of R(q).
-    let [qw, qx, qy, qz] = q;
-    let two = S::cst(2.0);
-    let one = S::cst(1.0);
-    let z_axis = [
-        two * (qx * qz + qw * qy),
-        two * (qy * qz - qw * qx),
-        one - two * (qx * qx + qy * qy),
-    ];
+    // Thrust acts along body z, whose world direction is the third column of R(q):
+    // (2(qx qz + qw qy), 2(qy qz − qw qx), 1 − 2(qx² + qy²)).
+    let collective = thrust_sum * c.inv_mass;
+    let twice = thrust_sum * c.two_inv_mass;
     let mut acc = [
-        z_axis[0] * collective,
-        z_axis[1] * collective,
-        z_axis[2] * collective - c.gravity,
+        twice * (qx * qz + qw * qy),
+        twice * (qy * qz - qw * qx),
+        (collective - twice * (qx * qx + qy * qy)) - c.gravity,
     ];
     if let Some(d) = c.drag {
         // −R D Rᵀ v: rotate v into the body frame, scale, rotate back.
         let conj = [qw, -qx, -qy, -qz];
         let vb = rotate(conj, [x[V], x[V + 1], x[V + 2]]);
-        let drag = rotate(q, [d[0] * vb[0], d[1] * vb[1], d[2] * vb[2]]);
+        let drag = rotate([qw, qx, qy, qz], [d[0] * vb[0], d[1] * vb[1], d[2] * vb[2]]);
         for i in 0..3 {
             acc[i] = acc[i] - drag[i];
         }
     }
 
+    // q̇ = ½ q ⊗ (0, ω), the ½ folded into ω.
     let half = S::cst(0.5);
-    let q_dot = [
-        half * (-qx * w[0] - qy * w[1] - qz * w[2]),
-        half * (qw * w[0] + qy * w[2] - qz * w[1]),
-        half * (qw * w[1] - qx * w[2] + qz * w[0]),
-        half * (qw * w[2] + qx * w[1] - qy * w[0]),
-    ];
-
-    // J⁻¹ (τ − ω × Jω), J diagonal.
-    let tau = torques(c, thrust);
-    let jw = [c.j[0] * w[0], c.j[1] * w[1], c.j[2] * w[2]];
-    let gyro = [
-        w[1] * jw[2] - w[2] * jw[1],
-        w[2] * jw[0] - w[0] * jw[2],
-        w[0] * jw[1] - w[1] * jw[0],
-    ];
+    let [hx, hy, hz] = [half * wx, half * wy, half * wz];
 
     [
         x[V],
@@ -230,13 +237,13 @@ pub fn derivative<S: Real>(c: &Constants<S>, x: &State<S>, u: &Input<S>) -> Stat
         acc[0],
         acc[1],
         acc[2],
-        q_dot[0],
-        q_dot[1],
-        q_dot[2],
-        q_dot[3],
-        c.inv_j[0] * (tau[0] - gyro[0]),
-        c.inv_j[1] * (tau[1] - gyro[1]),
-        c.inv_j[2] * (tau[2] - gyro[2]),
+        -(qx * hx + qy * hy + qz * hz),
+        qw * hx + qy * hz - qz * hy,
+        qw * hy - qx * hz + qz * hx,
+        qw * hz + qx * hy - qy * hx,
+        c.torque_gain[0] * roll + c.gyro_gain[0] * (wy * wz),
+        c.torque_gain[1] * pitch + c.gyro_gain[1] * (wz * wx),
+        c.torque_gain[2] * yaw + c.gyro_gain[2] * (wx * wy),
         u[0],
         u[1],
         u[2],
@@ -244,23 +251,32 @@ pub fn derivative<S: Real>(c: &Constants<S>, x: &State<S>, u: &Input<S>) -> Stat
     ]
 }
 
-/// The input that actually acts during a step of `h` seconds from `x`: the commanded rates limited
-/// to the rate bound and to what keeps each thrust inside `[T_min, T_max]` over the step.
+/// The input that actually acts during a step of `h` seconds from `x`, and the thrusts it
+/// reaches: the commanded rates limited to the rate bound and to what keeps each thrust inside
+/// `[T_min, T_max]` over the step.
 ///
 /// MPPI averages these effective inputs (not the raw samples), so a nominal sequence cannot drift
 /// to the rate bound while the thrusts sit at their limit.
 #[inline(always)]
-pub fn saturate_input<S: Real>(c: &Constants<S>, x: &State<S>, u: &Input<S>, h: S) -> Input<S> {
+fn saturate_input<S: Real>(
+    c: &Constants<S>,
+    x: &State<S>,
+    u: &Input<S>,
+    h: S,
+) -> (Input<S>, [S; 4]) {
     let inv_h = S::cst(1.0) / h;
-    std::array::from_fn(|i| {
+    let reached: [S; 4] = std::array::from_fn(|i| {
         let rate = u[i].clamp_to(-c.rate_max, c.rate_max);
-        let reached = (x[T + i] + rate * h).clamp_to(c.thrust_min, c.thrust_max);
-        (reached - x[T + i]) * inv_h
-    })
+        (x[T + i] + rate * h).clamp_to(c.thrust_min, c.thrust_max)
+    });
+    (
+        std::array::from_fn(|i| (reached[i] - x[T + i]) * inv_h),
+        reached,
+    )
 }
 
 /// One RK4 step of `h` seconds with the input held constant. Returns the next state (quaternion
-/// renormalised, thrusts inside their bounds) and the effective input that acted.
+/// renormalised, thrusts the bounded values they reach) and the effective input that acted.
 #[inline(always)]
 pub fn rk4_step<S: Real>(
     c: &Constants<S>,
@@ -268,12 +284,10 @@ pub fn rk4_step<S: Real>(
     u: &Input<S>,
     h: S,
 ) -> (State<S>, Input<S>) {
-    let u = saturate_input(c, x, u, h);
+    let (u, reached) = saturate_input(c, x, u, h);
     let mut next = rk4(c, x, &u, h);
-    // Thrust integrates exactly (it is linear in time); the clamp only removes rounding.
-    for value in &mut next[T..T + 4] {
-        *value = value.clamp_to(c.thrust_min, c.thrust_max);
-    }
+    // Thrust is linear in time, so RK4 lands on `reached` up to rounding; take it exactly.
+    next[T..T + 4].copy_from_slice(&reached);
     (next, u)
 }
 
@@ -286,11 +300,19 @@ pub fn rk4<S: Real>(c: &Constants<S>, x: &State<S>, u: &Input<S>, h: S) -> State
     let k1 = derivative(c, x, u);
     let k2 = derivative(c, &axpy(x, &k1, half), u);
     let k3 = derivative(c, &axpy(x, &k2, half), u);
-    let k4 = derivative(c, &axpy(x, &k3, h), u);
+    let x3 = axpy(x, &k3, h);
+    let k4 = derivative(c, &x3, u);
     let sixth = h / S::cst(6.0);
     let two = S::cst(2.0);
-    let mut next: State<S> =
-        each_component(|i| x[i] + sixth * (k1[i] + two * (k2[i] + k3[i]) + k4[i]));
+    let mut next: State<S> = each_component(|i| {
+        if i >= T {
+            // The thrusts' slope is the input in every stage: the last stage already holds
+            // `x + h u`, which RK4's weighted sum would only re-round.
+            x3[i]
+        } else {
+            x[i] + sixth * (k1[i] + two * (k2[i] + k3[i]) + k4[i])
+        }
+    });
     let norm = (next[Q] * next[Q]
         + next[Q + 1] * next[Q + 1]
         + next[Q + 2] * next[Q + 2]

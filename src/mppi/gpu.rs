@@ -61,15 +61,15 @@ fn model_words(quad: &QuadParams) -> [[f32; 4]; 5] {
     let c = quad.constants::<f32>();
     let drag = c.drag.unwrap_or([0.0; 3]);
     [
-        [c.j[0], c.j[1], c.j[2], 0.0],
-        [c.inv_j[0], c.inv_j[1], c.inv_j[2], 0.0],
+        [c.torque_gain[0], c.torque_gain[1], c.torque_gain[2], 0.0],
+        [c.gyro_gain[0], c.gyro_gain[1], c.gyro_gain[2], 0.0],
         [
             drag[0],
             drag[1],
             drag[2],
             f32::from(u8::from(c.drag.is_some())),
         ],
-        [c.inv_mass, c.arm_diag, c.c_tau, c.gravity],
+        [c.inv_mass, c.two_inv_mass, 0.0, c.gravity],
         [c.thrust_min, c.thrust_max, c.rate_max, 0.0],
     ]
 }
