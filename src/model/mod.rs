@@ -9,6 +9,7 @@ mod dual;
 mod real;
 
 pub use dual::{Dual, Value, hessian_of_weighted, jacobian};
+pub(crate) use real::simd;
 pub use real::{LANES, LaneMask, Lanes, Real};
 
 use glam::DVec3;

@@ -6,7 +6,19 @@
 
 use std::ops::{Add, Div, Mul, Neg, Sub};
 
-use wide::f32x8;
+/// The SIMD vectors the CPU backend computes in: one AVX-512 register of `f32` (16 lanes) when
+/// the build targets AVX-512 (`target-cpu=native`, set in `.cargo/config.toml`, on such a
+/// machine), one AVX2 register (8 lanes) otherwise. Chosen at compile time because `wide`
+/// selects its instructions by the build's target features.
+#[cfg(target_feature = "avx512f")]
+pub(crate) mod simd {
+    pub use wide::{f32x16 as F32, i32x16 as I32, u32x16 as U32};
+}
+#[cfg(not(target_feature = "avx512f"))]
+pub(crate) mod simd {
+    pub use wide::{f32x8 as F32, i32x8 as I32, u32x8 as U32};
+}
+use simd::F32;
 
 /// Arithmetic the quadrotor model needs from its scalar type.
 pub trait Real:
@@ -68,37 +80,37 @@ impl Real for f32 {
     }
 }
 
-/// Number of MPPI samples advanced together by the CPU backend (one AVX2 register of `f32`).
-pub const LANES: usize = 8;
+/// Number of MPPI samples advanced together by the CPU backend (one SIMD register of `f32`).
+pub const LANES: usize = F32::LANES as usize;
 
-/// `LANES` independent `f32` values operated on element-wise, one AVX register (`wide::f32x8`:
+/// `LANES` independent `f32` values operated on element-wise, one SIMD register ([`simd`]`::F32`:
 /// explicit SIMD instructions, not left to the auto-vectoriser, which scalarised parts of the
 /// RK4 step and cost 1.6x; measured in BENCHMARKS.md). Products and sums are not fused: the
 /// WGSL twin is not fused on lavapipe, and fusing only here moved CPU/GPU costs 1.6e-4 apart.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Lanes(f32x8);
+pub struct Lanes(F32);
 
 impl Lanes {
     /// All lanes set to `x`.
     #[inline(always)]
     #[must_use]
     pub fn splat(x: f32) -> Self {
-        Self(f32x8::splat(x))
+        Self(F32::splat(x))
     }
 
     /// The lanes from an array.
     #[inline(always)]
     #[must_use]
     pub fn from_array(a: [f32; LANES]) -> Self {
-        Self(f32x8::from_array(a))
+        Self(F32::from_array(a))
     }
 
-    /// The 8 × 8 transpose: lane `l` of `rows[i]` becomes element `i` of the `l`-th array
+    /// The `LANES` × `LANES` transpose: lane `l` of `rows[i]` becomes element `i` of the `l`-th array
     /// (in-register shuffles; it turns sample-interleaved lanes back into per-sample vectors).
     #[inline(always)]
     #[must_use]
     pub fn transpose(rows: [Self; LANES]) -> [[f32; LANES]; LANES] {
-        f32x8::transpose(rows.map(|r| r.0)).map(f32x8::to_array)
+        F32::transpose(rows.map(|r| r.0)).map(F32::to_array)
     }
 
     /// The lanes as an array.
@@ -155,7 +167,7 @@ impl Lanes {
 
 /// The per-lane truth value of a comparison of [`Lanes`].
 #[derive(Clone, Copy, Debug)]
-pub struct LaneMask(f32x8);
+pub struct LaneMask(F32);
 
 impl LaneMask {
     /// The mask of the lanes whose bit is set in `bits` (lane `l` is bit `l`).
@@ -163,8 +175,8 @@ impl LaneMask {
     #[must_use]
     pub fn from_bits(bits: u32) -> Self {
         Self(
-            f32x8::from_array(std::array::from_fn(|l| (bits >> l & 1) as f32))
-                .simd_eq(f32x8::splat(1.0)),
+            F32::from_array(std::array::from_fn(|l| (bits >> l & 1) as f32))
+                .simd_eq(F32::splat(1.0)),
         )
     }
 

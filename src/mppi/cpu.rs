@@ -283,7 +283,7 @@ impl PerLane {
     }
 }
 
-/// Writes the lanes of `x` into step `k` of each lane's own state sequence, by 8 × 8 register
+/// Writes the lanes of `x` into step `k` of each lane's own state sequence, by `LANES` × `LANES` register
 /// transposes (element by element it cost 0.3 ms of a 5.9 ms iteration at M = 8192).
 #[inline(always)]
 fn unpack_state(x: &State<Lanes>, k: usize, states: &mut [Vec<State<f32>>]) {

@@ -6,16 +6,16 @@
 //! Rendering", JCGT 2020); normals from Box–Muller with polynomial `ln`/`sincos`, computed for
 //! `LANES` samples at once in SIMD vectors.
 
-use wide::{f32x8, i32x8, u32x8};
+use crate::model::simd::{F32, I32, U32};
 
 use crate::model::Lanes;
 
 /// The `pcg4d` hash of a 4-vector of counters, for `LANES` counters at once (the integer
-/// operators of `u32x8` wrap, as the hash needs).
+/// operators of `U32` wrap, as the hash needs).
 #[inline(always)]
-fn pcg4d(mut v: [u32x8; 4]) -> [u32x8; 4] {
+fn pcg4d(mut v: [U32; 4]) -> [U32; 4] {
     for c in &mut v {
-        *c = *c * u32x8::splat(1_664_525) + u32x8::splat(1_013_904_223);
+        *c = *c * U32::splat(1_664_525) + U32::splat(1_013_904_223);
     }
     mix(&mut v);
     for c in &mut v {
@@ -26,7 +26,7 @@ fn pcg4d(mut v: [u32x8; 4]) -> [u32x8; 4] {
 }
 
 #[inline(always)]
-fn mix(v: &mut [u32x8; 4]) {
+fn mix(v: &mut [U32; 4]) {
     v[0] += v[1] * v[3];
     v[1] += v[2] * v[0];
     v[2] += v[0] * v[1];
@@ -35,25 +35,25 @@ fn mix(v: &mut [u32x8; 4]) {
 
 /// Uniform in the open interval (0, 1) from the top 24 bits of each lane.
 #[inline(always)]
-fn unit(x: u32x8) -> f32x8 {
-    let top: i32x8 = bytemuck::cast(x >> 8);
-    (top.round_float() + f32x8::splat(0.5)) * f32x8::splat(1.0 / 16_777_216.0)
+fn unit(x: U32) -> F32 {
+    let top: I32 = bytemuck::cast(x >> 8);
+    (top.round_float() + F32::splat(0.5)) * F32::splat(1.0 / 16_777_216.0)
 }
 
 /// Natural log of `x > 0`, relative error below 1e-7 (exponent split + atanh series).
 #[inline(always)]
-fn ln(x: f32x8) -> f32x8 {
-    let bits: i32x8 = bytemuck::cast(x);
-    let exponent: i32x8 = ((bits >> 23u32) & i32x8::splat(0xff)) - i32x8::splat(127);
-    let m: f32x8 = bytemuck::cast((bits & i32x8::splat(0x007f_ffff)) | i32x8::splat(0x3f80_0000));
+fn ln(x: F32) -> F32 {
+    let bits: I32 = bytemuck::cast(x);
+    let exponent: I32 = ((bits >> 23u32) & I32::splat(0xff)) - I32::splat(127);
+    let m: F32 = bytemuck::cast((bits & I32::splat(0x007f_ffff)) | I32::splat(0x3f80_0000));
     // m in [1, 2); fold it into [√½, √2) so the series converges fast.
-    let high = m.simd_gt(f32x8::splat(std::f32::consts::SQRT_2));
-    let m = high.select(m * f32x8::splat(0.5), m);
-    let exponent = exponent.round_float() + high.select(f32x8::splat(1.0), f32x8::splat(0.0));
-    let one = f32x8::splat(1.0);
+    let high = m.simd_gt(F32::splat(std::f32::consts::SQRT_2));
+    let m = high.select(m * F32::splat(0.5), m);
+    let exponent = exponent.round_float() + high.select(F32::splat(1.0), F32::splat(0.0));
+    let one = F32::splat(1.0);
     let t = (m - one) / (m + one);
     let t2 = t * t;
-    let c = |v: f32| f32x8::splat(v);
+    let c = |v: f32| F32::splat(v);
     let series = c(2.0) * t * (one + t2 * (c(1.0 / 3.0) + t2 * (c(1.0 / 5.0) + t2 * c(1.0 / 7.0))));
     exponent * c(std::f32::consts::LN_2) + series
 }
@@ -61,8 +61,8 @@ fn ln(x: f32x8) -> f32x8 {
 /// `(cos a, sin a)` for `a` in [−π, π], absolute error below 2e-6 (half-angle Taylor series;
 /// products with reciprocals, since a vector division costs as much as the rest together).
 #[inline(always)]
-fn cos_sin(a: f32x8) -> (f32x8, f32x8) {
-    let c = |v: f32| f32x8::splat(v);
+fn cos_sin(a: F32) -> (F32, F32) {
+    let c = |v: f32| F32::splat(v);
     let one = c(1.0);
     let h = c(0.5) * a;
     let h2 = h * h;
@@ -89,18 +89,17 @@ fn cos_sin(a: f32x8) -> (f32x8, f32x8) {
 #[inline(always)]
 #[must_use]
 pub fn normals(seed: u32, iteration: u32, first_sample: u32, step: u32) -> [Lanes; 4] {
-    let samples = u32x8::splat(first_sample) + u32x8::from_array(std::array::from_fn(|l| l as u32));
+    let samples = U32::splat(first_sample) + U32::from_array(std::array::from_fn(|l| l as u32));
     let h = pcg4d([
         samples,
-        u32x8::splat(step),
-        u32x8::splat(iteration),
-        u32x8::splat(seed),
+        U32::splat(step),
+        U32::splat(iteration),
+        U32::splat(seed),
     ]);
     let mut out = [Lanes::splat(0.0); 4];
     for pair in 0..2 {
-        let r = (f32x8::splat(-2.0) * ln(unit(h[2 * pair]))).sqrt();
-        let angle =
-            f32x8::splat(std::f32::consts::TAU) * (unit(h[2 * pair + 1]) - f32x8::splat(0.5));
+        let r = (F32::splat(-2.0) * ln(unit(h[2 * pair]))).sqrt();
+        let angle = F32::splat(std::f32::consts::TAU) * (unit(h[2 * pair + 1]) - F32::splat(0.5));
         let (c, s) = cos_sin(angle);
         out[2 * pair] = Lanes::from_array((r * c).to_array());
         out[2 * pair + 1] = Lanes::from_array((r * s).to_array());
@@ -117,13 +116,13 @@ mod tests {
     fn approximations_are_accurate() {
         for i in 1..1000 {
             let x = i as f32 / 1000.0;
-            let ln_x = ln(f32x8::splat(x)).to_array()[0];
+            let ln_x = ln(F32::splat(x)).to_array()[0];
             assert!(
                 (ln_x - x.ln()).abs() < 1e-6 * x.ln().abs().max(1.0),
                 "ln {x}"
             );
             let a = std::f32::consts::PI * (2.0 * x - 1.0);
-            let (c, s) = cos_sin(f32x8::splat(a));
+            let (c, s) = cos_sin(F32::splat(a));
             let (c, s) = (c.to_array()[0], s.to_array()[0]);
             assert!(
                 (c - a.cos()).abs() < 2e-6 && (s - a.sin()).abs() < 2e-6,
