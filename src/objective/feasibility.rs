@@ -166,11 +166,12 @@ mod tests {
     use crate::track::Gate;
 
     /// The costs of rollouts along +x at height `z` and lateral offset `y`, from `x0` in steps
-    /// of `step`, with roll rate `rate`, one per lane.
-    fn costs_of(f: &Feasibility, rollouts: &[(f32, f32, f32, f32, f32); LANES]) -> [f64; LANES] {
-        let states: Vec<Vec<State<f32>>> = rollouts
-            .iter()
-            .map(|&(x0, step, y, z, rate)| {
+    /// of `step`, with roll rate `rate`, lane `l` flying `rollouts[l % rollouts.len()]` (so
+    /// the test reads the same for any lane width).
+    fn costs_of(f: &Feasibility, rollouts: &[(f32, f32, f32, f32, f32)]) -> [f64; LANES] {
+        let states: Vec<Vec<State<f32>>> = (0..LANES)
+            .map(|l| {
+                let (x0, step, y, z, rate) = rollouts[l % rollouts.len()];
                 (0..6)
                     .map(|k| {
                         let mut s = [0.0; STATE_DIM];
@@ -225,7 +226,7 @@ mod tests {
                 None => assert!(*cost >= crash, "lane {l} crashed: {cost}"),
             }
             // The same rollout in every lane costs the same: no lane leaks into another.
-            let alone = costs_of(&f, &[rollouts[l]; LANES])[0];
+            let alone = costs_of(&f, &rollouts[l..=l])[0];
             assert!(
                 (cost - alone).abs() < 1e-9,
                 "lane {l}: {cost} vs {alone} alone"

@@ -539,13 +539,14 @@ mod tests {
 
     #[test]
     fn lanes_are_costed_independently_of_each_other() {
-        // Eight different rollouts side by side: through gate 0 at different steps (so the
-        // lanes fly to different targets), beside it, backwards, short of it, behind it.
+        // Eight different rollouts side by side (repeated across wider lanes): through gate 0
+        // at different steps (so the lanes fly to different targets), beside it, backwards,
+        // short of it, behind it.
         let o = objective(GateProgressParams::default());
         let paths: [Vec<(f64, f64)>; LANES] = std::array::from_fn(|l| {
-            let y = [0.0, 0.2, 1.5, 0.0, -0.4, 0.0, 0.3, 2.5][l];
-            let step = [0.5, 0.9, 0.5, -0.5, 0.3, 0.05, 1.2, 0.7][l];
-            let x0 = [-1.0, -2.5, -1.0, 1.0, -0.8, -0.3, 0.3, -1.2][l];
+            let y = [0.0, 0.2, 1.5, 0.0, -0.4, 0.0, 0.3, 2.5][l % 8];
+            let step = [0.5, 0.9, 0.5, -0.5, 0.3, 0.05, 1.2, 0.7][l % 8];
+            let x0 = [-1.0, -2.5, -1.0, 1.0, -0.8, -0.3, 0.3, -1.2][l % 8];
             (0..6).map(|k| (x0 + step * f64::from(k), y)).collect()
         });
         let states: Vec<Vec<State<f32>>> = paths.iter().map(|p| states_at(p)).collect();
