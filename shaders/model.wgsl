@@ -13,11 +13,11 @@ struct State {
 
 // Model constants as the Rust `Constants<f32>` holds them (converted from f64 on the host).
 struct Model {
-    torque_gain: vec4f, // angular acceleration per roll, pitch, yaw rotor sum; -
-    gyro_gain: vec4f,   // (Jy-Jz)/Jx, (Jz-Jx)/Jy, (Jx-Jy)/Jz; -
-    drag: vec4f,        // dx, dy, dz, 1 if any drag else 0
-    mass_gravity: vec4f,    // 1/m, 2/m, -, g
-    limits: vec4f,      // T_min, T_max, |dT/dt|_max, -
+    torque_gain: vec4f,  // angular acceleration per roll, pitch, yaw rotor sum; -
+    gyro_gain: vec4f,    // (Jy-Jz)/Jx, (Jz-Jx)/Jy, (Jx-Jy)/Jz; -
+    drag: vec4f,         // dx, dy, dz, 1 if any drag else 0
+    mass_gravity: vec4f, // 1/m, 2/m, -, g
+    limits: vec4f,       // T_min, T_max, |dT/dt|_max, -
 }
 
 // The roll, pitch and yaw combinations of the rotor thrusts (Rust `rotor_sums`), from the

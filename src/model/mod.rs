@@ -113,8 +113,6 @@ impl QuadParams {
         Constants {
             inv_mass: S::cst(1.0 / self.mass_kg),
             two_inv_mass: S::cst(2.0 / self.mass_kg),
-            arm_diag: S::cst(arm_diag),
-            c_tau: S::cst(self.c_tau),
             torque_gain: [
                 S::cst(arm_diag / jx),
                 S::cst(arm_diag / jy),
@@ -145,8 +143,6 @@ pub struct Constants<S> {
     pub(crate) inv_mass: S,
     /// `2 / m`: the thrust direction's factor 2 folded into the collective acceleration.
     pub(crate) two_inv_mass: S,
-    pub(crate) arm_diag: S,
-    pub(crate) c_tau: S,
     /// Angular acceleration per unit of the roll, pitch and yaw rotor sums of [`rotor_sums`]:
     /// `(l/√2 / J_x, l/√2 / J_y, c_τ / J_z)`.
     pub(crate) torque_gain: [S; 3],
@@ -173,13 +169,6 @@ fn rotor_sums<S: Real>(t: [S; 4]) -> (S, [S; 3]) {
         front + back,
         [front - back, (t2 + t3) - (t1 + t4), (t1 + t3) - (t2 + t4)],
     )
-}
-
-/// Body torques from the four rotor thrusts; see [`rotor_sums`] for the signs.
-#[inline(always)]
-pub fn torques<S: Real>(c: &Constants<S>, t: [S; 4]) -> [S; 3] {
-    let (_, [roll, pitch, yaw]) = rotor_sums(t);
-    [c.arm_diag * roll, c.arm_diag * pitch, c.c_tau * yaw]
 }
 
 /// Rotates the body-frame vector `b` into the world frame by the unit quaternion `q = (w, x, y, z)`.

@@ -39,7 +39,8 @@ fn zero_thrust_is_free_fall() {
 
 #[test]
 fn each_rotor_torques_with_the_papers_signs() {
-    let c = QuadParams::default().constants::<f64>();
+    let p = QuadParams::default();
+    let c = p.constants::<f64>();
     // (roll, pitch, yaw) signs for rotors 1..4 from eq. 2.
     let expected = [
         [1.0, -1.0, 1.0],
@@ -47,26 +48,50 @@ fn each_rotor_torques_with_the_papers_signs() {
         [-1.0, 1.0, 1.0],
         [-1.0, -1.0, -1.0],
     ];
+    let arm = 0.15 / 2f64.sqrt();
+    let moment = [arm, arm, 0.05];
     for (rotor, signs) in expected.iter().enumerate() {
-        let mut t = [0.0; 4];
-        t[rotor] = 1.0;
-        let tau = torques(&c, t);
+        // At rest one newton more on one rotor: the angular acceleration is J⁻¹ τ.
+        let mut x = p.hover_state([0.0; 3], 0.0);
+        x[T + rotor] += 1.0;
+        let dx = derivative(&c, &x, &[0.0; 4]);
         for axis in 0..3 {
+            let torque = dx[W + axis] * p.inertia[axis];
             assert!(
-                tau[axis] * signs[axis] > 0.0,
-                "rotor {} axis {axis}",
+                (torque - signs[axis] * moment[axis]).abs() < 1e-12,
+                "rotor {} axis {axis}: {torque}",
                 rotor + 1
             );
         }
-        let arm = 0.15 / 2f64.sqrt();
-        assert!((tau[0].abs() - arm).abs() < 1e-12 && (tau[2].abs() - 0.05).abs() < 1e-12);
     }
-    // Raising rotor 1 in flight must make the body roll positive.
+}
+
+#[test]
+fn spinning_body_feels_the_gyroscopic_torque() {
+    // Equal thrusts (no torque) and a body rate about all three axes: ω̇ = −J⁻¹ (ω × J ω).
     let p = QuadParams::default();
+    let c = p.constants::<f64>();
     let mut x = p.hover_state([0.0; 3], 0.0);
-    x[T] += 0.1;
+    let w = [1.5, -2.0, 3.0];
+    x[W..W + 3].copy_from_slice(&w);
+    let j = p.inertia;
+    let jw = [j[0] * w[0], j[1] * w[1], j[2] * w[2]];
+    let cross = [
+        w[1] * jw[2] - w[2] * jw[1],
+        w[2] * jw[0] - w[0] * jw[2],
+        w[0] * jw[1] - w[1] * jw[0],
+    ];
     let dx = derivative(&c, &x, &[0.0; 4]);
-    assert!(dx[W] > 0.0 && dx[W + 1] < 0.0 && dx[W + 2] > 0.0);
+    for axis in 0..3 {
+        let expected = -cross[axis] / j[axis];
+        assert!(
+            (dx[W + axis] - expected).abs() < 1e-9,
+            "axis {axis}: {} vs {expected}",
+            dx[W + axis]
+        );
+    }
+    assert!(dx[W + 2].abs() < 1e-12, "J_x = J_y: no yaw coupling");
+    assert!(dx[W].abs() > 1.0, "the roll and pitch coupling is not zero");
 }
 
 #[test]

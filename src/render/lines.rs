@@ -115,7 +115,7 @@ impl SceneLines {
         let q = [x[Q], x[Q + 1], x[Q + 2], x[Q + 3]];
         let world = |b: [f64; 3]| center + DRONE_SCALE * DVec3::from(rotate(q, b));
         let d = quad.arm_m / std::f64::consts::SQRT_2;
-        // Rotor positions of the torque map in `model::torques` (1: front left, then clockwise
+        // Rotor positions of the torque map in `model::derivative` (1: front left, then clockwise
         // seen from below).
         let rotors = [[d, d], [-d, d], [-d, -d], [d, -d]];
         self.segment(center, world([0.12, 0.0, 0.0]), [1.0, 0.3, 0.3, 1.0]);
