@@ -61,10 +61,10 @@ fn feasibility_cost(c: FeasibilityCarry, first: u32, steps: u32) -> f32 {
         if dot(to_box, to_box) > outer_w * outer_w + outer_h * outer_h {
             continue;
         }
-        var a = paths[first].xyz;
+        var a = path_position(first);
         var sa = signed_distance(f, a);
         for (var k = 1u; k <= steps; k++) {
-            let b = paths[first + k].xyz;
+            let b = path_position(first + k);
             let sb = signed_distance(f, b);
             if (sa < 0.0) != (sb < 0.0) && classify_signed(f, a, b, sa, sb).kind == CROSS_FRAME {
                 crashed = true;

@@ -5,8 +5,9 @@
 //   struct ObjectiveCarry                   what the cost carries from one step to the next
 //   fn objective_start(x0: State) -> ObjectiveCarry
 //   fn objective_step(c: ptr<function, ObjectiveCarry>, k: u32, x: State, u: vec4f, aux: f32)
-//   fn objective_cost(c: ObjectiveCarry) -> f32
-// and reads its parameters with `objective_param(i)` (written by `GateProgress::gpu_params`).
+//   fn objective_cost(c: ObjectiveCarry, path: u32, steps: u32) -> f32
+// and reads its parameters with `objective_param(i)` (written by `GateProgress::gpu_params`);
+// `objective_cost` may replay the sample from its positions `path_position(path + k)`, k ≤ steps.
 
 const GP_GATES: u32 = 0u;
 const GP_PASSED: u32 = 1u;
@@ -56,14 +57,21 @@ fn gp_params() -> GpParams {
     );
 }
 
+// Frames after the start target that a rollout holds, so that passing them loads nothing (a
+// frame load per lane costs lavapipe a sixth of the rollout). A further pass is rare (three
+// gates in one horizon); its sample is replayed exactly by `objective_cost`.
 struct ObjectiveCarry {
     p: GpParams,
+    start: u32, // gates the quadrotor has passed
     passes: u32,
-    frame: Frame,
+    frame: Frame, // the target
+    next: Frame,  // the gate after the start target
+    after: Frame, // and the one after that
     a: vec3f,
     sa: f32,
     potential_a: f32,
     cost: f32,
+    replay: bool,
 }
 
 fn gp_frame(gp: GpParams, passes: u32) -> Frame {
@@ -113,15 +121,22 @@ fn gp_registers(gp: GpParams, f: Frame, k: u32) -> bool {
     return signed_distance(f, previous) < 0.0;
 }
 
-fn objective_start(x0: State) -> ObjectiveCarry {
-    let gp = gp_params();
-    let passes = u32(objective_param(GP_PASSED));
+// The carry at position `p` with `passes` gates passed.
+fn gp_carry(gp: GpParams, passes: u32, p: vec3f) -> ObjectiveCarry {
     let f = gp_frame(gp, passes);
-    return ObjectiveCarry(gp, passes, f, x0.p, signed_distance(f, x0.p), gp_potential(gp, f, x0.p), 0.0);
+    return ObjectiveCarry(
+        gp, passes, passes, f, gp_frame(gp, passes + 1u), gp_frame(gp, passes + 2u),
+        p, signed_distance(f, p), gp_potential(gp, f, p), 0.0, false,
+    );
 }
 
-fn objective_step(c: ptr<function, ObjectiveCarry>, k: u32, x: State, u: vec4f, aux: f32) {
-    let b = x.p;
+fn objective_start(x0: State) -> ObjectiveCarry {
+    return gp_carry(gp_params(), u32(objective_param(GP_PASSED)), x0.p);
+}
+
+// The cost of moving from the carry's position to `b` at step k; `following` is the frame that
+// becomes the target if the current one is passed.
+fn gp_advance(c: ptr<function, ObjectiveCarry>, k: u32, b: vec3f, following: Frame) {
     let gp = (*c).p;
     let f = (*c).frame;
     var sb = signed_distance(f, b);
@@ -133,9 +148,9 @@ fn objective_step(c: ptr<function, ObjectiveCarry>, k: u32, x: State, u: vec4f, 
             (*c).cost += gp.center_weight * (crossing.offset * crossing.offset - corner_radius2(f));
             if gp_registers(gp, f, k) {
                 (*c).passes += 1u;
-                (*c).frame = gp_frame(gp, (*c).passes);
-                sb = signed_distance((*c).frame, b);
-                potential_b = gp_potential(gp, (*c).frame, b);
+                (*c).frame = following;
+                sb = signed_distance(following, b);
+                potential_b = gp_potential(gp, following, b);
             }
         } else if (crossing.kind == CROSS_BESIDE && crossing.offset <= gp.miss_radius)
             || crossing.kind == CROSS_WRONG_WAY {
@@ -147,6 +162,23 @@ fn objective_step(c: ptr<function, ObjectiveCarry>, k: u32, x: State, u: vec4f, 
     (*c).potential_a = potential_b;
 }
 
-fn objective_cost(c: ObjectiveCarry) -> f32 {
-    return c.cost;
+fn objective_step(c: ptr<function, ObjectiveCarry>, k: u32, x: State, u: vec4f, aux: f32) {
+    var following = (*c).after;
+    if (*c).passes == (*c).start {
+        following = (*c).next;
+    }
+    gp_advance(c, k, x.p, following);
+    // A third pass took `after` again instead of the gate beyond it.
+    (*c).replay = (*c).replay || (*c).passes - (*c).start > 2u;
+}
+
+fn objective_cost(c: ObjectiveCarry, path: u32, steps: u32) -> f32 {
+    if !c.replay {
+        return c.cost;
+    }
+    var r = gp_carry(c.p, c.start, path_position(path));
+    for (var k = 1u; k <= steps; k++) {
+        gp_advance(&r, k, path_position(path + k), gp_frame(r.p, r.passes + 1u));
+    }
+    return r.cost;
 }

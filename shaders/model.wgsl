@@ -15,10 +15,13 @@ struct State {
 struct Model {
     torque_gain: vec4f,  // angular acceleration per roll, pitch, yaw rotor sum; -
     gyro_gain: vec4f,    // (Jy-Jz)/Jx, (Jz-Jx)/Jy, (Jx-Jy)/Jz; -
-    drag: vec4f,         // dx, dy, dz, 1 if any drag else 0
+    drag: vec4f,         // dx, dy, dz, -
     mass_gravity: vec4f, // 1/m, 2/m, -, g
     limits: vec4f,       // T_min, T_max, |dT/dt|_max, -
 }
+
+// Whether the model has drag (a pipeline constant: without it the kernels carry no rotations).
+override HAS_DRAG: bool;
 
 // The roll, pitch and yaw combinations of the rotor thrusts (Rust `rotor_sums`), from the
 // pairwise sums `front` = T1 + T2 and `back` = T3 + T4.
@@ -53,7 +56,7 @@ fn derivative(m: Model, s: State, u: vec4f) -> State {
         twice * (qy * qz - qw * qx),
         (collective - twice * (qx * qx + qy * qy)) - m.mass_gravity.w,
     );
-    if m.drag.w != 0.0 {
+    if HAS_DRAG {
         let vb = rotate(vec4f(qw, -qx, -qy, -qz), s.v);
         acc = acc - rotate(s.q, m.drag.xyz * vb);
     }

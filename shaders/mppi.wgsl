@@ -1,11 +1,15 @@
 // MPPI iteration on the GPU (paper eqs. 3-5): sampling and rollout, then the softmax weights and
 // the weighted average, in four dispatches of one submit.
 //
-// Written for lavapipe as much as for GPUs: parameters are read from buffers once per thread
-// (every buffer load is a bounds-checked gather there), the iteration block is a storage buffer
-// rather than a uniform (lavapipe recompiles a shader whose uniforms change), and the weighted
-// sums use no barriers. Assembled by src/mppi/gpu.rs with
-// model.wgsl, noise.wgsl, gate_geometry.wgsl, feasibility.wgsl and the objective's twin.
+// Written for lavapipe as much as for GPUs. Lavapipe runs both sides of every branch and every
+// storage-buffer load as a loop over the lanes, so: the nominal and the cost parameters are a
+// uniform buffer (a vector gather, or one scalar load where the index is the same for all
+// threads); what is fixed for the life of the kernels (objective with an auxiliary input, drag)
+// is a pipeline constant, so kernels carry no code they never run; the iteration block is a
+// storage buffer read once per thread, because lavapipe recompiles a shader whose uniforms feed
+// its branches and change; and the weighted sums use no barriers. Assembled by src/mppi/gpu.rs
+// from the `params` declaration it writes, this file, model.wgsl, noise.wgsl,
+// gate_geometry.wgsl, feasibility.wgsl and the objective's twin.
 
 struct Iteration {
     x0_p: vec4f,
@@ -23,26 +27,55 @@ struct Iteration {
     objective_offset: u32,
     inv_lambda: f32,
     dt: f32,
-    aux: vec4f, // the objective's auxiliary input: σ, min, max, 1 if it has one else 0
+    aux: vec4f, // the objective's auxiliary input: σ, min, max, -
 }
 
+// Whether the objective samples an auxiliary input (Δv_θ of contouring).
+override HAS_AUX: bool;
+
 @group(0) @binding(0) var<storage, read> it: Iteration;
-// Nominal input sequence, K rotor-rate vectors, then the auxiliary input's K values in `.x`.
-@group(0) @binding(1) var<storage, read> nominal: array<vec4f>;
-// Feasibility parameters, then the objective's from `it.objective_offset`.
-@group(0) @binding(2) var<storage, read> params: array<f32>;
+// Binding 1, `params` (array<vec4f>, uniform where it fits, else storage): the nominal input
+// sequence (K rotor-rate vectors, then the auxiliary input's K values in `.x`), the feasibility
+// parameters from word 8K, then the objective's from word `it.objective_offset`.
 // Per-sample total cost [m], then the auxiliary input of every sample: [M + m * K + k].
-@group(0) @binding(3) var<storage, read_write> costs: array<f32>;
+@group(0) @binding(2) var<storage, read_write> costs: array<f32>;
 // Inputs that acted, sample-major: [m * K + k] (a thread's steps of the reduction are adjacent).
-@group(0) @binding(4) var<storage, read_write> inputs: array<vec4f>;
+@group(0) @binding(3) var<storage, read_write> inputs: array<vec4f>;
 // Sampled positions, sample-major: [m * (K + 1) + k] (xyz, w = 1); the renderer's vertex buffer.
-@group(0) @binding(5) var<storage, read_write> paths: array<vec4f>;
+@group(0) @binding(4) var<storage, read_write> paths: array<vec4f>;
 // Reduction scratch: [0] minimum cost, then per chunk (sum w, sum w², K weighted inputs as 4K
 // words, K weighted auxiliary inputs).
-@group(0) @binding(6) var<storage, read_write> scratch: array<f32>;
+@group(0) @binding(5) var<storage, read_write> scratch: array<f32>;
 // Read back: K new nominal inputs, then (minimum cost, effective sample size, sum of weights),
 // then the K new auxiliary nominal values in `.x`.
-@group(0) @binding(7) var<storage, read_write> result: array<vec4f>;
+@group(0) @binding(6) var<storage, read_write> result: array<vec4f>;
+
+// Word offsets of the feasibility and objective parameters in `params`, read from the iteration
+// block once per thread (`load_offsets`) rather than at every parameter load.
+var<private> feasibility_base: u32;
+var<private> objective_base: u32;
+
+fn load_offsets() {
+    feasibility_base = 8u * it.horizon;
+    objective_base = it.objective_offset;
+}
+
+fn param(i: u32) -> f32 {
+    return params[i >> 2u][i & 3u];
+}
+
+fn nominal_input(k: u32) -> vec4f {
+    return params[k];
+}
+
+fn nominal_aux(k: u32) -> f32 {
+    return params[it.horizon + k].x;
+}
+
+// Position `i` of the sampled paths (a sample's own, written earlier in the same thread).
+fn path_position(i: u32) -> vec3f {
+    return paths[i].xyz;
+}
 
 // Costs at or above this are treated as infinite (weight zero), as the CPU does non-finite ones.
 const COST_INFINITE: f32 = 1e30;
@@ -58,29 +91,29 @@ const MIX_PITCH = vec4f(-1.0, 1.0, 1.0, -1.0);
 const MIX_YAW = vec4f(1.0, -1.0, 1.0, -1.0);
 
 fn feasibility_param(i: u32) -> f32 {
-    return params[i];
+    return param(feasibility_base + i);
 }
 
 fn objective_param(i: u32) -> f32 {
-    return params[it.objective_offset + i];
+    return param(objective_base + i);
 }
 
+// A frame of `FRAME_WORDS` words from word `base` (a multiple of four) of `params`.
 fn load_frame(base: u32) -> Frame {
-    return Frame(
-        vec3f(params[base], params[base + 1u], params[base + 2u]),
-        vec3f(params[base + 3u], params[base + 4u], params[base + 5u]),
-        vec3f(params[base + 6u], params[base + 7u], params[base + 8u]),
-        vec3f(params[base + 9u], params[base + 10u], params[base + 11u]),
-        params[base + 12u], params[base + 13u], params[base + 14u],
-    );
+    let v = base >> 2u;
+    let a = params[v];
+    let b = params[v + 1u];
+    let c = params[v + 2u];
+    let d = params[v + 3u];
+    return Frame(a.xyz, vec3f(a.w, b.xy), vec3f(b.zw, c.x), c.yzw, d.x, d.y, d.z);
 }
 
 fn load_feasibility_frame(base: u32) -> Frame {
-    return load_frame(base);
+    return load_frame(feasibility_base + base);
 }
 
 fn load_objective_frame(base: u32) -> Frame {
-    return load_frame(it.objective_offset + base);
+    return load_frame(objective_base + base);
 }
 
 // One thread per sample: draw its inputs around the nominal, roll it out, cost it.
@@ -102,21 +135,22 @@ fn rollout(@builtin(global_invocation_id) gid: vec3u) {
     let iteration = it.iteration;
     let hold = it.hold_steps;
     let aux = it.aux;
+    load_offsets();
     var x = State(it.x0_p.xyz, it.x0_v.xyz, it.x0_q, it.x0_w.xyz, it.x0_t);
     var objective = objective_start(x);
     var feasibility = feasibility_start(x);
     let stride = horizon + 1u;
     paths[m * stride] = vec4f(x.p, 1.0);
     for (var k = 0u; k < horizon; k++) {
-        var u = nominal[k];
+        var u = nominal_input(k);
         if m != 0u { // sample 0 is the nominal itself
             let n = normals(seed, iteration, m, k / hold);
             let noise = vec4f(n.x * s.x) + n.y * mix_roll + n.z * mix_pitch + n.w * mix_yaw;
             u = u + noise;
         }
         var e = 0.0;
-        if aux.w != 0.0 {
-            e = nominal[horizon + k].x;
+        if HAS_AUX {
+            e = nominal_aux(k);
             if m != 0u {
                 e += normals(seed, iteration ^ AUX_NOISE_KEY, m, k / hold).x * aux.x;
             }
@@ -130,7 +164,7 @@ fn rollout(@builtin(global_invocation_id) gid: vec3u) {
         feasibility_step(&feasibility, x);
         objective_step(&objective, k + 1u, x, step.acted, e);
     }
-    let cost = feasibility_cost(feasibility, m * stride, horizon) + objective_cost(objective);
+    let cost = feasibility_cost(feasibility, m * stride, horizon) + objective_cost(objective, m * stride, horizon);
     // NaN fails the comparison too, so it also becomes "infinite".
     costs[m] = select(COST_INFINITE, cost, cost < COST_INFINITE);
 }
@@ -179,7 +213,6 @@ fn reduce_partial(@builtin(workgroup_id) wg: vec3u, @builtin(local_invocation_in
     let inv_lambda = it.inv_lambda;
     let base = 1u + wg.x * partial_words();
     let horizon = it.horizon;
-    let has_aux = it.aux.w != 0.0;
     for (var k = t; k < horizon; k += 64u) {
         var acc = vec4f(0.0);
         var acc_aux = 0.0;
@@ -188,7 +221,7 @@ fn reduce_partial(@builtin(workgroup_id) wg: vec3u, @builtin(local_invocation_in
         for (var j = 0u; j < count; j++) {
             let w = weight(costs[first + j], lowest, inv_lambda);
             acc += w * inputs[(first + j) * horizon + k];
-            if has_aux {
+            if HAS_AUX {
                 acc_aux += w * costs[samples + (first + j) * horizon + k];
             }
             sum += w;
@@ -222,12 +255,14 @@ fn reduce_final(@builtin(local_invocation_index) t: u32) {
             let base = 1u + g * words + 2u + 4u * k;
             acc += vec4f(scratch[base], scratch[base + 1u], scratch[base + 2u], scratch[base + 3u]);
         }
-        result[k] = select(nominal[k], acc / sum, sum > 0.0);
-        var acc_aux = 0.0;
-        for (var g = 0u; g < groups; g++) {
-            acc_aux += scratch[1u + g * words + 2u + 4u * it.horizon + k];
+        result[k] = select(nominal_input(k), acc / sum, sum > 0.0);
+        if HAS_AUX {
+            var acc_aux = 0.0;
+            for (var g = 0u; g < groups; g++) {
+                acc_aux += scratch[1u + g * words + 2u + 4u * it.horizon + k];
+            }
+            result[it.horizon + 1u + k] = vec4f(select(nominal_aux(k), acc_aux / sum, sum > 0.0), 0.0, 0.0, 0.0);
         }
-        result[it.horizon + 1u + k] = vec4f(select(nominal[it.horizon + k].x, acc_aux / sum, sum > 0.0), 0.0, 0.0, 0.0);
     }
     if t == 0u {
         var sum_sq = 0.0;

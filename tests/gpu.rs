@@ -205,6 +205,27 @@ fn costs_and_update_agree_with_the_cpu_through_a_gate() {
 }
 
 #[test]
+fn costs_and_update_agree_with_the_cpu_through_a_row_of_close_gates() {
+    // Gates 1.5 m apart flown at 12 m/s: the nominal passes four within the 0.6 s horizon, more
+    // than the two frames the GPU kernels hold, so those samples take the kernels' exact replay.
+    let row = r#"Track(
+        name: "row",
+        laps: 1,
+        start: Pose(position: (0.0, 0.0, 1.5), yaw_deg: 0.0),
+        gates: [
+            Gate(position: (2.0, 0.0, 1.5), yaw_deg: 0.0, size: (1.5, 1.5)),
+            Gate(position: (3.5, 0.0, 1.5), yaw_deg: 0.0, size: (1.5, 1.5)),
+            Gate(position: (5.0, 0.0, 1.5), yaw_deg: 0.0, size: (1.5, 1.5)),
+            Gate(position: (6.5, 0.0, 1.5), yaw_deg: 0.0, size: (1.5, 1.5)),
+            Gate(position: (8.0, 0.0, 1.5), yaw_deg: 0.0, size: (1.5, 1.5)),
+        ],
+    )"#;
+    let track = Track::from_ron(row, std::path::Path::new("row.ron")).unwrap();
+    assert!(track.frames()[0].normal.x > 0.999, "the row is flown along +x");
+    assert_parity(&track, &approaching(&track, 0, 1.0, 12.0), gate_objective);
+}
+
+#[test]
 fn the_fan_buffer_holds_every_sampled_path() {
     let Some(ctx) = gpu() else { return };
     let track = Track::resolve("circle").unwrap();

@@ -1,8 +1,9 @@
 //! The GPU backend: the MPPI iteration as WGSL compute kernels on the shared wgpu device.
 //!
-//! Per iteration the host writes the iteration block (start state, model, noise keys), the nominal
-//! sequence and the cost parameters, records four dispatches (rollout, minimum, partial sums,
-//! final average) and a copy of the result into a mappable buffer, submits once and waits once.
+//! Per iteration the host writes the iteration block (start state, model, noise keys) and one
+//! parameter block (the nominal sequence, then the cost parameters), records four dispatches
+//! (rollout, minimum, partial sums, final average) and a copy of the result into a mappable
+//! buffer, submits once and waits once.
 //! Only the new nominal (K × 4) and three diagnostics come back; the sampled paths stay on the
 //! GPU in a `STORAGE | VERTEX` buffer that a renderer on the same device draws directly.
 
@@ -52,7 +53,7 @@ struct IterationBlock {
     objective_offset: u32,
     inv_lambda: f32,
     dt: f32,
-    /// The objective's auxiliary input: σ, min, max, 1 if it has one else 0.
+    /// The objective's auxiliary input: σ, min, max, -.
     aux: [f32; 4],
 }
 
@@ -63,22 +64,140 @@ fn model_words(quad: &QuadParams) -> [[f32; 4]; 5] {
     [
         [c.torque_gain[0], c.torque_gain[1], c.torque_gain[2], 0.0],
         [c.gyro_gain[0], c.gyro_gain[1], c.gyro_gain[2], 0.0],
-        [
-            drag[0],
-            drag[1],
-            drag[2],
-            f32::from(u8::from(c.drag.is_some())),
-        ],
+        [drag[0], drag[1], drag[2], 0.0],
         [c.inv_mass, c.two_inv_mass, 0.0, c.gravity],
         [c.thrust_min, c.thrust_max, c.rate_max, 0.0],
     ]
 }
 
+/// How the kernels bind the parameter block (`params` in `shaders/mppi.wgsl`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum ParamsBinding {
+    /// A uniform array of this many `vec4f`: gathers and shared loads are cheap there.
+    Uniform { vec4s: u32 },
+    /// A storage array, for a block larger than the device's uniform binding (long horizons).
+    Storage,
+}
+
+impl ParamsBinding {
+    /// The WGSL declaration of `params`, prepended to the kernel source.
+    fn declaration(self) -> String {
+        match self {
+            Self::Uniform { vec4s } => {
+                format!("@group(0) @binding(1) var<uniform> params: array<vec4f, {vec4s}>;\n")
+            }
+            Self::Storage => {
+                "@group(0) @binding(1) var<storage, read> params: array<vec4f>;\n".into()
+            }
+        }
+    }
+
+    fn binding_type(self) -> wgpu::BufferBindingType {
+        match self {
+            Self::Uniform { .. } => wgpu::BufferBindingType::Uniform,
+            Self::Storage => wgpu::BufferBindingType::Storage { read_only: true },
+        }
+    }
+
+    /// Whether a block of `words` fits.
+    fn holds(self, words: usize) -> bool {
+        match self {
+            Self::Uniform { vec4s } => words <= 4 * vec4s as usize,
+            Self::Storage => true,
+        }
+    }
+}
+
+/// The compiled kernels and the layout they were compiled for.
+struct Kernels {
+    layout: wgpu::BindGroupLayout,
+    /// Rollout, minimum, partial sums, final average.
+    pipelines: [wgpu::ComputePipeline; 4],
+    params: ParamsBinding,
+    has_aux: bool,
+}
+
+impl Kernels {
+    /// Compiles the kernels with the objective's `twin`; `has_aux` and `has_drag` become
+    /// pipeline constants, so that kernels carry no code for what they never run (lavapipe
+    /// executes both sides of every branch).
+    fn build(
+        ctx: &GpuContext,
+        objective: &str,
+        twin: &str,
+        params: ParamsBinding,
+        has_aux: bool,
+        has_drag: bool,
+    ) -> Result<Self, GpuError> {
+        let device = &ctx.device;
+        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("mppi"),
+            entries: &(0..BINDINGS)
+                .map(|binding| wgpu::BindGroupLayoutEntry {
+                    binding,
+                    visibility: wgpu::ShaderStages::COMPUTE,
+                    ty: wgpu::BindingType::Buffer {
+                        ty: match binding {
+                            0 => wgpu::BufferBindingType::Storage { read_only: true },
+                            1 => params.binding_type(),
+                            _ => wgpu::BufferBindingType::Storage { read_only: false },
+                        },
+                        has_dynamic_offset: false,
+                        min_binding_size: None,
+                    },
+                    count: None,
+                })
+                .collect::<Vec<_>>(),
+        });
+        let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("mppi"),
+            bind_group_layouts: &[Some(&layout)],
+            immediate_size: 0,
+        });
+        let source = std::iter::once(params.declaration().as_str())
+            .chain(KERNEL_SOURCES)
+            .chain(std::iter::once(twin))
+            .collect::<Vec<_>>()
+            .join("\n");
+        let constants = [
+            ("HAS_AUX", f64::from(u8::from(has_aux))),
+            ("HAS_DRAG", f64::from(u8::from(has_drag))),
+        ];
+        let label = format!("mppi kernels with the {objective} objective");
+        let pipelines = ctx.compile(&label, &source, |module| {
+            ["rollout", "reduce_min", "reduce_partial", "reduce_final"].map(|entry| {
+                device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                    label: Some(entry),
+                    layout: Some(&pipeline_layout),
+                    module,
+                    entry_point: Some(entry),
+                    compilation_options: wgpu::PipelineCompilationOptions {
+                        constants: &constants,
+                        ..Default::default()
+                    },
+                    cache: None,
+                })
+            })
+        })?;
+        Ok(Self {
+            layout,
+            pipelines,
+            params,
+            has_aux,
+        })
+    }
+}
+
+/// Bindings of the kernels: iteration, params, costs, inputs, paths, scratch, result.
+const BINDINGS: u32 = 7;
+
 /// Device buffers sized for `M` samples and `K` steps.
 struct Buffers {
     iteration: wgpu::Buffer,
-    nominal: wgpu::Buffer,
+    /// The nominal sequence, then the cost parameters (`params` in `shaders/mppi.wgsl`).
     params: wgpu::Buffer,
+    binding: ParamsBinding,
+    /// Capacity of `params` in words.
     params_words: usize,
     costs: wgpu::Buffer,
     inputs: wgpu::Buffer,
@@ -91,15 +210,16 @@ struct Buffers {
 /// MPPI sampling, rollouts and update in WGSL compute kernels.
 pub struct GpuBackend {
     ctx: Arc<GpuContext>,
+    objective: &'static str,
+    twin: &'static str,
     model: [[f32; 4]; 5],
+    has_drag: bool,
     samples: u32,
     horizon: u32,
-    layout: wgpu::BindGroupLayout,
-    /// Rollout, minimum, partial sums, final average.
-    pipelines: [wgpu::ComputePipeline; 4],
+    kernels: Kernels,
     buffers: Buffers,
     bind_group: wgpu::BindGroup,
-    /// Reused for the cost parameters of each iteration.
+    /// Reused for the parameter block of each iteration.
     words: Vec<f32>,
 }
 
@@ -120,57 +240,28 @@ impl GpuBackend {
         })?;
         let (samples, horizon) = problem_size(&ctx, params)?;
         let limits = ctx.device.limits();
-        let device = &ctx.device;
-        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some("mppi"),
-            entries: &(0..8)
-                .map(|binding| wgpu::BindGroupLayoutEntry {
-                    binding,
-                    visibility: wgpu::ShaderStages::COMPUTE,
-                    ty: wgpu::BindingType::Buffer {
-                        ty: match binding {
-                            0..=2 => wgpu::BufferBindingType::Storage { read_only: true },
-                            _ => wgpu::BufferBindingType::Storage { read_only: false },
-                        },
-                        has_dynamic_offset: false,
-                        min_binding_size: None,
-                    },
-                    count: None,
-                })
-                .collect::<Vec<_>>(),
-        });
-        let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some("mppi"),
-            bind_group_layouts: &[Some(&layout)],
-            immediate_size: 0,
-        });
-        let source = KERNEL_SOURCES
-            .iter()
-            .chain(std::iter::once(&twin))
-            .copied()
-            .collect::<Vec<_>>()
-            .join("\n");
-        let label = format!("mppi kernels with the {} objective", objective.name());
-        let pipelines = ctx.compile(&label, &source, |module| {
-            ["rollout", "reduce_min", "reduce_partial", "reduce_final"].map(|entry| {
-                device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                    label: Some(entry),
-                    layout: Some(&pipeline_layout),
-                    module,
-                    entry_point: Some(entry),
-                    compilation_options: wgpu::PipelineCompilationOptions::default(),
-                    cache: None,
-                })
-            })
-        })?;
-        let buffers = Buffers::new(&ctx, samples, horizon, 1024, &limits)?;
-        let bind_group = bind(&ctx, &layout, &buffers);
+        let binding = ParamsBinding::Uniform {
+            vec4s: u32::try_from(limits.max_uniform_buffer_binding_size / 16).unwrap_or(u32::MAX),
+        };
+        let has_drag = quad.constants::<f32>().drag.is_some();
+        let kernels = Kernels::build(
+            &ctx,
+            objective.name(),
+            twin,
+            binding,
+            objective.aux_input().is_some(),
+            has_drag,
+        )?;
+        let buffers = Buffers::new(&ctx, samples, horizon, binding, 0, &limits)?;
+        let bind_group = bind(&ctx, &kernels.layout, &buffers);
         Ok(Self {
+            objective: objective.name(),
+            twin,
             model: model_words(quad),
+            has_drag,
             samples,
             horizon,
-            layout,
-            pipelines,
+            kernels,
             buffers,
             bind_group,
             words: Vec::new(),
@@ -200,8 +291,46 @@ impl GpuBackend {
             objective_offset: objective_offset as u32,
             inv_lambda: (1.0 / p.lambda) as f32,
             dt: p.dt_s as f32,
-            aux: job.aux.map_or([0.0; 4], |a| [a.sigma, a.min, a.max, 1.0]),
+            aux: job.aux.map_or([0.0; 4], |a| [a.sigma, a.min, a.max, 0.0]),
         }
+    }
+
+    /// Makes the kernels and buffers ready for a parameter block of `words` and an objective
+    /// with (`has_aux`) or without an auxiliary input: rare rebuilds, e.g. a storage block once
+    /// a long horizon outgrows the uniform binding (kept from then on, so it never alternates).
+    fn prepare(&mut self, words: usize, has_aux: bool) -> Result<(), GpuError> {
+        let binding = if self.kernels.params.holds(words) {
+            self.kernels.params
+        } else {
+            ParamsBinding::Storage
+        };
+        let rebuild = binding != self.kernels.params || has_aux != self.kernels.has_aux;
+        let regrow = binding != self.buffers.binding || words > self.buffers.params_words;
+        if rebuild {
+            self.kernels = Kernels::build(
+                &self.ctx,
+                self.objective,
+                self.twin,
+                binding,
+                has_aux,
+                self.has_drag,
+            )?;
+        }
+        if regrow {
+            let limits = self.ctx.device.limits();
+            self.buffers = Buffers::new(
+                &self.ctx,
+                self.samples,
+                self.horizon,
+                binding,
+                words,
+                &limits,
+            )?;
+        }
+        if rebuild || regrow {
+            self.bind_group = bind(&self.ctx, &self.kernels.layout, &self.buffers);
+        }
+        Ok(())
     }
 
     /// Copies `buffer` (`COPY_SRC`) into a fresh mappable buffer and reads it.
@@ -238,14 +367,21 @@ fn problem_size(ctx: &GpuContext, params: &MppiParams) -> Result<(u32, u32), Gpu
 }
 
 impl Buffers {
+    /// Buffers for `samples` × `horizon`, the parameter block bound as `binding` with room for
+    /// at least `params_words` (a storage block grows in powers of two).
     fn new(
         ctx: &GpuContext,
         samples: u32,
         horizon: u32,
+        binding: ParamsBinding,
         params_words: usize,
         limits: &wgpu::Limits,
     ) -> Result<Self, GpuError> {
         use wgpu::BufferUsages as U;
+        let params_words = match binding {
+            ParamsBinding::Uniform { vec4s } => 4 * vec4s as usize,
+            ParamsBinding::Storage => params_words.max(1024).next_power_of_two(),
+        };
         let (m, k) = (u64::from(samples), u64::from(horizon));
         let vec4 = 16u64;
         let groups = u64::from(samples.div_ceil(REDUCE_CHUNK));
@@ -275,8 +411,16 @@ impl Buffers {
                 contents: bytemuck::bytes_of(&IterationBlock::zeroed()),
                 usage: U::STORAGE | U::COPY_DST,
             }),
-            nominal: storage("mppi nominal", 2 * k * vec4, U::COPY_DST),
-            params: storage("mppi cost parameters", params_words as u64 * 4, U::COPY_DST),
+            params: device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("mppi nominal and cost parameters"),
+                size: params_words as u64 * 4,
+                usage: match binding {
+                    ParamsBinding::Uniform { .. } => U::UNIFORM,
+                    ParamsBinding::Storage => U::STORAGE,
+                } | U::COPY_DST,
+                mapped_at_creation: false,
+            }),
+            binding,
             params_words,
             costs: storage(
                 "mppi costs and auxiliary inputs",
@@ -301,7 +445,6 @@ impl Buffers {
 fn bind(ctx: &GpuContext, layout: &wgpu::BindGroupLayout, b: &Buffers) -> wgpu::BindGroup {
     let buffers = [
         &b.iteration,
-        &b.nominal,
         &b.params,
         &b.costs,
         &b.inputs,
@@ -339,17 +482,20 @@ impl Backend for GpuBackend {
         aux: &mut [f32],
     ) -> Result<Stats, GpuError> {
         self.ctx.check()?;
+        // The parameter block: nominal rotor inputs (K vec4), the auxiliary nominal one per vec4
+        // (zero without one), the feasibility parameters from word 8K, the objective's from a
+        // multiple of four words (its frames are loaded as vec4s).
+        let k = self.horizon as usize;
         self.words.clear();
+        self.words.extend(nominal.iter().flatten());
+        self.words
+            .extend(aux.iter().flat_map(|&e| [e, 0.0, 0.0, 0.0]));
+        self.words.resize(8 * k, 0.0);
         job.feasibility.gpu_params(&mut self.words);
+        self.words.resize(self.words.len().next_multiple_of(4), 0.0);
         let objective_offset = self.words.len();
         job.objective.gpu_params(&mut self.words);
-        if self.words.len() > self.buffers.params_words {
-            // Grown (more gates): new parameter buffer, new bind group; rare.
-            let limits = self.ctx.device.limits();
-            let words = self.words.len().next_power_of_two();
-            self.buffers = Buffers::new(&self.ctx, self.samples, self.horizon, words, &limits)?;
-            self.bind_group = bind(&self.ctx, &self.layout, &self.buffers);
-        }
+        self.prepare(self.words.len(), job.aux.is_some())?;
         let queue = &self.ctx.queue;
         let b = &self.buffers;
         queue.write_buffer(
@@ -357,11 +503,6 @@ impl Backend for GpuBackend {
             0,
             bytemuck::bytes_of(&self.iteration_block(job, objective_offset)),
         );
-        // Rotor inputs, then the auxiliary input one per vec4 (zero without one).
-        let mut nominal_words: Vec<[f32; 4]> = nominal.to_vec();
-        nominal_words.extend(aux.iter().map(|&e| [e, 0.0, 0.0, 0.0]));
-        nominal_words.resize(2 * self.horizon as usize, [0.0; 4]);
-        queue.write_buffer(&b.nominal, 0, bytemuck::cast_slice(&nominal_words));
         queue.write_buffer(&b.params, 0, bytemuck::cast_slice(&self.words));
 
         let mut encoder = self
@@ -382,7 +523,7 @@ impl Backend for GpuBackend {
                 self.samples.div_ceil(REDUCE_CHUNK),
                 1,
             ];
-            for (pipeline, groups) in self.pipelines.iter().zip(groups) {
+            for (pipeline, groups) in self.kernels.pipelines.iter().zip(groups) {
                 pass.set_pipeline(pipeline);
                 pass.dispatch_workgroups(groups, 1, 1);
             }
@@ -391,7 +532,6 @@ impl Backend for GpuBackend {
         let submission = queue.submit([encoder.finish()]);
         let bytes = self.ctx.read(&b.readback, submission)?;
         let result: &[[f32; 4]] = bytemuck::cast_slice(&bytes);
-        let k = self.horizon as usize;
         nominal.copy_from_slice(&result[..k]);
         if job.aux.is_some() {
             for (e, r) in aux.iter_mut().zip(&result[k + 1..=2 * k]) {
@@ -412,10 +552,11 @@ impl Backend for GpuBackend {
             &self.ctx,
             samples,
             horizon,
+            self.buffers.binding,
             self.buffers.params_words,
             &limits,
         )?;
-        self.bind_group = bind(&self.ctx, &self.layout, &buffers);
+        self.bind_group = bind(&self.ctx, &self.kernels.layout, &buffers);
         self.buffers = buffers;
         (self.samples, self.horizon) = (samples, horizon);
         Ok(())
