@@ -141,10 +141,13 @@ fn rollout(@builtin(global_invocation_id) gid: vec3u) {
     var feasibility = feasibility_start(x);
     let stride = horizon + 1u;
     paths[m * stride] = vec4f(x.p, 1.0);
+    // k / hold, counted: a vector integer division is eight scalar ones on a CPU adapter.
+    var noise_step = 0u;
+    var held = 0u;
     for (var k = 0u; k < horizon; k++) {
         var u = nominal_input(k);
         if m != 0u { // sample 0 is the nominal itself
-            let n = normals(seed, iteration, m, k / hold);
+            let n = normals(seed, iteration, m, noise_step);
             let noise = vec4f(n.x * s.x) + n.y * mix_roll + n.z * mix_pitch + n.w * mix_yaw;
             u = u + noise;
         }
@@ -152,7 +155,7 @@ fn rollout(@builtin(global_invocation_id) gid: vec3u) {
         if HAS_AUX {
             e = nominal_aux(k);
             if m != 0u {
-                e += normals(seed, iteration ^ AUX_NOISE_KEY, m, k / hold).x * aux.x;
+                e += normals(seed, iteration ^ AUX_NOISE_KEY, m, noise_step).x * aux.x;
             }
             e = clamp(e, aux.y, aux.z);
             costs[samples + m * horizon + k] = e;
@@ -163,6 +166,11 @@ fn rollout(@builtin(global_invocation_id) gid: vec3u) {
         paths[m * stride + k + 1u] = vec4f(x.p, 1.0);
         feasibility_step(&feasibility, x);
         objective_step(&objective, k + 1u, x, step.acted, e);
+        held += 1u;
+        if held == hold {
+            held = 0u;
+            noise_step += 1u;
+        }
     }
     let cost = feasibility_cost(feasibility, m * stride, horizon) + objective_cost(objective, m * stride, horizon);
     // NaN fails the comparison too, so it also becomes "infinite".

@@ -89,9 +89,24 @@ fn relative(a: f64, b: f64) -> f64 {
 /// temporal rule), each iteration from the same nominal (the CPU's), and compares every
 /// sample's cost and the updated nominal.
 fn assert_parity(track: &Track, start: &State<f64>, objective: fn(&Track) -> Box<dyn Objective>) {
+    assert_parity_tuned(track, start, objective, |_| {});
+}
+
+/// [`assert_parity`] with the parameters changed by `tune` on both backends.
+fn assert_parity_tuned(
+    track: &Track,
+    start: &State<f64>,
+    objective: fn(&Track) -> Box<dyn Objective>,
+    tune: fn(&mut MppiParams),
+) {
     let Some(ctx) = gpu() else { return };
     let mut cpu = controller_with(None, track, 8192, false, objective(track));
     let mut gpu = controller_with(Some(&ctx), track, 8192, false, objective(track));
+    for mppi in [&mut cpu, &mut gpu] {
+        let mut params = mppi.params().clone();
+        tune(&mut params);
+        mppi.set_params(params).unwrap();
+    }
     for i in 0..4 {
         let t = 0.02 * f64::from(i);
         let nominal = cpu.nominal().to_vec();
@@ -221,8 +236,23 @@ fn costs_and_update_agree_with_the_cpu_through_a_row_of_close_gates() {
         ],
     )"#;
     let track = Track::from_ron(row, std::path::Path::new("row.ron")).unwrap();
-    assert!(track.frames()[0].normal.x > 0.999, "the row is flown along +x");
+    assert!(
+        track.frames()[0].normal.x > 0.999,
+        "the row is flown along +x"
+    );
     assert_parity(&track, &approaching(&track, 0, 1.0, 12.0), gate_objective);
+}
+
+#[test]
+fn costs_and_update_agree_with_the_cpu_with_held_noise() {
+    // Each noise draw held for three steps (the kernels count the held steps instead of dividing).
+    let track = Track::resolve("circle").unwrap();
+    assert_parity_tuned(
+        &track,
+        &approaching(&track, 2, 1.5, 6.0),
+        gate_objective,
+        |p| p.noise_hold_steps = 3,
+    );
 }
 
 #[test]
