@@ -6,10 +6,11 @@
 // uniform buffer (a vector gather, or one scalar load where the index is the same for all
 // threads); what is fixed for the life of the kernels (objective with an auxiliary input, drag)
 // is a pipeline constant, so kernels carry no code they never run; the iteration block is a
-// storage buffer read once per thread, because lavapipe recompiles a shader whose uniforms feed
-// its branches and change; and the weighted sums use no barriers. Assembled by src/mppi/gpu.rs
-// from the `params` declaration it writes, this file, model.wgsl, noise.wgsl,
-// gate_geometry.wgsl, feasibility.wgsl and the objective's twin.
+// storage buffer read once per thread, because lavapipe inlines uniforms that sit at a constant
+// offset and feed a branch or a loop, and recompiles the shader whenever they change (every
+// `params` load has a run-time offset, so it has none to inline); and the weighted sums use no
+// barriers. Assembled by src/mppi/gpu.rs from the `params` declaration it writes, this file,
+// model.wgsl, noise.wgsl, gate_geometry.wgsl, feasibility.wgsl and the objective's twin.
 
 struct Iteration {
     x0_p: vec4f,
