@@ -89,15 +89,16 @@ fn relative(a: f64, b: f64) -> f64 {
 /// temporal rule), each iteration from the same nominal (the CPU's), and compares every
 /// sample's cost and the updated nominal.
 fn assert_parity(track: &Track, start: &State<f64>, objective: fn(&Track) -> Box<dyn Objective>) {
-    assert_parity_tuned(track, start, objective, |_| {});
+    assert_parity_tuned(track, start, objective, |_| {}, 4);
 }
 
-/// [`assert_parity`] with the parameters changed by `tune` on both backends.
+/// [`assert_parity`] over `iterations` with the parameters changed by `tune` on both backends.
 fn assert_parity_tuned(
     track: &Track,
     start: &State<f64>,
     objective: fn(&Track) -> Box<dyn Objective>,
     tune: fn(&mut MppiParams),
+    iterations: u32,
 ) {
     let Some(ctx) = gpu() else { return };
     let mut cpu = controller_with(None, track, 8192, false, objective(track));
@@ -107,7 +108,7 @@ fn assert_parity_tuned(
         tune(&mut params);
         mppi.set_params(params).unwrap();
     }
-    for i in 0..4 {
+    for i in 0..iterations {
         let t = 0.02 * f64::from(i);
         let nominal = cpu.nominal().to_vec();
         gpu.set_nominal(&nominal, cpu.aux_nominal());
@@ -244,6 +245,23 @@ fn costs_and_update_agree_with_the_cpu_through_a_row_of_close_gates() {
 }
 
 #[test]
+fn costs_and_update_agree_with_the_cpu_past_the_uniform_binding() {
+    // A 1000-step tracking horizon needs about 24 k parameter words (nominal 8K, reference
+    // 16 (K + 1)), more than a 64 KiB uniform binding holds: the kernels switch to a storage array.
+    // Two iterations: over 30 s of open-loop noise the later rollouts tumble and their costs grow
+    // past 1e28, where f32 sums no longer agree to 1e-4.
+    let track = Track::resolve("split_s").unwrap();
+    let reference = Trajectory::builtin("split_s").unwrap();
+    let mut start = reference.state_at(0.4);
+    start[0] += 0.3;
+    let long = |p: &mut MppiParams| {
+        p.horizon = 1000;
+        p.samples = 256;
+    };
+    assert_parity_tuned(&track, &start, tracking_objective, long, 2);
+}
+
+#[test]
 fn costs_and_update_agree_with_the_cpu_with_held_noise() {
     // Each noise draw held for three steps (the kernels count the held steps instead of dividing).
     let track = Track::resolve("circle").unwrap();
@@ -252,6 +270,7 @@ fn costs_and_update_agree_with_the_cpu_with_held_noise() {
         &approaching(&track, 2, 1.5, 6.0),
         gate_objective,
         |p| p.noise_hold_steps = 3,
+        4,
     );
 }
 
