@@ -10,7 +10,8 @@ struct Frame {
     border: f32,
 }
 
-// Words per frame in a parameter buffer (see `gpu_frame_words` in Rust).
+// Words per frame in a parameter buffer (`GateFrame::push_gpu_words` in Rust); a multiple of four,
+// and frames start on a vec4, so that `load_frame` reads a frame as four vec4s.
 const FRAME_WORDS: u32 = 16u;
 
 // The Rust `Crossing` as a kind and an offset.

@@ -59,7 +59,8 @@ fn gp_params() -> GpParams {
 
 // Frames after the start target that a rollout holds, so that passing them loads nothing (a
 // frame load per lane costs lavapipe a sixth of the rollout). A further pass is rare (three
-// gates in one horizon); its sample is replayed exactly by `objective_cost`.
+// gates in one horizon); `objective_cost` then replays the sample from its stored positions with
+// the same arithmetic and a frame load per pass.
 struct ObjectiveCarry {
     p: GpParams,
     start: u32, // gates the quadrotor has passed
@@ -163,13 +164,15 @@ fn gp_advance(c: ptr<function, ObjectiveCarry>, k: u32, b: vec3f, following: Fra
 }
 
 fn objective_step(c: ptr<function, ObjectiveCarry>, k: u32, x: State, u: vec4f, aux: f32) {
+    // Passes alternate between the two held frames, which is exact for one or two gates and for
+    // the first two passes on any track.
     var following = (*c).after;
-    if (*c).passes == (*c).start {
+    if (((*c).passes - (*c).start) & 1u) == 0u {
         following = (*c).next;
     }
     gp_advance(c, k, x.p, following);
-    // A third pass took `after` again instead of the gate beyond it.
-    (*c).replay = (*c).replay || (*c).passes - (*c).start > 2u;
+    // A third pass on a track of three or more gates took `next` instead of the gate beyond.
+    (*c).replay = (*c).replay || ((*c).passes - (*c).start > 2u && (*c).p.gates > 2u);
 }
 
 fn objective_cost(c: ObjectiveCarry, path: u32, steps: u32) -> f32 {
@@ -177,8 +180,13 @@ fn objective_cost(c: ObjectiveCarry, path: u32, steps: u32) -> f32 {
         return c.cost;
     }
     var r = gp_carry(c.p, c.start, path_position(path));
+    var following = r.next;
     for (var k = 1u; k <= steps; k++) {
-        gp_advance(&r, k, path_position(path + k), gp_frame(r.p, r.passes + 1u));
+        let passes = r.passes;
+        gp_advance(&r, k, path_position(path + k), following);
+        if r.passes != passes {
+            following = gp_frame(r.p, r.passes + 1u);
+        }
     }
     return r.cost;
 }

@@ -4,9 +4,9 @@
 // Written for lavapipe as much as for GPUs. Lavapipe runs both sides of every branch and every
 // storage-buffer load as a loop over the lanes, so: the nominal and the cost parameters are a
 // uniform buffer (a vector gather, or one scalar load where the index is the same for all
-// threads); what is fixed for the life of the kernels (objective with an auxiliary input, drag)
+// threads; a storage buffer only when a long horizon outgrows the binding); what is fixed for the life of the kernels (objective with an auxiliary input, drag)
 // is a pipeline constant, so kernels carry no code they never run; the iteration block is a
-// storage buffer read once per thread, because lavapipe inlines uniforms that sit at a constant
+// storage buffer whose values each thread reads once into registers, because lavapipe inlines uniforms that sit at a constant
 // offset and feed a branch or a loop, and recompiles the shader whenever they change (every
 // `params` load has a run-time offset, so it has none to inline); and the weighted sums use no
 // barriers. Assembled by src/mppi/gpu.rs from the `params` declaration it writes, this file,
@@ -51,12 +51,15 @@ override HAS_AUX: bool;
 // then the K new auxiliary nominal values in `.x`.
 @group(0) @binding(6) var<storage, read_write> result: array<vec4f>;
 
-// Word offsets of the feasibility and objective parameters in `params`, read from the iteration
-// block once per thread (`load_offsets`) rather than at every parameter load.
+// Offsets in `params` of the auxiliary nominal (in vec4s), the feasibility and the objective
+// parameters (in words), read from the iteration block once per thread rather than at every
+// parameter load: every entry point that reads them calls `load_offsets` first.
+var<private> aux_base: u32;
 var<private> feasibility_base: u32;
 var<private> objective_base: u32;
 
 fn load_offsets() {
+    aux_base = it.horizon;
     feasibility_base = 8u * it.horizon;
     objective_base = it.objective_offset;
 }
@@ -70,7 +73,7 @@ fn nominal_input(k: u32) -> vec4f {
 }
 
 fn nominal_aux(k: u32) -> f32 {
-    return params[it.horizon + k].x;
+    return params[aux_base + k].x;
 }
 
 // Position `i` of the sampled paths (a sample's own, written earlier in the same thread).
@@ -236,7 +239,9 @@ fn reduce_partial(@builtin(workgroup_id) wg: vec3u, @builtin(local_invocation_in
             sum += w;
             sum_sq += w * w;
         }
-        scratch[base + 2u + 4u * horizon + k] = acc_aux;
+        if HAS_AUX {
+            scratch[base + 2u + 4u * horizon + k] = acc_aux;
+        }
         scratch[base + 2u + 4u * k] = acc.x;
         scratch[base + 3u + 4u * k] = acc.y;
         scratch[base + 4u + 4u * k] = acc.z;
@@ -252,6 +257,7 @@ fn reduce_partial(@builtin(workgroup_id) wg: vec3u, @builtin(local_invocation_in
 // diagnostics. If no sample has a finite cost the nominal is kept.
 @compute @workgroup_size(64)
 fn reduce_final(@builtin(local_invocation_index) t: u32) {
+    load_offsets();
     let groups = (it.samples + REDUCE_CHUNK - 1u) / REDUCE_CHUNK;
     let words = partial_words();
     var sum = 0.0;

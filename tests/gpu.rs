@@ -41,29 +41,37 @@ fn gate_objective(track: &Track) -> Box<dyn Objective> {
 
 /// MPPI on `ctx`'s GPU (or the CPU) for `track` with the default parameters but `samples`.
 fn controller(ctx: Option<&Arc<GpuContext>>, track: &Track, samples: usize) -> Mppi {
-    controller_with(ctx, track, samples, false, gate_objective(track))
+    controller_with(
+        ctx,
+        track,
+        samples,
+        false,
+        gate_objective(track),
+        &QuadParams::default(),
+    )
 }
 
-/// [`controller`] with `objective`, handing over to the CPU on a GPU fault if `fall_back`.
+/// [`controller`] with `objective` and `quad`, handing over to the CPU on a GPU fault if
+/// `fall_back`.
 fn controller_with(
     ctx: Option<&Arc<GpuContext>>,
     track: &Track,
     samples: usize,
     fall_back: bool,
     objective: Box<dyn Objective>,
+    quad: &QuadParams,
 ) -> Mppi {
-    let quad = QuadParams::default();
     let params = MppiParams {
         samples,
         ..MppiParams::default()
     };
     let backend: Box<dyn Backend> = match ctx {
         Some(ctx) => {
-            Box::new(GpuBackend::new(Arc::clone(ctx), &quad, &params, &*objective).unwrap())
+            Box::new(GpuBackend::new(Arc::clone(ctx), quad, &params, &*objective).unwrap())
         }
-        None => Box::new(CpuBackend::new(&quad)),
+        None => Box::new(CpuBackend::new(quad)),
     };
-    Mppi::for_track(track, &quad, params, objective)
+    Mppi::for_track(track, quad, params, objective)
         .unwrap()
         .on_backend(backend, fall_back)
 }
@@ -89,20 +97,22 @@ fn relative(a: f64, b: f64) -> f64 {
 /// temporal rule), each iteration from the same nominal (the CPU's), and compares every
 /// sample's cost and the updated nominal.
 fn assert_parity(track: &Track, start: &State<f64>, objective: fn(&Track) -> Box<dyn Objective>) {
-    assert_parity_tuned(track, start, objective, |_| {}, 4);
+    assert_parity_tuned(track, start, objective, |_| {}, 4, &QuadParams::default());
 }
 
-/// [`assert_parity`] over `iterations` with the parameters changed by `tune` on both backends.
+/// [`assert_parity`] over `iterations` with `quad` and the parameters changed by `tune` on both
+/// backends.
 fn assert_parity_tuned(
     track: &Track,
     start: &State<f64>,
     objective: fn(&Track) -> Box<dyn Objective>,
     tune: fn(&mut MppiParams),
     iterations: u32,
+    quad: &QuadParams,
 ) {
     let Some(ctx) = gpu() else { return };
-    let mut cpu = controller_with(None, track, 8192, false, objective(track));
-    let mut gpu = controller_with(Some(&ctx), track, 8192, false, objective(track));
+    let mut cpu = controller_with(None, track, 8192, false, objective(track), quad);
+    let mut gpu = controller_with(Some(&ctx), track, 8192, false, objective(track), quad);
     for mppi in [&mut cpu, &mut gpu] {
         let mut params = mppi.params().clone();
         tune(&mut params);
@@ -223,7 +233,7 @@ fn costs_and_update_agree_with_the_cpu_through_a_gate() {
 #[test]
 fn costs_and_update_agree_with_the_cpu_through_a_row_of_close_gates() {
     // Gates 1.5 m apart flown at 12 m/s: the nominal passes four within the 0.6 s horizon, more
-    // than the two frames the GPU kernels hold, so those samples take the kernels' exact replay.
+    // than the two frames the GPU kernels hold, so those samples take the kernels' replay.
     let row = r#"Track(
         name: "row",
         laps: 1,
@@ -258,7 +268,14 @@ fn costs_and_update_agree_with_the_cpu_past_the_uniform_binding() {
         p.horizon = 1000;
         p.samples = 256;
     };
-    assert_parity_tuned(&track, &start, tracking_objective, long, 2);
+    assert_parity_tuned(
+        &track,
+        &start,
+        tracking_objective,
+        long,
+        2,
+        &QuadParams::default(),
+    );
 }
 
 #[test]
@@ -271,6 +288,26 @@ fn costs_and_update_agree_with_the_cpu_with_held_noise() {
         gate_objective,
         |p| p.noise_hold_steps = 3,
         4,
+        &QuadParams::default(),
+    );
+}
+
+#[test]
+fn costs_and_update_agree_with_the_cpu_with_drag() {
+    // The kernels are built with drag (`HAS_DRAG`) for a quadrotor that has it; at 6 m/s the body
+    // -frame drag is a sizeable force.
+    let track = Track::resolve("circle").unwrap();
+    let quad = QuadParams {
+        drag: [0.3, 0.3, 0.1],
+        ..QuadParams::default()
+    };
+    assert_parity_tuned(
+        &track,
+        &approaching(&track, 2, 1.5, 6.0),
+        gate_objective,
+        |_| {},
+        4,
+        &quad,
     );
 }
 
@@ -375,7 +412,14 @@ fn a_lost_device_fails_the_step_or_falls_back_to_the_cpu() {
     for fall_back in [false, true] {
         // A device of its own: destroying it must not disturb the other tests.
         let ctx = GpuContext::new().unwrap();
-        let mut mppi = controller_with(Some(&ctx), &track, 512, fall_back, gate_objective(&track));
+        let mut mppi = controller_with(
+            Some(&ctx),
+            &track,
+            512,
+            fall_back,
+            gate_objective(&track),
+            &QuadParams::default(),
+        );
         mppi.step(0.0, &x).unwrap();
         ctx.device.destroy();
         let second = mppi.step(0.02, &x);

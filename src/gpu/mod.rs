@@ -92,12 +92,13 @@ impl GpuContext {
         let adapter = choose_adapter(&instance)?;
         let info = adapter.get_info();
         let available = adapter.limits();
-        // What the MPPI kernels need, requested explicitly: six storage buffers, buffers as large
-        // as the adapter allows (the sampled paths grow with M) and a uniform binding of up to
-        // 64 KiB for the nominal and cost parameters; the rest stays at the downlevel defaults
-        // every compute-capable adapter meets.
+        // What the MPPI kernels need, requested explicitly: seven storage buffers (six, and the
+        // parameters when they outgrow the uniform binding), buffers as large as the adapter
+        // allows (the sampled paths grow with M) and a uniform binding of up to 64 KiB for the
+        // nominal and cost parameters (D3D12's constant-buffer size); the rest stays at the
+        // downlevel defaults every compute-capable adapter meets.
         let required_limits = wgpu::Limits {
-            max_storage_buffers_per_shader_stage: 8,
+            max_storage_buffers_per_shader_stage: 7,
             max_uniform_buffer_binding_size: available.max_uniform_buffer_binding_size.min(1 << 16),
             max_storage_buffer_binding_size: available.max_storage_buffer_binding_size,
             max_buffer_size: available.max_buffer_size,

@@ -317,15 +317,7 @@ impl GpuBackend {
             )?;
         }
         if regrow {
-            let limits = self.ctx.device.limits();
-            self.buffers = Buffers::new(
-                &self.ctx,
-                self.samples,
-                self.horizon,
-                binding,
-                words,
-                &limits,
-            )?;
+            self.buffers.replace_params(&self.ctx, binding, words);
         }
         if rebuild || regrow {
             self.bind_group = bind(&self.ctx, &self.kernels.layout, &self.buffers);
@@ -378,10 +370,6 @@ impl Buffers {
         limits: &wgpu::Limits,
     ) -> Result<Self, GpuError> {
         use wgpu::BufferUsages as U;
-        let params_words = match binding {
-            ParamsBinding::Uniform { vec4s } => 4 * vec4s as usize,
-            ParamsBinding::Storage => params_words.max(1024).next_power_of_two(),
-        };
         let (m, k) = (u64::from(samples), u64::from(horizon));
         let vec4 = 16u64;
         let groups = u64::from(samples.div_ceil(REDUCE_CHUNK));
@@ -397,6 +385,7 @@ impl Buffers {
             )));
         }
         let device = &ctx.device;
+        let (params, params_words) = params_buffer(ctx, binding, params_words);
         let storage = |label: &str, size: u64, extra: wgpu::BufferUsages| {
             device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some(label),
@@ -411,15 +400,7 @@ impl Buffers {
                 contents: bytemuck::bytes_of(&IterationBlock::zeroed()),
                 usage: U::STORAGE | U::COPY_DST,
             }),
-            params: device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("mppi nominal and cost parameters"),
-                size: params_words as u64 * 4,
-                usage: match binding {
-                    ParamsBinding::Uniform { .. } => U::UNIFORM,
-                    ParamsBinding::Storage => U::STORAGE,
-                } | U::COPY_DST,
-                mapped_at_creation: false,
-            }),
+            params,
             binding,
             params_words,
             costs: storage(
@@ -440,6 +421,29 @@ impl Buffers {
             }),
         })
     }
+
+    /// A new parameter block bound as `binding` with room for `words`; the other buffers stay.
+    fn replace_params(&mut self, ctx: &GpuContext, binding: ParamsBinding, words: usize) {
+        (self.params, self.params_words) = params_buffer(ctx, binding, words);
+        self.binding = binding;
+    }
+}
+
+/// The parameter block for `binding` with room for at least `words`, and its capacity in words:
+/// the whole declared array for a uniform binding, a power of two for a storage one.
+fn params_buffer(ctx: &GpuContext, binding: ParamsBinding, words: usize) -> (wgpu::Buffer, usize) {
+    use wgpu::BufferUsages as U;
+    let (capacity, usage) = match binding {
+        ParamsBinding::Uniform { vec4s } => (4 * vec4s as usize, U::UNIFORM),
+        ParamsBinding::Storage => (words.max(1024).next_power_of_two(), U::STORAGE),
+    };
+    let buffer = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some("mppi nominal and cost parameters"),
+        size: capacity as u64 * 4,
+        usage: usage | U::COPY_DST,
+        mapped_at_creation: false,
+    });
+    (buffer, capacity)
 }
 
 fn bind(ctx: &GpuContext, layout: &wgpu::BindGroupLayout, b: &Buffers) -> wgpu::BindGroup {
