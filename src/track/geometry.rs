@@ -143,7 +143,10 @@ impl GateFrame {
 
     /// Appends the frame in the layout of `Frame` in `shaders/gate_geometry.wgsl` (16 words).
     pub fn push_gpu_words(&self, out: &mut Vec<f32>) {
-        debug_assert!(out.len().is_multiple_of(4), "the kernels load a frame as four vec4s");
+        debug_assert!(
+            out.len().is_multiple_of(4),
+            "the kernels load a frame as four vec4s"
+        );
         for v in [self.center, self.normal, self.axis_w, self.axis_h] {
             out.extend(v.to_array().map(|c| c as f32));
         }
