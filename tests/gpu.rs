@@ -211,14 +211,19 @@ fn contouring_costs_and_update_agree_with_the_cpu() {
     assert_parity(&track, &start, contouring_objective);
 }
 
-#[test]
-fn tracking_costs_and_update_agree_with_the_cpu() {
-    // Off the reference at 0.4 s into Split-S: every error term is non-zero.
+/// Split-S and a state off its reference at 0.4 s: every tracking error term is non-zero.
+fn off_the_split_s_reference() -> (Track, State<f64>) {
     let track = Track::resolve("split_s").unwrap();
     let reference = Trajectory::builtin("split_s").unwrap();
     let mut start = reference.state_at(0.4);
     start[0] += 0.3;
     start[V + 1] -= 0.5;
+    (track, start)
+}
+
+#[test]
+fn tracking_costs_and_update_agree_with_the_cpu() {
+    let (track, start) = off_the_split_s_reference();
     assert_parity(&track, &start, tracking_objective);
 }
 
@@ -260,10 +265,7 @@ fn costs_and_update_agree_with_the_cpu_past_the_uniform_binding() {
     // 16 (K + 1)), more than a 64 KiB uniform binding holds: the kernels switch to a storage array.
     // Two iterations: over 30 s of open-loop noise the later rollouts tumble and their costs grow
     // past 1e28, where f32 sums no longer agree to 1e-4.
-    let track = Track::resolve("split_s").unwrap();
-    let reference = Trajectory::builtin("split_s").unwrap();
-    let mut start = reference.state_at(0.4);
-    start[0] += 0.3;
+    let (track, start) = off_the_split_s_reference();
     let long = |p: &mut MppiParams| {
         p.horizon = 1000;
         p.samples = 256;
