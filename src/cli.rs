@@ -15,7 +15,9 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::controller::{Controller, SolverKind};
 use crate::model::QuadParams;
-use crate::mppi::{BackendChoice, Mppi, MppiParams, NoiseSigma, benchmark_state, make_backend};
+use crate::mppi::{
+    BackendChoice, KernelTimes, Mppi, MppiParams, NoiseSigma, benchmark_state, make_backend,
+};
 use crate::objective::{
     self, ContouringParams, GateProgress, GateProgressParams, Objective, ObjectiveKind,
     ObjectiveParams, ProgressMeasure, QNearMode, TemporalRule, TrackingParams,
@@ -153,6 +155,10 @@ struct BenchSolverArgs {
     /// Timed iterations (after 10 untimed warm-up iterations).
     #[arg(long, default_value_t = 200, value_parser = positive_usize)]
     iters: usize,
+    /// Also time each GPU kernel by timestamp queries and report their medians
+    /// (`kernels_ms_median`); the timestamps' readback adds to the iteration time.
+    #[arg(long)]
+    kernels: bool,
     /// Print one JSON object instead of a line of text.
     #[arg(long)]
     json: bool,
@@ -992,9 +998,17 @@ fn bench_solver(args: &BenchSolverArgs) -> Result<(), CliError> {
         track.frames(),
     ));
     let mut mppi = on_backend(args.backend, &track, &quad, params, objective)?;
+    if args.kernels && !mppi.time_kernels(true) {
+        return Err(CliError::BadInput(format!(
+            "--kernels needs the GPU backend on an adapter with timestamp queries; this run is on the {} backend ({})",
+            mppi.backend(),
+            mppi.adapter()
+        )));
+    }
     let x = benchmark_state(&track, &quad);
     let period = SimConfig::default().control_period_s;
     let mut ms = Vec::with_capacity(args.iters);
+    let mut kernels = Vec::with_capacity(args.iters);
     for i in 0..10 + args.iters {
         let started = std::time::Instant::now();
         let u = mppi
@@ -1003,9 +1017,11 @@ fn bench_solver(args: &BenchSolverArgs) -> Result<(), CliError> {
         std::hint::black_box(u);
         if i >= 10 {
             ms.push(started.elapsed().as_secs_f64() * 1e3);
+            kernels.extend(mppi.kernel_times());
         }
     }
     ms.sort_by(f64::total_cmp);
+    let kernels = median_kernel_times(&kernels);
     let backend = mppi.backend();
     let adapter = if backend == "cpu" {
         format!("{} ({})", cpu_name(), mppi.adapter())
@@ -1027,15 +1043,40 @@ fn bench_solver(args: &BenchSolverArgs) -> Result<(), CliError> {
             "ms_median": median,
             "ms_p10": p10,
             "ms_p90": p90,
+            "kernels_ms_median": kernels,
         })
         .to_string()
     } else {
+        let kernels = kernels.map_or(String::new(), |k| {
+            format!(
+                "; kernels (medians): rollout {:.3}, minimum {:.3}, partial sums {:.3}, final average {:.3} ms",
+                k.rollout, k.minimum, k.partial_sums, k.final_average
+            )
+        });
         format!(
-            "{backend} · {adapter} · M {} K {}: median {median:.3} ms (p10 {p10:.3}, p90 {p90:.3}) over {} iterations",
+            "{backend} · {adapter} · M {} K {}: median {median:.3} ms (p10 {p10:.3}, p90 {p90:.3}) over {} iterations{kernels}",
             args.samples, args.horizon, args.iters
         )
     };
     writeln!(std::io::stdout(), "{line}").map_err(|e| CliError::Failed(e.into()))
+}
+
+/// Each kernel's median over `times`; `None` when there are none (kernels not timed).
+fn median_kernel_times(times: &[KernelTimes]) -> Option<KernelTimes> {
+    if times.is_empty() {
+        return None;
+    }
+    let median = |of: fn(&KernelTimes) -> f64| {
+        let mut v: Vec<f64> = times.iter().map(of).collect();
+        v.sort_by(f64::total_cmp);
+        sim::percentile(&v, 0.5)
+    };
+    Some(KernelTimes {
+        rollout: median(|k| k.rollout),
+        minimum: median(|k| k.minimum),
+        partial_sums: median(|k| k.partial_sums),
+        final_average: median(|k| k.final_average),
+    })
 }
 
 /// `gui`: the window, or with `--screenshot` fly, render offscreen, write the PNG, print a line.

@@ -175,7 +175,13 @@ fn bench_solver_reports_iteration_times() {
         r["ms_p90"].as_f64().unwrap(),
     );
     assert!(0.0 < p10 && p10 <= p50 && p50 <= p90, "{r}");
+    assert!(r["kernels_ms_median"].is_null(), "kernels untimed: {r}");
     assert_bad_input(&mppi(&["bench-solver", "--samples", "0"]), &["--samples"]);
+    // Kernel timing is the GPU's: on the CPU backend it is refused, naming the flag.
+    assert_bad_input(
+        &mppi(&["bench-solver", "--samples", "256", "--kernels"]),
+        &["--kernels", "cpu"],
+    );
 }
 
 /// `mppi-racing` with `WGPU_ADAPTER_NAME` set to a name no adapter has.

@@ -314,6 +314,31 @@ fn costs_and_update_agree_with_the_cpu_with_drag() {
 }
 
 #[test]
+fn timestamps_split_an_iteration_into_its_kernels() {
+    let Some(ctx) = gpu() else { return };
+    let track = Track::resolve("circle").unwrap();
+    let mut mppi = controller(Some(&ctx), &track, 2048);
+    let x = approaching(&track, 2, 1.5, 6.0);
+    if !mppi.time_kernels(true) {
+        eprintln!("skipped: {} has no timestamp queries", mppi.adapter());
+        return;
+    }
+    mppi.step(0.0, &x).unwrap();
+    let k = mppi.kernel_times().expect("timed kernels");
+    let step_ms = mppi.diagnostics().solve_s * 1e3;
+    let parts = [k.rollout, k.minimum, k.partial_sums, k.final_average];
+    assert!(parts.iter().all(|&t| t >= 0.0), "{k:?}");
+    assert!(k.rollout > 0.0, "the rollout takes time: {k:?}");
+    assert!(
+        parts.iter().sum::<f64>() <= step_ms,
+        "{k:?} within the {step_ms} ms step"
+    );
+    assert!(mppi.time_kernels(false));
+    mppi.step(0.02, &x).unwrap();
+    assert!(mppi.kernel_times().is_none(), "timing is off again");
+}
+
+#[test]
 fn the_fan_buffer_holds_every_sampled_path() {
     let Some(ctx) = gpu() else { return };
     let track = Track::resolve("circle").unwrap();

@@ -109,6 +109,8 @@ impl GpuContext {
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("mppi-racing"),
             required_limits,
+            // Where the adapter has them, so that `bench-solver --kernels` can time each kernel.
+            required_features: adapter.features() & wgpu::Features::TIMESTAMP_QUERY,
             ..Default::default()
         }))
         .map_err(|e| GpuError::Device {

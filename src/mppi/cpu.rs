@@ -227,6 +227,7 @@ impl CpuBackend {
             } else {
                 0.0
             },
+            kernels: None,
         }
     }
 }

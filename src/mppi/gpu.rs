@@ -12,7 +12,7 @@ use std::sync::Arc;
 use bytemuck::{Pod, Zeroable};
 use wgpu::util::DeviceExt;
 
-use super::{Backend, Job, Samples, Stats};
+use super::{Backend, Job, KernelTimes, Samples, Stats};
 use crate::gpu::{GpuContext, GpuError};
 use crate::model::{Input, P, Q, QuadParams, T, V, W};
 use crate::mppi::MppiParams;
@@ -221,6 +221,52 @@ pub struct GpuBackend {
     bind_group: wgpu::BindGroup,
     /// Reused for the parameter block of each iteration.
     words: Vec<f32>,
+    /// Timestamp queries around each kernel, while they are timed.
+    timing: Option<Timing>,
+}
+
+/// Timestamps at the start and end of each of the four kernels' passes, resolved and read back
+/// with the result.
+struct Timing {
+    queries: wgpu::QuerySet,
+    resolved: wgpu::Buffer,
+    readback: wgpu::Buffer,
+}
+
+impl Timing {
+    const QUERIES: u32 = 8;
+
+    fn new(device: &wgpu::Device) -> Self {
+        let size = u64::from(Self::QUERIES) * 8;
+        Self {
+            queries: device.create_query_set(&wgpu::QuerySetDescriptor {
+                label: Some("mppi kernel timestamps"),
+                ty: wgpu::QueryType::Timestamp,
+                count: Self::QUERIES,
+            }),
+            resolved: device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("mppi kernel timestamps"),
+                size,
+                usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
+                mapped_at_creation: false,
+            }),
+            readback: device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("mppi kernel timestamps readback"),
+                size,
+                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            }),
+        }
+    }
+
+    /// The pass of kernel `i`, bracketed by its two timestamps.
+    fn pass_writes(&self, i: u32) -> wgpu::ComputePassTimestampWrites<'_> {
+        wgpu::ComputePassTimestampWrites {
+            query_set: &self.queries,
+            beginning_of_pass_write_index: Some(2 * i),
+            end_of_pass_write_index: Some(2 * i + 1),
+        }
+    }
 }
 
 impl GpuBackend {
@@ -265,6 +311,7 @@ impl GpuBackend {
             buffers,
             bind_group,
             words: Vec::new(),
+            timing: None,
             ctx,
         })
     }
@@ -323,6 +370,19 @@ impl GpuBackend {
             self.bind_group = bind(&self.ctx, &self.kernels.layout, &self.buffers);
         }
         Ok(())
+    }
+
+    /// The kernels' durations from the eight resolved timestamps.
+    fn kernel_times(&self, bytes: &[u8]) -> KernelTimes {
+        let ticks: &[u64] = bytemuck::cast_slice(bytes);
+        let tick_ms = f64::from(self.ctx.queue.get_timestamp_period()) * 1e-6;
+        let ms = |i: usize| ticks[2 * i + 1].saturating_sub(ticks[2 * i]) as f64 * tick_ms;
+        KernelTimes {
+            rollout: ms(0),
+            minimum: ms(1),
+            partial_sums: ms(2),
+            final_average: ms(3),
+        }
     }
 
     /// Copies `buffer` (`COPY_SRC`) into a fresh mappable buffer and reads it.
@@ -446,6 +506,20 @@ fn params_buffer(ctx: &GpuContext, binding: ParamsBinding, words: usize) -> (wgp
     (buffer, capacity)
 }
 
+/// A compute pass of the iteration with the kernels' bind group set.
+fn begin_pass<'e>(
+    encoder: &'e mut wgpu::CommandEncoder,
+    bind_group: &wgpu::BindGroup,
+    timestamp_writes: Option<wgpu::ComputePassTimestampWrites<'_>>,
+) -> wgpu::ComputePass<'e> {
+    let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+        label: Some("mppi iteration"),
+        timestamp_writes,
+    });
+    pass.set_bind_group(0, bind_group, &[]);
+    pass
+}
+
 fn bind(ctx: &GpuContext, layout: &wgpu::BindGroupLayout, b: &Buffers) -> wgpu::BindGroup {
     let buffers = [
         &b.iteration,
@@ -515,26 +589,37 @@ impl Backend for GpuBackend {
             .create_command_encoder(&wgpu::CommandEncoderDescriptor {
                 label: Some("mppi iteration"),
             });
-        {
-            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                label: Some("mppi iteration"),
-                timestamp_writes: None,
-            });
-            pass.set_bind_group(0, &self.bind_group, &[]);
-            let groups = [
-                self.samples.div_ceil(ROLLOUT_WG),
-                1,
-                self.samples.div_ceil(REDUCE_CHUNK),
-                1,
-            ];
-            for (pipeline, groups) in self.kernels.pipelines.iter().zip(groups) {
+        let groups = [
+            self.samples.div_ceil(ROLLOUT_WG),
+            1,
+            self.samples.div_ceil(REDUCE_CHUNK),
+            1,
+        ];
+        let kernels = self.kernels.pipelines.iter().zip(groups);
+        if let Some(t) = &self.timing {
+            // A pass per kernel, each bracketed by its two timestamps.
+            for (i, (pipeline, groups)) in (0..).zip(kernels) {
+                let mut pass = begin_pass(&mut encoder, &self.bind_group, Some(t.pass_writes(i)));
+                pass.set_pipeline(pipeline);
+                pass.dispatch_workgroups(groups, 1, 1);
+            }
+            encoder.resolve_query_set(&t.queries, 0..Timing::QUERIES, &t.resolved, 0);
+            encoder.copy_buffer_to_buffer(&t.resolved, 0, &t.readback, 0, t.resolved.size());
+        } else {
+            // One pass: a pass per kernel costs lavapipe about 0.07 ms more per iteration.
+            let mut pass = begin_pass(&mut encoder, &self.bind_group, None);
+            for (pipeline, groups) in kernels {
                 pass.set_pipeline(pipeline);
                 pass.dispatch_workgroups(groups, 1, 1);
             }
         }
         encoder.copy_buffer_to_buffer(&b.result, 0, &b.readback, 0, b.result.size());
         let submission = queue.submit([encoder.finish()]);
-        let bytes = self.ctx.read(&b.readback, submission)?;
+        let bytes = self.ctx.read(&b.readback, submission.clone())?;
+        let kernels = match &self.timing {
+            Some(t) => Some(self.kernel_times(&self.ctx.read(&t.readback, submission)?)),
+            None => None,
+        };
         let result: &[[f32; 4]] = bytemuck::cast_slice(&bytes);
         nominal.copy_from_slice(&result[..k]);
         if job.aux.is_some() {
@@ -546,7 +631,21 @@ impl Backend for GpuBackend {
         Ok(Stats {
             min_cost: f64::from(min_cost),
             effective_samples: f64::from(effective_samples),
+            kernels,
         })
+    }
+
+    fn time_kernels(&mut self, on: bool) -> bool {
+        if !self
+            .ctx
+            .device
+            .features()
+            .contains(wgpu::Features::TIMESTAMP_QUERY)
+        {
+            return false;
+        }
+        self.timing = on.then(|| Timing::new(&self.ctx.device));
+        true
     }
 
     fn resize(&mut self, params: &MppiParams) -> Result<(), GpuError> {

@@ -69,6 +69,21 @@ pub struct Stats {
     pub min_cost: f64,
     /// Effective sample size `(Σw)² / Σw²`.
     pub effective_samples: f64,
+    /// The iteration's kernels as the device timed them, when timing is on.
+    pub kernels: Option<KernelTimes>,
+}
+
+/// Device time of each kernel of one GPU iteration, ms (from timestamp queries).
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct KernelTimes {
+    /// Sampling, rollouts and costs.
+    pub rollout: f64,
+    /// The minimum cost.
+    pub minimum: f64,
+    /// Weighted sums over chunks of samples.
+    pub partial_sums: f64,
+    /// The new nominal and the diagnostics.
+    pub final_average: f64,
 }
 
 /// Every sample of the last iteration, for recording and tests.
@@ -121,6 +136,12 @@ pub trait Backend: Send {
     /// # Errors
     /// A GPU fault.
     fn samples(&mut self, samples: usize, horizon: usize) -> Result<Samples, GpuError>;
+
+    /// Times each kernel of the following iterations on the device (`on`) or stops; returns
+    /// whether the backend can (a GPU whose adapter has timestamp queries).
+    fn time_kernels(&mut self, _on: bool) -> bool {
+        false
+    }
 }
 
 /// Why [`Mppi::set_params`] refused new parameters.
@@ -211,6 +232,8 @@ pub struct Mppi {
     /// Largest acceleration the quadrotor can reach (full thrust plus gravity), m/s².
     max_accel_m_s2: f64,
     diagnostics: Diagnostics,
+    /// The last iteration's kernel times, when the backend times them.
+    kernels: Option<KernelTimes>,
 }
 
 impl Mppi {
@@ -259,6 +282,7 @@ impl Mppi {
             last_x0: [0.0; STATE_DIM],
             max_accel_m_s2: 4.0 * quad.thrust_max_n / quad.mass_kg + crate::model::GRAVITY,
             diagnostics: Diagnostics::default(),
+            kernels: None,
             params,
         })
     }
@@ -283,6 +307,18 @@ impl Mppi {
         self.backend = backend;
         self.fall_back = fall_back;
         self
+    }
+
+    /// Times each GPU kernel from the next iteration on (`on`), or stops; returns whether the
+    /// backend can ([`Mppi::kernel_times`] then reports them).
+    pub fn time_kernels(&mut self, on: bool) -> bool {
+        self.backend.time_kernels(on)
+    }
+
+    /// The last iteration's kernel times, when they are timed.
+    #[must_use]
+    pub fn kernel_times(&self) -> Option<KernelTimes> {
+        self.kernels
     }
 
     /// Retunes the optimiser from the next step on, without a restart (the viewer's sliders):
@@ -453,6 +489,7 @@ impl Controller for Mppi {
         let d = &mut self.diagnostics;
         d.min_cost = stats.min_cost;
         d.effective_samples = stats.effective_samples;
+        self.kernels = stats.kernels;
         d.target_gate = self.objective.target_gate();
         d.predicted = states.iter().map(position_of).collect();
         d.solve_s = started.elapsed().as_secs_f64();
