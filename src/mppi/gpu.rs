@@ -595,10 +595,10 @@ impl Backend for GpuBackend {
             self.samples.div_ceil(REDUCE_CHUNK),
             1,
         ];
-        let kernels = self.kernels.pipelines.iter().zip(groups);
+        let dispatches = self.kernels.pipelines.iter().zip(groups);
         if let Some(t) = &self.timing {
             // A pass per kernel, each bracketed by its two timestamps.
-            for (i, (pipeline, groups)) in (0..).zip(kernels) {
+            for (i, (pipeline, groups)) in (0..).zip(dispatches) {
                 let mut pass = begin_pass(&mut encoder, &self.bind_group, Some(t.pass_writes(i)));
                 pass.set_pipeline(pipeline);
                 pass.dispatch_workgroups(groups, 1, 1);
@@ -608,7 +608,7 @@ impl Backend for GpuBackend {
         } else {
             // One pass: a pass per kernel costs lavapipe about 0.07 ms more per iteration.
             let mut pass = begin_pass(&mut encoder, &self.bind_group, None);
-            for (pipeline, groups) in kernels {
+            for (pipeline, groups) in dispatches {
                 pass.set_pipeline(pipeline);
                 pass.dispatch_workgroups(groups, 1, 1);
             }
