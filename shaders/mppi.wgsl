@@ -2,15 +2,19 @@
 // the weighted average, in four dispatches of one submit.
 //
 // Written for lavapipe as much as for GPUs. Lavapipe runs both sides of every branch and every
-// storage-buffer load as a loop over the lanes, so: the nominal and the cost parameters are a
-// uniform buffer (a vector gather, or one scalar load where the index is the same for all
-// threads; a storage buffer only when a long horizon outgrows the binding); what is fixed for the life of the kernels (objective with an auxiliary input, drag)
-// is a pipeline constant, so kernels carry no code they never run; the iteration block is a
-// storage buffer whose values each thread reads once into registers, because lavapipe inlines uniforms that sit at a constant
-// offset and feed a branch or a loop, and recompiles the shader whenever they change (every
-// `params` load has a run-time offset, so it has none to inline); and the weighted sums use no
-// barriers. Assembled by src/mppi/gpu.rs from the `params` declaration it writes, this file,
-// model.wgsl, noise.wgsl, gate_geometry.wgsl, feasibility.wgsl and the objective's twin.
+// storage-buffer load as a loop over the lanes, so:
+// - the nominal and the cost parameters are a uniform buffer (a vector gather, or one scalar load
+//   where the index is the same for all threads; a storage buffer only when a long horizon
+//   outgrows the binding);
+// - what is fixed for the life of the kernels (an objective with an auxiliary input, drag) is a
+//   pipeline constant, so kernels carry no code they never run;
+// - the iteration block is a storage buffer whose values each thread reads once into registers,
+//   because lavapipe inlines uniforms that sit at a constant offset and feed a branch or a loop,
+//   and recompiles the shader whenever they change (every `params` load has a run-time offset,
+//   so it has none to inline);
+// - the weighted sums use no barriers.
+// Assembled by src/mppi/gpu.rs from the `params` declaration it writes, this file, model.wgsl,
+// noise.wgsl, gate_geometry.wgsl, feasibility.wgsl and the objective's twin.
 
 struct Iteration {
     x0_p: vec4f,

@@ -146,8 +146,8 @@ impl Recorder {
         self.keep(r);
         // X frame: arms on the diagonals, rotors at their ends (body frame, so the pose moves it).
         let a = (quad.arm_m / std::f64::consts::SQRT_2) as f32;
-        // Rotor i at the corner whose torque signs match the rotor sums in `model::derivative`: 1 front-left, 2
-        // rear-left, 3 rear-right, 4 front-right (body x forward, y left).
+        // Rotor i at the corner whose torque signs match the rotor sums in `model::derivative`:
+        // 1 front-left, 2 rear-left, 3 rear-right, 4 front-right (body x forward, y left).
         let rotors = [[a, a, 0.0], [-a, a, 0.0], [-a, -a, 0.0], [a, -a, 0.0]];
         let arms = LineStrips3D::new([[rotors[0], rotors[2]], [rotors[1], rotors[3]]])
             .with_radii([0.015])

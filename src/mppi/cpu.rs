@@ -284,8 +284,8 @@ impl PerLane {
     }
 }
 
-/// Writes the lanes of `x` into step `k` of each lane's own state sequence, by `LANES` × `LANES` register
-/// transposes (element by element it cost 0.3 ms of a 5.9 ms iteration at M = 8192).
+/// Writes the lanes of `x` into step `k` of each lane's own state sequence, by `LANES` × `LANES`
+/// register transposes (element by element it cost 0.3 ms of a 5.9 ms iteration at M = 8192).
 #[inline(always)]
 fn unpack_state(x: &State<Lanes>, k: usize, states: &mut [Vec<State<f32>>]) {
     const FULL: usize = STATE_DIM / LANES * LANES;

@@ -73,7 +73,8 @@ fn model_words(quad: &QuadParams) -> [[f32; 4]; 5] {
 /// How the kernels bind the parameter block (`params` in `shaders/mppi.wgsl`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum ParamsBinding {
-    /// A uniform array of this many `vec4f`: gathers and shared loads are cheap there.
+    /// A uniform array of this many `vec4f`: a load is a vector gather there, or one scalar load
+    /// when every thread reads the same word.
     Uniform { vec4s: u32 },
     /// A storage array, for a block larger than the device's uniform binding (long horizons).
     Storage,
@@ -108,12 +109,11 @@ impl ParamsBinding {
     }
 }
 
-/// The compiled kernels and the layout they were compiled for.
+/// The compiled kernels and their layout (for the parameter binding of [`Buffers::binding`]).
 struct Kernels {
     layout: wgpu::BindGroupLayout,
     /// Rollout, minimum, partial sums, final average.
     pipelines: [wgpu::ComputePipeline; 4],
-    params: ParamsBinding,
     has_aux: bool,
 }
 
@@ -182,7 +182,6 @@ impl Kernels {
         Ok(Self {
             layout,
             pipelines,
-            params,
             has_aux,
         })
     }
@@ -196,6 +195,7 @@ struct Buffers {
     iteration: wgpu::Buffer,
     /// The nominal sequence, then the cost parameters (`params` in `shaders/mppi.wgsl`).
     params: wgpu::Buffer,
+    /// How `params` is bound, which the kernels were compiled for.
     binding: ParamsBinding,
     /// Capacity of `params` in words.
     params_words: usize,
@@ -346,12 +346,12 @@ impl GpuBackend {
     /// with (`has_aux`) or without an auxiliary input: rare rebuilds, e.g. a storage block once
     /// a long horizon outgrows the uniform binding (kept from then on, so it never alternates).
     fn prepare(&mut self, words: usize, has_aux: bool) -> Result<(), GpuError> {
-        let binding = if self.kernels.params.holds(words) {
-            self.kernels.params
+        let binding = if self.buffers.binding.holds(words) {
+            self.buffers.binding
         } else {
             ParamsBinding::Storage
         };
-        let rebuild = binding != self.kernels.params || has_aux != self.kernels.has_aux;
+        let rebuild = binding != self.buffers.binding || has_aux != self.kernels.has_aux;
         let regrow = binding != self.buffers.binding || words > self.buffers.params_words;
         if rebuild {
             self.kernels = Kernels::build(
