@@ -83,6 +83,6 @@ fn objective_step(c: ptr<function, ObjectiveCarry>, k: u32, x: State, u: vec4f, 
         + p.thrust_rate * dot(u, u) - p.progress * speed;
 }
 
-fn objective_cost(c: ObjectiveCarry, path: u32, steps: u32) -> f32 {
+fn objective_cost(c: ObjectiveCarry, steps: u32) -> f32 {
     return c.cost;
 }

@@ -48,9 +48,9 @@ fn feasibility_step(c: ptr<function, FeasibilityCarry>, x: State) {
 }
 
 // The total, after the frame checks of the gates near the path: the rollout's positions are read
-// back from `paths` (this thread's own writes) only for gates whose bounding sphere meets the
+// back (`path_position`, this thread's own) only for gates whose bounding sphere meets the
 // path's box, as the CPU does.
-fn feasibility_cost(c: FeasibilityCarry, first: u32, steps: u32) -> f32 {
+fn feasibility_cost(c: FeasibilityCarry, steps: u32) -> f32 {
     var crashed = c.crashed;
     let nearby = u32(feasibility_param(FE_NEARBY));
     for (var g = 0u; g < nearby; g++) {
@@ -61,10 +61,10 @@ fn feasibility_cost(c: FeasibilityCarry, first: u32, steps: u32) -> f32 {
         if dot(to_box, to_box) > outer_w * outer_w + outer_h * outer_h {
             continue;
         }
-        var a = path_position(first);
+        var a = path_position(0u);
         var sa = signed_distance(f, a);
         for (var k = 1u; k <= steps; k++) {
-            let b = path_position(first + k);
+            let b = path_position(k);
             let sb = signed_distance(f, b);
             if (sa < 0.0) != (sb < 0.0) && classify_signed(f, a, b, sa, sb).kind == CROSS_FRAME {
                 crashed = true;

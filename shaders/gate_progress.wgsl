@@ -5,9 +5,9 @@
 //   struct ObjectiveCarry                   what the cost carries from one step to the next
 //   fn objective_start(x0: State) -> ObjectiveCarry
 //   fn objective_step(c: ptr<function, ObjectiveCarry>, k: u32, x: State, u: vec4f, aux: f32)
-//   fn objective_cost(c: ObjectiveCarry, path: u32, steps: u32) -> f32
+//   fn objective_cost(c: ObjectiveCarry, steps: u32) -> f32
 // and reads its parameters with `objective_param(i)` (written by `GateProgress::gpu_params`);
-// `objective_cost` may replay the sample from its positions `path_position(path + k)`, k ≤ steps.
+// `objective_cost` may replay the sample from its positions `path_position(k)`, k ≤ steps.
 
 const GP_GATES: u32 = 0u;
 const GP_PASSED: u32 = 1u;
@@ -175,15 +175,15 @@ fn objective_step(c: ptr<function, ObjectiveCarry>, k: u32, x: State, u: vec4f, 
     (*c).replay = (*c).replay || ((*c).passes - (*c).start > 2u && (*c).p.gates > 2u);
 }
 
-fn objective_cost(c: ObjectiveCarry, path: u32, steps: u32) -> f32 {
+fn objective_cost(c: ObjectiveCarry, steps: u32) -> f32 {
     if !c.replay {
         return c.cost;
     }
-    var r = gp_carry(c.p, c.start, path_position(path));
+    var r = gp_carry(c.p, c.start, path_position(0u));
     var following = r.next;
     for (var k = 1u; k <= steps; k++) {
         let passes = r.passes;
-        gp_advance(&r, k, path_position(path + k), following);
+        gp_advance(&r, k, path_position(k), following);
         if r.passes != passes {
             following = gp_frame(r.p, r.passes + 1u);
         }

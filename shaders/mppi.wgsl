@@ -37,6 +37,13 @@ struct Iteration {
 
 // Whether the objective samples an auxiliary input (Δv_θ of contouring).
 override HAS_AUX: bool;
+// Whether a renderer draws the fan from `paths` (else nothing reads them outside the rollout).
+override STORE_PATHS: bool;
+// Whether each rollout keeps its positions in a private array (horizons below
+// OWN_PATH_CAPACITY): reading them back from `paths` costs lavapipe a per-lane loop per load,
+// and storing them there a sixth of the rollout.
+override OWN_PATH: bool;
+const OWN_PATH_CAPACITY: u32 = 64u;
 
 @group(0) @binding(0) var<storage, read> it: Iteration;
 // Binding 1, `params` (array<vec4f>, uniform where it fits, else storage): the nominal input
@@ -46,7 +53,8 @@ override HAS_AUX: bool;
 @group(0) @binding(2) var<storage, read_write> costs: array<f32>;
 // Inputs that acted, sample-major: [m * K + k] (a thread's steps of the reduction are adjacent).
 @group(0) @binding(3) var<storage, read_write> inputs: array<vec4f>;
-// Sampled positions, sample-major: [m * (K + 1) + k] (xyz, w = 1); the renderer's vertex buffer.
+// Sampled positions, sample-major: [m * (K + 1) + k] (xyz, w = 1); the renderer's vertex buffer,
+// written when STORE_PATHS or !OWN_PATH.
 @group(0) @binding(4) var<storage, read_write> paths: array<vec4f>;
 // Reduction scratch: [0] minimum cost, then per chunk (sum w, sum w², K weighted inputs as 4K
 // words, K weighted auxiliary inputs).
@@ -80,9 +88,25 @@ fn nominal_aux(k: u32) -> f32 {
     return params[aux_base + k].x;
 }
 
-// Position `i` of the sampled paths (a sample's own, written earlier in the same thread).
-fn path_position(i: u32) -> vec3f {
-    return paths[i].xyz;
+// This sample's positions, k = 0..=K: a private copy (OWN_PATH) and / or its row of `paths`.
+var<private> own_path: array<vec3f, OWN_PATH_CAPACITY>;
+var<private> path_base: u32;
+
+fn record_position(k: u32, p: vec3f) {
+    if OWN_PATH {
+        own_path[k] = p;
+    }
+    if STORE_PATHS || !OWN_PATH {
+        paths[path_base + k] = vec4f(p, 1.0);
+    }
+}
+
+// Position `k` of this sample's path (written earlier in the same thread).
+fn path_position(k: u32) -> vec3f {
+    if OWN_PATH {
+        return own_path[k];
+    }
+    return paths[path_base + k].xyz;
 }
 
 // Costs at or above this are treated as infinite (weight zero), as the CPU does non-finite ones.
@@ -147,8 +171,8 @@ fn rollout(@builtin(global_invocation_id) gid: vec3u) {
     var x = State(it.x0_p.xyz, it.x0_v.xyz, it.x0_q, it.x0_w.xyz, it.x0_t);
     var objective = objective_start(x);
     var feasibility = feasibility_start(x);
-    let stride = horizon + 1u;
-    paths[m * stride] = vec4f(x.p, 1.0);
+    path_base = m * (horizon + 1u);
+    record_position(0u, x.p);
     // k / hold, counted: a vector integer division is eight scalar ones on a CPU adapter.
     var noise_step = 0u;
     var held = 0u;
@@ -171,7 +195,7 @@ fn rollout(@builtin(global_invocation_id) gid: vec3u) {
         let step = rk4_step(model, x, u, h);
         x = step.next;
         inputs[m * horizon + k] = step.acted;
-        paths[m * stride + k + 1u] = vec4f(x.p, 1.0);
+        record_position(k + 1u, x.p);
         feasibility_step(&feasibility, x);
         objective_step(&objective, k + 1u, x, step.acted, e);
         held += 1u;
@@ -180,7 +204,7 @@ fn rollout(@builtin(global_invocation_id) gid: vec3u) {
             noise_step += 1u;
         }
     }
-    let cost = feasibility_cost(feasibility, m * stride, horizon) + objective_cost(objective, m * stride, horizon);
+    let cost = feasibility_cost(feasibility, horizon) + objective_cost(objective, horizon);
     // NaN fails the comparison too, so it also becomes "infinite".
     costs[m] = select(COST_INFINITE, cost, cost < COST_INFINITE);
 }

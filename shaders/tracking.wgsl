@@ -67,6 +67,6 @@ fn objective_step(c: ptr<function, ObjectiveCarry>, k: u32, x: State, u: vec4f, 
     (*c).cost += w.input * dot(u, u) + tr_state_cost(w, k, x, scale);
 }
 
-fn objective_cost(c: ObjectiveCarry, path: u32, steps: u32) -> f32 {
+fn objective_cost(c: ObjectiveCarry, steps: u32) -> f32 {
     return c.cost;
 }

@@ -8,8 +8,10 @@ use std::sync::Arc;
 
 use mppi_racing::controller::{ControlError, Controller};
 use mppi_racing::gpu::{GpuContext, GpuError};
-use mppi_racing::model::{QuadParams, State, V};
-use mppi_racing::mppi::{Backend, CpuBackend, GpuBackend, Mppi, MppiParams, benchmark_state};
+use mppi_racing::model::{QuadParams, State, V, rk4_step};
+use mppi_racing::mppi::{
+    Backend, CpuBackend, GpuBackend, Mppi, MppiParams, SampledPaths, benchmark_state,
+};
 use mppi_racing::objective::{
     Contouring, ContouringParams, GateProgress, GateProgressParams, IterationContext, Objective,
     Rollout, Tracking, TrackingParams,
@@ -66,9 +68,16 @@ fn controller_with(
         ..MppiParams::default()
     };
     let backend: Box<dyn Backend> = match ctx {
-        Some(ctx) => {
-            Box::new(GpuBackend::new(Arc::clone(ctx), quad, &params, &*objective).unwrap())
-        }
+        Some(ctx) => Box::new(
+            GpuBackend::new(
+                Arc::clone(ctx),
+                quad,
+                &params,
+                &*objective,
+                SampledPaths::Private,
+            )
+            .unwrap(),
+        ),
         None => Box::new(CpuBackend::new(quad)),
     };
     Mppi::for_track(track, quad, params, objective)
@@ -340,19 +349,92 @@ fn timestamps_split_an_iteration_into_its_kernels() {
 
 #[test]
 fn the_fan_buffer_holds_every_sampled_path() {
+    // The viewer's backend (paths drawn) against the headless one (paths kept private): the
+    // same costs, and the buffer holds each sample's positions as its inputs fly them.
     let Some(ctx) = gpu() else { return };
     let track = Track::resolve("circle").unwrap();
-    let mppi = controller(Some(&ctx), &track, 256);
-    let fan = mppi.fan().expect("the GPU backend exposes its paths");
-    let usage = fan.paths.usage();
-    assert!(usage.contains(wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::VERTEX));
-    let horizon = mppi.params().horizon;
+    let quad = QuadParams::default();
+    let params = MppiParams {
+        samples: 256,
+        ..MppiParams::default()
+    };
+    let on_gpu = |paths| {
+        let objective = gate_objective(&track);
+        let backend =
+            GpuBackend::new(Arc::clone(&ctx), &quad, &params, &*objective, paths).unwrap();
+        Mppi::for_track(&track, &quad, params.clone(), objective)
+            .unwrap()
+            .on_backend(Box::new(backend), false)
+    };
+    let (mut drawn, mut private) = (on_gpu(SampledPaths::Drawn), on_gpu(SampledPaths::Private));
+    assert!(
+        private.fan().is_none(),
+        "nothing to draw from without a renderer"
+    );
+    let x = approaching(&track, 0, 2.0, 6.0);
+    drawn.step(0.0, &x).unwrap();
+    private.step(0.0, &x).unwrap();
+    let (samples, other) = (drawn.samples().unwrap(), private.samples().unwrap());
+    assert_eq!(
+        samples.costs, other.costs,
+        "where the paths live changes no cost"
+    );
+
+    let fan = drawn.fan().expect("the viewer's backend exposes its paths");
+    let horizon = params.horizon;
+    assert!(
+        fan.paths
+            .usage()
+            .contains(wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::VERTEX)
+    );
     assert_eq!(
         fan.paths.size(),
         (256 * (horizon + 1) * 16) as u64,
         "M × (K + 1) vec4 positions"
     );
     assert_eq!((fan.samples, fan.horizon), (256, horizon as u32));
+    let staging = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some("fan readback"),
+        size: fan.paths.size(),
+        usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+        mapped_at_creation: false,
+    });
+    let mut encoder = ctx
+        .device
+        .create_command_encoder(&wgpu::CommandEncoderDescriptor::default());
+    encoder.copy_buffer_to_buffer(fan.paths, 0, &staging, 0, fan.paths.size());
+    let bytes = ctx
+        .read(&staging, ctx.queue.submit([encoder.finish()]))
+        .unwrap();
+    let positions: &[[f32; 4]] = bytemuck::cast_slice(&bytes);
+    let model = quad.constants::<f32>();
+    for m in [0, 1, 137, 255] {
+        let mut state = x.map(|v| v as f32);
+        for k in 0..=horizon {
+            let stored = positions[m * (horizon + 1) + k];
+            let error = (0..3)
+                .map(|i| (stored[i] - state[i]).abs())
+                .fold(0.0, f32::max);
+            assert!(
+                error <= 1e-3,
+                "sample {m} step {k}: {stored:?} vs {:?}",
+                &state[..3]
+            );
+            assert!(
+                (stored[3] - 1.0).abs() <= f32::EPSILON,
+                "w = 1 for the vertex pull"
+            );
+            if k < horizon {
+                state = rk4_step(
+                    &model,
+                    &state,
+                    &samples.inputs[m * horizon + k],
+                    params.dt_s as f32,
+                )
+                .0;
+            }
+        }
+    }
 }
 
 /// Flies the track's laps on the GPU backend and checks the acceptance.
@@ -421,7 +503,8 @@ impl Objective for BrokenTwin {
 fn a_shader_that_fails_to_compile_is_an_error_naming_it() {
     let Some(ctx) = gpu() else { return };
     let quad = QuadParams::default();
-    let Err(e) = GpuBackend::new(ctx, &quad, &MppiParams::default(), &BrokenTwin) else {
+    let params = MppiParams::default();
+    let Err(e) = GpuBackend::new(ctx, &quad, &params, &BrokenTwin, SampledPaths::Private) else {
         panic!("a broken WGSL twin must not build");
     };
     let message = e.to_string();

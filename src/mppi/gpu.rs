@@ -4,8 +4,9 @@
 //! parameter block (the nominal sequence, then the cost parameters), records four dispatches
 //! (rollout, minimum, partial sums, final average) and a copy of the result into a mappable
 //! buffer, submits once and waits once.
-//! Only the new nominal (K × 4) and three diagnostics come back; the sampled paths stay on the
-//! GPU in a `STORAGE | VERTEX` buffer that a renderer on the same device draws directly.
+//! Only the new nominal (K × 4) and three diagnostics come back; for a renderer on the same
+//! device ([`SampledPaths::Drawn`]) the sampled paths stay on the GPU in a `STORAGE | VERTEX`
+//! buffer that it draws directly.
 
 use std::sync::Arc;
 
@@ -23,6 +24,21 @@ use crate::render::FanSource;
 const ROLLOUT_WG: u32 = 64;
 /// Samples per partial sum (`REDUCE_CHUNK` in `shaders/mppi.wgsl`).
 const REDUCE_CHUNK: u32 = 64;
+
+/// `OWN_PATH_CAPACITY` of `shaders/mppi.wgsl`: the positions a rollout can keep to itself.
+const OWN_PATH_CAPACITY: u32 = 64;
+
+/// Who reads the sampled positions besides the rollout that computes them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SampledPaths {
+    /// A renderer on the same device draws the fan from them ([`Backend::fan`]): every
+    /// iteration writes them to a `STORAGE | VERTEX` buffer.
+    Drawn,
+    /// Nobody: each rollout keeps its positions in a private array for its own cost (on lavapipe
+    /// the stores and loads of a shared buffer are a sixth of an iteration). Horizons of
+    /// `OWN_PATH_CAPACITY` steps or more still go through the buffer.
+    Private,
+}
 
 /// `COST_INFINITE` of `shaders/mppi.wgsl`: costs at or above it have weight zero.
 const COST_INFINITE: f32 = 1e30;
@@ -109,25 +125,43 @@ impl ParamsBinding {
     }
 }
 
+/// What the kernels are compiled for, as pipeline constants of `shaders/mppi.wgsl`, so that they
+/// carry no code for what they never run (lavapipe executes both sides of every branch).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct KernelConfig {
+    /// The objective samples an auxiliary input (`HAS_AUX`).
+    has_aux: bool,
+    /// The model has drag (`HAS_DRAG`).
+    has_drag: bool,
+    /// Whether a renderer reads the sampled positions (`STORE_PATHS`).
+    paths: SampledPaths,
+    /// Each rollout keeps its positions in a private array (`OWN_PATH`).
+    own_path: bool,
+}
+
+impl KernelConfig {
+    /// Whether the `paths` buffer must hold every sample's positions.
+    fn writes_paths(self) -> bool {
+        self.paths == SampledPaths::Drawn || !self.own_path
+    }
+}
+
 /// The compiled kernels and their layout (for the parameter binding of [`Buffers::binding`]).
 struct Kernels {
     layout: wgpu::BindGroupLayout,
     /// Rollout, minimum, partial sums, final average.
     pipelines: [wgpu::ComputePipeline; 4],
-    has_aux: bool,
+    config: KernelConfig,
 }
 
 impl Kernels {
-    /// Compiles the kernels with the objective's `twin`; `has_aux` and `has_drag` become
-    /// pipeline constants, so that kernels carry no code for what they never run (lavapipe
-    /// executes both sides of every branch).
+    /// Compiles the kernels with the objective's `twin` for `config`.
     fn build(
         ctx: &GpuContext,
         objective: &str,
         twin: &str,
         params: ParamsBinding,
-        has_aux: bool,
-        has_drag: bool,
+        config: KernelConfig,
     ) -> Result<Self, GpuError> {
         let device = &ctx.device;
         let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
@@ -159,9 +193,12 @@ impl Kernels {
             .chain(std::iter::once(twin))
             .collect::<Vec<_>>()
             .join("\n");
+        let flag = |on: bool| f64::from(u8::from(on));
         let constants = [
-            ("HAS_AUX", f64::from(u8::from(has_aux))),
-            ("HAS_DRAG", f64::from(u8::from(has_drag))),
+            ("HAS_AUX", flag(config.has_aux)),
+            ("HAS_DRAG", flag(config.has_drag)),
+            ("STORE_PATHS", flag(config.paths == SampledPaths::Drawn)),
+            ("OWN_PATH", flag(config.own_path)),
         ];
         let label = format!("mppi kernels with the {objective} objective");
         let pipelines = ctx.compile(&label, &source, |module| {
@@ -182,7 +219,7 @@ impl Kernels {
         Ok(Self {
             layout,
             pipelines,
-            has_aux,
+            config,
         })
     }
 }
@@ -213,7 +250,6 @@ pub struct GpuBackend {
     objective: &'static str,
     twin: &'static str,
     model: [[f32; 4]; 5],
-    has_drag: bool,
     samples: u32,
     horizon: u32,
     kernels: Kernels,
@@ -270,7 +306,8 @@ impl Timing {
 }
 
 impl GpuBackend {
-    /// Builds the kernels for `objective`'s WGSL twin and buffers for `params` on `ctx`.
+    /// Builds the kernels for `objective`'s WGSL twin and buffers for `params` on `ctx`; `paths`
+    /// says whether a renderer draws the sampled paths.
     ///
     /// # Errors
     /// The objective has no twin, a kernel fails to compile, or the problem exceeds the limits.
@@ -279,6 +316,7 @@ impl GpuBackend {
         quad: &QuadParams,
         params: &MppiParams,
         objective: &dyn Objective,
+        paths: SampledPaths,
     ) -> Result<Self, GpuError> {
         let twin = objective.wgsl().ok_or_else(|| GpuError::Shader {
             label: objective.name().to_owned(),
@@ -289,22 +327,19 @@ impl GpuBackend {
         let binding = ParamsBinding::Uniform {
             vec4s: u32::try_from(limits.max_uniform_buffer_binding_size / 16).unwrap_or(u32::MAX),
         };
-        let has_drag = quad.constants::<f32>().drag.is_some();
-        let kernels = Kernels::build(
-            &ctx,
-            objective.name(),
-            twin,
-            binding,
-            objective.aux_input().is_some(),
-            has_drag,
-        )?;
-        let buffers = Buffers::new(&ctx, samples, horizon, binding, 0, &limits)?;
+        let config = KernelConfig {
+            has_aux: objective.aux_input().is_some(),
+            has_drag: quad.constants::<f32>().drag.is_some(),
+            paths,
+            own_path: horizon < OWN_PATH_CAPACITY,
+        };
+        let kernels = Kernels::build(&ctx, objective.name(), twin, binding, config)?;
+        let buffers = Buffers::new(&ctx, samples, horizon, binding, 0, config, &limits)?;
         let bind_group = bind(&ctx, &kernels.layout, &buffers);
         Ok(Self {
             objective: objective.name(),
             twin,
             model: model_words(quad),
-            has_drag,
             samples,
             horizon,
             kernels,
@@ -351,17 +386,14 @@ impl GpuBackend {
         } else {
             ParamsBinding::Storage
         };
-        let rebuild = binding != self.buffers.binding || has_aux != self.kernels.has_aux;
+        let config = KernelConfig {
+            has_aux,
+            ..self.kernels.config
+        };
+        let rebuild = binding != self.buffers.binding || config != self.kernels.config;
         let regrow = binding != self.buffers.binding || words > self.buffers.params_words;
         if rebuild {
-            self.kernels = Kernels::build(
-                &self.ctx,
-                self.objective,
-                self.twin,
-                binding,
-                has_aux,
-                self.has_drag,
-            )?;
+            self.kernels = Kernels::build(&self.ctx, self.objective, self.twin, binding, config)?;
         }
         if regrow {
             self.buffers.replace_params(&self.ctx, binding, words);
@@ -419,14 +451,16 @@ fn problem_size(ctx: &GpuContext, params: &MppiParams) -> Result<(u32, u32), Gpu
 }
 
 impl Buffers {
-    /// Buffers for `samples` × `horizon`, the parameter block bound as `binding` with room for
-    /// at least `params_words` (a storage block grows in powers of two).
+    /// Buffers for `samples` × `horizon` and kernels built for `config`, the parameter block
+    /// bound as `binding` with room for at least `params_words` (a storage block grows in powers
+    /// of two).
     fn new(
         ctx: &GpuContext,
         samples: u32,
         horizon: u32,
         binding: ParamsBinding,
         params_words: usize,
+        config: KernelConfig,
         limits: &wgpu::Limits,
     ) -> Result<Self, GpuError> {
         use wgpu::BufferUsages as U;
@@ -469,7 +503,12 @@ impl Buffers {
                 U::COPY_SRC,
             ),
             inputs: storage("mppi sampled inputs", m * k * vec4, U::COPY_SRC),
-            paths: storage("mppi sampled paths", largest, U::VERTEX | U::COPY_SRC),
+            // Unread without a renderer while the rollouts keep their paths to themselves.
+            paths: storage(
+                "mppi sampled paths",
+                if config.writes_paths() { largest } else { vec4 },
+                U::VERTEX | U::COPY_SRC,
+            ),
             scratch: storage("mppi reduction", (1 + groups * (2 + 5 * k)) * 4, U::empty()),
             // The nominal, the diagnostics, the auxiliary nominal.
             result: storage("mppi result", (2 * k + 1) * vec4, U::COPY_SRC),
@@ -651,14 +690,23 @@ impl Backend for GpuBackend {
     fn resize(&mut self, params: &MppiParams) -> Result<(), GpuError> {
         let (samples, horizon) = problem_size(&self.ctx, params)?;
         let limits = self.ctx.device.limits();
+        let config = KernelConfig {
+            own_path: horizon < OWN_PATH_CAPACITY,
+            ..self.kernels.config
+        };
         let buffers = Buffers::new(
             &self.ctx,
             samples,
             horizon,
             self.buffers.binding,
             self.buffers.params_words,
+            config,
             &limits,
         )?;
+        if config != self.kernels.config {
+            let binding = self.buffers.binding;
+            self.kernels = Kernels::build(&self.ctx, self.objective, self.twin, binding, config)?;
+        }
         self.bind_group = bind(&self.ctx, &self.kernels.layout, &buffers);
         self.buffers = buffers;
         (self.samples, self.horizon) = (samples, horizon);
@@ -666,7 +714,7 @@ impl Backend for GpuBackend {
     }
 
     fn fan(&self, lambda: f32) -> Option<FanSource<'_>> {
-        Some(FanSource {
+        (self.kernels.config.paths == SampledPaths::Drawn).then_some(FanSource {
             paths: &self.buffers.paths,
             costs: &self.buffers.costs,
             min_cost: &self.buffers.scratch,

@@ -15,7 +15,7 @@ mod noise;
 mod params;
 
 pub use cpu::CpuBackend;
-pub use gpu::GpuBackend;
+pub use gpu::{GpuBackend, SampledPaths};
 pub use noise::normals;
 pub use params::{MppiParams, NoiseSigma, ParamError};
 
@@ -126,7 +126,8 @@ pub trait Backend: Send {
     }
 
     /// The last iteration's sampled trajectories where they live on the GPU, for drawing the
-    /// fan without a copy, coloured by their weights at temperature `lambda`; `None` on the CPU.
+    /// fan without a copy, coloured by their weights at temperature `lambda`; `None` on the CPU
+    /// and on a GPU backend built without a renderer ([`SampledPaths::Private`]).
     fn fan(&self, _lambda: f32) -> Option<FanSource<'_>> {
         None
     }
@@ -187,7 +188,7 @@ pub fn make_backend(
                 ctx.adapter_name()
             )));
         }
-        GpuBackend::new(ctx, quad, params, objective)
+        GpuBackend::new(ctx, quad, params, objective, SampledPaths::Private)
     };
     match choice {
         BackendChoice::Cpu => Ok((Box::new(CpuBackend::new(quad)), None)),

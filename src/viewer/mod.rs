@@ -14,7 +14,7 @@ use glam::DVec3;
 use crate::controller::{Controller, Diagnostics};
 use crate::gpu::{GpuContext, GpuError};
 use crate::model::{QuadParams, State, position_of};
-use crate::mppi::{GpuBackend, Mppi, MppiParams};
+use crate::mppi::{GpuBackend, Mppi, MppiParams, SampledPaths};
 use crate::objective::{self, Objective, ObjectiveKind, ObjectiveParams};
 use crate::record::{self, RecordError, Recorder, Sink};
 use crate::reference::Trajectory;
@@ -310,7 +310,13 @@ pub fn gpu_controller(
     params: MppiParams,
     objective: Box<dyn Objective>,
 ) -> Result<Mppi, ViewerError> {
-    let backend = GpuBackend::new(Arc::clone(ctx), quad, &params, &*objective)?;
+    let backend = GpuBackend::new(
+        Arc::clone(ctx),
+        quad,
+        &params,
+        &*objective,
+        SampledPaths::Drawn,
+    )?;
     Ok(Mppi::for_track(track, quad, params, objective)
         .map_err(|e| ViewerError::Input(e.to_string()))?
         .on_backend(Box::new(backend), false))
