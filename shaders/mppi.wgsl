@@ -6,8 +6,11 @@
 // - the nominal and the cost parameters are a uniform buffer (a vector gather, or one scalar load
 //   where the index is the same for all threads; a storage buffer only when a long horizon
 //   outgrows the binding);
-// - what is fixed for the life of the kernels (an objective with an auxiliary input, drag) is a
-//   pipeline constant, so kernels carry no code they never run;
+// - what is fixed for the life of the kernels (an objective with an auxiliary input, drag, a
+//   renderer reading the paths, a horizon short enough for a private path) is a pipeline
+//   constant, so kernels carry no code they never run;
+// - each rollout keeps its positions in a private array, which lavapipe indexes as one vector
+//   per step, and writes them to `paths` only for a renderer (or a horizon too long for it);
 // - the iteration block is a storage buffer whose values each thread reads once into registers,
 //   because lavapipe inlines uniforms that sit at a constant offset and feed a branch or a loop,
 //   and recompiles the shader whenever they change (every `params` load has a run-time offset,

@@ -350,7 +350,8 @@ fn timestamps_split_an_iteration_into_its_kernels() {
 #[test]
 fn the_fan_buffer_holds_every_sampled_path() {
     // The viewer's backend (paths drawn) against the headless one (paths kept private): the
-    // same costs, and the buffer holds each sample's positions as its inputs fly them.
+    // same costs, and the buffer holds each sample's positions as its inputs fly them; also
+    // after a retune to a horizon past the private path's capacity (64 positions).
     let Some(ctx) = gpu() else { return };
     let track = Track::resolve("circle").unwrap();
     let quad = QuadParams::default();
@@ -367,21 +368,61 @@ fn the_fan_buffer_holds_every_sampled_path() {
             .on_backend(Box::new(backend), false)
     };
     let (mut drawn, mut private) = (on_gpu(SampledPaths::Drawn), on_gpu(SampledPaths::Private));
-    assert!(
-        private.fan().is_none(),
-        "nothing to draw from without a renderer"
-    );
     let x = approaching(&track, 0, 2.0, 6.0);
-    drawn.step(0.0, &x).unwrap();
-    private.step(0.0, &x).unwrap();
-    let (samples, other) = (drawn.samples().unwrap(), private.samples().unwrap());
-    assert_eq!(
-        samples.costs, other.costs,
-        "where the paths live changes no cost"
-    );
+    for horizon in [params.horizon, 70] {
+        for mppi in [&mut drawn, &mut private] {
+            let mut retuned = mppi.params().clone();
+            retuned.horizon = horizon;
+            mppi.set_params(retuned).unwrap();
+            mppi.step(0.0, &x).unwrap();
+        }
+        assert!(
+            private.fan().is_none(),
+            "nothing to draw from without a renderer"
+        );
+        let (samples, other) = (drawn.samples().unwrap(), private.samples().unwrap());
+        for (m, (a, b)) in samples.costs.iter().zip(&other.costs).enumerate() {
+            // Both infinite: the same crash (a 2.1 s horizon tumbles some samples).
+            assert!(
+                (a.is_infinite() && b.is_infinite()) || relative(*a, *b) <= 1e-6,
+                "K {horizon}, sample {m}: {a} and {b}: where the paths live changes no cost"
+            );
+        }
+        let positions = fan_positions(&ctx, &drawn);
+        assert_eq!(
+            positions.len(),
+            256 * (horizon + 1),
+            "M × (K + 1) positions"
+        );
+        let model = quad.constants::<f32>();
+        for m in [0, 1, 137, 255] {
+            let mut state = x.map(|v| v as f32);
+            for k in 0..=horizon {
+                let stored = positions[m * (horizon + 1) + k];
+                let error = (0..3)
+                    .map(|i| (stored[i] - state[i]).abs())
+                    .fold(0.0, f32::max);
+                assert!(
+                    error <= 1e-3,
+                    "K {horizon}, sample {m} step {k}: {stored:?} vs {:?}",
+                    &state[..3]
+                );
+                assert!(
+                    (stored[3] - 1.0).abs() <= f32::EPSILON,
+                    "w = 1 for the vertex pull"
+                );
+                if k < horizon {
+                    let u = &samples.inputs[m * horizon + k];
+                    state = rk4_step(&model, &state, u, params.dt_s as f32).0;
+                }
+            }
+        }
+    }
+}
 
-    let fan = drawn.fan().expect("the viewer's backend exposes its paths");
-    let horizon = params.horizon;
+/// The fan buffer of `mppi` (a GPU backend that draws it), read back.
+fn fan_positions(ctx: &GpuContext, mppi: &Mppi) -> Vec<[f32; 4]> {
+    let fan = mppi.fan().expect("the viewer's backend exposes its paths");
     assert!(
         fan.paths
             .usage()
@@ -389,10 +430,9 @@ fn the_fan_buffer_holds_every_sampled_path() {
     );
     assert_eq!(
         fan.paths.size(),
-        (256 * (horizon + 1) * 16) as u64,
-        "M × (K + 1) vec4 positions"
+        u64::from(fan.samples * (fan.horizon + 1)) * 16,
+        "vec4 positions"
     );
-    assert_eq!((fan.samples, fan.horizon), (256, horizon as u32));
     let staging = ctx.device.create_buffer(&wgpu::BufferDescriptor {
         label: Some("fan readback"),
         size: fan.paths.size(),
@@ -406,35 +446,7 @@ fn the_fan_buffer_holds_every_sampled_path() {
     let bytes = ctx
         .read(&staging, ctx.queue.submit([encoder.finish()]))
         .unwrap();
-    let positions: &[[f32; 4]] = bytemuck::cast_slice(&bytes);
-    let model = quad.constants::<f32>();
-    for m in [0, 1, 137, 255] {
-        let mut state = x.map(|v| v as f32);
-        for k in 0..=horizon {
-            let stored = positions[m * (horizon + 1) + k];
-            let error = (0..3)
-                .map(|i| (stored[i] - state[i]).abs())
-                .fold(0.0, f32::max);
-            assert!(
-                error <= 1e-3,
-                "sample {m} step {k}: {stored:?} vs {:?}",
-                &state[..3]
-            );
-            assert!(
-                (stored[3] - 1.0).abs() <= f32::EPSILON,
-                "w = 1 for the vertex pull"
-            );
-            if k < horizon {
-                state = rk4_step(
-                    &model,
-                    &state,
-                    &samples.inputs[m * horizon + k],
-                    params.dt_s as f32,
-                )
-                .0;
-            }
-        }
-    }
+    bytemuck::cast_slice(&bytes).to_vec()
 }
 
 /// Flies the track's laps on the GPU backend and checks the acceptance.

@@ -467,14 +467,19 @@ impl Buffers {
         let (m, k) = (u64::from(samples), u64::from(horizon));
         let vec4 = 16u64;
         let groups = u64::from(samples.div_ceil(REDUCE_CHUNK));
-        let largest = m * (k + 1) * vec4;
+        let paths_bytes = m * (k + 1) * vec4;
+        let (largest, what) = if config.writes_paths() {
+            (paths_bytes, "sampled paths")
+        } else {
+            (m * k * vec4, "sampled inputs")
+        };
         if largest
             > limits
                 .max_storage_buffer_binding_size
                 .min(limits.max_buffer_size)
         {
             return Err(GpuError::Limits(format!(
-                "the sampled paths need {largest} bytes, more than the device's {} per buffer",
+                "the {what} need {largest} bytes, more than the device's {} per buffer",
                 limits.max_storage_buffer_binding_size
             )));
         }
@@ -506,7 +511,11 @@ impl Buffers {
             // Unread without a renderer while the rollouts keep their paths to themselves.
             paths: storage(
                 "mppi sampled paths",
-                if config.writes_paths() { largest } else { vec4 },
+                if config.writes_paths() {
+                    paths_bytes
+                } else {
+                    vec4
+                },
                 U::VERTEX | U::COPY_SRC,
             ),
             scratch: storage("mppi reduction", (1 + groups * (2 + 5 * k)) * 4, U::empty()),
