@@ -114,6 +114,9 @@ fn path_position(k: u32) -> vec3f {
 
 // Costs at or above this are treated as infinite (weight zero), as the CPU does non-finite ones.
 const COST_INFINITE: f32 = 1e30;
+// `WEIGHT_CUTOFF` of src/mppi/mod.rs: samples costing more than the best by this many λ weigh
+// nothing in f32 sums (below e^-30 of its weight) and are left out of them.
+const WEIGHT_CUTOFF: f32 = 30.0;
 // `AUX_NOISE_KEY` of src/mppi/mod.rs: the auxiliary input's noise stream.
 const AUX_NOISE_KEY: u32 = 0x80000000u;
 // Threads of the minimum's workgroup; samples per partial sum.
@@ -241,11 +244,18 @@ fn partial_words() -> u32 {
 }
 
 fn weight(cost: f32, lowest: f32, inv_lambda: f32) -> f32 {
-    return select(0.0, exp(-(cost - lowest) * inv_lambda), cost < COST_INFINITE);
+    let excess = (cost - lowest) * inv_lambda;
+    return select(0.0, exp(-excess), carries_weight(cost, lowest, inv_lambda));
+}
+
+fn carries_weight(cost: f32, lowest: f32, inv_lambda: f32) -> bool {
+    return cost < COST_INFINITE && (cost - lowest) * inv_lambda < WEIGHT_CUTOFF;
 }
 
 // One workgroup per REDUCE_CHUNK samples: thread k sums step k's inputs weighted by
-// exp(-(c - min)/λ) over the chunk, in sample order; the thread of step 0 also sums w and w².
+// exp(-(c - min)/λ) over the chunk's samples within the cutoff, in sample order; the thread of
+// step 0 also sums w and w². The samples beyond the cutoff (nearly all) are skipped by a loop,
+// which lavapipe leaves once no lane goes on (it would run a branch's body, masked).
 // No barriers and no shared memory: on lavapipe a barrier costs more than this whole kernel.
 @compute @workgroup_size(64)
 fn reduce_partial(@builtin(workgroup_id) wg: vec3u, @builtin(local_invocation_index) t: u32) {
@@ -262,6 +272,12 @@ fn reduce_partial(@builtin(workgroup_id) wg: vec3u, @builtin(local_invocation_in
         var sum = 0.0;
         var sum_sq = 0.0;
         for (var j = 0u; j < count; j++) {
+            while j < count && !carries_weight(costs[first + j], lowest, inv_lambda) {
+                j++;
+            }
+            if j == count {
+                break;
+            }
             let w = weight(costs[first + j], lowest, inv_lambda);
             acc += w * inputs[(first + j) * horizon + k];
             if HAS_AUX {

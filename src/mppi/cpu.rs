@@ -4,7 +4,7 @@
 
 use rayon::prelude::*;
 
-use super::{AUX_NOISE_KEY, Backend, Job, MIX, Samples, Stats};
+use super::{AUX_NOISE_KEY, Backend, Job, MIX, Samples, Stats, WEIGHT_CUTOFF};
 use crate::gpu::GpuError;
 use crate::model::{
     Constants, INPUT_DIM, Input, LANES, Lanes, QuadParams, Real, STATE_DIM, State, rk4_step,
@@ -150,10 +150,11 @@ impl CpuBackend {
             .fold(f64::INFINITY, f64::min);
         let inv_lambda = 1.0 / job.params.lambda;
         let weight = |sample: usize, c: f64| {
-            if sample < samples && c.is_finite() {
-                (-(c - min_cost) * inv_lambda).exp()
+            let excess = (c - min_cost) * inv_lambda;
+            if sample < samples && c.is_finite() && excess < WEIGHT_CUTOFF {
+                (-excess).exp()
             } else {
-                0.0 // padding of the last block, or a rollout that blew up
+                0.0 // padding of the last block, a rollout that blew up, or beyond the cutoff
             }
         };
         // Partial sums over fixed chunks, added in order: the result does not depend on how
@@ -182,6 +183,9 @@ impl CpuBackend {
                     let first = chunk * REDUCE_CHUNK + b * LANES;
                     let w: [f64; LANES] =
                         std::array::from_fn(|l| weight(first + l, block_costs[l]));
+                    if w.iter().all(|&w| w <= 0.0) {
+                        continue; // most blocks: every sample beyond the cutoff
+                    }
                     s += w.iter().sum::<f64>();
                     s2 += w.iter().map(|w| w * w).sum::<f64>();
                     let w = Lanes::from_array(w.map(|w| w as f32));
