@@ -16,8 +16,9 @@
 //   and recompiles the shader whenever they change (every `params` load has a run-time offset,
 //   so it has none to inline);
 // - the weighted sums use no barriers.
-// Assembled by src/mppi/gpu.rs from the `params` declaration it writes, this file, model.wgsl,
-// noise.wgsl, gate_geometry.wgsl, feasibility.wgsl and the objective's twin.
+// Assembled by src/mppi/gpu.rs from the `params` declaration and the `OWN_PATH_CAPACITY` const
+// it writes, this file, model.wgsl, noise.wgsl, gate_geometry.wgsl, feasibility.wgsl and the
+// objective's twin.
 
 struct Iteration {
     x0_p: vec4f,
@@ -43,10 +44,12 @@ override HAS_AUX: bool;
 // Whether a renderer draws the fan from `paths` (else nothing reads them outside the rollout).
 override STORE_PATHS: bool;
 // Whether each rollout keeps its positions in a private array (horizons below
-// OWN_PATH_CAPACITY): reading them back from `paths` costs lavapipe a per-lane loop per load,
-// and storing them there a sixth of the rollout.
+// OWN_PATH_CAPACITY, a const src/mppi/gpu.rs writes before this file): reading them back from
+// `paths` costs lavapipe a per-lane loop per load, and storing them there a sixth of the rollout.
 override OWN_PATH: bool;
-const OWN_PATH_CAPACITY: u32 = 64u;
+// `WEIGHT_CUTOFF` of src/mppi/mod.rs: samples costing more than the best by this many λ weigh
+// nothing in f32 sums (below e^-30 of its weight) and are left out of them.
+override WEIGHT_CUTOFF: f32;
 
 @group(0) @binding(0) var<storage, read> it: Iteration;
 // Binding 1, `params` (array<vec4f>, uniform where it fits, else storage): the nominal input
@@ -114,9 +117,6 @@ fn path_position(k: u32) -> vec3f {
 
 // Costs at or above this are treated as infinite (weight zero), as the CPU does non-finite ones.
 const COST_INFINITE: f32 = 1e30;
-// `WEIGHT_CUTOFF` of src/mppi/mod.rs: samples costing more than the best by this many λ weigh
-// nothing in f32 sums (below e^-30 of its weight) and are left out of them.
-const WEIGHT_CUTOFF: f32 = 30.0;
 // `AUX_NOISE_KEY` of src/mppi/mod.rs: the auxiliary input's noise stream.
 const AUX_NOISE_KEY: u32 = 0x80000000u;
 // Threads of the minimum's workgroup; samples per partial sum.

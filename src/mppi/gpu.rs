@@ -25,7 +25,8 @@ const ROLLOUT_WG: u32 = 64;
 /// Samples per partial sum (`REDUCE_CHUNK` in `shaders/mppi.wgsl`).
 const REDUCE_CHUNK: u32 = 64;
 
-/// `OWN_PATH_CAPACITY` of `shaders/mppi.wgsl`: the positions a rollout can keep to itself.
+/// The positions a rollout can keep to itself (`OWN_PATH_CAPACITY`, declared in the kernels'
+/// source from this value).
 const OWN_PATH_CAPACITY: u32 = 64;
 
 /// Who reads the sampled positions besides the rollout that computes them.
@@ -140,6 +141,14 @@ struct KernelConfig {
 }
 
 impl KernelConfig {
+    /// This configuration for a horizon of `horizon` steps.
+    fn for_horizon(self, horizon: u32) -> Self {
+        Self {
+            own_path: horizon < OWN_PATH_CAPACITY,
+            ..self
+        }
+    }
+
     /// Whether the `paths` buffer must hold every sample's positions.
     fn writes_paths(self) -> bool {
         self.paths == SampledPaths::Drawn || !self.own_path
@@ -188,7 +197,9 @@ impl Kernels {
             bind_group_layouts: &[Some(&layout)],
             immediate_size: 0,
         });
-        let source = std::iter::once(params.declaration().as_str())
+        let capacity = format!("const OWN_PATH_CAPACITY: u32 = {OWN_PATH_CAPACITY}u;\n");
+        let source = [params.declaration().as_str(), capacity.as_str()]
+            .into_iter()
             .chain(KERNEL_SOURCES)
             .chain(std::iter::once(twin))
             .collect::<Vec<_>>()
@@ -199,6 +210,7 @@ impl Kernels {
             ("HAS_DRAG", flag(config.has_drag)),
             ("STORE_PATHS", flag(config.paths == SampledPaths::Drawn)),
             ("OWN_PATH", flag(config.own_path)),
+            ("WEIGHT_CUTOFF", super::WEIGHT_CUTOFF),
         ];
         let label = format!("mppi kernels with the {objective} objective");
         let pipelines = ctx.compile(&label, &source, |module| {
@@ -331,8 +343,9 @@ impl GpuBackend {
             has_aux: objective.aux_input().is_some(),
             has_drag: quad.constants::<f32>().drag.is_some(),
             paths,
-            own_path: horizon < OWN_PATH_CAPACITY,
-        };
+            own_path: false,
+        }
+        .for_horizon(horizon);
         let kernels = Kernels::build(&ctx, objective.name(), twin, binding, config)?;
         let buffers = Buffers::new(&ctx, samples, horizon, binding, 0, config, &limits)?;
         let bind_group = bind(&ctx, &kernels.layout, &buffers);
@@ -699,10 +712,7 @@ impl Backend for GpuBackend {
     fn resize(&mut self, params: &MppiParams) -> Result<(), GpuError> {
         let (samples, horizon) = problem_size(&self.ctx, params)?;
         let limits = self.ctx.device.limits();
-        let config = KernelConfig {
-            own_path: horizon < OWN_PATH_CAPACITY,
-            ..self.kernels.config
-        };
+        let config = self.kernels.config.for_horizon(horizon);
         let buffers = Buffers::new(
             &self.ctx,
             samples,

@@ -65,7 +65,7 @@ pub const AUX_NOISE_KEY: u32 = 0x8000_0000;
 /// Samples costing more than the best by this many λ weigh less than `e^-30 ≈ 1e-13` of its
 /// weight: nothing in an `f32` sum, even of 32768 such terms. Both backends give them weight
 /// zero and leave their inputs out of the weighted sums, so those read only the few samples
-/// that matter (`WEIGHT_CUTOFF` in `shaders/mppi.wgsl`).
+/// that matter (the GPU's kernels get it as the pipeline constant `WEIGHT_CUTOFF`).
 pub const WEIGHT_CUTOFF: f64 = 30.0;
 
 /// Diagnostics of one iteration.
