@@ -20,8 +20,10 @@ fn iteration(c: &mut Criterion) {
         let mut group = c.benchmark_group(name);
         group.sample_size(20);
         for samples in [1024, 2048, 8192, 32768] {
+            // One iteration per step: each measurement is one full MPPI iteration.
             let params = MppiParams {
                 samples,
+                iterations: 1,
                 ..MppiParams::default()
             };
             let objective = Box::new(GateProgress::new(

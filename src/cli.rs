@@ -233,6 +233,10 @@ struct FlyArgs {
     /// Steps each noise draw is held for (1: white noise).
     #[arg(long, default_value_t = MppiParams::default().noise_hold_steps, value_parser = positive_usize)]
     noise_hold: usize,
+    /// MPPI iterations per control step, each sampling around the previous one's result (1: the
+    /// paper's single update).
+    #[arg(long, default_value_t = MppiParams::default().iterations, value_parser = positive_usize)]
+    iterations: usize,
     /// How progress toward the target gate is measured (`squared`: the paper's eq. 7).
     #[arg(long, value_enum, default_value_t = GateProgressParams::default().progress)]
     progress: ProgressMeasure,
@@ -661,6 +665,7 @@ fn controller(
         sigma,
         seed: args.seed,
         noise_hold_steps: args.noise_hold,
+        iterations: args.iterations,
     };
     let objective = objective::build(
         args.objective,
@@ -786,6 +791,7 @@ fn metadata_markdown(track: &Track, laps: u32, backend: &str, args: &FlyArgs) ->
         ("centre weight", args.center_weight.to_string()),
         ("temporal rule", format!("{:?}", args.temporal_rule)),
         ("noise hold (MPPI)", format!("{} steps", args.noise_hold)),
+        ("iterations per step (MPPI)", args.iterations.to_string()),
         ("thrust-rate limit", format!("{} N/s", args.thrust_rate_max)),
         ("thrust limit", format!("{} N", args.thrust_max)),
         ("control period", format!("{} ms", args.period_ms)),
@@ -988,9 +994,11 @@ fn bench_backend(choice: BackendChoice) -> &'static str {
 fn bench_solver(args: &BenchSolverArgs) -> Result<(), CliError> {
     let track = Track::resolve("split_s").map_err(|e| CliError::Failed(e.into()))?;
     let quad = QuadParams::default();
+    // One iteration per step: the figure is the cost of one full MPPI iteration.
     let params = MppiParams {
         samples: args.samples,
         horizon: args.horizon,
+        iterations: 1,
         ..MppiParams::default()
     };
     let objective = Box::new(GateProgress::new(

@@ -124,6 +124,8 @@ fn assert_parity_tuned(
     let mut gpu = controller_with(Some(&ctx), track, 8192, false, objective(track), quad);
     for mppi in [&mut cpu, &mut gpu] {
         let mut params = mppi.params().clone();
+        // One iteration per step, so each step's samples are drawn around the same nominal.
+        params.iterations = 1;
         tune(&mut params);
         mppi.set_params(params).unwrap();
     }

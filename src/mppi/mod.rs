@@ -475,7 +475,13 @@ impl Controller for Mppi {
         self.feasibility.prepare(here, reach);
 
         let x0 = state.map(|v| v as f32);
-        let stats = self.iterate(&x0)?;
+        // Each further iteration samples around the previous one's result (fresh noise: the
+        // iteration counter keys it), refining the same step's plan.
+        let mut stats = self.iterate(&x0)?;
+        for _ in 1..self.params.iterations {
+            self.iteration = self.iteration.wrapping_add(1);
+            stats = self.iterate(&x0)?;
+        }
 
         let (states, inputs) = self.rollout(&x0, &self.nominal);
         self.last_x0 = x0;

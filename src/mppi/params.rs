@@ -59,6 +59,9 @@ pub struct MppiParams {
     pub seed: u64,
     /// Steps each noise draw is held for (1: white noise).
     pub noise_hold_steps: usize,
+    /// Iterations per control step, each sampling around the previous one's result from the
+    /// same measured state (1: the paper's single update per step).
+    pub iterations: usize,
 }
 
 impl Default for MppiParams {
@@ -71,6 +74,7 @@ impl Default for MppiParams {
             sigma: NoiseSigma::default(),
             seed: 1,
             noise_hold_steps: 1,
+            iterations: 2,
         }
     }
 }
@@ -112,6 +116,13 @@ impl MppiParams {
         }
         if self.noise_hold_steps == 0 {
             return err("noise_hold_steps", "0".into(), "must be at least 1");
+        }
+        if self.iterations == 0 || self.iterations > 64 {
+            return err(
+                "iterations",
+                self.iterations.to_string(),
+                "must be in 1..=64",
+            );
         }
         if !(self.dt_s.is_finite() && self.dt_s > 0.0) {
             return err(

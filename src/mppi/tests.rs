@@ -74,6 +74,31 @@ fn same_seed_same_inputs_other_seed_other_inputs() {
 }
 
 #[test]
+fn iterations_of_one_step_are_steps_at_the_same_state() {
+    // Three iterations in one control step refine the plan exactly as three steps at the same
+    // time and state would: the same noise (keyed by the iteration counter), nominal and input.
+    let x = QuadParams::default().hover_state([0.0, 0.0, 2.0], 0.0);
+    let fly = |iterations, steps| {
+        let mut mppi = controller(3);
+        let mut params = mppi.params().clone();
+        params.iterations = iterations;
+        mppi.set_params(params).unwrap();
+        let mut input = [0.0; INPUT_DIM];
+        for _ in 0..steps {
+            input = mppi.step(0.0, &x).unwrap();
+        }
+        (input, mppi.nominal().to_vec())
+    };
+    let three_in_one = fly(3, 1);
+    assert_eq!(three_in_one, fly(1, 3));
+    assert_ne!(
+        three_in_one.1,
+        fly(1, 1).1,
+        "the further iterations change the plan"
+    );
+}
+
+#[test]
 fn warm_start_shifts_by_the_elapsed_time() {
     let mut mppi = controller(1);
     mppi.nominal = (0..mppi.params.horizon).map(|k| [k as f32; 4]).collect();
@@ -107,6 +132,14 @@ fn rejects_invalid_parameters() {
         },
         MppiParams {
             dt_s: -0.1,
+            ..MppiParams::default()
+        },
+        MppiParams {
+            iterations: 0,
+            ..MppiParams::default()
+        },
+        MppiParams {
+            iterations: 65,
             ..MppiParams::default()
         },
     ] {

@@ -610,6 +610,7 @@ impl RaceApp {
         );
         ui.add(egui::Slider::new(&mut edited.horizon, 5..=60).text("horizon K"));
         ui.add(egui::Slider::new(&mut edited.dt_s, 0.005..=0.1).text("Δt (s)"));
+        ui.add(egui::Slider::new(&mut edited.iterations, 1..=8).text("iterations per step"));
         if edited != self.edited {
             self.edited = edited;
             self.refused = self
