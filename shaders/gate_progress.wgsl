@@ -22,6 +22,7 @@ const GP_MISS_PENALTY: u32 = 9u;
 const GP_MISS_RADIUS: u32 = 10u;
 const GP_DETOUR: u32 = 11u;
 const GP_CLEARANCE: u32 = 12u;
+const GP_FREE_RADIUS: u32 = 13u;
 const GP_FRAMES: u32 = 16u;
 
 // The scalar parameters, loaded once per sample (buffer loads are slow on lavapipe).
@@ -38,6 +39,7 @@ struct GpParams {
     miss_radius: f32,
     detour: bool,
     clearance: f32,
+    free_radius: f32,
 }
 
 fn gp_params() -> GpParams {
@@ -54,6 +56,7 @@ fn gp_params() -> GpParams {
         objective_param(GP_MISS_RADIUS),
         objective_param(GP_DETOUR) != 0.0,
         objective_param(GP_CLEARANCE),
+        objective_param(GP_FREE_RADIUS),
     );
 }
 
@@ -146,7 +149,8 @@ fn gp_advance(c: ptr<function, ObjectiveCarry>, k: u32, b: vec3f, following: Fra
     if ((*c).sa < 0.0) != (sb < 0.0) {
         let crossing = classify_signed(f, (*c).a, b, (*c).sa, sb);
         if crossing.kind == CROSS_THROUGH {
-            (*c).cost += gp.center_weight * (crossing.offset * crossing.offset - corner_radius2(f));
+            let offset = max(crossing.offset, gp.free_radius);
+            (*c).cost += gp.center_weight * (offset * offset - corner_radius2(f));
             if gp_registers(gp, f, k) {
                 (*c).passes += 1u;
                 (*c).frame = following;

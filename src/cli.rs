@@ -255,6 +255,9 @@ struct FlyArgs {
     /// Weight of the crossing offset from the gate centre, per m².
     #[arg(long, default_value_t = GateProgressParams::default().center_weight, value_parser = non_negative_f64)]
     center_weight: f64,
+    /// Passes this close to the gate centre earn the full centre reward, m.
+    #[arg(long, default_value_t = GateProgressParams::default().center_free_radius_m, value_parser = non_negative_f64)]
+    center_free_radius: f64,
     /// Tracking: weight of the position error, per m².
     #[arg(long, default_value_t = TrackingParams::default().position, value_parser = non_negative_f64)]
     q_position: f64,
@@ -695,6 +698,7 @@ fn objective_params(args: &FlyArgs) -> ObjectiveParams {
             q_near_mode: args.q_near_mode,
             temporal_rule: args.temporal_rule,
             center_weight: args.center_weight,
+            center_free_radius_m: args.center_free_radius,
             ..GateProgressParams::default()
         },
         tracking: TrackingParams {
@@ -789,6 +793,10 @@ fn metadata_markdown(track: &Track, laps: u32, backend: &str, args: &FlyArgs) ->
             ),
         ),
         ("centre weight", args.center_weight.to_string()),
+        (
+            "centre free radius",
+            format!("{} m", args.center_free_radius),
+        ),
         ("temporal rule", format!("{:?}", args.temporal_rule)),
         ("noise hold (MPPI)", format!("{} steps", args.noise_hold)),
         ("iterations per step (MPPI)", args.iterations.to_string()),

@@ -73,6 +73,10 @@ pub struct GateProgressParams {
     /// Cost per m² of crossing offset from the gate centre when a rollout flies through its target,
     /// counted from the opening's corner (so a pass is a reward of up to `center_weight · r²`).
     pub center_weight: f64,
+    /// Passes this close to the centre earn the full reward, m: the tolerance the references are
+    /// planned with, so that the objective may cut a gate's corner as far as the reference does
+    /// (rewarding the very centre flew every track 2–10 % slower, passing at 0.22 m mean).
+    pub center_free_radius_m: f64,
     /// Cost of a rollout crossing its target gate's plane beside the opening (a miss).
     pub miss_penalty: f64,
     /// How far from the gate centre a rollout's crossing of the target plane is charged as a
@@ -98,6 +102,7 @@ impl Default for GateProgressParams {
             q_near_mode: QNearMode::Lateral,
             temporal_rule: TemporalRule::SameStep,
             center_weight: 80.0,
+            center_free_radius_m: 0.3,
             miss_penalty: 1.0e3,
             miss_radius_m: 50.0,
             detour_behind: true,
@@ -263,6 +268,7 @@ impl GateProgress {
                     Crossing::Through { offset_m, .. } => {
                         // Measured from the opening's corner: every pass lowers the cost, central
                         // passes most, so waiting in front of a gate never beats flying through.
+                        let offset_m = offset_m.max(self.params.center_free_radius_m);
                         events[l] += self.params.center_weight
                             * (offset_m * offset_m - frame.corner_radius2());
                         if self.registers(frame, k) {
@@ -385,7 +391,7 @@ impl Objective for GateProgress {
             p.miss_radius_m,
             flag(p.detour_behind),
             DETOUR_CLEARANCE_M,
-            0.0,
+            p.center_free_radius_m,
             0.0,
             0.0,
         ];
@@ -497,6 +503,28 @@ mod tests {
         let (center, _) = evaluate(&o, &[-1.0, 0.5, 1.0], 0.0);
         let (edge, _) = evaluate(&o, &[-1.0, 0.5, 1.0], 0.7);
         assert!(center < edge);
+    }
+
+    #[test]
+    fn passes_within_the_free_radius_earn_the_same_reward() {
+        let free = GateProgressParams::default();
+        let (r, w) = (free.center_free_radius_m, free.center_weight);
+        let quadratic = objective(GateProgressParams {
+            center_free_radius_m: 0.0,
+            ..free.clone()
+        });
+        let free = objective(free);
+        // The same paths, costed with and without the free radius: within it a pass is charged
+        // as if it were at the radius; beyond it nothing changes.
+        for y in [0.0, 0.1, 0.25, 0.4, 0.6] {
+            let path = [-1.0, 0.5, 1.0];
+            let difference = evaluate(&free, &path, y).0 - evaluate(&quadratic, &path, y).0;
+            let expected = w * (y.max(r).powi(2) - y * y);
+            assert!(
+                (difference - expected).abs() < 1e-4 * w,
+                "offset {y}: {difference} vs {expected}"
+            );
+        }
     }
 
     #[test]
