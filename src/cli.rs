@@ -273,7 +273,7 @@ struct FlyArgs {
     /// Tracking: input weight R, per (N/s)² of rotor-thrust rate.
     #[arg(long, default_value_t = TrackingParams::default().input, value_parser = non_negative_f64)]
     r_input: f64,
-    /// Contouring: reward μ per m/s of progress speed (default: 5 for MPPI, 2 for the OCP).
+    /// Contouring: reward μ per m/s of progress speed (default: 8 for MPPI, 2 for the OCP).
     #[arg(long, value_parser = non_negative_f64)]
     mu: Option<f64>,
     /// Contouring: weight of the lag error, per m².

@@ -33,7 +33,8 @@ pub struct ContouringParams {
     pub progress_accel: f64,
     /// `R_ΔT`: per (N/s)² of rotor-thrust rate.
     pub thrust_rate: f64,
-    /// `μ`: reward per m/s of progress speed.
+    /// `μ`: reward per m/s of progress speed. 8 for MPPI: 5 flew every track 1–4 % slower at the
+    /// same waypoint distance (seeds 1–5, two iterations per step).
     pub progress: f64,
     /// `v_θ,max`, m/s.
     pub progress_speed_max: f64,
@@ -51,7 +52,7 @@ impl Default for ContouringParams {
             body_rate: 0.01,
             progress_accel: 1e-3,
             thrust_rate: 1e-5,
-            progress: 5.0,
+            progress: 8.0,
             progress_speed_max: 30.0,
             progress_accel_max: 20.0,
             progress_accel_sigma: 10.0,

@@ -27,7 +27,7 @@ use crate::objective::{FeasibilityParams, ObjectiveKind, ObjectiveParams};
 use crate::reference::Trajectory;
 use qp::{Mat, OcpQp, QpSettings, QpStatus};
 
-/// The OCP's default contouring reward `μ` per m/s of progress (MPPI's is 5). A local optimiser
+/// The OCP's default contouring reward `μ` per m/s of progress (MPPI's is 8). A local optimiser
 /// with a 0.6 s horizon follows the reward's gradient all the way: with μ = 5 it entered
 /// Split-S's turn after its second gate at 18 m/s and hit the ground (measured); μ = 2 flies
 /// every track (the paper, too, tuned each solver's weights).
