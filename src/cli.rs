@@ -261,9 +261,9 @@ struct FlyArgs {
     /// Tracking: weight of the position error, per m².
     #[arg(long, default_value_t = TrackingParams::default().position, value_parser = non_negative_f64)]
     q_position: f64,
-    /// Tracking: weight of the velocity error, per (m/s)².
-    #[arg(long, default_value_t = TrackingParams::default().velocity, value_parser = non_negative_f64)]
-    q_velocity: f64,
+    /// Tracking: weight of the velocity error, per (m/s)² (default: 10 for MPPI, 2 for the OCP).
+    #[arg(long, value_parser = non_negative_f64)]
+    q_velocity: Option<f64>,
     /// Tracking: weight of the attitude error `1 − (q·q_ref)²`.
     #[arg(long, default_value_t = TrackingParams::default().attitude, value_parser = non_negative_f64)]
     q_attitude: f64,
@@ -689,6 +689,7 @@ fn controller(
 
 /// The objectives' weights the `fly` arguments set.
 fn objective_params(args: &FlyArgs) -> ObjectiveParams {
+    let defaults = ocp::default_objective_params(args.solver);
     ObjectiveParams {
         gate: GateProgressParams {
             progress: args.progress,
@@ -703,16 +704,14 @@ fn objective_params(args: &FlyArgs) -> ObjectiveParams {
         },
         tracking: TrackingParams {
             position: args.q_position,
-            velocity: args.q_velocity,
+            velocity: args.q_velocity.unwrap_or(defaults.tracking.velocity),
             attitude: args.q_attitude,
             body_rate: args.q_body_rate,
             input: args.r_input,
             terminal: args.q_terminal,
         },
         contouring: ContouringParams {
-            progress: args
-                .mu
-                .unwrap_or_else(|| ocp::default_progress_weight(args.solver)),
+            progress: args.mu.unwrap_or(defaults.contouring.progress),
             lag: args.q_lag,
             contour: args.q_contour,
             ..ContouringParams::default()

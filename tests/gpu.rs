@@ -274,8 +274,9 @@ fn costs_and_update_agree_with_the_cpu_through_a_row_of_close_gates() {
 fn costs_and_update_agree_with_the_cpu_past_the_uniform_binding() {
     // A 1000-step tracking horizon needs about 24 k parameter words (nominal 8K, reference
     // 16 (K + 1)), more than a 64 KiB uniform binding holds: the kernels switch to a storage array.
-    // Two iterations: over 30 s of open-loop noise the later rollouts tumble and their costs grow
-    // past 1e28, where f32 sums no longer agree to 1e-4.
+    // One iteration: from the updated nominal, 30 s of open loop tumbles and the costs grow past
+    // 1e12, where rounding differences between the backends, amplified over a thousand steps,
+    // exceed 1e-4.
     let (track, start) = off_the_split_s_reference();
     let long = |p: &mut MppiParams| {
         p.horizon = 1000;
@@ -286,7 +287,7 @@ fn costs_and_update_agree_with_the_cpu_past_the_uniform_binding() {
         &start,
         tracking_objective,
         long,
-        2,
+        1,
         &QuadParams::default(),
     );
 }

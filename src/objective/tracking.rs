@@ -19,7 +19,8 @@ use crate::reference::Trajectory;
 pub struct TrackingParams {
     /// Per m² of position error.
     pub position: f64,
-    /// Per (m/s)² of velocity error.
+    /// Per (m/s)² of velocity error. 10 for MPPI: with 2 it fell behind on Split-S and missed a
+    /// gate on every seed, and tracked the circle at 0.35–0.94 m RMSE (0.31–0.41 m at 10).
     pub velocity: f64,
     /// Per unit of `1 − (q · q_ref)²`.
     pub attitude: f64,
@@ -35,7 +36,7 @@ impl Default for TrackingParams {
     fn default() -> Self {
         Self {
             position: 200.0,
-            velocity: 2.0,
+            velocity: 10.0,
             attitude: 20.0,
             body_rate: 0.05,
             input: 1e-5,

@@ -33,16 +33,23 @@ use qp::{Mat, OcpQp, QpSettings, QpStatus};
 /// every track (the paper, too, tuned each solver's weights).
 pub const CONTOURING_PROGRESS_WEIGHT: f64 = 2.0;
 
-/// The contouring reward `μ` a solver starts from: MPPI's own default, or
-/// [`CONTOURING_PROGRESS_WEIGHT`] for the OCP (`fly` without `--mu`, the viewer's solver menu).
+/// The OCP's default tracking weight per (m/s)² of velocity error (MPPI's is 10). The exact
+/// optimiser tracks position best with little of it (RMSE 0.05–0.11 m at 2 against 0.13–0.22 m
+/// at 10, measured on the three tracks); MPPI, whose update is nearly an argmin, needs the
+/// velocity error to see a lag coming.
+pub const TRACKING_VELOCITY_WEIGHT: f64 = 2.0;
+
+/// The objectives' weights a solver starts from (`fly` without `--mu` / `--q-velocity`, the
+/// viewer's solver menu): the objectives' own defaults, which are MPPI's, with
+/// [`CONTOURING_PROGRESS_WEIGHT`] and [`TRACKING_VELOCITY_WEIGHT`] for the OCP.
 #[must_use]
-pub fn default_progress_weight(solver: crate::controller::SolverKind) -> f64 {
-    match solver {
-        crate::controller::SolverKind::Mppi => {
-            crate::objective::ContouringParams::default().progress
-        }
-        crate::controller::SolverKind::Ocp => CONTOURING_PROGRESS_WEIGHT,
+pub fn default_objective_params(solver: crate::controller::SolverKind) -> ObjectiveParams {
+    let mut params = ObjectiveParams::default();
+    if solver == crate::controller::SolverKind::Ocp {
+        params.contouring.progress = CONTOURING_PROGRESS_WEIGHT;
+        params.tracking.velocity = TRACKING_VELOCITY_WEIGHT;
     }
+    params
 }
 
 /// Horizon, step and QP settings of the NMPC.

@@ -641,8 +641,10 @@ impl RaceApp {
                 ui.selectable_value(&mut solver, SolverKind::Ocp, "OCP (SQP-RTI, CPU)");
             });
         if solver != was {
-            // Each solver starts from its own default contouring reward (the OCP's is lower).
-            p.contouring.progress = ocp::default_progress_weight(solver);
+            // Each solver starts from its own defaults of the weights in which they differ.
+            let defaults = ocp::default_objective_params(solver);
+            p.contouring.progress = defaults.contouring.progress;
+            p.tracking.velocity = defaults.tracking.velocity;
         }
         egui::ComboBox::from_label("objective")
             .selected_text(kind.name())
