@@ -56,7 +56,7 @@ fn iteration(c: &mut Criterion) {
 /// when one ends), so the warm start and the active bounds are those of a real flight. Only the
 /// controller's step is timed.
 fn ocp_step(c: &mut Criterion) {
-    use mppi_racing::objective::{ObjectiveKind, ObjectiveParams};
+    use mppi_racing::objective::ObjectiveKind;
     use mppi_racing::ocp::{self, OcpSettings};
     use mppi_racing::sim::Simulation;
     let track = Track::resolve("split_s").expect("built-in track");
@@ -64,8 +64,7 @@ fn ocp_step(c: &mut Criterion) {
     let reference = std::sync::Arc::new(
         mppi_racing::reference::Trajectory::builtin("split_s").expect("shipped reference"),
     );
-    let mut params = ObjectiveParams::default();
-    params.contouring.progress = ocp::CONTOURING_PROGRESS_WEIGHT;
+    let params = ocp::default_objective_params(mppi_racing::controller::SolverKind::Ocp);
     let mut group = c.benchmark_group("ocp_step");
     for kind in [ObjectiveKind::Tracking, ObjectiveKind::Contouring] {
         let build = || {

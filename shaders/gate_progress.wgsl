@@ -149,8 +149,10 @@ fn gp_advance(c: ptr<function, ObjectiveCarry>, k: u32, b: vec3f, following: Fra
     if ((*c).sa < 0.0) != (sb < 0.0) {
         let crossing = classify_signed(f, (*c).a, b, (*c).sa, sb);
         if crossing.kind == CROSS_THROUGH {
-            let offset = max(crossing.offset, gp.free_radius);
-            (*c).cost += gp.center_weight * (offset * offset - corner_radius2(f));
+            // Within the free radius (held inside the opening) every pass is alike.
+            let corner2 = corner_radius2(f);
+            let offset2 = max(crossing.offset * crossing.offset, min(gp.free_radius * gp.free_radius, corner2));
+            (*c).cost += gp.center_weight * (offset2 - corner2);
             if gp_registers(gp, f, k) {
                 (*c).passes += 1u;
                 (*c).frame = following;

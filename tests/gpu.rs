@@ -13,8 +13,8 @@ use mppi_racing::mppi::{
     Backend, CpuBackend, GpuBackend, Mppi, MppiParams, SampledPaths, benchmark_state,
 };
 use mppi_racing::objective::{
-    Contouring, ContouringParams, GateProgress, GateProgressParams, IterationContext, Objective,
-    Rollout, Tracking, TrackingParams,
+    Contouring, ContouringParams, GateProgress, GateProgressParams, Objective, Rollout,
+    StepContext, Tracking, TrackingParams,
 };
 use mppi_racing::reference::Trajectory;
 use mppi_racing::sim::{self, SimConfig};
@@ -102,21 +102,21 @@ fn relative(a: f64, b: f64) -> f64 {
     (a - b).abs() / a.abs().max(b.abs()).max(10.0)
 }
 
-/// Runs both backends from the same state for a few iterations (warm start, gate bookkeeping,
-/// temporal rule), each iteration from the same nominal (the CPU's), and compares every
-/// sample's cost and the updated nominal.
+/// Runs both backends from the same state for a few control steps of one MPPI iteration (warm
+/// start, gate bookkeeping, temporal rule), each from the same nominal (the CPU's), and compares
+/// every sample's cost and the updated nominal.
 fn assert_parity(track: &Track, start: &State<f64>, objective: fn(&Track) -> Box<dyn Objective>) {
     assert_parity_tuned(track, start, objective, |_| {}, 4, &QuadParams::default());
 }
 
-/// [`assert_parity`] over `iterations` with `quad` and the parameters changed by `tune` on both
-/// backends.
+/// [`assert_parity`] over `steps` control steps (one MPPI iteration each) with `quad` and the
+/// parameters changed by `tune` on both backends.
 fn assert_parity_tuned(
     track: &Track,
     start: &State<f64>,
     objective: fn(&Track) -> Box<dyn Objective>,
     tune: fn(&mut MppiParams),
-    iterations: u32,
+    steps: u32,
     quad: &QuadParams,
 ) {
     let Some(ctx) = gpu() else { return };
@@ -129,7 +129,7 @@ fn assert_parity_tuned(
         tune(&mut params);
         mppi.set_params(params).unwrap();
     }
-    for i in 0..iterations {
+    for i in 0..steps {
         let t = 0.02 * f64::from(i);
         let nominal = cpu.nominal().to_vec();
         gpu.set_nominal(&nominal, cpu.aux_nominal());
@@ -156,7 +156,7 @@ fn assert_parity_tuned(
             );
         assert!(
             worst <= 1e-4,
-            "iteration {i}: sample {at} costs {} (CPU) and {} (GPU), relative {worst:e}",
+            "step {i}: sample {at} costs {} (CPU) and {} (GPU), relative {worst:e}",
             a.costs[at],
             b.costs[at]
         );
@@ -164,7 +164,7 @@ fn assert_parity_tuned(
             for r in 0..4 {
                 assert!(
                     (x[r] - y[r]).abs() <= 1e-3 * (1.0 + x[r].abs()),
-                    "iteration {i}: nominal step {k} rotor {r}: {} vs {}",
+                    "step {i}: nominal step {k} rotor {r}: {} vs {}",
                     x[r],
                     y[r]
                 );
@@ -176,7 +176,7 @@ fn assert_parity_tuned(
         for (k, (x, y)) in cpu.aux_nominal().iter().zip(gpu.aux_nominal()).enumerate() {
             assert!(
                 (x - y).abs() <= 1e-3 * (1.0 + x.abs()),
-                "iteration {i}: auxiliary nominal step {k}: {x} vs {y}"
+                "step {i}: auxiliary nominal step {k}: {x} vs {y}"
             );
         }
         let (dc, dg) = (cpu.diagnostics(), gpu.diagnostics());
@@ -196,11 +196,21 @@ fn costs_and_update_agree_with_the_cpu_cruising_at_speed() {
 }
 
 fn tracking_objective(track: &Track) -> Box<dyn Objective> {
+    tracking_objective_with(track, TrackingParams::default())
+}
+
+/// [`tracking_objective`] with the OCP's lighter velocity weight (2 instead of MPPI's 10).
+fn lightly_damped_tracking_objective(track: &Track) -> Box<dyn Objective> {
+    let params = TrackingParams {
+        velocity: 2.0,
+        ..TrackingParams::default()
+    };
+    tracking_objective_with(track, params)
+}
+
+fn tracking_objective_with(track: &Track, params: TrackingParams) -> Box<dyn Objective> {
     let reference = Trajectory::builtin(&track.name).expect("shipped reference");
-    Box::new(Tracking::new(
-        TrackingParams::default(),
-        Arc::new(reference),
-    ))
+    Box::new(Tracking::new(params, Arc::new(reference)))
 }
 
 fn contouring_objective(track: &Track) -> Box<dyn Objective> {
@@ -274,9 +284,10 @@ fn costs_and_update_agree_with_the_cpu_through_a_row_of_close_gates() {
 fn costs_and_update_agree_with_the_cpu_past_the_uniform_binding() {
     // A 1000-step tracking horizon needs about 24 k parameter words (nominal 8K, reference
     // 16 (K + 1)), more than a 64 KiB uniform binding holds: the kernels switch to a storage array.
-    // One iteration: from the updated nominal, 30 s of open loop tumbles and the costs grow past
-    // 1e12, where rounding differences between the backends, amplified over a thousand steps,
-    // exceed 1e-4.
+    // Two steps, the second from the updated (non-zero) nominal. With MPPI's velocity weight
+    // that nominal's 30 s of open loop tumbles and the costs grow past 1e12, where rounding
+    // differences between the backends, amplified over a thousand steps, exceed 1e-4; with the
+    // lighter one they stay comparable.
     let (track, start) = off_the_split_s_reference();
     let long = |p: &mut MppiParams| {
         p.horizon = 1000;
@@ -285,9 +296,9 @@ fn costs_and_update_agree_with_the_cpu_past_the_uniform_binding() {
     assert_parity_tuned(
         &track,
         &start,
-        tracking_objective,
+        lightly_damped_tracking_objective,
         long,
-        1,
+        2,
         &QuadParams::default(),
     );
 }
@@ -501,11 +512,11 @@ impl Objective for BrokenTwin {
     fn name(&self) -> &'static str {
         "broken"
     }
-    fn begin_iteration(&mut self, _: &IterationContext<'_>) {}
+    fn begin_step(&mut self, _: &StepContext<'_>) {}
     fn cost(&self, _: &Rollout<'_>) -> f64 {
         0.0
     }
-    fn end_iteration(&mut self, _: &IterationContext<'_>, _: &Rollout<'_>) {}
+    fn end_step(&mut self, _: &StepContext<'_>, _: &Rollout<'_>) {}
     fn target_gate(&self) -> Option<usize> {
         None
     }

@@ -28,9 +28,7 @@ use crate::gpu::{GpuContext, GpuError};
 use crate::model::{
     Constants, INPUT_DIM, Input, QuadParams, STATE_DIM, State, V, position_of, rk4_step,
 };
-use crate::objective::{
-    AuxInput, Feasibility, FeasibilityParams, IterationContext, Objective, Rollout,
-};
+use crate::objective::{AuxInput, Feasibility, FeasibilityParams, Objective, Rollout, StepContext};
 use crate::render::FanSource;
 use crate::track::Track;
 
@@ -460,13 +458,13 @@ impl Controller for Mppi {
             self.warm_start(time_s - last);
         }
         self.last_time_s = Some(time_s);
-        let ctx = IterationContext {
+        let ctx = StepContext {
             time_s,
             state,
             dt_s: self.params.dt_s,
             horizon: self.params.horizon,
         };
-        self.objective.begin_iteration(&ctx);
+        self.objective.begin_step(&ctx);
         let here = position_of(state);
         // As far as any rollout can fly: current speed plus full acceleration over the horizon.
         let horizon_s = self.params.dt_s * self.params.horizon as f64;
@@ -485,7 +483,7 @@ impl Controller for Mppi {
 
         let (states, inputs) = self.rollout(&x0, &self.nominal);
         self.last_x0 = x0;
-        self.objective.end_iteration(
+        self.objective.end_step(
             &ctx,
             &Rollout {
                 states: &states,

@@ -11,12 +11,12 @@ impl Objective for ReachPoint {
     fn name(&self) -> &'static str {
         "reach"
     }
-    fn begin_iteration(&mut self, _: &IterationContext<'_>) {}
+    fn begin_step(&mut self, _: &StepContext<'_>) {}
     fn cost(&self, rollout: &Rollout<'_>) -> f64 {
         let end = rollout.position(rollout.states.len() - 1);
         end.distance_squared(DVec3::new(0.3, 0.0, 3.0))
     }
-    fn end_iteration(&mut self, _: &IterationContext<'_>, _: &Rollout<'_>) {}
+    fn end_step(&mut self, _: &StepContext<'_>, _: &Rollout<'_>) {}
     fn target_gate(&self) -> Option<usize> {
         None
     }

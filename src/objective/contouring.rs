@@ -14,7 +14,7 @@ use std::sync::Arc;
 use glam::DVec3;
 use serde::{Deserialize, Serialize};
 
-use super::{AuxInput, IterationContext, LaneRollouts, Objective, PackedRollouts, Rollout};
+use super::{AuxInput, LaneRollouts, Objective, PackedRollouts, Rollout, StepContext};
 use crate::model::{LANES, Lanes, Real, W, position_of};
 use crate::reference::{ArcPath, Trajectory};
 use crate::track::{LanePoint, dot, lane_position};
@@ -165,7 +165,7 @@ impl Objective for Contouring {
         "contouring"
     }
 
-    fn begin_iteration(&mut self, ctx: &IterationContext<'_>) {
+    fn begin_step(&mut self, ctx: &StepContext<'_>) {
         let v = DVec3::new(ctx.state[3], ctx.state[4], ctx.state[5]);
         (self.theta0, self.speed0) = self.path.locate(
             ctx.time_s,
@@ -190,7 +190,7 @@ impl Objective for Contouring {
         Some(self.lane_cost(rollouts).to_array().map(f64::from))
     }
 
-    fn end_iteration(&mut self, _ctx: &IterationContext<'_>, _nominal: &Rollout<'_>) {}
+    fn end_step(&mut self, _ctx: &StepContext<'_>, _nominal: &Rollout<'_>) {}
 
     fn target_gate(&self) -> Option<usize> {
         None
@@ -286,7 +286,7 @@ mod tests {
         let mut o = Contouring::new(ContouringParams::default(), straight());
         let mut x = QuadParams::default().hover_state([0.0, 0.0, 1.0], 0.0);
         x[3] = 5.0;
-        o.begin_iteration(&IterationContext {
+        o.begin_step(&StepContext {
             time_s: 0.0,
             state: &x,
             dt_s: 0.03,
@@ -316,7 +316,7 @@ mod tests {
         // samples the path at its own progress.
         let mut o = Contouring::new(ContouringParams::default(), straight());
         let x = QuadParams::default().hover_state([1.0, 0.0, 1.0], 0.0);
-        o.begin_iteration(&IterationContext {
+        o.begin_step(&StepContext {
             time_s: 0.1,
             state: &x,
             dt_s: 0.03,
@@ -367,7 +367,7 @@ mod tests {
         let reference = Arc::new(Trajectory::builtin("circle").unwrap());
         let mut o = Contouring::new(ContouringParams::default(), Arc::clone(&reference));
         let t = 0.6 * reference.duration_s();
-        o.begin_iteration(&IterationContext {
+        o.begin_step(&StepContext {
             time_s: t,
             state: &reference.state_at(t),
             dt_s: 0.03,

@@ -2,12 +2,14 @@
 //!
 //! Each step of a rollout is charged the change of its distance to its target gate (squared, as
 //! in the paper, or linear and scaled — the default), so moving toward the gate is negative cost. A predicted state that flies through its target gate
-//! switches that rollout's target to the next gate — but only if the previous iteration's nominal
-//! trajectory was still in front of the gate at the corresponding step (the paper's temporal
-//! rule, which keeps the predicted crossing time from chattering between iterations).
+//! switches that rollout's target to the next gate — but only if the previous control step's
+//! nominal trajectory was still in front of the gate at the corresponding step (the paper's
+//! temporal rule, which keeps the predicted crossing time from chattering between steps; every
+//! MPPI iteration of a step checks against that same plan).
 //!
-//! Beyond the paper, and each switchable: a pass through the opening is rewarded, more the nearer
-//! the centre (this is what the waypoint-distance metric measures); crossing the target gate's
+//! Beyond the paper, and each switchable: a pass through the opening is rewarded, fully within
+//! the free radius the references are planned with and less the further out beyond it (this is
+//! what the waypoint-distance metric measures); crossing the target gate's
 //! plane beside its opening, or its opening the wrong way, is charged like a miss; progress for
 //! states behind the target gate is measured around its frame; and `Q_near` can act on the
 //! lateral offset from the gate's axis with a weight fading to zero at the threshold, so that
@@ -16,7 +18,7 @@
 use glam::DVec3;
 use serde::{Deserialize, Serialize};
 
-use super::{IterationContext, LaneRollouts, Objective, PackedRollouts, Rollout};
+use super::{LaneRollouts, Objective, PackedRollouts, Rollout, StepContext};
 use crate::model::{LANES, LaneMask, Lanes, Real, State, position_of};
 use crate::track::{Crossing, GateFrame, LaneFrame, LanePoint, dot, lane_point, lane_position};
 
@@ -35,11 +37,11 @@ pub enum QNearMode {
 pub enum TemporalRule {
     /// Every geometric pass switches.
     Off,
-    /// Only if the previous iteration's nominal state at the same step index was still in front
-    /// of the gate (the paper's rule, read literally).
+    /// Only if the previous control step's nominal state at the same step index was still in
+    /// front of the gate (the paper's rule, read literally).
     SameStep,
-    /// Only if the previous iteration's nominal was still in front of the gate at the same time
-    /// (its trajectory interpolated to this iteration's step times).
+    /// Only if the previous control step's nominal was still in front of the gate at the same
+    /// time (its trajectory interpolated to this step's prediction times).
     SameTime,
 }
 
@@ -71,11 +73,13 @@ pub struct GateProgressParams {
     /// The paper's temporal condition on predicted gate passes.
     pub temporal_rule: TemporalRule,
     /// Cost per m² of crossing offset from the gate centre when a rollout flies through its target,
-    /// counted from the opening's corner (so a pass is a reward of up to `center_weight · r²`).
+    /// counted from the opening's corner `r` (so a pass is a reward of up to
+    /// `center_weight · (r² − center_free_radius_m²)`).
     pub center_weight: f64,
     /// Passes this close to the centre earn the full reward, m: the tolerance the references are
     /// planned with, so that the objective may cut a gate's corner as far as the reference does
-    /// (rewarding the very centre flew every track 2–10 % slower, passing at 0.22 m mean).
+    /// (rewarding the very centre flew every track 2–10 % slower, passing at 0.22 m mean). Held
+    /// below each opening's corner radius, so that a pass is never charged.
     pub center_free_radius_m: f64,
     /// Cost of a rollout crossing its target gate's plane beside the opening (a miss).
     pub miss_penalty: f64,
@@ -266,11 +270,12 @@ impl GateProgress {
                 let (sa, sb) = (f64::from(sa.lane(l)), f64::from(sb.lane(l)));
                 match frame.classify_signed(pa, pb, sa, sb) {
                     Crossing::Through { offset_m, .. } => {
-                        // Measured from the opening's corner: every pass lowers the cost, central
-                        // passes most, so waiting in front of a gate never beats flying through.
-                        let offset_m = offset_m.max(self.params.center_free_radius_m);
-                        events[l] += self.params.center_weight
-                            * (offset_m * offset_m - frame.corner_radius2());
+                        // Measured from the opening's corner: every pass lowers the cost, so
+                        // waiting in front of a gate never beats flying through; passes within
+                        // the free radius (held inside the opening) alike, and the most.
+                        let free2 = self.params.center_free_radius_m.powi(2);
+                        let offset2 = (offset_m * offset_m).max(free2.min(frame.corner_radius2()));
+                        events[l] += self.params.center_weight * (offset2 - frame.corner_radius2());
                         if self.registers(frame, k) {
                             ahead[l] += 1;
                             switched = true;
@@ -312,7 +317,7 @@ impl Objective for GateProgress {
         "gate"
     }
 
-    fn begin_iteration(&mut self, ctx: &IterationContext<'_>) {
+    fn begin_step(&mut self, ctx: &StepContext<'_>) {
         let here = position_of(ctx.state);
         // The straight line between control steps only approximates the flown path; a forward
         // crossing within the frame's outer edge is a pass (a real frame hit has ended the race),
@@ -352,7 +357,7 @@ impl Objective for GateProgress {
         Some(self.evaluate_lanes(rollouts.states).0)
     }
 
-    fn end_iteration(&mut self, ctx: &IterationContext<'_>, nominal: &Rollout<'_>) {
+    fn end_step(&mut self, ctx: &StepContext<'_>, nominal: &Rollout<'_>) {
         let positions = (0..nominal.states.len())
             .map(|k| nominal.position(k))
             .collect();
@@ -452,9 +457,9 @@ mod tests {
     fn after_plan(params: GateProgressParams, plan_xs: &[f64]) -> GateProgress {
         let mut o = objective(params);
         let x0 = [0f64; STATE_DIM];
-        o.begin_iteration(&context(&x0, 0.0));
+        o.begin_step(&context(&x0, 0.0));
         let plan = states_at(&plan_xs.iter().map(|&x| (x, 0.0)).collect::<Vec<_>>());
-        o.end_iteration(
+        o.end_step(
             &context(&x0, 0.0),
             &Rollout {
                 states: &plan,
@@ -462,12 +467,12 @@ mod tests {
                 aux: &[],
             },
         );
-        o.begin_iteration(&context(&x0, 0.0));
+        o.begin_step(&context(&x0, 0.0));
         o
     }
 
-    fn context(state: &State<f64>, time_s: f64) -> IterationContext<'_> {
-        IterationContext {
+    fn context(state: &State<f64>, time_s: f64) -> StepContext<'_> {
+        StepContext {
             time_s,
             state,
             dt_s: 0.1,
@@ -558,10 +563,10 @@ mod tests {
         let mut o = objective(GateProgressParams::default());
         let mut x = [0f64; STATE_DIM];
         x[P..P + 3].copy_from_slice(&[-0.1, 0.0, 2.0]);
-        o.begin_iteration(&context(&x, 0.0));
+        o.begin_step(&context(&x, 0.0));
         assert_eq!(o.target_gate(), Some(0));
         x[P] = 0.1;
-        o.begin_iteration(&context(&x, 0.02));
+        o.begin_step(&context(&x, 0.02));
         assert_eq!(o.target_gate(), Some(1));
     }
 

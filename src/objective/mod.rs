@@ -101,9 +101,9 @@ pub fn build(
     })
 }
 
-/// What an objective knows about the current MPPI iteration.
+/// What an objective knows about the current control step (all its MPPI iterations).
 #[derive(Clone, Copy, Debug)]
-pub struct IterationContext<'a> {
+pub struct StepContext<'a> {
     /// Time of the measured state, s.
     pub time_s: f64,
     /// The measured state the rollouts start from.
@@ -210,8 +210,8 @@ pub trait Objective: Send + Sync {
     /// Short name used on the command line and in reports (`gate`, `tracking`, `contouring`).
     fn name(&self) -> &'static str;
 
-    /// Called once per iteration before any rollout is costed, with the measured state.
-    fn begin_iteration(&mut self, ctx: &IterationContext<'_>);
+    /// Called once per control step, before its first MPPI iteration, with the measured state.
+    fn begin_step(&mut self, ctx: &StepContext<'_>);
 
     /// The task cost of one rollout. Called concurrently for many rollouts.
     fn cost(&self, rollout: &Rollout<'_>) -> f64;
@@ -223,8 +223,9 @@ pub trait Objective: Send + Sync {
         None
     }
 
-    /// Called once per iteration with the rollout of the new nominal input sequence.
-    fn end_iteration(&mut self, ctx: &IterationContext<'_>, nominal: &Rollout<'_>);
+    /// Called once per control step, after its last MPPI iteration, with the rollout of the new
+    /// nominal input sequence.
+    fn end_step(&mut self, ctx: &StepContext<'_>, nominal: &Rollout<'_>);
 
     /// The gate the objective is currently flying to, if it has that notion.
     fn target_gate(&self) -> Option<usize>;
@@ -235,7 +236,8 @@ pub trait Objective: Send + Sync {
         None
     }
 
-    /// Appends this iteration's parameters of the WGSL twin (called after `begin_iteration`).
+    /// Appends this step's parameters of the WGSL twin (called after `begin_step`, before each
+    /// of the step's iterations).
     fn gpu_params(&self, _out: &mut Vec<f32>) {}
 
     /// The auxiliary input this objective needs sampled, if any.

@@ -9,7 +9,7 @@ use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
-use super::{IterationContext, LaneRollouts, Objective, Rollout};
+use super::{LaneRollouts, Objective, Rollout, StepContext};
 use crate::model::{Input, LANES, P, Q as QUAT, Real, State, V, W};
 use crate::reference::Trajectory;
 
@@ -119,7 +119,7 @@ impl Objective for Tracking {
         "tracking"
     }
 
-    fn begin_iteration(&mut self, ctx: &IterationContext<'_>) {
+    fn begin_step(&mut self, ctx: &StepContext<'_>) {
         self.at_steps.clear();
         for k in 0..=ctx.horizon {
             let x = self.reference.state_at(ctx.time_s + k as f64 * ctx.dt_s);
@@ -136,7 +136,7 @@ impl Objective for Tracking {
         Some(cost.to_array().map(f64::from))
     }
 
-    fn end_iteration(&mut self, _ctx: &IterationContext<'_>, _nominal: &Rollout<'_>) {}
+    fn end_step(&mut self, _ctx: &StepContext<'_>, _nominal: &Rollout<'_>) {}
 
     fn target_gate(&self) -> Option<usize> {
         None
