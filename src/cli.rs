@@ -233,8 +233,8 @@ struct FlyArgs {
     /// Steps each noise draw is held for (1: white noise).
     #[arg(long, default_value_t = MppiParams::default().noise_hold_steps, value_parser = positive_usize)]
     noise_hold: usize,
-    /// MPPI iterations per control step, each sampling around the previous one's result (1: the
-    /// paper's single update).
+    /// MPPI iterations per control step (1–64), each sampling around the previous one's result
+    /// (1: the paper's single update).
     #[arg(long, default_value_t = MppiParams::default().iterations, value_parser = positive_usize)]
     iterations: usize,
     /// How progress toward the target gate is measured (`squared`: the paper's eq. 7).
