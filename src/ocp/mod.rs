@@ -39,17 +39,30 @@ pub const CONTOURING_PROGRESS_WEIGHT: f64 = 2.0;
 /// velocity error to see a lag coming.
 pub const TRACKING_VELOCITY_WEIGHT: f64 = 2.0;
 
-/// The objectives' weights a solver starts from (`fly` without `--mu` / `--q-velocity`, the
-/// viewer's solver menu): the objectives' own defaults, which are MPPI's, with
-/// [`CONTOURING_PROGRESS_WEIGHT`] and [`TRACKING_VELOCITY_WEIGHT`] for the OCP.
+/// The objectives' weights a solver starts from (`fly` without `--mu` / `--q-velocity`): the
+/// objectives' own defaults, which are MPPI's, with the OCP's in [`set_solver_weights`].
 #[must_use]
 pub fn default_objective_params(solver: crate::controller::SolverKind) -> ObjectiveParams {
     let mut params = ObjectiveParams::default();
-    if solver == crate::controller::SolverKind::Ocp {
-        params.contouring.progress = CONTOURING_PROGRESS_WEIGHT;
-        params.tracking.velocity = TRACKING_VELOCITY_WEIGHT;
-    }
+    set_solver_weights(&mut params, solver);
     params
+}
+
+/// Sets the weights whose defaults differ between the solvers to `solver`'s, keeping the rest
+/// (the viewer's solver menu): MPPI's are the objectives' own defaults, the OCP's
+/// [`CONTOURING_PROGRESS_WEIGHT`] and [`TRACKING_VELOCITY_WEIGHT`].
+pub fn set_solver_weights(params: &mut ObjectiveParams, solver: crate::controller::SolverKind) {
+    let (progress, velocity) = match solver {
+        crate::controller::SolverKind::Mppi => {
+            let own = ObjectiveParams::default();
+            (own.contouring.progress, own.tracking.velocity)
+        }
+        crate::controller::SolverKind::Ocp => {
+            (CONTOURING_PROGRESS_WEIGHT, TRACKING_VELOCITY_WEIGHT)
+        }
+    };
+    params.contouring.progress = progress;
+    params.tracking.velocity = velocity;
 }
 
 /// Horizon, step and QP settings of the NMPC.

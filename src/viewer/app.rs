@@ -642,9 +642,7 @@ impl RaceApp {
             });
         if solver != was {
             // Each solver starts from its own defaults of the weights in which they differ.
-            let defaults = ocp::default_objective_params(solver);
-            p.contouring.progress = defaults.contouring.progress;
-            p.tracking.velocity = defaults.tracking.velocity;
+            ocp::set_solver_weights(&mut p, solver);
         }
         egui::ComboBox::from_label("objective")
             .selected_text(kind.name())
