@@ -193,6 +193,72 @@ fn the_window_flies_with_the_fan_and_its_panels() {
 }
 
 #[test]
+fn a_gate_dragged_in_the_viewport_moves_over_the_ground_and_ctrl_drag_lifts_it() {
+    use eframe::egui::{Event, Modifiers, PointerButton, vec2};
+    if !have_gpu() {
+        return;
+    }
+    let mut harness = window("circle");
+    harness.run_steps(2);
+    // Presses on gate 0's drawn centre, moves the pointer in a few frames and lets go.
+    let drag = |harness: &mut egui_kittest::Harness<'_, mppi_racing::viewer::app::RaceApp>,
+                by: eframe::egui::Vec2,
+                modifiers: Modifiers| {
+        let at = harness.state().gate_on_screen(0).expect("gate 0 on screen");
+        let button = |pos, pressed| Event::PointerButton {
+            pos,
+            button: PointerButton::Primary,
+            pressed,
+            modifiers,
+        };
+        harness.event(Event::ModifiersChanged(modifiers));
+        harness.event(Event::PointerMoved(at));
+        harness.run_steps(1);
+        harness.event(button(at, true));
+        harness.run_steps(1);
+        for j in 1..=5 {
+            let pos = at + by * (j as f32 / 5.0);
+            harness.event(Event::PointerMoved(pos));
+            harness.run_steps(1);
+        }
+        harness.event(button(at + by, false));
+        harness.event(Event::ModifiersChanged(Modifiers::NONE));
+        harness.run_steps(2);
+    };
+    // A click on the gate opens the editor (the panel widens and the viewport with it).
+    drag(&mut harness, vec2(0.0, 0.0), Modifiers::NONE);
+    harness.run_steps(2);
+    let start = harness.state().edited_gate(0).unwrap();
+    let other = harness.state().gate_on_screen(1).unwrap();
+    drag(&mut harness, vec2(60.0, 30.0), Modifiers::NONE);
+    let moved = harness.state().edited_gate(0).unwrap();
+    assert_eq!(
+        moved[2].to_bits(),
+        start[2].to_bits(),
+        "a drag moves the gate at its height"
+    );
+    let shift = ((moved[0] - start[0]).powi(2) + (moved[1] - start[1]).powi(2)).sqrt();
+    assert!(
+        shift > 0.5,
+        "the gate moved {shift} m: {start:?} -> {moved:?}"
+    );
+    // The drag did not orbit the camera: the other gates are drawn where they were.
+    let other_after = harness.state().gate_on_screen(1).unwrap();
+    assert!(
+        other.distance(other_after) < 0.5,
+        "{other:?} -> {other_after:?}"
+    );
+    drag(&mut harness, vec2(0.0, -40.0), Modifiers::COMMAND);
+    let lifted = harness.state().edited_gate(0).unwrap();
+    assert_eq!(
+        lifted[..2],
+        moved[..2],
+        "Ctrl-drag moves the gate up or down only"
+    );
+    assert!(lifted[2] > moved[2] + 0.3, "{moved:?} -> {lifted:?}");
+}
+
+#[test]
 fn a_tuning_slider_retunes_the_running_controller() {
     use eframe::egui::accesskit::Role;
     use egui_kittest::kittest::Queryable;

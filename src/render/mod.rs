@@ -14,7 +14,7 @@ use std::path::Path;
 use std::sync::Arc;
 
 use bytemuck::{Pod, Zeroable};
-use glam::{Mat4, Vec3};
+use glam::{Mat4, Vec2, Vec3};
 use wgpu::util::DeviceExt;
 
 use crate::gpu::{GpuContext, GpuError};
@@ -87,6 +87,32 @@ impl Camera {
         let near = (0.01 * self.distance).max(0.05);
         Mat4::perspective_rh(self.fov_y, aspect, near, 20.0 * self.distance + 100.0)
             * Mat4::look_at_rh(self.eye(), self.target, Vec3::Z)
+    }
+
+    /// Where `point` is drawn in a viewport of `size` pixels, pixels from its top-left corner;
+    /// `None` behind the eye.
+    #[must_use]
+    pub fn project(&self, size: Vec2, point: Vec3) -> Option<Vec2> {
+        let clip = self.view_proj(size.x / size.y.max(1.0)) * point.extend(1.0);
+        (clip.w > 0.0).then(|| {
+            let ndc = clip.truncate() / clip.w;
+            Vec2::new((ndc.x + 1.0) * 0.5 * size.x, (1.0 - ndc.y) * 0.5 * size.y)
+        })
+    }
+
+    /// The ray under `pointer`, pixels from the top-left corner of a viewport of `size` pixels:
+    /// its start on the near plane and its unit direction (the inverse of
+    /// [`Camera::view_proj`]).
+    #[must_use]
+    pub fn ray(&self, size: Vec2, pointer: Vec2) -> (Vec3, Vec3) {
+        let inverse = self.view_proj(size.x / size.y.max(1.0)).inverse();
+        let ndc = Vec2::new(
+            2.0 * pointer.x / size.x - 1.0,
+            1.0 - 2.0 * pointer.y / size.y,
+        );
+        let near = inverse.project_point3(ndc.extend(0.0));
+        let far = inverse.project_point3(ndc.extend(1.0));
+        (near, (far - near).normalize_or_zero())
     }
 }
 

@@ -14,7 +14,7 @@ use std::time::Instant;
 use eframe::egui;
 use eframe::egui_wgpu;
 
-use super::editor::{EditorAction, TrackEditor, default_path, pick_gate};
+use super::editor::{EditorAction, GateDrag, TrackEditor, default_path, dragged_gate, pick_gate};
 use super::{LiveRecording, Trail, ViewerError, gpu_controller, reference_path, scene_lines};
 use crate::controller::{Controller, SolverKind};
 use crate::gpu::GpuContext;
@@ -26,7 +26,7 @@ use crate::record::{self, Sink};
 use crate::reference::Trajectory;
 use crate::render::{Camera, OFFSCREEN_FORMAT, Offscreen, SceneRenderer};
 use crate::sim::{self, RunReport, SimConfig, Simulation};
-use crate::track::{GateFrame, Track};
+use crate::track::{Gate, GateFrame, Track};
 
 /// Opens the window on `track`; returns when it is closed.
 ///
@@ -166,6 +166,22 @@ pub struct RaceApp {
     editor: TrackEditor,
     /// A gate was picked in the viewport: open the editor's section at the next frame.
     open_editor: bool,
+    /// The gate a drag in the viewport is moving.
+    gate_drag: Option<MovingGate>,
+    /// Where the viewport was in the last frame, points.
+    viewport_rect: egui::Rect,
+}
+
+/// A gate that follows a drag in the viewport.
+#[derive(Clone, Copy, Debug)]
+struct MovingGate {
+    /// Its index in the edited track.
+    gate: usize,
+    how: GateDrag,
+    /// Where the pointer was (viewport pixels) when the gate stood at `start`: where the drag
+    /// began, or where Ctrl was pressed or released.
+    from: egui::Vec2,
+    start: [f64; 3],
 }
 
 impl RaceApp {
@@ -223,6 +239,8 @@ impl RaceApp {
             last_frame: Instant::now(),
             editor: TrackEditor::new(track, default_path(track).to_string_lossy()),
             open_editor: false,
+            gate_drag: None,
+            viewport_rect: egui::Rect::NOTHING,
             ctx,
         })
     }
@@ -371,6 +389,24 @@ impl RaceApp {
     #[must_use]
     pub fn race_time_s(&self) -> f64 {
         self.sim.time_s()
+    }
+
+    /// Where gate `i` of the track being edited stands, m.
+    #[must_use]
+    pub fn edited_gate(&self, i: usize) -> Option<[f64; 3]> {
+        self.editor.track.gates.get(i).map(|g| g.position)
+    }
+
+    /// Where the window drew gate `i` of the track being edited in its last frame, points.
+    #[must_use]
+    pub fn gate_on_screen(&self, i: usize) -> Option<egui::Pos2> {
+        let rect = self.viewport_rect;
+        let gate = self.editor.track.gates.get(i)?;
+        let size = glam::Vec2::new(rect.width(), rect.height());
+        let at = self
+            .camera
+            .project(size, glam::DVec3::from(gate.position).as_vec3())?;
+        Some(rect.min + egui::vec2(at.x, at.y))
     }
 
     /// The solver flying.
@@ -766,23 +802,71 @@ impl RaceApp {
         });
     }
 
-    /// The 3D view: orbit with the left button, zoom with the wheel.
-    /// The viewport's pointer: a click picks a gate for the editor; drag orbits, right-, middle-
-    /// or shift-drag pans, scroll zooms; the follow camera keeps the drone at the centre.
+    /// The viewport's pointer: a click picks a gate for the editor, a drag that starts on a gate
+    /// moves it over the ground (Ctrl: up and down); other drags orbit, right-, middle- or
+    /// shift-drag pans, scroll zooms; the follow camera keeps the drone at the centre.
     fn camera_input(&mut self, ui: &egui::Ui, response: &egui::Response) {
-        // A click on a gate selects it in the track editor (and opens it).
-        if response.clicked()
-            && let Some(pointer) = response.interact_pointer_pos()
-            && let Some(i) = pick_gate(
-                &self.camera,
-                &self.editor.track.gates,
-                response.rect.size(),
+        let size = response.rect.size();
+        let pick = |camera: &Camera, gates: &[Gate], pointer: egui::Pos2| {
+            pick_gate(
+                camera,
+                gates,
+                size,
                 pointer - response.rect.min,
                 PICK_RADIUS_PX,
             )
+        };
+        // A click on a gate selects it in the track editor (and opens it).
+        if response.clicked()
+            && let Some(pointer) = response.interact_pointer_pos()
+            && let Some(i) = pick(&self.camera, &self.editor.track.gates, pointer)
         {
             self.editor.selected = Some(i);
             self.open_editor = true;
+        }
+        let (modifiers, press_origin) = ui.input(|i| (i.modifiers, i.pointer.press_origin()));
+        let how = if modifiers.command {
+            GateDrag::Height
+        } else {
+            GateDrag::Ground
+        };
+        if response.drag_started_by(egui::PointerButton::Primary)
+            && !modifiers.shift
+            && let Some(origin) = press_origin
+            && let Some(gate) = pick(&self.camera, &self.editor.track.gates, origin)
+        {
+            self.gate_drag = Some(MovingGate {
+                gate,
+                how,
+                from: origin - response.rect.min,
+                start: self.editor.track.gates[gate].position,
+            });
+            self.editor.selected = Some(gate);
+            self.open_editor = true;
+        }
+        if !response.dragged() {
+            self.gate_drag = None;
+        }
+        if let Some(moving) = &mut self.gate_drag
+            && let Some(pointer) = response.interact_pointer_pos()
+            && let Some(gate) = self.editor.track.gates.get_mut(moving.gate)
+        {
+            let to = pointer - response.rect.min;
+            if moving.how != how {
+                // Ctrl pressed or released: go on from here in the other plane.
+                *moving = MovingGate {
+                    how,
+                    from: to,
+                    start: gate.position,
+                    ..*moving
+                };
+            }
+            if let Some(moved) =
+                dragged_gate(&self.camera, size, moving.from, to, moving.start, how)
+            {
+                gate.position = moved;
+            }
+            return;
         }
         if self.follow {
             let x = self.sim.state();
@@ -818,6 +902,7 @@ impl RaceApp {
             egui::Rect::from_min_size(ui.cursor().min, size),
             egui::Sense::click_and_drag(),
         );
+        self.viewport_rect = response.rect;
         self.camera_input(ui, &response);
         let Some(render_state) = render_state else {
             return;

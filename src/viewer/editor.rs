@@ -335,6 +335,9 @@ impl TrackEditor {
         if ui.button("Add gate").clicked() {
             self.add_gate();
         }
+        ui.weak(
+            "In the viewport: click a gate to select it, drag it to move it, Ctrl-drag to lift it.",
+        );
     }
 }
 
@@ -368,7 +371,7 @@ fn gate_fields(ui: &mut egui::Ui, i: usize, g: &mut Gate) {
 
 /// The gate whose centre is drawn nearest to `pointer` (pixels from the viewport's top-left
 /// corner of a viewport of `size` pixels), within `radius` pixels: a click in the viewport
-/// selects it.
+/// selects it, a drag from it moves it.
 #[must_use]
 pub fn pick_gate(
     camera: &Camera,
@@ -377,21 +380,71 @@ pub fn pick_gate(
     pointer: egui::Vec2,
     radius: f32,
 ) -> Option<usize> {
-    let view_proj = camera.view_proj(size.x / size.y.max(1.0));
     gates
         .iter()
         .enumerate()
         .filter_map(|(i, g)| {
-            let clip = view_proj * glam::Vec3::from(g.position.map(|c| c as f32)).extend(1.0);
-            (clip.w > 0.0).then(|| {
-                let ndc = clip.truncate() / clip.w;
-                let screen = egui::vec2((ndc.x + 1.0) * 0.5 * size.x, (1.0 - ndc.y) * 0.5 * size.y);
-                (i, (screen - pointer).length())
-            })
+            let screen =
+                camera.project(glam_vec2(size), glam::DVec3::from(g.position).as_vec3())?;
+            Some((i, screen.distance(glam_vec2(pointer))))
         })
         .filter(|&(_, d)| d <= radius)
         .min_by(|a, b| a.1.total_cmp(&b.1))
         .map(|(i, _)| i)
+}
+
+/// How a gate follows a drag in the viewport.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum GateDrag {
+    /// Over the ground, at its height.
+    Ground,
+    /// Straight up or down.
+    Height,
+}
+
+/// Positions dragged in the viewport snap to this grid, m, so that a saved track reads cleanly.
+const DRAG_SNAP_M: f64 = 0.01;
+
+/// Where a gate that stood at `start` when a drag began at `from` goes with the pointer at `to`
+/// (pixels from the top-left corner of a viewport of `size` pixels): moved as far as the pointer
+/// moved on the horizontal plane through `start` ([`GateDrag::Ground`]), or on the vertical
+/// plane through it that faces the camera, in height only and not below the ground
+/// ([`GateDrag::Height`]); snapped to `DRAG_SNAP_M`. `None` while either pointer's ray misses
+/// that plane or meets it beyond the far end of the view (looking along the plane).
+#[must_use]
+pub fn dragged_gate(
+    camera: &Camera,
+    size: egui::Vec2,
+    from: egui::Vec2,
+    to: egui::Vec2,
+    start: [f64; 3],
+    how: GateDrag,
+) -> Option<[f64; 3]> {
+    let anchor = glam::DVec3::from(start).as_vec3();
+    let normal = match how {
+        GateDrag::Ground => glam::Vec3::Z,
+        GateDrag::Height => {
+            let back = camera.eye() - camera.target;
+            glam::Vec3::new(back.x, back.y, 0.0).try_normalize()?
+        }
+    };
+    let reach = 20.0 * camera.distance + 100.0;
+    let hit = |pointer: egui::Vec2| {
+        let (origin, direction) = camera.ray(glam_vec2(size), glam_vec2(pointer));
+        let along = normal.dot(direction);
+        let t = normal.dot(anchor - origin) / along;
+        (along.abs() > 1e-4 && t > 0.0 && t < reach).then(|| origin + t * direction)
+    };
+    let moved = (hit(to)? - hit(from)?).as_dvec3();
+    let snap = |v: f64| (v / DRAG_SNAP_M).round() * DRAG_SNAP_M;
+    Some(match how {
+        GateDrag::Ground => [snap(start[0] + moved.x), snap(start[1] + moved.y), start[2]],
+        GateDrag::Height => [start[0], start[1], snap(start[2] + moved.z).max(0.0)],
+    })
+}
+
+fn glam_vec2(v: egui::Vec2) -> glam::Vec2 {
+    glam::Vec2::new(v.x, v.y)
 }
 
 /// Where a track opened by name is saved by default: `tracks/<name>.ron`.
@@ -471,6 +524,93 @@ mod tests {
         // Empty sky picks nothing.
         let corner = egui::vec2(2.0, 2.0);
         assert_eq!(pick_gate(&camera, &track.gates, size, corner, 25.0), None);
+    }
+
+    #[test]
+    fn a_ground_drag_keeps_the_gate_under_the_pointer_at_its_height() {
+        let track = Track::resolve("split_s").unwrap();
+        let camera = Camera::framing(&track);
+        let size = egui::vec2(1280.0, 720.0);
+        for g in &track.gates {
+            let at = camera
+                .project(glam_vec2(size), glam::DVec3::from(g.position).as_vec3())
+                .unwrap();
+            let from = egui::vec2(at.x, at.y);
+            let to = from + egui::vec2(40.0, 25.0);
+            let moved =
+                dragged_gate(&camera, size, from, to, g.position, GateDrag::Ground).unwrap();
+            assert_eq!(
+                moved[2].to_bits(),
+                g.position[2].to_bits(),
+                "a ground drag keeps the height"
+            );
+            assert!((moved[0] - g.position[0]).hypot(moved[1] - g.position[1]) > 0.3);
+            let drawn = camera
+                .project(glam_vec2(size), glam::DVec3::from(moved).as_vec3())
+                .unwrap();
+            // Within the 1 cm snap, a fraction of a pixel at this distance.
+            assert!(drawn.distance(glam_vec2(to)) < 1.0, "{drawn} vs {to:?}");
+        }
+    }
+
+    #[test]
+    fn a_height_drag_moves_the_gate_up_or_down_only_and_not_below_the_ground() {
+        let track = Track::resolve("circle").unwrap();
+        let camera = Camera::framing(&track);
+        let size = egui::vec2(1280.0, 720.0);
+        let start = track.gates[0].position;
+        let at = camera
+            .project(glam_vec2(size), glam::DVec3::from(start).as_vec3())
+            .unwrap();
+        let from = egui::vec2(at.x, at.y);
+        let up = dragged_gate(
+            &camera,
+            size,
+            from,
+            from - egui::vec2(0.0, 30.0),
+            start,
+            GateDrag::Height,
+        )
+        .unwrap();
+        assert_eq!(
+            [up[0], up[1]].map(f64::to_bits),
+            [start[0], start[1]].map(f64::to_bits)
+        );
+        assert!(up[2] > start[2] + 0.1, "{up:?}");
+        let drawn = camera
+            .project(glam_vec2(size), glam::DVec3::from(up).as_vec3())
+            .unwrap();
+        assert!((drawn.y - (at.y - 30.0)).abs() < 1.0, "{drawn} vs {at}");
+        let down = dragged_gate(
+            &camera,
+            size,
+            from,
+            from + egui::vec2(0.0, 300.0),
+            start,
+            GateDrag::Height,
+        )
+        .unwrap();
+        assert_eq!(
+            down.map(f64::to_bits),
+            [start[0], start[1], 0.0].map(f64::to_bits)
+        );
+    }
+
+    #[test]
+    fn a_drag_above_the_horizon_leaves_the_gate_where_it_is() {
+        let track = Track::resolve("circle").unwrap();
+        let camera = Camera {
+            pitch: 0.05,
+            ..Camera::framing(&track)
+        };
+        let size = egui::vec2(1280.0, 720.0);
+        let start = track.gates[0].position;
+        let sky = egui::vec2(640.0, 5.0);
+        let ground = egui::vec2(640.0, 700.0);
+        assert_eq!(
+            dragged_gate(&camera, size, ground, sky, start, GateDrag::Ground),
+            None
+        );
     }
 
     #[test]
