@@ -193,7 +193,7 @@ fn the_window_flies_with_the_fan_and_its_panels() {
 }
 
 #[test]
-fn a_gate_dragged_in_the_viewport_moves_over_the_ground_and_ctrl_drag_lifts_it() {
+fn a_gate_dragged_in_the_viewport_moves_ctrl_drag_lifts_it_and_alt_drag_turns_it() {
     use eframe::egui::{Event, Modifiers, PointerButton, vec2};
     if !have_gpu() {
         return;
@@ -228,10 +228,10 @@ fn a_gate_dragged_in_the_viewport_moves_over_the_ground_and_ctrl_drag_lifts_it()
     // A click on the gate opens the editor (the panel widens and the viewport with it).
     drag(&mut harness, vec2(0.0, 0.0), Modifiers::NONE);
     harness.run_steps(2);
-    let start = harness.state().edited_gate(0).unwrap();
+    let start = harness.state().edited_gate(0).unwrap().position;
     let other = harness.state().gate_on_screen(1).unwrap();
     drag(&mut harness, vec2(60.0, 30.0), Modifiers::NONE);
-    let moved = harness.state().edited_gate(0).unwrap();
+    let moved = harness.state().edited_gate(0).unwrap().position;
     assert_eq!(
         moved[2].to_bits(),
         start[2].to_bits(),
@@ -249,13 +249,26 @@ fn a_gate_dragged_in_the_viewport_moves_over_the_ground_and_ctrl_drag_lifts_it()
         "{other:?} -> {other_after:?}"
     );
     drag(&mut harness, vec2(0.0, -40.0), Modifiers::COMMAND);
-    let lifted = harness.state().edited_gate(0).unwrap();
+    let lifted = harness.state().edited_gate(0).unwrap().position;
     assert_eq!(
         lifted[..2],
         moved[..2],
         "Ctrl-drag moves the gate up or down only"
     );
     assert!(lifted[2] > moved[2] + 0.3, "{moved:?} -> {lifted:?}");
+    let yaw = harness.state().edited_gate(0).unwrap().yaw_deg;
+    drag(&mut harness, vec2(40.0, 0.0), Modifiers::ALT);
+    let turned = harness.state().edited_gate(0).unwrap();
+    assert_eq!(
+        turned.position.map(f64::to_bits),
+        lifted.map(f64::to_bits),
+        "Alt-drag only turns the gate"
+    );
+    assert!(
+        (turned.yaw_deg - (yaw - 20.0)).abs() < 1.5,
+        "yaw {yaw} -> {}",
+        turned.yaw_deg
+    );
 }
 
 #[test]

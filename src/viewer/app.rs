@@ -173,15 +173,15 @@ pub struct RaceApp {
 }
 
 /// A gate that follows a drag in the viewport.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Debug)]
 struct MovingGate {
     /// Its index in the edited track.
     gate: usize,
     how: GateDrag,
-    /// Where the pointer was (viewport pixels) when the gate stood at `start`: where the drag
-    /// began, or where Ctrl was pressed or released.
+    /// Where the pointer was (viewport pixels) when the gate was `start`: where the drag began,
+    /// or where a modifier was pressed or released.
     from: egui::Vec2,
-    start: [f64; 3],
+    start: Gate,
 }
 
 impl RaceApp {
@@ -391,10 +391,10 @@ impl RaceApp {
         self.sim.time_s()
     }
 
-    /// Where gate `i` of the track being edited stands, m.
+    /// Gate `i` of the track being edited.
     #[must_use]
-    pub fn edited_gate(&self, i: usize) -> Option<[f64; 3]> {
-        self.editor.track.gates.get(i).map(|g| g.position)
+    pub fn edited_gate(&self, i: usize) -> Option<&Gate> {
+        self.editor.track.gates.get(i)
     }
 
     /// Where the window drew gate `i` of the track being edited in its last frame, points.
@@ -803,7 +803,7 @@ impl RaceApp {
     }
 
     /// The viewport's pointer: a click picks a gate for the editor, a drag that starts on a gate
-    /// moves it over the ground (Ctrl: up and down); other drags orbit, right-, middle- or
+    /// moves it over the ground (Ctrl: up and down; Alt: turns it); other drags orbit, right-, middle- or
     /// shift-drag pans, scroll zooms; the follow camera keeps the drone at the centre.
     fn camera_input(&mut self, ui: &egui::Ui, response: &egui::Response) {
         let size = response.rect.size();
@@ -827,6 +827,8 @@ impl RaceApp {
         let (modifiers, press_origin) = ui.input(|i| (i.modifiers, i.pointer.press_origin()));
         let how = if modifiers.command {
             GateDrag::Height
+        } else if modifiers.alt {
+            GateDrag::Turn
         } else {
             GateDrag::Ground
         };
@@ -839,7 +841,7 @@ impl RaceApp {
                 gate,
                 how,
                 from: origin - response.rect.min,
-                start: self.editor.track.gates[gate].position,
+                start: self.editor.track.gates[gate].clone(),
             });
             self.editor.selected = Some(gate);
             self.open_editor = true;
@@ -853,18 +855,18 @@ impl RaceApp {
         {
             let to = pointer - response.rect.min;
             if moving.how != how {
-                // Ctrl pressed or released: go on from here in the other plane.
+                // A modifier pressed or released: go on from here the other way.
                 *moving = MovingGate {
                     how,
                     from: to,
-                    start: gate.position,
-                    ..*moving
+                    start: gate.clone(),
+                    ..moving.clone()
                 };
             }
             if let Some(moved) =
-                dragged_gate(&self.camera, size, moving.from, to, moving.start, how)
+                dragged_gate(&self.camera, size, moving.from, to, &moving.start, how)
             {
-                gate.position = moved;
+                *gate = moved;
             }
             return;
         }

@@ -400,34 +400,49 @@ pub enum GateDrag {
     Ground,
     /// Straight up or down.
     Height,
+    /// About the vertical through its centre: its heading.
+    Turn,
 }
 
 /// Positions dragged in the viewport snap to this grid, m, so that a saved track reads cleanly.
 const DRAG_SNAP_M: f64 = 0.01;
+/// Degrees a gate turns per pixel of a [`GateDrag::Turn`] (whole degrees after snapping).
+const TURN_DEG_PER_PX: f64 = 0.5;
 
-/// Where a gate that stood at `start` when a drag began at `from` goes with the pointer at `to`
+/// What a gate that was `start` when a drag began at `from` becomes with the pointer at `to`
 /// (pixels from the top-left corner of a viewport of `size` pixels): moved as far as the pointer
-/// moved on the horizontal plane through `start` ([`GateDrag::Ground`]), or on the vertical
+/// moved on the horizontal plane through its centre ([`GateDrag::Ground`]) or on the vertical
 /// plane through it that faces the camera, in height only and not below the ground
-/// ([`GateDrag::Height`]); snapped to `DRAG_SNAP_M`. `None` while either pointer's ray misses
-/// that plane or meets it beyond the far end of the view (looking along the plane).
+/// ([`GateDrag::Height`]), snapped to `DRAG_SNAP_M`; or turned by `TURN_DEG_PER_PX` per pixel
+/// to the right, clockwise seen from above, to a whole degree in [-180, 180)
+/// ([`GateDrag::Turn`]). `None` while either pointer's ray misses the plane or meets it beyond
+/// the far end of the view (looking along the plane).
 #[must_use]
 pub fn dragged_gate(
     camera: &Camera,
     size: egui::Vec2,
     from: egui::Vec2,
     to: egui::Vec2,
-    start: [f64; 3],
+    start: &Gate,
     how: GateDrag,
-) -> Option<[f64; 3]> {
-    let anchor = glam::DVec3::from(start).as_vec3();
+) -> Option<Gate> {
+    let p = start.position;
     let normal = match how {
         GateDrag::Ground => glam::Vec3::Z,
         GateDrag::Height => {
             let back = camera.eye() - camera.target;
             glam::Vec3::new(back.x, back.y, 0.0).try_normalize()?
         }
+        GateDrag::Turn => {
+            let turned = start.yaw_deg - TURN_DEG_PER_PX * f64::from(to.x - from.x);
+            let yaw_deg = (turned.round() + 180.0).rem_euclid(360.0) - 180.0;
+            return Some(Gate {
+                yaw_deg,
+                ..start.clone()
+            });
+        }
     };
+    let anchor = glam::DVec3::from(p).as_vec3();
     let reach = 20.0 * camera.distance + 100.0;
     let hit = |pointer: egui::Vec2| {
         let (origin, direction) = camera.ray(glam_vec2(size), glam_vec2(pointer));
@@ -437,9 +452,13 @@ pub fn dragged_gate(
     };
     let moved = (hit(to)? - hit(from)?).as_dvec3();
     let snap = |v: f64| (v / DRAG_SNAP_M).round() * DRAG_SNAP_M;
-    Some(match how {
-        GateDrag::Ground => [snap(start[0] + moved.x), snap(start[1] + moved.y), start[2]],
-        GateDrag::Height => [start[0], start[1], snap(start[2] + moved.z).max(0.0)],
+    let position = match how {
+        GateDrag::Ground => [snap(p[0] + moved.x), snap(p[1] + moved.y), p[2]],
+        _ => [p[0], p[1], snap(p[2] + moved.z).max(0.0)],
+    };
+    Some(Gate {
+        position,
+        ..start.clone()
     })
 }
 
@@ -537,8 +556,9 @@ mod tests {
                 .unwrap();
             let from = egui::vec2(at.x, at.y);
             let to = from + egui::vec2(40.0, 25.0);
-            let moved =
-                dragged_gate(&camera, size, from, to, g.position, GateDrag::Ground).unwrap();
+            let moved = dragged_gate(&camera, size, from, to, g, GateDrag::Ground)
+                .unwrap()
+                .position;
             assert_eq!(
                 moved[2].to_bits(),
                 g.position[2].to_bits(),
@@ -558,20 +578,18 @@ mod tests {
         let track = Track::resolve("circle").unwrap();
         let camera = Camera::framing(&track);
         let size = egui::vec2(1280.0, 720.0);
-        let start = track.gates[0].position;
+        let gate = &track.gates[0];
+        let start = gate.position;
         let at = camera
             .project(glam_vec2(size), glam::DVec3::from(start).as_vec3())
             .unwrap();
         let from = egui::vec2(at.x, at.y);
-        let up = dragged_gate(
-            &camera,
-            size,
-            from,
-            from - egui::vec2(0.0, 30.0),
-            start,
-            GateDrag::Height,
-        )
-        .unwrap();
+        let drag = |by: egui::Vec2| {
+            dragged_gate(&camera, size, from, from + by, gate, GateDrag::Height)
+                .unwrap()
+                .position
+        };
+        let up = drag(egui::vec2(0.0, -30.0));
         assert_eq!(
             [up[0], up[1]].map(f64::to_bits),
             [start[0], start[1]].map(f64::to_bits)
@@ -581,19 +599,44 @@ mod tests {
             .project(glam_vec2(size), glam::DVec3::from(up).as_vec3())
             .unwrap();
         assert!((drawn.y - (at.y - 30.0)).abs() < 1.0, "{drawn} vs {at}");
-        let down = dragged_gate(
-            &camera,
-            size,
-            from,
-            from + egui::vec2(0.0, 300.0),
-            start,
-            GateDrag::Height,
-        )
-        .unwrap();
+        let down = drag(egui::vec2(0.0, 300.0));
         assert_eq!(
             down.map(f64::to_bits),
             [start[0], start[1], 0.0].map(f64::to_bits)
         );
+    }
+
+    #[test]
+    fn a_turn_drag_turns_the_heading_only_to_whole_degrees_and_wraps() {
+        let track = Track::resolve("split_s").unwrap();
+        let camera = Camera::framing(&track);
+        let size = egui::vec2(1280.0, 720.0);
+        let gate = &track.gates[2]; // yaw -130°
+        let from = egui::vec2(600.0, 300.0);
+        let turn = |dx: f32| {
+            dragged_gate(
+                &camera,
+                size,
+                from,
+                from + egui::vec2(dx, 17.0),
+                gate,
+                GateDrag::Turn,
+            )
+            .unwrap()
+        };
+        let right = turn(41.0);
+        assert_eq!(
+            right.yaw_deg.to_bits(),
+            (-151.0f64).to_bits(),
+            "20.5° clockwise, rounded"
+        );
+        assert_eq!(
+            right.position.map(f64::to_bits),
+            gate.position.map(f64::to_bits)
+        );
+        assert_eq!(turn(-40.0).yaw_deg.to_bits(), (-110.0f64).to_bits());
+        // Past -180° the heading wraps around to +180° and below.
+        assert_eq!(turn(120.0).yaw_deg.to_bits(), 170.0f64.to_bits());
     }
 
     #[test]
@@ -604,11 +647,11 @@ mod tests {
             ..Camera::framing(&track)
         };
         let size = egui::vec2(1280.0, 720.0);
-        let start = track.gates[0].position;
         let sky = egui::vec2(640.0, 5.0);
         let ground = egui::vec2(640.0, 700.0);
+        let gate = &track.gates[0];
         assert_eq!(
-            dragged_gate(&camera, size, ground, sky, start, GateDrag::Ground),
+            dragged_gate(&camera, size, ground, sky, gate, GateDrag::Ground),
             None
         );
     }
