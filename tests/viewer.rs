@@ -193,7 +193,7 @@ fn the_window_flies_with_the_fan_and_its_panels() {
 }
 
 #[test]
-fn a_gate_dragged_in_the_viewport_moves_ctrl_drag_lifts_it_and_alt_drag_turns_it() {
+fn a_gate_dragged_in_the_viewport_moves_ctrl_drag_lifts_it_alt_drag_turns_it_and_ctrl_z_undoes() {
     use eframe::egui::{Event, Modifiers, PointerButton, vec2};
     if !have_gpu() {
         return;
@@ -269,6 +269,30 @@ fn a_gate_dragged_in_the_viewport_moves_ctrl_drag_lifts_it_and_alt_drag_turns_it
         "yaw {yaw} -> {}",
         turned.yaw_deg
     );
+    // Each drag is one step to undo (Ctrl+Z) and redo (Ctrl+Shift+Z).
+    let gate = |harness: &egui_kittest::Harness<'_, mppi_racing::viewer::app::RaceApp>| {
+        harness.state().edited_gate(0).unwrap().clone()
+    };
+    let turned = gate(&harness);
+    harness.key_press_modifiers(Modifiers::COMMAND, eframe::egui::Key::Z);
+    harness.run_steps(2);
+    let undone = gate(&harness);
+    assert_eq!(
+        undone.yaw_deg.to_bits(),
+        yaw.to_bits(),
+        "undo takes the turn back"
+    );
+    harness.key_press_modifiers(Modifiers::COMMAND, eframe::egui::Key::Z);
+    harness.run_steps(2);
+    assert_eq!(
+        gate(&harness).position.map(f64::to_bits),
+        moved.map(f64::to_bits)
+    );
+    for _ in 0..2 {
+        harness.key_press_modifiers(Modifiers::COMMAND | Modifiers::SHIFT, eframe::egui::Key::Z);
+        harness.run_steps(2);
+    }
+    assert_eq!(gate(&harness), turned, "redo makes both edits again");
 }
 
 #[test]

@@ -1007,6 +1007,7 @@ impl RaceApp {
                 self.toggle_recording(); // the race is over: close the file
             }
         }
+        self.editor_keys(ui);
         egui::Panel::left("tuning")
             .default_size(300.0)
             .show(ui, |ui| {
@@ -1014,6 +1015,27 @@ impl RaceApp {
             });
         egui::Panel::bottom("plots").show(ui, |ui| self.plots(ui));
         egui::CentralPanel::no_frame().show(ui, |ui| self.viewport(ui, render_state));
+    }
+
+    /// The editor's undo steps and shortcuts: an edit ends when no pointer button is held and
+    /// no field has the keyboard (a focused field keeps Ctrl+Z for its own text).
+    fn editor_keys(&mut self, ui: &egui::Ui) {
+        let idle = !ui.input(|i| i.pointer.any_down()) && ui.memory(|m| m.focused().is_none());
+        if !idle {
+            return;
+        }
+        self.editor.settle();
+        let (redo, undo) = ui.input_mut(|i| {
+            let command_shift = egui::Modifiers::COMMAND | egui::Modifiers::SHIFT;
+            let redo = i.consume_key(command_shift, egui::Key::Z)
+                || i.consume_key(egui::Modifiers::COMMAND, egui::Key::Y);
+            (redo, i.consume_key(egui::Modifiers::COMMAND, egui::Key::Z))
+        });
+        if redo {
+            self.editor.redo();
+        } else if undo {
+            self.editor.undo();
+        }
     }
 }
 

@@ -1,5 +1,6 @@
 //! The track editor: the track being edited next to the one last saved (unsaved changes, and a
-//! prompt before they are dropped), gate selection, add / delete / reorder, the start pose,
+//! prompt before they are dropped), undo and redo, gate selection, add / delete / reorder, the
+//! start pose,
 //! validation shown at once, atomic save and open of RON files, and a replan of the reference on
 //! a background thread with progress. The window shows it as a panel ([`TrackEditor::ui`]); the
 //! operations are plain methods so tests drive them without a window.
@@ -16,6 +17,8 @@ use crate::track::{Gate, Track, TrackError};
 
 /// Distance of a new gate beyond the selected (or last) one, along its heading, m.
 const NEW_GATE_SPACING_M: f64 = 4.0;
+/// Edits the editor can undo; the oldest are forgotten beyond.
+const UNDO_DEPTH: usize = 200;
 
 /// What the panel asks the window to do.
 #[derive(Clone, Debug, PartialEq)]
@@ -56,6 +59,11 @@ pub struct TrackEditor {
     /// An open was asked for while the edit is unsaved: the panel asks first.
     confirm_open: bool,
     replan: Option<Replan>,
+    /// The track as of the last settled edit ([`TrackEditor::settle`]), and the ones before it
+    /// (newest last) and those undone (next redo last).
+    settled: Track,
+    undo: Vec<Track>,
+    redo: Vec<Track>,
 }
 
 impl TrackEditor {
@@ -70,7 +78,65 @@ impl TrackEditor {
             message: None,
             confirm_open: false,
             replan: None,
+            settled: track.clone(),
+            undo: Vec::new(),
+            redo: Vec::new(),
         }
+    }
+
+    /// Ends an edit: the changes since the last call become one step to undo. The window calls
+    /// it whenever no pointer button is held and no field has the keyboard, so that a drag or
+    /// a typed number is one step.
+    pub fn settle(&mut self) {
+        if self.track != self.settled {
+            let before = std::mem::replace(&mut self.settled, self.track.clone());
+            self.undo.push(before);
+            if self.undo.len() > UNDO_DEPTH {
+                self.undo.remove(0);
+            }
+            self.redo.clear();
+        }
+    }
+
+    /// Whether there is an edit to undo (settled or not).
+    #[must_use]
+    pub fn can_undo(&self) -> bool {
+        !self.undo.is_empty() || self.track != self.settled
+    }
+
+    /// Whether there is an undone edit to redo.
+    #[must_use]
+    pub fn can_redo(&self) -> bool {
+        !self.redo.is_empty()
+    }
+
+    /// Takes the last edit back; `false` if there is none.
+    pub fn undo(&mut self) -> bool {
+        self.settle();
+        let Some(before) = self.undo.pop() else {
+            return false;
+        };
+        self.redo.push(std::mem::replace(&mut self.track, before));
+        self.restored();
+        true
+    }
+
+    /// Makes the last undone edit again; `false` if there is none.
+    pub fn redo(&mut self) -> bool {
+        self.settle();
+        let Some(after) = self.redo.pop() else {
+            return false;
+        };
+        self.undo.push(std::mem::replace(&mut self.track, after));
+        self.restored();
+        true
+    }
+
+    /// After an undo or redo: the restored track is settled, the selection stays in range.
+    fn restored(&mut self) {
+        self.settled = self.track.clone();
+        let n = self.track.gates.len();
+        self.selected = self.selected.filter(|_| n > 0).map(|i| i.min(n - 1));
     }
 
     /// Whether the edit differs from the file.
@@ -154,7 +220,10 @@ impl TrackEditor {
     pub fn open(&mut self) -> Result<(), TrackError> {
         let track = Track::load(Path::new(&self.path))?;
         self.track = track.clone();
-        self.saved = track;
+        self.saved = track.clone();
+        self.settled = track;
+        self.undo.clear();
+        self.redo.clear();
         self.selected = None;
         Ok(())
     }
@@ -233,6 +302,20 @@ impl TrackEditor {
                 } else {
                     self.message = self.open().err().map(|e| e.to_string());
                 }
+            }
+            if ui
+                .add_enabled(self.can_undo(), egui::Button::new("Undo"))
+                .on_hover_text("Ctrl+Z")
+                .clicked()
+            {
+                self.undo();
+            }
+            if ui
+                .add_enabled(self.can_redo(), egui::Button::new("Redo"))
+                .on_hover_text("Ctrl+Shift+Z or Ctrl+Y")
+                .clicked()
+            {
+                self.redo();
             }
             if self.unsaved() {
                 ui.colored_label(egui::Color32::YELLOW, "unsaved changes");
@@ -654,6 +737,54 @@ mod tests {
             dragged_gate(&camera, size, ground, sky, gate, GateDrag::Ground),
             None
         );
+    }
+
+    #[test]
+    fn edits_undo_and_redo_one_settled_step_at_a_time() {
+        let track = Track::resolve("split_s").unwrap();
+        let mut editor = TrackEditor::new(&track, "x.ron");
+        let x0 = track.gates[0].position[0];
+        let x = |e: &TrackEditor| e.track.gates[0].position[0] - x0;
+        assert!(!editor.can_undo() && !editor.undo());
+        // Two settled edits, then one the window has not settled yet (a drag still held).
+        for _ in 0..2 {
+            editor.track.gates[0].position[0] += 1.0;
+            editor.settle();
+        }
+        editor.settle(); // nothing changed: no step
+        editor.track.gates[0].position[0] += 0.5;
+        editor.track.gates[0].position[0] += 0.5;
+        assert!(editor.undo());
+        assert!(
+            (x(&editor) - 2.0).abs() < 1e-12,
+            "the unsettled drag is one step"
+        );
+        assert!(editor.undo() && editor.undo());
+        assert!(x(&editor).abs() < 1e-12);
+        assert_eq!(editor.track, track);
+        assert!(!editor.undo());
+        assert!(editor.redo());
+        assert!((x(&editor) - 1.0).abs() < 1e-12);
+        // A new edit forgets what was undone.
+        editor.selected = Some(6);
+        editor.delete_gate(6);
+        editor.settle();
+        assert!(!editor.can_redo() && !editor.redo());
+        assert_eq!(editor.track.gates.len(), track.gates.len() - 1);
+        assert!(editor.undo());
+        assert_eq!(editor.track.gates.len(), track.gates.len());
+    }
+
+    #[test]
+    fn undo_keeps_the_selection_on_an_existing_gate() {
+        let mut editor = TrackEditor::new(&Track::resolve("circle").unwrap(), "x.ron");
+        let n = editor.track.gates.len();
+        editor.selected = Some(n - 1);
+        editor.add_gate();
+        editor.settle();
+        assert_eq!(editor.selected, Some(n));
+        assert!(editor.undo());
+        assert_eq!(editor.selected, Some(n - 1));
     }
 
     #[test]
