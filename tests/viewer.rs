@@ -200,7 +200,8 @@ fn a_gate_dragged_in_the_viewport_moves_ctrl_drag_lifts_it_alt_drag_turns_it_and
     }
     let mut harness = window("circle");
     harness.run_steps(2);
-    // Presses on gate 0's drawn centre, moves the pointer in a few frames and lets go.
+    // Presses on gate 0's drawn centre, moves the pointer by `by` in a few frames and lets go;
+    // returns how far from the pointer the gate was drawn just before the release, pixels.
     let drag = |harness: &mut egui_kittest::Harness<'_, mppi_racing::viewer::app::RaceApp>,
                 by: eframe::egui::Vec2,
                 modifiers: Modifiers| {
@@ -221,38 +222,33 @@ fn a_gate_dragged_in_the_viewport_moves_ctrl_drag_lifts_it_alt_drag_turns_it_and
             harness.event(Event::PointerMoved(pos));
             harness.run_steps(1);
         }
+        let off = harness.state().gate_on_screen(0).unwrap().distance(at + by);
         harness.event(button(at + by, false));
         harness.event(Event::ModifiersChanged(Modifiers::NONE));
         harness.run_steps(2);
+        off
     };
-    // A click on the gate opens the editor (the panel widens and the viewport with it).
-    drag(&mut harness, vec2(0.0, 0.0), Modifiers::NONE);
-    harness.run_steps(2);
+    // The editor is closed: the drag opens it once it is over, not while the gate follows the
+    // pointer (a wider panel would move the viewport under it).
     let start = harness.state().edited_gate(0).unwrap().position;
-    let other = harness.state().gate_on_screen(1).unwrap();
-    drag(&mut harness, vec2(60.0, 30.0), Modifiers::NONE);
+    let off = drag(&mut harness, vec2(60.0, 30.0), Modifiers::NONE);
+    assert!(off < 2.0, "the gate stays under the pointer: {off} px off");
     let moved = harness.state().edited_gate(0).unwrap().position;
     assert_eq!(
         moved[2].to_bits(),
         start[2].to_bits(),
         "a drag moves the gate at its height"
     );
-    let shift = ((moved[0] - start[0]).powi(2) + (moved[1] - start[1]).powi(2)).sqrt();
+    let shift = (moved[0] - start[0]).hypot(moved[1] - start[1]);
     assert!(
         shift > 0.5,
         "the gate moved {shift} m: {start:?} -> {moved:?}"
     );
-    // The drag did not orbit the camera: the other gates are drawn where they were.
-    let other_after = harness.state().gate_on_screen(1).unwrap();
-    assert!(
-        other.distance(other_after) < 0.5,
-        "{other:?} -> {other_after:?}"
-    );
     drag(&mut harness, vec2(0.0, -40.0), Modifiers::COMMAND);
     let lifted = harness.state().edited_gate(0).unwrap().position;
     assert_eq!(
-        lifted[..2],
-        moved[..2],
+        [lifted[0], lifted[1]].map(f64::to_bits),
+        [moved[0], moved[1]].map(f64::to_bits),
         "Ctrl-drag moves the gate up or down only"
     );
     assert!(lifted[2] > moved[2] + 0.3, "{moved:?} -> {lifted:?}");

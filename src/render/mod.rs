@@ -81,11 +81,17 @@ impl Camera {
         self.target + self.distance * Vec3::new(cp * cy, cp * sy, sp)
     }
 
+    /// Distance of the far clipping plane from the eye, m.
+    #[must_use]
+    pub fn far(&self) -> f32 {
+        20.0 * self.distance + 100.0
+    }
+
     /// World to clip space for a viewport of `aspect` = width / height (wgpu's 0..1 depth).
     #[must_use]
     pub fn view_proj(&self, aspect: f32) -> Mat4 {
         let near = (0.01 * self.distance).max(0.05);
-        Mat4::perspective_rh(self.fov_y, aspect, near, 20.0 * self.distance + 100.0)
+        Mat4::perspective_rh(self.fov_y, aspect, near, self.far())
             * Mat4::look_at_rh(self.eye(), self.target, Vec3::Z)
     }
 

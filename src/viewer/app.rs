@@ -178,10 +178,13 @@ struct MovingGate {
     /// Its index in the edited track.
     gate: usize,
     how: GateDrag,
-    /// Where the pointer was (viewport pixels) when the gate was `start`: where the drag began,
-    /// or where a modifier was pressed or released.
+    /// Where the pointer was (viewport pixels) when the gate was `start`, seen through `camera`
+    /// in a viewport at `rect`: where the drag began, or where any of these last changed (a
+    /// modifier pressed or released, a panel resized, the camera reset by a new race).
     from: egui::Vec2,
     start: Gate,
+    camera: Camera,
+    rect: egui::Rect,
 }
 
 impl RaceApp {
@@ -842,25 +845,25 @@ impl RaceApp {
                 how,
                 from: origin - response.rect.min,
                 start: self.editor.track.gates[gate].clone(),
+                camera: self.camera,
+                rect: response.rect,
             });
             self.editor.selected = Some(gate);
-            self.open_editor = true;
-        }
-        if !response.dragged() {
-            self.gate_drag = None;
         }
         if let Some(moving) = &mut self.gate_drag
             && let Some(pointer) = response.interact_pointer_pos()
             && let Some(gate) = self.editor.track.gates.get_mut(moving.gate)
         {
             let to = pointer - response.rect.min;
-            if moving.how != how {
-                // A modifier pressed or released: go on from here the other way.
+            if (moving.how, moving.camera, moving.rect) != (how, self.camera, response.rect) {
+                // Go on from here: the pointer's old position means nothing in the new view.
                 *moving = MovingGate {
                     how,
                     from: to,
                     start: gate.clone(),
-                    ..moving.clone()
+                    camera: self.camera,
+                    rect: response.rect,
+                    ..*moving
                 };
             }
             if let Some(moved) =
@@ -868,7 +871,13 @@ impl RaceApp {
             {
                 *gate = moved;
             }
-            return;
+            if !response.drag_stopped() {
+                return;
+            }
+        }
+        if !response.dragged() && self.gate_drag.take().is_some() {
+            // Opened once the drag is over, so that the panel does not widen under it.
+            self.open_editor = true;
         }
         if self.follow {
             let x = self.sim.state();
@@ -1015,16 +1024,17 @@ impl RaceApp {
             });
         egui::Panel::bottom("plots").show(ui, |ui| self.plots(ui));
         egui::CentralPanel::no_frame().show(ui, |ui| self.viewport(ui, render_state));
+        if editing_settled(ui) {
+            self.editor.settle();
+        }
     }
 
-    /// The editor's undo steps and shortcuts: an edit ends when no pointer button is held and
-    /// no field has the keyboard (a focused field keeps Ctrl+Z for its own text).
+    /// The editor's undo and redo shortcuts, unless a field being typed in has the keyboard (it
+    /// keeps Ctrl+Z for its own text).
     fn editor_keys(&mut self, ui: &egui::Ui) {
-        let idle = !ui.input(|i| i.pointer.any_down()) && ui.memory(|m| m.focused().is_none());
-        if !idle {
+        if !editing_settled(ui) {
             return;
         }
-        self.editor.settle();
         let (redo, undo) = ui.input_mut(|i| {
             let command_shift = egui::Modifiers::COMMAND | egui::Modifiers::SHIFT;
             let redo = i.consume_key(command_shift, egui::Key::Z)
@@ -1037,6 +1047,12 @@ impl RaceApp {
             self.editor.undo();
         }
     }
+}
+
+/// Whether no edit is under way: no pointer button held (a drag is one undo step) and no field
+/// being typed in (nor a typed number).
+fn editing_settled(ui: &egui::Ui) -> bool {
+    !ui.input(|i| i.pointer.any_down()) && !ui.ctx().text_edit_focused()
 }
 
 /// Renders `frames` frames of the whole window (panel, plots, viewport with the fan) headless at

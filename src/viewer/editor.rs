@@ -1,7 +1,6 @@
 //! The track editor: the track being edited next to the one last saved (unsaved changes, and a
 //! prompt before they are dropped), undo and redo, gate selection, add / delete / reorder, the
-//! start pose,
-//! validation shown at once, atomic save and open of RON files, and a replan of the reference on
+//! start pose, moving and turning gates by dragging them in the viewport, validation shown at once, atomic save and open of RON files, and a replan of the reference on
 //! a background thread with progress. The window shows it as a panel ([`TrackEditor::ui`]); the
 //! operations are plain methods so tests drive them without a window.
 
@@ -104,10 +103,10 @@ impl TrackEditor {
         !self.undo.is_empty() || self.track != self.settled
     }
 
-    /// Whether there is an undone edit to redo.
+    /// Whether there is an undone edit to redo (an edit made since the undo drops them).
     #[must_use]
     pub fn can_redo(&self) -> bool {
-        !self.redo.is_empty()
+        !self.redo.is_empty() && self.track == self.settled
     }
 
     /// Takes the last edit back; `false` if there is none.
@@ -419,7 +418,7 @@ impl TrackEditor {
             self.add_gate();
         }
         ui.weak(
-            "In the viewport: click a gate to select it, drag it to move it, Ctrl-drag to lift it.",
+            "In the viewport: click a gate to select it, drag it to move it, Ctrl-drag to lift it, Alt-drag to turn it.",
         );
     }
 }
@@ -526,7 +525,7 @@ pub fn dragged_gate(
         }
     };
     let anchor = glam::DVec3::from(p).as_vec3();
-    let reach = 20.0 * camera.distance + 100.0;
+    let reach = camera.far();
     let hit = |pointer: egui::Vec2| {
         let (origin, direction) = camera.ray(glam_vec2(size), glam_vec2(pointer));
         let along = normal.dot(direction);
@@ -773,6 +772,42 @@ mod tests {
         assert_eq!(editor.track.gates.len(), track.gates.len() - 1);
         assert!(editor.undo());
         assert_eq!(editor.track.gates.len(), track.gates.len());
+        // Undone, then edited again before the window settled it: nothing is left to redo.
+        editor.track.gates[0].yaw_deg += 10.0;
+        assert!(!editor.can_redo() && !editor.redo());
+        assert!(editor.can_undo());
+    }
+
+    #[test]
+    fn opening_a_file_starts_a_new_history() {
+        let path = temp("history.ron");
+        let mut editor = TrackEditor::new(
+            &Track::resolve("circle").unwrap(),
+            path.display().to_string(),
+        );
+        editor.save().unwrap();
+        editor.track.gates[0].position[2] += 1.0;
+        editor.settle();
+        assert!(editor.can_undo());
+        editor.open().unwrap();
+        assert!(!editor.can_undo() && !editor.can_redo());
+        std::fs::remove_file(&path).unwrap();
+    }
+
+    #[test]
+    fn the_oldest_edits_are_forgotten_beyond_the_undo_depth() {
+        let track = Track::resolve("circle").unwrap();
+        let mut editor = TrackEditor::new(&track, "x.ron");
+        for _ in 0..UNDO_DEPTH + 5 {
+            editor.track.laps += 1;
+            editor.settle();
+        }
+        let mut undone = 0;
+        while editor.undo() {
+            undone += 1;
+        }
+        assert_eq!(undone, UNDO_DEPTH);
+        assert_eq!(editor.track.laps, track.laps + 5);
     }
 
     #[test]
