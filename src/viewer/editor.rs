@@ -111,31 +111,31 @@ impl TrackEditor {
 
     /// Takes the last edit back; `false` if there is none.
     pub fn undo(&mut self) -> bool {
-        self.settle();
-        let Some(before) = self.undo.pop() else {
-            return false;
-        };
-        self.redo.push(std::mem::replace(&mut self.track, before));
-        self.restored();
-        true
+        self.travel(true)
     }
 
     /// Makes the last undone edit again; `false` if there is none.
     pub fn redo(&mut self) -> bool {
-        self.settle();
-        let Some(after) = self.redo.pop() else {
-            return false;
-        };
-        self.undo.push(std::mem::replace(&mut self.track, after));
-        self.restored();
-        true
+        self.travel(false)
     }
 
-    /// After an undo or redo: the restored track is settled, the selection stays in range.
-    fn restored(&mut self) {
+    /// One step back through the history (`back`) or forward again: the track is swapped with
+    /// the newest one on that side, settled, and the selection kept in range.
+    fn travel(&mut self, back: bool) -> bool {
+        self.settle();
+        let (from, to) = if back {
+            (&mut self.undo, &mut self.redo)
+        } else {
+            (&mut self.redo, &mut self.undo)
+        };
+        let Some(track) = from.pop() else {
+            return false;
+        };
+        to.push(std::mem::replace(&mut self.track, track));
         self.settled = self.track.clone();
         let n = self.track.gates.len();
         self.selected = self.selected.filter(|_| n > 0).map(|i| i.min(n - 1));
+        true
     }
 
     /// Whether the edit differs from the file.
