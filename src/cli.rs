@@ -279,9 +279,9 @@ struct FlyArgs {
     /// Contouring: weight of the lag error, per m².
     #[arg(long, default_value_t = ContouringParams::default().lag, value_parser = non_negative_f64)]
     q_lag: f64,
-    /// Contouring: weight of the contour error, per m².
-    #[arg(long, default_value_t = ContouringParams::default().contour, value_parser = non_negative_f64)]
-    q_contour: f64,
+    /// Contouring: weight of the contour error, per m² (default: 200 for MPPI, 400 for the OCP).
+    #[arg(long, value_parser = non_negative_f64)]
+    q_contour: Option<f64>,
     /// Tracking: terminal weight `Q_K = q_terminal · Q`.
     #[arg(long, default_value_t = TrackingParams::default().terminal, value_parser = non_negative_f64)]
     q_terminal: f64,
@@ -713,7 +713,7 @@ fn objective_params(args: &FlyArgs) -> ObjectiveParams {
         contouring: ContouringParams {
             progress: args.mu.unwrap_or(defaults.contouring.progress),
             lag: args.q_lag,
-            contour: args.q_contour,
+            contour: args.q_contour.unwrap_or(defaults.contouring.contour),
             ..ContouringParams::default()
         },
     }

@@ -25,7 +25,9 @@ use crate::track::{LanePoint, dot, lane_position};
 pub struct ContouringParams {
     /// `q_l`: per m² of lag error.
     pub lag: f64,
-    /// `q_c`: per m² of contour error.
+    /// `q_c`: per m² of contour error. 200 for MPPI: 400 flew figure-8 3–5 % slower (seeds 1–5:
+    /// 1.074–1.103 against 1.032–1.054 of the reference time; circle and Split-S within each
+    /// other's range), passing the gates 0.29–0.37 m from their centres instead of 0.30–0.32 m.
     pub contour: f64,
     /// `Q_ω`: per (rad/s)² of body rate.
     pub body_rate: f64,
@@ -48,7 +50,7 @@ impl Default for ContouringParams {
     fn default() -> Self {
         Self {
             lag: 20.0,
-            contour: 400.0,
+            contour: 200.0,
             body_rate: 0.01,
             progress_accel: 1e-3,
             thrust_rate: 1e-5,

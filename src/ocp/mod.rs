@@ -33,13 +33,19 @@ use qp::{Mat, OcpQp, QpSettings, QpStatus};
 /// every track (the paper, too, tuned each solver's weights).
 pub const CONTOURING_PROGRESS_WEIGHT: f64 = 2.0;
 
+/// The OCP's default contouring weight per m² of contour error (MPPI's is 200): at 200 its
+/// Split-S run hit the ground; at 400 it flies the three tracks at 1.00–1.02 of the reference
+/// time (measured).
+pub const CONTOURING_CONTOUR_WEIGHT: f64 = 400.0;
+
 /// The OCP's default tracking weight per (m/s)² of velocity error (MPPI's is 10). The exact
 /// optimiser tracks position best with little of it (RMSE 0.05–0.11 m at 2 against 0.13–0.22 m
 /// at 10, measured on the three tracks); MPPI, whose update is nearly an argmin, needs the
 /// velocity error to see a lag coming.
 pub const TRACKING_VELOCITY_WEIGHT: f64 = 2.0;
 
-/// The objectives' weights a solver starts from (`fly` without `--mu` / `--q-velocity`): the
+/// The objectives' weights a solver starts from (`fly` without `--mu` / `--q-contour` /
+/// `--q-velocity`): the
 /// objectives' own defaults, which are MPPI's, with the OCP's in [`set_solver_weights`].
 #[must_use]
 pub fn default_objective_params(solver: crate::controller::SolverKind) -> ObjectiveParams {
@@ -50,18 +56,26 @@ pub fn default_objective_params(solver: crate::controller::SolverKind) -> Object
 
 /// Sets the weights whose defaults differ between the solvers to `solver`'s, keeping the rest
 /// (the viewer's solver menu): MPPI's are the objectives' own defaults, the OCP's
-/// [`CONTOURING_PROGRESS_WEIGHT`] and [`TRACKING_VELOCITY_WEIGHT`].
+/// [`CONTOURING_PROGRESS_WEIGHT`], [`CONTOURING_CONTOUR_WEIGHT`] and
+/// [`TRACKING_VELOCITY_WEIGHT`].
 pub fn set_solver_weights(params: &mut ObjectiveParams, solver: crate::controller::SolverKind) {
-    let (progress, velocity) = match solver {
+    let (progress, contour, velocity) = match solver {
         crate::controller::SolverKind::Mppi => {
             let own = ObjectiveParams::default();
-            (own.contouring.progress, own.tracking.velocity)
+            (
+                own.contouring.progress,
+                own.contouring.contour,
+                own.tracking.velocity,
+            )
         }
-        crate::controller::SolverKind::Ocp => {
-            (CONTOURING_PROGRESS_WEIGHT, TRACKING_VELOCITY_WEIGHT)
-        }
+        crate::controller::SolverKind::Ocp => (
+            CONTOURING_PROGRESS_WEIGHT,
+            CONTOURING_CONTOUR_WEIGHT,
+            TRACKING_VELOCITY_WEIGHT,
+        ),
     };
     params.contouring.progress = progress;
+    params.contouring.contour = contour;
     params.tracking.velocity = velocity;
 }
 

@@ -43,3 +43,37 @@ fn the_linearisation_matches_finite_differences() {
 }
 
 const W_TEST: usize = crate::model::W;
+
+#[test]
+fn the_solver_weights_switch_both_ways_and_leave_the_other_weights() {
+    use crate::controller::SolverKind;
+    let own = ObjectiveParams::default();
+    let mut params = own.clone();
+    params.contouring.lag = 33.0;
+    let weights = |p: &ObjectiveParams| {
+        [
+            p.contouring.progress,
+            p.contouring.contour,
+            p.tracking.velocity,
+        ]
+        .map(f64::to_bits)
+    };
+    set_solver_weights(&mut params, SolverKind::Ocp);
+    assert_eq!(
+        weights(&params),
+        [
+            CONTOURING_PROGRESS_WEIGHT,
+            CONTOURING_CONTOUR_WEIGHT,
+            TRACKING_VELOCITY_WEIGHT
+        ]
+        .map(f64::to_bits)
+    );
+    assert_ne!(
+        weights(&params),
+        weights(&own),
+        "the OCP has weights of its own"
+    );
+    set_solver_weights(&mut params, SolverKind::Mppi);
+    assert_eq!(weights(&params), weights(&own));
+    assert_eq!(params.contouring.lag.to_bits(), 33.0f64.to_bits());
+}
