@@ -45,8 +45,8 @@ pub const CONTOURING_CONTOUR_WEIGHT: f64 = 400.0;
 pub const TRACKING_VELOCITY_WEIGHT: f64 = 2.0;
 
 /// The objectives' weights a solver starts from (`fly` without `--mu` / `--q-contour` /
-/// `--q-velocity`): the
-/// objectives' own defaults, which are MPPI's, with the OCP's in [`set_solver_weights`].
+/// `--q-velocity`): the objectives' own defaults, which are MPPI's, with the OCP's in
+/// [`set_solver_weights`].
 #[must_use]
 pub fn default_objective_params(solver: crate::controller::SolverKind) -> ObjectiveParams {
     let mut params = ObjectiveParams::default();

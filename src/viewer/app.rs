@@ -14,7 +14,9 @@ use std::time::Instant;
 use eframe::egui;
 use eframe::egui_wgpu;
 
-use super::editor::{EditorAction, GateDrag, TrackEditor, default_path, dragged_gate, pick_gate};
+use super::editor::{
+    EditorAction, GateDrag, TrackEditor, default_path, dragged_gate, glam_vec2, pick_gate,
+};
 use super::{LiveRecording, Trail, ViewerError, gpu_controller, reference_path, scene_lines};
 use crate::controller::{Controller, SolverKind};
 use crate::gpu::GpuContext;
@@ -405,10 +407,10 @@ impl RaceApp {
     pub fn gate_on_screen(&self, i: usize) -> Option<egui::Pos2> {
         let rect = self.viewport_rect;
         let gate = self.editor.track.gates.get(i)?;
-        let size = glam::Vec2::new(rect.width(), rect.height());
-        let at = self
-            .camera
-            .project(size, glam::DVec3::from(gate.position).as_vec3())?;
+        let at = self.camera.project(
+            glam_vec2(rect.size()),
+            glam::DVec3::from(gate.position).as_vec3(),
+        )?;
         Some(rect.min + egui::vec2(at.x, at.y))
     }
 
@@ -806,8 +808,8 @@ impl RaceApp {
     }
 
     /// The viewport's pointer: a click picks a gate for the editor, a drag that starts on a gate
-    /// moves it over the ground (Ctrl: up and down; Alt: turns it); other drags orbit, right-, middle- or
-    /// shift-drag pans, scroll zooms; the follow camera keeps the drone at the centre.
+    /// moves it over the ground (Ctrl: up and down; Alt: turns it); other drags orbit, right-,
+    /// middle- or shift-drag pans, scroll zooms; the follow camera keeps the drone at the centre.
     fn camera_input(&mut self, ui: &egui::Ui, response: &egui::Response) {
         let size = response.rect.size();
         let pick = |camera: &Camera, gates: &[Gate], pointer: egui::Pos2| {

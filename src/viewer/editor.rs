@@ -1,7 +1,8 @@
 //! The track editor: the track being edited next to the one last saved (unsaved changes, and a
 //! prompt before they are dropped), undo and redo, gate selection, add / delete / reorder, the
-//! start pose, moving and turning gates by dragging them in the viewport, validation shown at once, atomic save and open of RON files, and a replan of the reference on
-//! a background thread with progress. The window shows it as a panel ([`TrackEditor::ui`]); the
+//! start pose, moving and turning gates by dragging them in the viewport, validation shown at
+//! once, atomic save and open of RON files, and a replan of the reference on a background thread
+//! with progress. The window shows it as a panel ([`TrackEditor::ui`]); the
 //! operations are plain methods so tests drive them without a window.
 
 use std::path::{Path, PathBuf};
@@ -508,21 +509,21 @@ pub fn dragged_gate(
     start: &Gate,
     how: GateDrag,
 ) -> Option<Gate> {
+    if how == GateDrag::Turn {
+        let turned = start.yaw_deg - TURN_DEG_PER_PX * f64::from(to.x - from.x);
+        let yaw_deg = (turned.round() + 180.0).rem_euclid(360.0) - 180.0;
+        return Some(Gate {
+            yaw_deg,
+            ..start.clone()
+        });
+    }
+    let ground = how == GateDrag::Ground;
     let p = start.position;
-    let normal = match how {
-        GateDrag::Ground => glam::Vec3::Z,
-        GateDrag::Height => {
-            let back = camera.eye() - camera.target;
-            glam::Vec3::new(back.x, back.y, 0.0).try_normalize()?
-        }
-        GateDrag::Turn => {
-            let turned = start.yaw_deg - TURN_DEG_PER_PX * f64::from(to.x - from.x);
-            let yaw_deg = (turned.round() + 180.0).rem_euclid(360.0) - 180.0;
-            return Some(Gate {
-                yaw_deg,
-                ..start.clone()
-            });
-        }
+    let normal = if ground {
+        glam::Vec3::Z
+    } else {
+        let back = camera.eye() - camera.target;
+        glam::Vec3::new(back.x, back.y, 0.0).try_normalize()?
     };
     let anchor = glam::DVec3::from(p).as_vec3();
     let reach = camera.far();
@@ -534,9 +535,10 @@ pub fn dragged_gate(
     };
     let moved = (hit(to)? - hit(from)?).as_dvec3();
     let snap = |v: f64| (v / DRAG_SNAP_M).round() * DRAG_SNAP_M;
-    let position = match how {
-        GateDrag::Ground => [snap(p[0] + moved.x), snap(p[1] + moved.y), p[2]],
-        _ => [p[0], p[1], snap(p[2] + moved.z).max(0.0)],
+    let position = if ground {
+        [snap(p[0] + moved.x), snap(p[1] + moved.y), p[2]]
+    } else {
+        [p[0], p[1], snap(p[2] + moved.z).max(0.0)]
     };
     Some(Gate {
         position,
@@ -544,7 +546,8 @@ pub fn dragged_gate(
     })
 }
 
-fn glam_vec2(v: egui::Vec2) -> glam::Vec2 {
+/// An egui vector as glam's, for [`Camera`].
+pub(super) fn glam_vec2(v: egui::Vec2) -> glam::Vec2 {
     glam::Vec2::new(v.x, v.y)
 }
 
