@@ -72,18 +72,19 @@ fn derivative(m: Model, s: State, u: vec4f) -> State {
     return State(s.v, acc, q_dot, w_dot, u);
 }
 
-// The rotor-thrust rates that act over a step of `h` and the thrusts they reach: rate-limited
-// and kept inside the thrust bounds (the Rust `saturate_input`).
+// The rotor-thrust rates that act over a step of `h` from the thrusts `t`, and the thrusts they
+// reach: rate-limited and kept inside the thrust bounds (the Rust `saturate_input`). It needs
+// the thrusts alone, so the reductions replay a sample's acted inputs without its rollout.
 struct Saturated {
     rate: vec4f,
     reached: vec4f,
 }
 
-fn saturate_input(m: Model, s: State, u: vec4f, h: f32) -> Saturated {
+fn saturate_input(m: Model, t: vec4f, u: vec4f, h: f32) -> Saturated {
     let inv_h = 1.0 / h;
     let rate = min(max(u, vec4f(-m.limits.z)), vec4f(m.limits.z));
-    let reached = min(max(s.t + rate * h, vec4f(m.limits.x)), vec4f(m.limits.y));
-    return Saturated((reached - s.t) * inv_h, reached);
+    let reached = min(max(t + rate * h, vec4f(m.limits.x)), vec4f(m.limits.y));
+    return Saturated((reached - t) * inv_h, reached);
 }
 
 fn axpy(s: State, k: State, h: f32) -> State {
@@ -103,7 +104,7 @@ struct Step {
 // One RK4 step of `h` seconds with the input held; quaternion renormalised, thrusts the bounded
 // values they reach (exact: thrust is linear in time).
 fn rk4_step(m: Model, x: State, u_raw: vec4f, h: f32) -> Step {
-    let sat = saturate_input(m, x, u_raw, h);
+    let sat = saturate_input(m, x.t, u_raw, h);
     let u = sat.rate;
     let half = h * 0.5;
     let k1 = derivative(m, x, u);

@@ -15,6 +15,7 @@
 //   because lavapipe inlines uniforms that sit at a constant offset and feed a branch or a loop,
 //   and recompiles the shader whenever they change (every `params` load has a run-time offset,
 //   so it has none to inline);
+// - no sample's inputs are stored: the weighted sums replay the few that carry weight;
 // - the weighted sums use no barriers.
 // Assembled by src/mppi/gpu.rs from the `params` declaration and the `OWN_PATH_CAPACITY` const
 // it writes, this file, model.wgsl, noise.wgsl, gate_geometry.wgsl, feasibility.wgsl and the
@@ -55,15 +56,15 @@ override WEIGHT_CUTOFF: f32;
 // Binding 1, `params` (array<vec4f>, uniform where it fits, else storage): the nominal input
 // sequence (K rotor-rate vectors, then the auxiliary input's K values in `.x`), the feasibility
 // parameters from word 8K, then the objective's from word `it.objective_offset`.
-// Per-sample total cost [m], then the auxiliary input of every sample: [M + m * K + k].
+// Per-sample total cost [m].
 @group(0) @binding(2) var<storage, read_write> costs: array<f32>;
-// Inputs that acted, sample-major: [m * K + k] (a thread's steps of the reduction are adjacent).
+// Inputs that acted, sample-major: [m * K + k]; written by `store_inputs` only, on request.
 @group(0) @binding(3) var<storage, read_write> inputs: array<vec4f>;
 // Sampled positions, sample-major: [m * (K + 1) + k] (xyz, w = 1); the renderer's vertex buffer,
 // written when STORE_PATHS or !OWN_PATH.
 @group(0) @binding(4) var<storage, read_write> paths: array<vec4f>;
-// Reduction scratch: [0] minimum cost, then per chunk (sum w, sum w², K weighted inputs as 4K
-// words, K weighted auxiliary inputs).
+// Reduction scratch: [0] minimum cost, then per chunk of REDUCE_CHUNK samples (sum w, sum w², K
+// weighted inputs as 4K words, K weighted auxiliary inputs).
 @group(0) @binding(5) var<storage, read_write> scratch: array<f32>;
 // Read back: K new nominal inputs, then (minimum cost, effective sample size, sum of weights),
 // then the K new auxiliary nominal values in `.x`.
@@ -119,7 +120,7 @@ fn path_position(k: u32) -> vec3f {
 const COST_INFINITE: f32 = 1e30;
 // `AUX_NOISE_KEY` of src/mppi/mod.rs: the auxiliary input's noise stream.
 const AUX_NOISE_KEY: u32 = 0x80000000u;
-// Threads of the minimum's workgroup; samples per partial sum.
+// Threads of the minimum's workgroup; samples per partial sum (per thread of reduce_partial).
 const REDUCE_WG: u32 = 256u;
 const REDUCE_CHUNK: u32 = 64u;
 
@@ -154,7 +155,61 @@ fn load_objective_frame(base: u32) -> Frame {
     return load_frame(objective_base + base);
 }
 
-// One thread per sample: draw its inputs around the nominal, roll it out, cost it.
+// What a thread needs to draw any sample's inputs, read from the iteration block once (each
+// storage load is a loop over the lanes on lavapipe).
+struct Sampling {
+    collective: f32,
+    roll: vec4f,
+    pitch: vec4f,
+    yaw: vec4f,
+    seed: u32,
+    iteration: u32,
+    hold: u32,
+    aux: vec4f,
+}
+
+fn load_sampling() -> Sampling {
+    let s = it.sigma;
+    return Sampling(s.x, s.y * MIX_ROLL, s.z * MIX_PITCH, s.w * MIX_YAW, it.seed, it.iteration, it.hold_steps, it.aux);
+}
+
+// Sample m's draws at horizon step k, from noise draw `noise_step`: the rotor rates before
+// saturation, and the auxiliary input clamped to its range. Sample 0 is the nominal itself.
+// The rollout and the replays of the reductions draw through this one function, so they agree.
+struct Draw {
+    rates: vec4f,
+    aux: f32,
+}
+
+fn draw(s: Sampling, m: u32, k: u32, noise_step: u32) -> Draw {
+    var u = nominal_input(k);
+    var e = 0.0;
+    if HAS_AUX {
+        e = nominal_aux(k);
+    }
+    if m != 0u {
+        let n = normals(s.seed, s.iteration, m, noise_step);
+        u = u + (vec4f(n.x * s.collective) + n.y * s.roll + n.z * s.pitch + n.w * s.yaw);
+        if HAS_AUX {
+            e += normals(s.seed, s.iteration ^ AUX_NOISE_KEY, m, noise_step).x * s.aux.x;
+        }
+    }
+    if HAS_AUX {
+        e = clamp(e, s.aux.y, s.aux.z);
+    }
+    return Draw(u, e);
+}
+
+// Which noise draw a step uses: each is held for `hold` steps. Counted rather than divided (a
+// vector integer division is eight scalar ones on a CPU adapter): (draw, steps it was held).
+fn next_noise_step(clock: vec2u, hold: u32) -> vec2u {
+    let held = clock.y + 1u;
+    return select(vec2u(clock.x, held), vec2u(clock.x + 1u, 0u), held == hold);
+}
+
+// One thread per sample: draw its inputs around the nominal, roll it out, cost it. Only the
+// cost is stored: the reductions replay the inputs of the few samples that carry weight
+// (storing every sample's on lavapipe cost a sixth of the rollout).
 @compute @workgroup_size(64)
 fn rollout(@builtin(global_invocation_id) gid: vec3u) {
     let m = gid.x;
@@ -162,57 +217,50 @@ fn rollout(@builtin(global_invocation_id) gid: vec3u) {
         return;
     }
     let h = it.dt;
-    let s = it.sigma;
-    let mix_roll = s.y * MIX_ROLL;
-    let mix_pitch = s.z * MIX_PITCH;
-    let mix_yaw = s.w * MIX_YAW;
     let model = it.model;
     let horizon = it.horizon;
-    let samples = it.samples;
-    let seed = it.seed;
-    let iteration = it.iteration;
-    let hold = it.hold_steps;
-    let aux = it.aux;
     load_offsets();
+    let sampling = load_sampling();
     var x = State(it.x0_p.xyz, it.x0_v.xyz, it.x0_q, it.x0_w.xyz, it.x0_t);
     var objective = objective_start(x);
     var feasibility = feasibility_start(x);
     path_base = m * (horizon + 1u);
     record_position(0u, x.p);
-    // k / hold, counted: a vector integer division is eight scalar ones on a CPU adapter.
-    var noise_step = 0u;
-    var held = 0u;
+    var clock = vec2u(0u);
     for (var k = 0u; k < horizon; k++) {
-        var u = nominal_input(k);
-        if m != 0u { // sample 0 is the nominal itself
-            let n = normals(seed, iteration, m, noise_step);
-            let noise = vec4f(n.x * s.x) + n.y * mix_roll + n.z * mix_pitch + n.w * mix_yaw;
-            u = u + noise;
-        }
-        var e = 0.0;
-        if HAS_AUX {
-            e = nominal_aux(k);
-            if m != 0u {
-                e += normals(seed, iteration ^ AUX_NOISE_KEY, m, noise_step).x * aux.x;
-            }
-            e = clamp(e, aux.y, aux.z);
-            costs[samples + m * horizon + k] = e;
-        }
-        let step = rk4_step(model, x, u, h);
+        let d = draw(sampling, m, k, clock.x);
+        let step = rk4_step(model, x, d.rates, h);
         x = step.next;
-        inputs[m * horizon + k] = step.acted;
         record_position(k + 1u, x.p);
         feasibility_step(&feasibility, x);
-        objective_step(&objective, k + 1u, x, step.acted, e);
-        held += 1u;
-        if held == hold {
-            held = 0u;
-            noise_step += 1u;
-        }
+        objective_step(&objective, k + 1u, x, step.acted, d.aux);
+        clock = next_noise_step(clock, sampling.hold);
     }
     let cost = feasibility_cost(feasibility, horizon) + objective_cost(objective, horizon);
     // NaN fails the comparison too, so it also becomes "infinite".
     costs[m] = select(COST_INFINITE, cost, cost < COST_INFINITE);
+}
+
+// Replays sample m's inputs step by step without its rollout: the rates that acted depend only
+// on the draws and the thrusts, which the rates themselves integrate (exactly, as in rk4_step).
+struct Replay {
+    sample: u32,
+    thrusts: vec4f,
+    clock: vec2u,
+}
+
+fn replay_start(m: u32) -> Replay {
+    return Replay(m, it.x0_t, vec2u(0u));
+}
+
+// Step k of the replay: the rotor rates that acted (as rk4_step's `acted`) and the auxiliary
+// input.
+fn replay_step(r: ptr<function, Replay>, s: Sampling, model: Model, h: f32, k: u32) -> Draw {
+    let d = draw(s, (*r).sample, k, (*r).clock.x);
+    let sat = saturate_input(model, (*r).thrusts, d.rates, h);
+    (*r).thrusts = sat.reached;
+    (*r).clock = next_noise_step((*r).clock, s.hold);
+    return Draw(sat.rate, d.aux);
 }
 
 var<workgroup> shared_min: array<f32, REDUCE_WG>;
@@ -237,7 +285,7 @@ fn reduce_min(@builtin(local_invocation_index) t: u32) {
     }
 }
 
-// Words of one workgroup's partial sums in `scratch`: Σw, Σw², K weighted inputs, K weighted
+// Words of one chunk's partial sums in `scratch`: Σw, Σw², K weighted inputs, K weighted
 // auxiliary inputs.
 fn partial_words() -> u32 {
     return 2u + 5u * it.horizon;
@@ -252,75 +300,100 @@ fn carries_weight(cost: f32, lowest: f32, inv_lambda: f32) -> bool {
     return cost < COST_INFINITE && (cost - lowest) * inv_lambda < WEIGHT_CUTOFF;
 }
 
-// One workgroup per REDUCE_CHUNK samples: thread k sums step k's inputs weighted by
-// exp(-(c - min)/λ) over the chunk's samples within the cutoff, in sample order; the thread of
-// step 0 also sums w and w². The samples beyond the cutoff (nearly all) are skipped by a loop,
-// which lavapipe leaves once no lane goes on (it would run a branch's body, masked).
+// One thread per REDUCE_CHUNK samples: sums the inputs of the chunk's samples within the cutoff,
+// weighted by exp(-(c - min)/λ), in sample order, replaying each such sample's inputs; and w,
+// w². The samples beyond the cutoff (nearly all) are skipped by a loop, which lavapipe leaves
+// once no lane goes on (it would run a branch's body, masked).
 // No barriers and no shared memory: on lavapipe a barrier costs more than this whole kernel.
 @compute @workgroup_size(64)
-fn reduce_partial(@builtin(workgroup_id) wg: vec3u, @builtin(local_invocation_index) t: u32) {
-    let first = wg.x * REDUCE_CHUNK;
+fn reduce_partial(@builtin(global_invocation_id) gid: vec3u) {
     let samples = it.samples;
+    let first = gid.x * REDUCE_CHUNK;
+    if first >= samples {
+        return;
+    }
+    load_offsets();
+    let sampling = load_sampling();
+    let model = it.model;
+    let h = it.dt;
     let count = min(REDUCE_CHUNK, samples - first);
     let lowest = scratch[0];
     let inv_lambda = it.inv_lambda;
-    let base = 1u + wg.x * partial_words();
     let horizon = it.horizon;
-    for (var k = t; k < horizon; k += 64u) {
-        var acc = vec4f(0.0);
-        var acc_aux = 0.0;
-        var sum = 0.0;
-        var sum_sq = 0.0;
-        for (var j = 0u; j < count; j++) {
-            while j < count && !carries_weight(costs[first + j], lowest, inv_lambda) {
-                j++;
-            }
-            if j == count {
-                break;
-            }
-            let w = weight(costs[first + j], lowest, inv_lambda);
-            acc += w * inputs[(first + j) * horizon + k];
+    let words = partial_words();
+    let base = 1u + gid.x * words;
+    for (var i = 2u; i < words; i++) {
+        scratch[base + i] = 0.0;
+    }
+    var sum = 0.0;
+    var sum_sq = 0.0;
+    for (var j = 0u; j < count; j++) {
+        while j < count && !carries_weight(costs[first + j], lowest, inv_lambda) {
+            j++;
+        }
+        if j == count {
+            break;
+        }
+        let w = weight(costs[first + j], lowest, inv_lambda);
+        sum += w;
+        sum_sq += w * w;
+        var replay = replay_start(first + j);
+        for (var k = 0u; k < horizon; k++) {
+            let d = replay_step(&replay, sampling, model, h, k);
+            let at = base + 2u + 4u * k;
+            scratch[at] += w * d.rates.x;
+            scratch[at + 1u] += w * d.rates.y;
+            scratch[at + 2u] += w * d.rates.z;
+            scratch[at + 3u] += w * d.rates.w;
             if HAS_AUX {
-                acc_aux += w * costs[samples + (first + j) * horizon + k];
+                scratch[base + 2u + 4u * horizon + k] += w * d.aux;
             }
-            sum += w;
-            sum_sq += w * w;
         }
-        if HAS_AUX {
-            scratch[base + 2u + 4u * horizon + k] = acc_aux;
-        }
-        scratch[base + 2u + 4u * k] = acc.x;
-        scratch[base + 3u + 4u * k] = acc.y;
-        scratch[base + 4u + 4u * k] = acc.z;
-        scratch[base + 5u + 4u * k] = acc.w;
-        if k == 0u {
-            scratch[base] = sum;
-            scratch[base + 1u] = sum_sq;
-        }
+    }
+    scratch[base] = sum;
+    scratch[base + 1u] = sum_sq;
+}
+
+// One thread per sample: its acted inputs into `inputs` (sample-major, [m * K + k]), for a host
+// that asks for the samples (recording, tests); not part of an iteration.
+@compute @workgroup_size(64)
+fn store_inputs(@builtin(global_invocation_id) gid: vec3u) {
+    let m = gid.x;
+    if m >= it.samples {
+        return;
+    }
+    load_offsets();
+    let sampling = load_sampling();
+    let model = it.model;
+    let h = it.dt;
+    let horizon = it.horizon;
+    var replay = replay_start(m);
+    for (var k = 0u; k < horizon; k++) {
+        inputs[m * horizon + k] = replay_step(&replay, sampling, model, h, k).rates;
     }
 }
 
-// One workgroup: adds the partial sums in workgroup order and writes the new nominal and the
+// One workgroup: adds the partial sums in chunk order and writes the new nominal and the
 // diagnostics. If no sample has a finite cost the nominal is kept.
 @compute @workgroup_size(64)
 fn reduce_final(@builtin(local_invocation_index) t: u32) {
     load_offsets();
-    let groups = (it.samples + REDUCE_CHUNK - 1u) / REDUCE_CHUNK;
+    let chunks = (it.samples + REDUCE_CHUNK - 1u) / REDUCE_CHUNK;
     let words = partial_words();
     var sum = 0.0;
-    for (var g = 0u; g < groups; g++) {
+    for (var g = 0u; g < chunks; g++) {
         sum += scratch[1u + g * words];
     }
     for (var k = t; k < it.horizon; k += 64u) {
         var acc = vec4f(0.0);
-        for (var g = 0u; g < groups; g++) {
+        for (var g = 0u; g < chunks; g++) {
             let base = 1u + g * words + 2u + 4u * k;
             acc += vec4f(scratch[base], scratch[base + 1u], scratch[base + 2u], scratch[base + 3u]);
         }
         result[k] = select(nominal_input(k), acc / sum, sum > 0.0);
         if HAS_AUX {
             var acc_aux = 0.0;
-            for (var g = 0u; g < groups; g++) {
+            for (var g = 0u; g < chunks; g++) {
                 acc_aux += scratch[1u + g * words + 2u + 4u * it.horizon + k];
             }
             result[it.horizon + 1u + k] = vec4f(select(nominal_aux(k), acc_aux / sum, sum > 0.0), 0.0, 0.0, 0.0);
@@ -328,7 +401,7 @@ fn reduce_final(@builtin(local_invocation_index) t: u32) {
     }
     if t == 0u {
         var sum_sq = 0.0;
-        for (var g = 0u; g < groups; g++) {
+        for (var g = 0u; g < chunks; g++) {
             sum_sq += scratch[2u + g * words];
         }
         let ess = select(0.0, sum * sum / sum_sq, sum_sq > 0.0);

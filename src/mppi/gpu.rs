@@ -3,7 +3,9 @@
 //! Per iteration the host writes the iteration block (start state, model, noise keys) and one
 //! parameter block (the nominal sequence, then the cost parameters), records four dispatches
 //! (rollout, minimum, partial sums, final average) and a copy of the result into a mappable
-//! buffer, submits once and waits once.
+//! buffer, submits once and waits once. The rollouts store only their costs: the partial sums
+//! replay the inputs of the samples that carry weight, and a fifth kernel replays every sample's
+//! when the host asks for them ([`Backend::samples`]).
 //! Only the new nominal (K × 4) and three diagnostics come back; for a renderer on the same
 //! device ([`SampledPaths::Drawn`]) the sampled paths stay on the GPU in a `STORAGE | VERTEX`
 //! buffer that it draws directly.
@@ -20,10 +22,13 @@ use crate::mppi::MppiParams;
 use crate::objective::Objective;
 use crate::render::FanSource;
 
-/// Threads per workgroup of the rollout kernel (`@workgroup_size` in `shaders/mppi.wgsl`).
+/// Threads per workgroup of the kernels with a thread per sample, the rollout and the input
+/// replay (`@workgroup_size` in `shaders/mppi.wgsl`).
 const ROLLOUT_WG: u32 = 64;
-/// Samples per partial sum (`REDUCE_CHUNK` in `shaders/mppi.wgsl`).
+/// Samples per partial sum (`REDUCE_CHUNK` in `shaders/mppi.wgsl`), one thread each.
 const REDUCE_CHUNK: u32 = 64;
+/// Threads per workgroup of the partial sums, a thread per chunk.
+const REDUCE_PARTIAL_WG: u32 = 64;
 
 /// The positions a rollout can keep to itself (`OWN_PATH_CAPACITY`, declared in the kernels'
 /// source from this value).
@@ -160,6 +165,8 @@ struct Kernels {
     layout: wgpu::BindGroupLayout,
     /// Rollout, minimum, partial sums, final average.
     pipelines: [wgpu::ComputePipeline; 4],
+    /// Every sample's acted inputs into `inputs`, on request.
+    store_inputs: wgpu::ComputePipeline,
     config: KernelConfig,
 }
 
@@ -213,8 +220,21 @@ impl Kernels {
             ("WEIGHT_CUTOFF", super::WEIGHT_CUTOFF),
         ];
         let label = format!("mppi kernels with the {objective} objective");
-        let pipelines = ctx.compile(&label, &source, |module| {
-            ["rollout", "reduce_min", "reduce_partial", "reduce_final"].map(|entry| {
+        let [
+            rollout,
+            reduce_min,
+            reduce_partial,
+            reduce_final,
+            store_inputs,
+        ] = ctx.compile(&label, &source, |module| {
+            [
+                "rollout",
+                "reduce_min",
+                "reduce_partial",
+                "reduce_final",
+                "store_inputs",
+            ]
+            .map(|entry| {
                 device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
                     label: Some(entry),
                     layout: Some(&pipeline_layout),
@@ -230,7 +250,8 @@ impl Kernels {
         })?;
         Ok(Self {
             layout,
-            pipelines,
+            pipelines: [rollout, reduce_min, reduce_partial, reduce_final],
+            store_inputs,
             config,
         })
     }
@@ -430,8 +451,13 @@ impl GpuBackend {
         }
     }
 
-    /// Copies `buffer` (`COPY_SRC`) into a fresh mappable buffer and reads it.
-    fn read_buffer(&self, buffer: &wgpu::Buffer) -> Result<Vec<u8>, GpuError> {
+    /// Copies `buffer` (`COPY_SRC`) into a fresh mappable buffer and reads it, after running
+    /// `writer` (a kernel with a thread per sample that fills it) if there is one.
+    fn read_buffer(
+        &self,
+        buffer: &wgpu::Buffer,
+        writer: Option<&wgpu::ComputePipeline>,
+    ) -> Result<Vec<u8>, GpuError> {
         let device = &self.ctx.device;
         let staging = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("mppi samples readback"),
@@ -442,6 +468,11 @@ impl GpuBackend {
         let mut encoder = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
             label: Some("mppi samples readback"),
         });
+        if let Some(pipeline) = writer {
+            let mut pass = begin_pass(&mut encoder, &self.bind_group, None);
+            pass.set_pipeline(pipeline);
+            pass.dispatch_workgroups(self.samples.div_ceil(ROLLOUT_WG), 1, 1);
+        }
         encoder.copy_buffer_to_buffer(buffer, 0, &staging, 0, buffer.size());
         let submission = self.ctx.queue.submit([encoder.finish()]);
         self.ctx.read(&staging, submission)
@@ -515,11 +546,8 @@ impl Buffers {
             params,
             binding,
             params_words,
-            costs: storage(
-                "mppi costs and auxiliary inputs",
-                (m + m * k) * 4,
-                U::COPY_SRC,
-            ),
+            costs: storage("mppi costs", m * 4, U::COPY_SRC),
+            // Written only when the host asks for the samples.
             inputs: storage("mppi sampled inputs", m * k * vec4, U::COPY_SRC),
             // Unread without a renderer while the rollouts keep their paths to themselves.
             paths: storage(
@@ -653,7 +681,9 @@ impl Backend for GpuBackend {
         let groups = [
             self.samples.div_ceil(ROLLOUT_WG),
             1,
-            self.samples.div_ceil(REDUCE_CHUNK),
+            self.samples
+                .div_ceil(REDUCE_CHUNK)
+                .div_ceil(REDUCE_PARTIAL_WG),
             1,
         ];
         let dispatches = self.kernels.pipelines.iter().zip(groups);
@@ -744,8 +774,9 @@ impl Backend for GpuBackend {
     }
 
     fn samples(&mut self, samples: usize, horizon: usize) -> Result<Samples, GpuError> {
-        let costs_bytes = self.read_buffer(&self.buffers.costs)?;
-        let inputs_bytes = self.read_buffer(&self.buffers.inputs)?;
+        let costs_bytes = self.read_buffer(&self.buffers.costs, None)?;
+        let inputs_bytes =
+            self.read_buffer(&self.buffers.inputs, Some(&self.kernels.store_inputs))?;
         let costs: &[f32] = bytemuck::cast_slice(&costs_bytes);
         let inputs: &[Input<f32>] = bytemuck::cast_slice(&inputs_bytes);
         let samples = samples.min(self.samples as usize);
