@@ -12,32 +12,34 @@
 const GP_GATES: u32 = 0u;
 const GP_PASSED: u32 = 1u;
 const GP_PREVIOUS: u32 = 2u;
-const GP_LINEAR: u32 = 3u;
-const GP_LINEAR_WEIGHT: u32 = 4u;
-const GP_Q_NEAR: u32 = 5u;
-const GP_NEAR_RADIUS: u32 = 6u;
-const GP_LATERAL: u32 = 7u;
-const GP_CENTER_WEIGHT: u32 = 8u;
-const GP_MISS_PENALTY: u32 = 9u;
-const GP_MISS_RADIUS: u32 = 10u;
-const GP_DETOUR: u32 = 11u;
-const GP_CLEARANCE: u32 = 12u;
-const GP_FREE_RADIUS: u32 = 13u;
+const GP_LINEAR_WEIGHT: u32 = 3u;
+const GP_Q_NEAR: u32 = 4u;
+const GP_NEAR_RADIUS: u32 = 5u;
+const GP_CENTER_WEIGHT: u32 = 6u;
+const GP_MISS_PENALTY: u32 = 7u;
+const GP_MISS_RADIUS: u32 = 8u;
+const GP_CLEARANCE: u32 = 9u;
+const GP_FREE_RADIUS: u32 = 10u;
 const GP_FRAMES: u32 = 16u;
+
+// The modes, as pipeline constants (`GateProgress::gpu_constants`): lavapipe runs both sides of
+// every branch, so a run-time switch would cost every step the arithmetic of the mode not chosen.
+// Linear progress (else squared distance), the lateral Q_near (else the distance form), progress
+// around the frame for states behind the gate (else the straight distance).
+override GP_LINEAR: bool;
+override GP_LATERAL: bool;
+override GP_DETOUR: bool;
 
 // The scalar parameters, loaded once per sample (buffer loads are slow on lavapipe).
 struct GpParams {
     gates: u32,
     previous: u32,
-    linear: bool,
     linear_weight: f32,
     q_near: f32,
     near_radius: f32,
-    lateral: bool,
     center_weight: f32,
     miss_penalty: f32,
     miss_radius: f32,
-    detour: bool,
     clearance: f32,
     free_radius: f32,
 }
@@ -46,50 +48,57 @@ fn gp_params() -> GpParams {
     return GpParams(
         u32(objective_param(GP_GATES)),
         u32(objective_param(GP_PREVIOUS)),
-        objective_param(GP_LINEAR) != 0.0,
         objective_param(GP_LINEAR_WEIGHT),
         objective_param(GP_Q_NEAR),
         objective_param(GP_NEAR_RADIUS),
-        objective_param(GP_LATERAL) != 0.0,
         objective_param(GP_CENTER_WEIGHT),
         objective_param(GP_MISS_PENALTY),
         objective_param(GP_MISS_RADIUS),
-        objective_param(GP_DETOUR) != 0.0,
         objective_param(GP_CLEARANCE),
         objective_param(GP_FREE_RADIUS),
     );
 }
 
-// Frames after the start target that a rollout holds, so that passing them loads nothing (a
-// frame load per lane costs lavapipe a sixth of the rollout). A further pass is rare (three
-// gates in one horizon); `objective_cost` then replays the sample from its stored positions with
-// the same arithmetic and a frame load per pass.
+// The gate objective needs only positions, so it runs after the rollout, over the positions
+// the rollout kept (`path_position`); the step loop carries nothing for it. Its steps are of
+// two kinds: those that stay on one side of the target's plane (progress and Q_near only) and
+// the few that change side (pass, miss, switch). A loop over the first kind stops at the second,
+// so each sample classifies its crossings only: lavapipe leaves a loop once no lane goes on,
+// while it would run a per-step branch's body, masked, at every step.
 struct ObjectiveCarry {
-    p: GpParams,
     start: u32, // gates the quadrotor has passed
+}
+
+// The progress bookkeeping of one sample.
+struct Progress {
+    p: GpParams,
     passes: u32,
-    frame: Frame, // the target
-    next: Frame,  // the gate after the start target
-    after: Frame, // and the one after that
+    frame: Frame,     // the target
+    following: Frame, // the gate after it
+    handover: f32,    // what a switch away from the target charges (`GateProgress::handover`)
     a: vec3f,
     sa: f32,
     potential_a: f32,
     cost: f32,
-    replay: bool,
 }
 
 fn gp_frame(gp: GpParams, passes: u32) -> Frame {
     return load_objective_frame(GP_FRAMES + (passes % gp.gates) * FRAME_WORDS);
 }
 
+// The handovers follow the frames, one word per gate, padded to a multiple of four.
+fn gp_handover(gp: GpParams, passes: u32) -> f32 {
+    return objective_param(GP_FRAMES + gp.gates * FRAME_WORDS + passes % gp.gates);
+}
+
 fn gp_potential(gp: GpParams, f: Frame, p: vec3f) -> f32 {
     var d: f32;
-    if gp.detour {
+    if GP_DETOUR {
         d = distance_from_front(f, p, gp.clearance);
     } else {
         d = distance(p, f.center);
     }
-    if gp.linear {
+    if GP_LINEAR {
         return gp.linear_weight * d;
     }
     return d * d;
@@ -103,7 +112,7 @@ fn gp_near_cost(gp: GpParams, f: Frame, p: vec3f) -> f32 {
     if q_near == 0.0 || d2 >= r * r {
         return 0.0;
     }
-    if !gp.lateral {
+    if !GP_LATERAL {
         return q_near * d2;
     }
     let axial = dot(f.normal, d);
@@ -120,79 +129,84 @@ fn gp_registers(gp: GpParams, f: Frame, k: u32) -> bool {
     if n == 0u {
         return true;
     }
-    let base = GP_FRAMES + gp.gates * FRAME_WORDS + min(k, n - 1u) * 4u;
+    let handovers = (gp.gates + 3u) & ~3u;
+    let base = GP_FRAMES + gp.gates * FRAME_WORDS + handovers + min(k, n - 1u) * 4u;
     let previous = vec3f(objective_param(base), objective_param(base + 1u), objective_param(base + 2u));
     return signed_distance(f, previous) < 0.0;
 }
 
-// The carry at position `p` with `passes` gates passed.
-fn gp_carry(gp: GpParams, passes: u32, p: vec3f) -> ObjectiveCarry {
-    let f = gp_frame(gp, passes);
-    return ObjectiveCarry(
-        gp, passes, passes, f, gp_frame(gp, passes + 1u), gp_frame(gp, passes + 2u),
-        p, signed_distance(f, p), gp_potential(gp, f, p), 0.0, false,
-    );
-}
-
 fn objective_start(x0: State) -> ObjectiveCarry {
-    return gp_carry(gp_params(), u32(objective_param(GP_PASSED)), x0.p);
+    return ObjectiveCarry(u32(objective_param(GP_PASSED)));
 }
 
-// The cost of moving from the carry's position to `b` at step k; `following` is the frame that
-// becomes the target if the current one is passed.
-fn gp_advance(c: ptr<function, ObjectiveCarry>, k: u32, b: vec3f, following: Frame) {
-    let gp = (*c).p;
-    let f = (*c).frame;
-    var sb = signed_distance(f, b);
-    var potential_b = gp_potential(gp, f, b);
-    (*c).cost += potential_b - (*c).potential_a + gp_near_cost(gp, f, (*c).a);
-    if ((*c).sa < 0.0) != (sb < 0.0) {
-        let crossing = classify_signed(f, (*c).a, b, (*c).sa, sb);
-        if crossing.kind == CROSS_THROUGH {
-            // Within the free radius (held inside the opening) every pass is alike.
-            let corner2 = corner_radius2(f);
-            let offset2 = max(crossing.offset * crossing.offset, min(gp.free_radius * gp.free_radius, corner2));
-            (*c).cost += gp.center_weight * (offset2 - corner2);
-            if gp_registers(gp, f, k) {
-                (*c).passes += 1u;
-                (*c).frame = following;
-                sb = signed_distance(following, b);
-                potential_b = gp_potential(gp, following, b);
-            }
-        } else if (crossing.kind == CROSS_BESIDE && crossing.offset <= gp.miss_radius)
-            || crossing.kind == CROSS_WRONG_WAY {
-            (*c).cost += gp.miss_penalty;
+fn objective_step(c: ptr<function, ObjectiveCarry>, k: u32, x: State, u: vec4f, aux: f32) {}
+
+// Moves the bookkeeping to `b`, toward `goal` (the target after the step), adding `events`.
+fn gp_move(r: ptr<function, Progress>, goal: Frame, b: vec3f, events: f32) {
+    let potential_b = gp_potential((*r).p, goal, b);
+    (*r).cost += events + (potential_b - (*r).potential_a);
+    (*r).frame = goal;
+    (*r).a = b;
+    (*r).sa = signed_distance(goal, b);
+    (*r).potential_a = potential_b;
+}
+
+// A step to `b` at step k that changes side of the target's plane (`sb` from it).
+fn gp_cross(r: ptr<function, Progress>, k: u32, b: vec3f, sb: f32) {
+    let gp = (*r).p;
+    let f = (*r).frame;
+    var events = gp_near_cost(gp, f, (*r).a);
+    var goal = f;
+    let crossing = classify_signed(f, (*r).a, b, (*r).sa, sb);
+    if crossing.kind == CROSS_THROUGH {
+        // Within the free radius (held inside the opening) every pass is alike.
+        let corner2 = corner_radius2(f);
+        let offset2 = max(crossing.offset * crossing.offset, min(gp.free_radius * gp.free_radius, corner2));
+        events += gp.center_weight * (offset2 - corner2);
+        if gp_registers(gp, f, k) {
+            events += (*r).handover;
+            goal = (*r).following;
+            (*r).passes += 1u;
+            (*r).following = gp_frame(gp, (*r).passes + 1u);
+            (*r).handover = gp_handover(gp, (*r).passes);
         }
+    } else if (crossing.kind == CROSS_BESIDE && crossing.offset <= gp.miss_radius)
+        || crossing.kind == CROSS_WRONG_WAY {
+        events += gp.miss_penalty;
     }
-    (*c).a = b;
-    (*c).sa = sb;
-    (*c).potential_a = potential_b;
-}
-
-fn objective_step(c: ptr<function, ObjectiveCarry>, k: u32, x: State, u: vec4f, aux: f32) {
-    // Passes alternate between the two held frames, which is exact for one or two gates and for
-    // the first two passes on any track.
-    var following = (*c).after;
-    if (((*c).passes - (*c).start) & 1u) == 0u {
-        following = (*c).next;
-    }
-    gp_advance(c, k, x.p, following);
-    // A third pass on a track of three or more gates took `next` instead of the gate beyond.
-    (*c).replay = (*c).replay || ((*c).passes - (*c).start > 2u && (*c).p.gates > 2u);
+    gp_move(r, goal, b, events);
 }
 
 fn objective_cost(c: ObjectiveCarry, steps: u32) -> f32 {
-    if !c.replay {
-        return c.cost;
-    }
-    var r = gp_carry(c.p, c.start, path_position(0u));
-    var following = r.next;
-    for (var k = 1u; k <= steps; k++) {
-        let passes = r.passes;
-        gp_advance(&r, k, path_position(k), following);
-        if r.passes != passes {
-            following = gp_frame(r.p, r.passes + 1u);
+    let gp = gp_params();
+    let a = path_position(0u);
+    let f = gp_frame(gp, c.start);
+    var r = Progress(
+        gp, c.start, f, gp_frame(gp, c.start + 1u), gp_handover(gp, c.start),
+        a, signed_distance(f, a), gp_potential(gp, f, a), 0.0,
+    );
+    var k = 1u;
+    loop {
+        // The steps on one side of the target's plane, up to the next change of side.
+        var b = vec3f(0.0);
+        var sb = 0.0;
+        loop {
+            if k > steps {
+                break;
+            }
+            b = path_position(k);
+            sb = signed_distance(r.frame, b);
+            if (r.sa < 0.0) != (sb < 0.0) {
+                break;
+            }
+            gp_move(&r, r.frame, b, gp_near_cost(gp, r.frame, r.a));
+            k++;
         }
+        if k > steps {
+            break;
+        }
+        gp_cross(&r, k, b, sb);
+        k++;
     }
     return r.cost;
 }

@@ -13,8 +13,8 @@ use mppi_racing::mppi::{
     Backend, CpuBackend, GpuBackend, Mppi, MppiParams, SampledPaths, benchmark_state,
 };
 use mppi_racing::objective::{
-    Contouring, ContouringParams, GateProgress, GateProgressParams, Objective, Rollout,
-    StepContext, Tracking, TrackingParams,
+    Contouring, ContouringParams, GateProgress, GateProgressParams, Objective, ProgressMeasure,
+    QNearMode, Rollout, StepContext, Tracking, TrackingParams,
 };
 use mppi_racing::reference::Trajectory;
 use mppi_racing::sim::{self, SimConfig};
@@ -254,6 +254,23 @@ fn costs_and_update_agree_with_the_cpu_through_a_gate() {
     // rule, Q_near and the frame checks all act.
     let track = Track::resolve("circle").unwrap();
     assert_parity(&track, &approaching(&track, 2, 1.5, 6.0), gate_objective);
+}
+
+#[test]
+fn costs_and_update_agree_with_the_cpu_in_the_papers_gate_modes() {
+    // The modes are pipeline constants of the GPU kernels: squared progress (paper eq. 7),
+    // Q_near on the distance, and no detour behind the gate are compiled in instead.
+    let track = Track::resolve("circle").unwrap();
+    let papers = |track: &Track| -> Box<dyn Objective> {
+        let params = GateProgressParams {
+            progress: ProgressMeasure::Squared,
+            q_near_mode: QNearMode::Distance,
+            detour_behind: false,
+            ..GateProgressParams::default()
+        };
+        Box::new(GateProgress::new(params, track.frames()))
+    };
+    assert_parity(&track, &approaching(&track, 2, 1.5, 6.0), papers);
 }
 
 #[test]

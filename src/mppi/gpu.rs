@@ -133,10 +133,12 @@ impl ParamsBinding {
 
 /// What the kernels are compiled for, as pipeline constants of `shaders/mppi.wgsl`, so that they
 /// carry no code for what they never run (lavapipe executes both sides of every branch).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq)]
 struct KernelConfig {
     /// The objective samples an auxiliary input (`HAS_AUX`).
     has_aux: bool,
+    /// The objective twin's own pipeline constants ([`Objective::gpu_constants`]).
+    objective_constants: Vec<(&'static str, f64)>,
     /// The model has drag (`HAS_DRAG`).
     has_drag: bool,
     /// Whether a renderer reads the sampled positions (`STORE_PATHS`).
@@ -155,7 +157,7 @@ impl KernelConfig {
     }
 
     /// Whether the `paths` buffer must hold every sample's positions.
-    fn writes_paths(self) -> bool {
+    fn writes_paths(&self) -> bool {
         self.paths == SampledPaths::Drawn || !self.own_path
     }
 }
@@ -212,13 +214,16 @@ impl Kernels {
             .collect::<Vec<_>>()
             .join("\n");
         let flag = |on: bool| f64::from(u8::from(on));
-        let constants = [
+        let constants: Vec<(&str, f64)> = [
             ("HAS_AUX", flag(config.has_aux)),
             ("HAS_DRAG", flag(config.has_drag)),
             ("STORE_PATHS", flag(config.paths == SampledPaths::Drawn)),
             ("OWN_PATH", flag(config.own_path)),
             ("WEIGHT_CUTOFF", super::WEIGHT_CUTOFF),
-        ];
+        ]
+        .into_iter()
+        .chain(config.objective_constants.iter().copied())
+        .collect();
         let label = format!("mppi kernels with the {objective} objective");
         let [
             rollout,
@@ -362,13 +367,14 @@ impl GpuBackend {
         };
         let config = KernelConfig {
             has_aux: objective.aux_input().is_some(),
+            objective_constants: objective.gpu_constants(),
             has_drag: quad.constants::<f32>().drag.is_some(),
             paths,
             own_path: false,
         }
         .for_horizon(horizon);
+        let buffers = Buffers::new(&ctx, samples, horizon, binding, 0, &config, &limits)?;
         let kernels = Kernels::build(&ctx, objective.name(), twin, binding, config)?;
-        let buffers = Buffers::new(&ctx, samples, horizon, binding, 0, config, &limits)?;
         let bind_group = bind(&ctx, &kernels.layout, &buffers);
         Ok(Self {
             objective: objective.name(),
@@ -412,9 +418,15 @@ impl GpuBackend {
     }
 
     /// Makes the kernels and buffers ready for a parameter block of `words` and an objective
-    /// with (`has_aux`) or without an auxiliary input: rare rebuilds, e.g. a storage block once
-    /// a long horizon outgrows the uniform binding (kept from then on, so it never alternates).
-    fn prepare(&mut self, words: usize, has_aux: bool) -> Result<(), GpuError> {
+    /// with (`has_aux`) or without an auxiliary input and with `objective_constants`: rare
+    /// rebuilds, e.g. a storage block once a long horizon outgrows the uniform binding (kept from
+    /// then on, so it never alternates), or a retuned mode of the objective.
+    fn prepare(
+        &mut self,
+        words: usize,
+        has_aux: bool,
+        objective_constants: Vec<(&'static str, f64)>,
+    ) -> Result<(), GpuError> {
         let binding = if self.buffers.binding.holds(words) {
             self.buffers.binding
         } else {
@@ -422,7 +434,8 @@ impl GpuBackend {
         };
         let config = KernelConfig {
             has_aux,
-            ..self.kernels.config
+            objective_constants,
+            ..self.kernels.config.clone()
         };
         let rebuild = binding != self.buffers.binding || config != self.kernels.config;
         let regrow = binding != self.buffers.binding || words > self.buffers.params_words;
@@ -504,7 +517,7 @@ impl Buffers {
         horizon: u32,
         binding: ParamsBinding,
         params_words: usize,
-        config: KernelConfig,
+        config: &KernelConfig,
         limits: &wgpu::Limits,
     ) -> Result<Self, GpuError> {
         use wgpu::BufferUsages as U;
@@ -662,7 +675,11 @@ impl Backend for GpuBackend {
         self.words.resize(self.words.len().next_multiple_of(4), 0.0);
         let objective_offset = self.words.len();
         job.objective.gpu_params(&mut self.words);
-        self.prepare(self.words.len(), job.aux.is_some())?;
+        self.prepare(
+            self.words.len(),
+            job.aux.is_some(),
+            job.objective.gpu_constants(),
+        )?;
         let queue = &self.ctx.queue;
         let b = &self.buffers;
         queue.write_buffer(
@@ -742,14 +759,14 @@ impl Backend for GpuBackend {
     fn resize(&mut self, params: &MppiParams) -> Result<(), GpuError> {
         let (samples, horizon) = problem_size(&self.ctx, params)?;
         let limits = self.ctx.device.limits();
-        let config = self.kernels.config.for_horizon(horizon);
+        let config = self.kernels.config.clone().for_horizon(horizon);
         let buffers = Buffers::new(
             &self.ctx,
             samples,
             horizon,
             self.buffers.binding,
             self.buffers.params_words,
-            config,
+            &config,
             &limits,
         )?;
         if config != self.kernels.config {

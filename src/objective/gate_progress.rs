@@ -124,6 +124,8 @@ pub struct GateProgress {
     /// Gates passed so far by the real quadrotor; the target is `passed % gates`.
     passed: usize,
     last_position: Option<DVec3>,
+    /// What a switch from each gate to the next charges ([`GateProgress::handover`]).
+    handovers: Vec<f64>,
     /// Previous nominal trajectory: its start time and positions at its steps.
     previous: Option<(f64, Vec<DVec3>)>,
     /// The previous nominal's positions at this iteration's step times (empty: no rule).
@@ -134,15 +136,42 @@ impl GateProgress {
     /// The objective for a race through `frames`.
     #[must_use]
     pub fn new(params: GateProgressParams, frames: Vec<GateFrame>) -> Self {
-        Self {
+        let mut objective = Self {
             params,
             lane_frames: frames.iter().map(LaneFrame::new).collect(),
             frames,
+            handovers: Vec::new(),
             passed: 0,
             last_position: None,
             previous: None,
             previous_at_steps: Vec::new(),
-        }
+        };
+        objective.handovers = (0..objective.frames.len())
+            .map(|i| objective.handover(i))
+            .collect();
+        objective
+    }
+
+    /// What a rollout's step is charged, beyond its progress, when its target switches from
+    /// gate `i` to the next: the step's cost is `P_next(b) − P_i(a) + handover(i)`, with
+    /// `handover(i) = P_i(c⁺) − P_next(c)` at gate `i`'s centre `c` (`c⁺` just behind it), the
+    /// per-step accounting of a pass through the very centre. Measured at the real crossing
+    /// instead, the handover rewarded passing off-centre (by the progress weight per metre:
+    /// behind the gate `P_i` leads around the frame) and far from the next gate, whatever the
+    /// line to it; as a constant it leaves where a pass goes through the opening to the pass
+    /// reward and to the progress beyond, and each step needs one potential.
+    fn handover(&self, i: usize) -> f64 {
+        let frame = &self.frames[i];
+        let next = &self.lane_frames[(i + 1) % self.frames.len()];
+        // Just behind the centre the way around the frame goes out to its edge and back in.
+        let behind = if self.params.detour_behind {
+            2.0 * (frame.half_w + frame.border + DETOUR_CLEARANCE_M)
+        } else {
+            0.0
+        };
+        let centre = frame.center.to_array().map(|v| Lanes::splat(v as f32));
+        self.potential_of(Lanes::splat(behind as f32)).lane(0) as f64
+            - f64::from(self.potential(next, &centre).lane(0))
     }
 
     /// The same objective for a race that has already passed `passed` gates.
@@ -167,6 +196,12 @@ impl GateProgress {
             let d = frame.offset(p);
             dot(&d, &d).sqrt()
         };
+        self.potential_of(distance)
+    }
+
+    /// The potential of a progress distance.
+    #[inline(always)]
+    fn potential_of(&self, distance: Lanes) -> Lanes {
         match self.params.progress {
             ProgressMeasure::Squared => distance * distance,
             ProgressMeasure::Linear => {
@@ -254,18 +289,13 @@ impl GateProgress {
             self.per_target(&ahead, |f| [f.signed_distance(&a), self.potential(f, &a)]);
         for (k, state) in states.iter().enumerate().skip(1) {
             let b = lane_position(state);
-            let [mut sb, mut potential_b, near_a] = self.per_target(&ahead, |f| {
-                [
-                    f.signed_distance(&b),
-                    self.potential(f, &b),
-                    self.near_cost(f, &a),
-                ]
-            });
-            cost = cost + (potential_b - potential_a) + near_a;
+            let [sb, near_a] =
+                self.per_target(&ahead, |f| [f.signed_distance(&b), self.near_cost(f, &a)]);
             let crossed = sa.lt(zero).bits() ^ sb.lt(zero).bits();
             let mut switched = false;
             for l in (0..LANES).filter(|&l| crossed >> l & 1 == 1) {
-                let frame = self.frame(self.passed + ahead[l]);
+                let gate = (self.passed + ahead[l]) % self.frames.len();
+                let frame = &self.frames[gate];
                 let (pa, pb) = (lane_point(&a, l), lane_point(&b, l));
                 let (sa, sb) = (f64::from(sa.lane(l)), f64::from(sb.lane(l)));
                 match frame.classify_signed(pa, pb, sa, sb) {
@@ -278,6 +308,7 @@ impl GateProgress {
                         events[l] += self.params.center_weight * (offset2 - frame.corner_radius2());
                         if self.registers(frame, k) {
                             ahead[l] += 1;
+                            events[l] += self.handovers[gate];
                             switched = true;
                         }
                     }
@@ -288,11 +319,13 @@ impl GateProgress {
                     Crossing::Beside { .. } | Crossing::Clear | Crossing::Frame => {}
                 }
             }
-            if switched {
-                // From here on the switched lanes measure toward their new target.
-                [sb, potential_b] =
-                    self.per_target(&ahead, |f| [f.signed_distance(&b), self.potential(f, &b)]);
-            }
+            // Toward each lane's target after this step (the switched lanes' new one).
+            let [sb, potential_b] = if switched {
+                self.per_target(&ahead, |f| [f.signed_distance(&b), self.potential(f, &b)])
+            } else {
+                [sb, self.per_target(&ahead, |f| [self.potential(f, &b)])[0]]
+            };
+            cost = cost + (potential_b - potential_a) + near_a;
             (a, sa, potential_a) = (b, sb, potential_b);
         }
         let cost = cost.to_array();
@@ -372,31 +405,41 @@ impl Objective for GateProgress {
         Some(include_str!("../../shaders/gate_progress.wgsl"))
     }
 
+    fn gpu_constants(&self) -> Vec<(&'static str, f64)> {
+        let p = &self.params;
+        let flag = |on: bool| f64::from(u8::from(on));
+        vec![
+            ("GP_LINEAR", flag(p.progress == ProgressMeasure::Linear)),
+            ("GP_LATERAL", flag(p.q_near_mode == QNearMode::Lateral)),
+            ("GP_DETOUR", flag(p.detour_behind)),
+        ]
+    }
+
     fn gpu_params(&self, out: &mut Vec<f32>) {
         let p = &self.params;
-        // The header of shaders/gate_progress.wgsl (GP_* offsets), then the frames, then the
-        // previous nominal's positions (none: the temporal rule does not apply).
+        // The header of shaders/gate_progress.wgsl (GP_* offsets), the frames, their handovers
+        // (padded to four words), then the previous nominal's positions (none: the temporal
+        // rule does not apply).
         let previous = if p.temporal_rule == TemporalRule::Off {
             0
         } else {
             self.previous_at_steps.len()
         };
-        let flag = |b: bool| if b { 1.0 } else { 0.0 };
         let header = [
             self.frames.len() as f64,
             (self.passed % self.frames.len()) as f64,
             previous as f64,
-            flag(p.progress == ProgressMeasure::Linear),
             p.linear_progress_weight,
             p.q_near,
             p.near_threshold_m,
-            flag(p.q_near_mode == QNearMode::Lateral),
             p.center_weight,
             p.miss_penalty,
             p.miss_radius_m,
-            flag(p.detour_behind),
             DETOUR_CLEARANCE_M,
             p.center_free_radius_m,
+            0.0,
+            0.0,
+            0.0,
             0.0,
             0.0,
         ];
@@ -404,6 +447,8 @@ impl Objective for GateProgress {
         for frame in &self.frames {
             frame.push_gpu_words(out);
         }
+        out.extend(self.handovers.iter().map(|&h| h as f32));
+        out.resize(out.len().next_multiple_of(4), 0.0);
         for q in &self.previous_at_steps[..previous] {
             out.extend([q.x as f32, q.y as f32, q.z as f32, 0.0]);
         }
@@ -508,6 +553,23 @@ mod tests {
         let (center, _) = evaluate(&o, &[-1.0, 0.5, 1.0], 0.0);
         let (edge, _) = evaluate(&o, &[-1.0, 0.5, 1.0], 0.7);
         assert!(center < edge);
+    }
+
+    #[test]
+    fn where_a_pass_crosses_the_opening_counts_only_through_the_pass_reward() {
+        // Two rollouts from the same start to the same end, one through the centre and one
+        // 0.2 m off it (inside the free radius): the handover is charged as if both went through
+        // the centre, so they cost the same. Measured at the real crossing, the one off-centre
+        // was cheaper by about the progress weight times the offset.
+        let o = objective(GateProgressParams::default());
+        let (central, passes) = evaluate_at(&o, &[(-1.0, 0.0), (0.4, 0.0), (1.5, 0.0)]);
+        assert_eq!(passes, 1);
+        let (off_centre, passes) = evaluate_at(&o, &[(-1.0, 0.0), (0.4, 0.28), (1.5, 0.0)]);
+        assert_eq!(passes, 1);
+        assert!(
+            (central - off_centre).abs() < 1e-3,
+            "{central} vs {off_centre}"
+        );
     }
 
     #[test]

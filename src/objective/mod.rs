@@ -236,6 +236,13 @@ pub trait Objective: Send + Sync {
         None
     }
 
+    /// The WGSL twin's own pipeline constants (`override`s), by name: its switches between
+    /// modes, so that the kernels carry no code for the modes not chosen (lavapipe executes both
+    /// sides of every branch). A change recompiles the kernels at the next iteration.
+    fn gpu_constants(&self) -> Vec<(&'static str, f64)> {
+        Vec::new()
+    }
+
     /// Appends this step's parameters of the WGSL twin (called after `begin_step`, before each
     /// of the step's iterations).
     fn gpu_params(&self, _out: &mut Vec<f32>) {}
