@@ -289,8 +289,14 @@ impl GateProgress {
             self.per_target(&ahead, |f| [f.signed_distance(&a), self.potential(f, &a)]);
         for (k, state) in states.iter().enumerate().skip(1) {
             let b = lane_position(state);
-            let [sb, near_a] =
-                self.per_target(&ahead, |f| [f.signed_distance(&b), self.near_cost(f, &a)]);
+            // Toward each lane's target before the step; lanes that switch are redone below.
+            let [mut sb, mut potential_b, near_a] = self.per_target(&ahead, |f| {
+                [
+                    f.signed_distance(&b),
+                    self.potential(f, &b),
+                    self.near_cost(f, &a),
+                ]
+            });
             let crossed = sa.lt(zero).bits() ^ sb.lt(zero).bits();
             let mut switched = false;
             for l in (0..LANES).filter(|&l| crossed >> l & 1 == 1) {
@@ -319,12 +325,11 @@ impl GateProgress {
                     Crossing::Beside { .. } | Crossing::Clear | Crossing::Frame => {}
                 }
             }
-            // Toward each lane's target after this step (the switched lanes' new one).
-            let [sb, potential_b] = if switched {
-                self.per_target(&ahead, |f| [f.signed_distance(&b), self.potential(f, &b)])
-            } else {
-                [sb, self.per_target(&ahead, |f| [self.potential(f, &b)])[0]]
-            };
+            if switched {
+                // The switched lanes measure toward their new target from here on.
+                [sb, potential_b] =
+                    self.per_target(&ahead, |f| [f.signed_distance(&b), self.potential(f, &b)]);
+            }
             cost = cost + (potential_b - potential_a) + near_a;
             (a, sa, potential_a) = (b, sb, potential_b);
         }
