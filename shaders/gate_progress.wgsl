@@ -92,12 +92,14 @@ fn gp_handover(gp: GpParams, passes: u32) -> f32 {
 }
 
 fn gp_potential(gp: GpParams, f: Frame, p: vec3f) -> f32 {
-    var d: f32;
     if GP_DETOUR {
-        d = distance_from_front(f, p, gp.clearance);
-    } else {
-        d = distance(p, f.center);
+        return gp_potential_of(gp, distance_from_front(f, p, gp.clearance));
     }
+    return gp_potential_of(gp, distance(p, f.center));
+}
+
+// The potential of a progress distance `d`.
+fn gp_potential_of(gp: GpParams, d: f32) -> f32 {
     if GP_LINEAR {
         return gp.linear_weight * d;
     }
@@ -141,9 +143,9 @@ fn objective_start(x0: State) -> ObjectiveCarry {
 
 fn objective_step(c: ptr<function, ObjectiveCarry>, k: u32, x: State, u: vec4f, aux: f32) {}
 
-// Moves the bookkeeping to `b`, toward `goal` (the target after the step), adding `events`.
-fn gp_move(r: ptr<function, Progress>, goal: Frame, b: vec3f, events: f32) {
-    let potential_b = gp_potential((*r).p, goal, b);
+// Moves the bookkeeping to `b`, toward `goal` (the target after the step, whose potential at
+// `b` is `potential_b`), adding `events`.
+fn gp_move(r: ptr<function, Progress>, goal: Frame, b: vec3f, events: f32, potential_b: f32) {
     (*r).cost += events + (potential_b - (*r).potential_a);
     (*r).frame = goal;
     (*r).a = b;
@@ -174,7 +176,7 @@ fn gp_cross(r: ptr<function, Progress>, k: u32, b: vec3f, sb: f32) {
         || crossing.kind == CROSS_WRONG_WAY {
         events += gp.miss_penalty;
     }
-    gp_move(r, goal, b, events);
+    gp_move(r, goal, b, events, gp_potential(gp, goal, b));
 }
 
 fn objective_cost(c: ObjectiveCarry, steps: u32) -> f32 {
@@ -187,19 +189,34 @@ fn objective_cost(c: ObjectiveCarry, steps: u32) -> f32 {
     );
     var k = 1u;
     loop {
-        // The steps on one side of the target's plane, up to the next change of side.
+        // The steps on one side of the target's plane, up to the next change of side: in front
+        // of it (nearly always) progress is the straight distance, behind it the way around the
+        // frame. Two loops, so that the detour's arithmetic runs only while some lane needs it.
         var b = vec3f(0.0);
         var sb = 0.0;
         loop {
-            if k > steps {
+            if k > steps || r.sa >= 0.0 {
                 break;
             }
             b = path_position(k);
             sb = signed_distance(r.frame, b);
-            if (r.sa < 0.0) != (sb < 0.0) {
+            if sb >= 0.0 {
                 break;
             }
-            gp_move(&r, r.frame, b, gp_near_cost(gp, r.frame, r.a));
+            let straight = gp_potential_of(gp, distance(b, r.frame.center));
+            gp_move(&r, r.frame, b, gp_near_cost(gp, r.frame, r.a), straight);
+            k++;
+        }
+        loop {
+            if k > steps || r.sa < 0.0 {
+                break;
+            }
+            b = path_position(k);
+            sb = signed_distance(r.frame, b);
+            if sb < 0.0 {
+                break;
+            }
+            gp_move(&r, r.frame, b, gp_near_cost(gp, r.frame, r.a), gp_potential(gp, r.frame, b));
             k++;
         }
         if k > steps {
