@@ -66,13 +66,13 @@ fn gp_params() -> GpParams {
 // so each sample classifies its crossings only: lavapipe leaves a loop once no lane goes on,
 // while it would run a per-step branch's body, masked, at every step.
 struct ObjectiveCarry {
-    start: u32, // gates the quadrotor has passed
+    start: u32, // the quadrotor's target gate (gates passed, modulo the gates)
 }
 
 // The progress bookkeeping of one sample.
 struct Progress {
     p: GpParams,
-    passes: u32,
+    passes: u32,      // the sample's target: `start` plus the gates it passed (modulo the gates)
     frame: Frame,     // the target
     following: Frame, // the gate after it
     handover: f32,    // what a switch away from the target charges (`GateProgress::handover`)
@@ -143,13 +143,13 @@ fn objective_start(x0: State) -> ObjectiveCarry {
 
 fn objective_step(c: ptr<function, ObjectiveCarry>, k: u32, x: State, u: vec4f, aux: f32) {}
 
-// Moves the bookkeeping to `b`, toward `goal` (the target after the step, whose potential at
-// `b` is `potential_b`), adding `events`.
-fn gp_move(r: ptr<function, Progress>, goal: Frame, b: vec3f, events: f32, potential_b: f32) {
+// Moves the bookkeeping to `b`, toward `goal` (the target after the step; `sb` and
+// `potential_b` are `b`'s signed distance from it and potential toward it), adding `events`.
+fn gp_move(r: ptr<function, Progress>, goal: Frame, b: vec3f, sb: f32, potential_b: f32, events: f32) {
     (*r).cost += events + (potential_b - (*r).potential_a);
     (*r).frame = goal;
     (*r).a = b;
-    (*r).sa = signed_distance(goal, b);
+    (*r).sa = sb;
     (*r).potential_a = potential_b;
 }
 
@@ -176,7 +176,7 @@ fn gp_cross(r: ptr<function, Progress>, k: u32, b: vec3f, sb: f32) {
         || crossing.kind == CROSS_WRONG_WAY {
         events += gp.miss_penalty;
     }
-    gp_move(r, goal, b, events, gp_potential(gp, goal, b));
+    gp_move(r, goal, b, signed_distance(goal, b), gp_potential(gp, goal, b), events);
 }
 
 fn objective_cost(c: ObjectiveCarry, steps: u32) -> f32 {
@@ -204,7 +204,7 @@ fn objective_cost(c: ObjectiveCarry, steps: u32) -> f32 {
                 break;
             }
             let straight = gp_potential_of(gp, distance(b, r.frame.center));
-            gp_move(&r, r.frame, b, gp_near_cost(gp, r.frame, r.a), straight);
+            gp_move(&r, r.frame, b, sb, straight, gp_near_cost(gp, r.frame, r.a));
             k++;
         }
         loop {
@@ -216,7 +216,7 @@ fn objective_cost(c: ObjectiveCarry, steps: u32) -> f32 {
             if sb < 0.0 {
                 break;
             }
-            gp_move(&r, r.frame, b, gp_near_cost(gp, r.frame, r.a), gp_potential(gp, r.frame, b));
+            gp_move(&r, r.frame, b, sb, gp_potential(gp, r.frame, b), gp_near_cost(gp, r.frame, r.a));
             k++;
         }
         if k > steps {

@@ -7,8 +7,9 @@
 //   where the index is the same for all threads; a storage buffer only when a long horizon
 //   outgrows the binding);
 // - what is fixed for the life of the kernels (an objective with an auxiliary input, drag, a
-//   renderer reading the paths, a horizon short enough for a private path) is a pipeline
-//   constant, so kernels carry no code they never run;
+//   renderer reading the paths, a horizon short enough for a private path, the objective's own
+//   modes from `Objective::gpu_constants`) is a pipeline constant, so kernels carry no code
+//   they never run;
 // - each rollout keeps its positions in a private array, which lavapipe indexes as one vector
 //   per step, and writes them to `paths` only for a renderer (or a horizon too long for it);
 // - the iteration block is a storage buffer whose values each thread reads once into registers,
@@ -174,7 +175,8 @@ fn load_sampling() -> Sampling {
 }
 
 // Sample m's draws at horizon step k, from noise draw `noise_step`: the rotor rates before
-// saturation, and the auxiliary input clamped to its range. Sample 0 is the nominal itself.
+// saturation, and the auxiliary input clamped to its range (a replay's step hands back the
+// rates that acted in the same struct). Sample 0 is the nominal itself.
 // The rollout and the replays of the reductions draw through this one function, so they agree.
 struct Draw {
     rates: vec4f,
@@ -209,7 +211,7 @@ fn next_noise_step(clock: vec2u, hold: u32) -> vec2u {
 
 // One thread per sample: draw its inputs around the nominal, roll it out, cost it. Only the
 // cost is stored: the reductions replay the inputs of the few samples that carry weight
-// (storing every sample's on lavapipe cost a sixth of the rollout).
+// (storing every sample's cost lavapipe 8-18 % of this kernel).
 @compute @workgroup_size(64)
 fn rollout(@builtin(global_invocation_id) gid: vec3u) {
     let m = gid.x;

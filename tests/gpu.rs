@@ -275,8 +275,8 @@ fn costs_and_update_agree_with_the_cpu_in_the_papers_gate_modes() {
 
 #[test]
 fn costs_and_update_agree_with_the_cpu_through_a_row_of_close_gates() {
-    // Gates 1.5 m apart flown at 12 m/s: the nominal passes four within the 0.6 s horizon, more
-    // than the two frames the GPU kernels hold, so those samples take the kernels' replay.
+    // Gates 1.5 m apart flown at 12 m/s: the nominal passes four within the 0.6 s horizon, so
+    // the GPU twin switches target after target (a frame and a handover loaded per pass).
     let row = r#"Track(
         name: "row",
         laps: 1,

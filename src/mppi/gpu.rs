@@ -482,7 +482,7 @@ impl GpuBackend {
             label: Some("mppi samples readback"),
         });
         if let Some(pipeline) = writer {
-            let mut pass = begin_pass(&mut encoder, &self.bind_group, None);
+            let mut pass = begin_pass(&mut encoder, "mppi samples", &self.bind_group, None);
             pass.set_pipeline(pipeline);
             pass.dispatch_workgroups(self.samples.div_ceil(ROLLOUT_WG), 1, 1);
         }
@@ -523,7 +523,7 @@ impl Buffers {
         use wgpu::BufferUsages as U;
         let (m, k) = (u64::from(samples), u64::from(horizon));
         let vec4 = 16u64;
-        let groups = u64::from(samples.div_ceil(REDUCE_CHUNK));
+        let chunks = u64::from(samples.div_ceil(REDUCE_CHUNK));
         let paths_bytes = m * (k + 1) * vec4;
         let (largest, what) = if config.writes_paths() {
             (paths_bytes, "sampled paths")
@@ -572,7 +572,7 @@ impl Buffers {
                 },
                 U::VERTEX | U::COPY_SRC,
             ),
-            scratch: storage("mppi reduction", (1 + groups * (2 + 5 * k)) * 4, U::empty()),
+            scratch: storage("mppi reduction", (1 + chunks * (2 + 5 * k)) * 4, U::empty()),
             // The nominal, the diagnostics, the auxiliary nominal.
             result: storage("mppi result", (2 * k + 1) * vec4, U::COPY_SRC),
             readback: device.create_buffer(&wgpu::BufferDescriptor {
@@ -608,14 +608,15 @@ fn params_buffer(ctx: &GpuContext, binding: ParamsBinding, words: usize) -> (wgp
     (buffer, capacity)
 }
 
-/// A compute pass of the iteration with the kernels' bind group set.
+/// A compute pass labelled `label` with the kernels' bind group set.
 fn begin_pass<'e>(
     encoder: &'e mut wgpu::CommandEncoder,
+    label: &str,
     bind_group: &wgpu::BindGroup,
     timestamp_writes: Option<wgpu::ComputePassTimestampWrites<'_>>,
 ) -> wgpu::ComputePass<'e> {
     let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
-        label: Some("mppi iteration"),
+        label: Some(label),
         timestamp_writes,
     });
     pass.set_bind_group(0, bind_group, &[]);
@@ -707,7 +708,12 @@ impl Backend for GpuBackend {
         if let Some(t) = &self.timing {
             // A pass per kernel, each bracketed by its two timestamps.
             for (i, (pipeline, groups)) in (0..).zip(dispatches) {
-                let mut pass = begin_pass(&mut encoder, &self.bind_group, Some(t.pass_writes(i)));
+                let mut pass = begin_pass(
+                    &mut encoder,
+                    "mppi iteration",
+                    &self.bind_group,
+                    Some(t.pass_writes(i)),
+                );
                 pass.set_pipeline(pipeline);
                 pass.dispatch_workgroups(groups, 1, 1);
             }
@@ -715,7 +721,7 @@ impl Backend for GpuBackend {
             encoder.copy_buffer_to_buffer(&t.resolved, 0, &t.readback, 0, t.resolved.size());
         } else {
             // One pass: a pass per kernel costs lavapipe about 0.07 ms more per iteration.
-            let mut pass = begin_pass(&mut encoder, &self.bind_group, None);
+            let mut pass = begin_pass(&mut encoder, "mppi iteration", &self.bind_group, None);
             for (pipeline, groups) in dispatches {
                 pass.set_pipeline(pipeline);
                 pass.dispatch_workgroups(groups, 1, 1);

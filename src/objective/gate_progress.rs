@@ -155,22 +155,24 @@ impl GateProgress {
     /// What a rollout's step is charged, beyond its progress, when its target switches from
     /// gate `i` to the next: the step's cost is `P_next(b) − P_i(a) + handover(i)`, with
     /// `handover(i) = P_i(c⁺) − P_next(c)` at gate `i`'s centre `c` (`c⁺` just behind it), the
-    /// per-step accounting of a pass through the very centre. Measured at the real crossing
-    /// instead, the handover rewarded passing off-centre (by the progress weight per metre:
-    /// behind the gate `P_i` leads around the frame) and far from the next gate, whatever the
-    /// line to it; as a constant it leaves where a pass goes through the opening to the pass
-    /// reward and to the progress beyond, and each step needs one potential.
+    /// per-step accounting of a pass through the very centre. Measured at the step's end
+    /// behind the gate instead (until session 12), the handover rewarded passing off-centre (by
+    /// the progress weight per metre: behind the gate `P_i` leads around the frame) and far from
+    /// the next gate, whatever the line to it; as a constant it leaves where a pass goes through
+    /// the opening to the pass reward and to the progress beyond, and each step needs one
+    /// potential.
     fn handover(&self, i: usize) -> f64 {
         let frame = &self.frames[i];
         let next = &self.lane_frames[(i + 1) % self.frames.len()];
-        // Just behind the centre the way around the frame goes out to its edge and back in.
+        // Just behind the centre the way around the frame goes out to its edge and back in
+        // (`LaneFrame::distance_from_front` there; a test holds the two together).
         let behind = if self.params.detour_behind {
             2.0 * (frame.half_w + frame.border + DETOUR_CLEARANCE_M)
         } else {
             0.0
         };
         let centre = frame.center.to_array().map(|v| Lanes::splat(v as f32));
-        self.potential_of(Lanes::splat(behind as f32)).lane(0) as f64
+        f64::from(self.potential_of(Lanes::splat(behind as f32)).lane(0))
             - f64::from(self.potential(next, &centre).lane(0))
     }
 
@@ -289,7 +291,7 @@ impl GateProgress {
             self.per_target(&ahead, |f| [f.signed_distance(&a), self.potential(f, &a)]);
         for (k, state) in states.iter().enumerate().skip(1) {
             let b = lane_position(state);
-            // Toward each lane's target before the step; lanes that switch are redone below.
+            // Toward each lane's target before the step; redone below if a lane switches.
             let [mut sb, mut potential_b, near_a] = self.per_target(&ahead, |f| {
                 [
                     f.signed_distance(&b),
@@ -564,7 +566,7 @@ mod tests {
     fn where_a_pass_crosses_the_opening_counts_only_through_the_pass_reward() {
         // Two rollouts from the same start to the same end, one through the centre and one
         // 0.2 m off it (inside the free radius): the handover is charged as if both went through
-        // the centre, so they cost the same. Measured at the real crossing, the one off-centre
+        // the centre, so they cost the same. Measured at the step's end, the one off-centre
         // was cheaper by about the progress weight times the offset.
         let o = objective(GateProgressParams::default());
         let (central, passes) = evaluate_at(&o, &[(-1.0, 0.0), (0.4, 0.0), (1.5, 0.0)]);
@@ -575,6 +577,27 @@ mod tests {
             (central - off_centre).abs() < 1e-3,
             "{central} vs {off_centre}"
         );
+    }
+
+    #[test]
+    fn the_handover_is_the_way_around_the_frame_from_just_behind_the_centre() {
+        for detour_behind in [true, false] {
+            let o = objective(GateProgressParams {
+                detour_behind,
+                ..GateProgressParams::default()
+            });
+            let point = |p: DVec3| p.to_array().map(|v| Lanes::splat(v as f32));
+            let (gate, next) = (&o.frames[0], &o.lane_frames[1]);
+            let behind = point(gate.center + gate.normal * 1e-4);
+            let expected = f64::from(o.potential(&o.lane_frames[0], &behind).lane(0))
+                - f64::from(o.potential(next, &point(gate.center)).lane(0));
+            // 0.1 mm behind is worth 1e-3 of straight progress (the weight is 10 per metre).
+            assert!(
+                (o.handovers[0] - expected).abs() < 2e-3,
+                "detour {detour_behind}: {} vs {expected}",
+                o.handovers[0]
+            );
+        }
     }
 
     #[test]
