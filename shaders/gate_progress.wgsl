@@ -143,11 +143,10 @@ fn objective_start(x0: State) -> ObjectiveCarry {
 
 fn objective_step(c: ptr<function, ObjectiveCarry>, k: u32, x: State, u: vec4f, aux: f32) {}
 
-// Moves the bookkeeping to `b`, toward `goal` (the target after the step; `sb` and
-// `potential_b` are `b`'s signed distance from it and potential toward it), adding `events`.
-fn gp_move(r: ptr<function, Progress>, goal: Frame, b: vec3f, sb: f32, potential_b: f32, events: f32) {
+// Moves the bookkeeping to `b` (`sb` and `potential_b`: its signed distance from the target after
+// the step and its potential toward it), adding `events`.
+fn gp_move(r: ptr<function, Progress>, b: vec3f, sb: f32, potential_b: f32, events: f32) {
     (*r).cost += events + (potential_b - (*r).potential_a);
-    (*r).frame = goal;
     (*r).a = b;
     (*r).sa = sb;
     (*r).potential_a = potential_b;
@@ -168,6 +167,7 @@ fn gp_cross(r: ptr<function, Progress>, k: u32, b: vec3f, sb: f32) {
         if gp_registers(gp, f, k) {
             events += (*r).handover;
             goal = (*r).following;
+            (*r).frame = goal;
             (*r).passes += 1u;
             (*r).following = gp_frame(gp, (*r).passes + 1u);
             (*r).handover = gp_handover(gp, (*r).passes);
@@ -176,7 +176,7 @@ fn gp_cross(r: ptr<function, Progress>, k: u32, b: vec3f, sb: f32) {
         || crossing.kind == CROSS_WRONG_WAY {
         events += gp.miss_penalty;
     }
-    gp_move(r, goal, b, signed_distance(goal, b), gp_potential(gp, goal, b), events);
+    gp_move(r, b, signed_distance(goal, b), gp_potential(gp, goal, b), events);
 }
 
 fn objective_cost(c: ObjectiveCarry, steps: u32) -> f32 {
@@ -204,7 +204,7 @@ fn objective_cost(c: ObjectiveCarry, steps: u32) -> f32 {
                 break;
             }
             let straight = gp_potential_of(gp, distance(b, r.frame.center));
-            gp_move(&r, r.frame, b, sb, straight, gp_near_cost(gp, r.frame, r.a));
+            gp_move(&r, b, sb, straight, gp_near_cost(gp, r.frame, r.a));
             k++;
         }
         loop {
@@ -216,7 +216,7 @@ fn objective_cost(c: ObjectiveCarry, steps: u32) -> f32 {
             if sb < 0.0 {
                 break;
             }
-            gp_move(&r, r.frame, b, sb, gp_potential(gp, r.frame, b), gp_near_cost(gp, r.frame, r.a));
+            gp_move(&r, b, sb, gp_potential(gp, r.frame, b), gp_near_cost(gp, r.frame, r.a));
             k++;
         }
         if k > steps {
