@@ -5,7 +5,7 @@
 
 use std::io::Write;
 use std::ops::ControlFlow;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -95,6 +95,11 @@ struct PlanArgs {
     /// use (the rest is the tracking controller's margin).
     #[arg(long, default_value_t = 1.0, value_parser = fraction)]
     limit_fraction: f64,
+    /// Start from this trajectory (a CSV from `plan`) instead of a straight line: a warm start
+    /// after changing the tolerance, the limits or the intervals. It must pass every waypoint
+    /// in order within 1 m.
+    #[arg(long, value_name = "FILE.csv")]
+    warm_start: Option<PathBuf>,
     /// Write the trajectory to this CSV file (atomically).
     #[arg(short, long, value_name = "FILE.csv")]
     output: Option<PathBuf>,
@@ -427,6 +432,10 @@ fn plan(args: &PlanArgs) -> Result<(), CliError> {
         max_iterations: args.max_iterations,
         ..PlanSettings::default()
     };
+    let warm_start = match &args.warm_start {
+        Some(path) => Some(Trajectory::load(path).map_err(|e| CliError::BadInput(e.to_string()))?),
+        None => None,
+    };
     let bar = if args.quiet {
         ProgressBar::hidden()
     } else {
@@ -442,24 +451,32 @@ fn plan(args: &PlanArgs) -> Result<(), CliError> {
         bar
     };
     let name = problem.name.clone();
-    let result = reference::plan(&problem, &settings, &mut |p| {
+    let mut on_iteration = |p: reference::PlanProgress| {
         bar.set_position(p.iteration as u64);
         bar.set_message(format!(
             "{name}: {:.3} s, defect {:.1e}, step {:.2}",
             p.total_time_s, p.max_defect, p.step
         ));
-    });
+    };
+    let result = match &warm_start {
+        Some(from) => reference::plan_from(&problem, &settings, from, &mut on_iteration),
+        None => reference::plan(&problem, &settings, &mut on_iteration),
+    };
     bar.finish_and_clear();
     let planned = result.map_err(|e| match e {
         PlanError::Invalid(_) => CliError::BadInput(e.to_string()),
+        PlanError::WarmStart(_) => CliError::BadInput(format!(
+            "{}: {e}",
+            args.warm_start
+                .as_deref()
+                .unwrap_or(Path::new("-"))
+                .display()
+        )),
         PlanError::Qp { .. } => CliError::Failed(e.into()),
     })?;
     let flies = match &track {
         Some(track) => {
-            let name = args
-                .output
-                .as_deref()
-                .unwrap_or(std::path::Path::new("<plan>"));
+            let name = args.output.as_deref().unwrap_or(Path::new("<plan>"));
             planned.trajectory.check_flies(track, laps, name).map(drop)
         }
         None => Ok(()),

@@ -280,6 +280,18 @@ fn plan_refuses_an_unknown_track_and_limits_below_hover() {
     assert_bad_input(&out, &["start thrusts", "outside the thrust limits"]);
     let out = mppi(&["plan", "--track", "circle", "--limit-fraction", "1.5"]);
     assert_bad_input(&out, &["--limit-fraction"]);
+    // A warm start that is not a reference file, and one that flies another track.
+    let out = mppi(&["plan", "--track", "circle", "--warm-start", "Cargo.toml"]);
+    assert_bad_input(&out, &["Cargo.toml"]);
+    let out = mppi(&[
+        "plan",
+        "--track",
+        "circle",
+        "--warm-start",
+        "tracks/split_s_ref.csv",
+        "--quiet",
+    ]);
+    assert_bad_input(&out, &["tracks/split_s_ref.csv", "does not pass waypoint"]);
 }
 
 #[test]

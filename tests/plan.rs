@@ -3,7 +3,9 @@
 use std::path::Path;
 
 use mppi_racing::model::QuadParams;
-use mppi_racing::reference::{PlanProblem, PlanSettings, ReferenceError, Trajectory, plan};
+use mppi_racing::reference::{
+    PlanError, PlanProblem, PlanSettings, ReferenceError, Trajectory, plan, plan_from,
+};
 use mppi_racing::track::Track;
 
 #[test]
@@ -96,4 +98,52 @@ fn csv_round_trips_and_malformed_lines_name_line_and_column() {
 
     let err = Trajectory::from_csv("t,x\n0,1\n", Path::new("short.csv")).unwrap_err();
     assert!(err.to_string().starts_with("short.csv:1: header"), "{err}");
+}
+
+#[test]
+fn a_warm_start_begins_at_the_plan_it_is_given_and_a_foreign_one_is_refused() {
+    let track = Track::resolve("circle").unwrap();
+    let mut problem = PlanProblem::for_track(&track, 1, &QuadParams::default(), 1.0);
+    problem.intervals = 80;
+    let settings = PlanSettings {
+        max_iterations: 60,
+        ..PlanSettings::default()
+    };
+    let cold = plan(&problem, &settings, &mut |_| {}).unwrap();
+    let settings = PlanSettings {
+        max_iterations: 20,
+        ..settings
+    };
+    // The straight-line guess starts seconds away from the optimum; a warm start from a plan
+    // starts at that plan's time and carries on from there, never slower.
+    let mut first = None;
+    let warm = plan_from(&problem, &settings, &cold.trajectory, &mut |p| {
+        first.get_or_insert((p.total_time_s, p.max_defect));
+    })
+    .unwrap();
+    let (first_time, first_defect) = first.unwrap();
+    assert!(
+        (first_time - cold.total_time_s).abs() < 0.02 && first_defect < 0.05,
+        "first iterate {first_time} s (defect {first_defect}) from a {} s plan",
+        cold.total_time_s
+    );
+    assert!(
+        warm.total_time_s < cold.total_time_s + 1e-3,
+        "{} s from a {} s plan",
+        warm.total_time_s,
+        cold.total_time_s
+    );
+    assert!(warm.max_waypoint_miss_m <= problem.tolerance_m + 1e-6);
+    // A tighter tolerance from the same start meets it and the model.
+    let tight = PlanProblem {
+        tolerance_m: 0.2,
+        ..problem.clone()
+    };
+    let tightened = plan_from(&tight, &settings, &cold.trajectory, &mut |_| {}).unwrap();
+    assert!(tightened.max_waypoint_miss_m <= 0.2 + 1e-6);
+    assert!(tightened.max_dynamics_defect_m < 1e-3 && tightened.max_limit_violation < 1e-6);
+    // Another track's reference does not pass this one's gates.
+    let foreign = Trajectory::builtin("split_s").unwrap();
+    let err = plan_from(&problem, &settings, &foreign, &mut |_| {}).unwrap_err();
+    assert!(matches!(err, PlanError::WarmStart(_)), "{err}");
 }

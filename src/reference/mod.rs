@@ -8,7 +8,9 @@ mod path;
 mod planner;
 
 pub use path::ArcPath;
-pub use planner::{Plan, PlanError, PlanProblem, PlanProgress, PlanSettings, Ramp, plan};
+pub use planner::{
+    Plan, PlanError, PlanProblem, PlanProgress, PlanSettings, Ramp, plan, plan_from,
+};
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};

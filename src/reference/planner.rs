@@ -25,7 +25,7 @@ use rayon::prelude::*;
 
 use crate::model::{
     Constants, Dual, INPUT_DIM, Input, P, QuadParams, STATE_DIM, State, T, Value, W,
-    hessian_of_weighted, rk4,
+    hessian_of_weighted, position_of, rk4,
 };
 
 use super::{Sample, Trajectory};
@@ -148,6 +148,9 @@ pub enum PlanError {
     /// The problem is malformed.
     #[error("invalid planning problem: {0}")]
     Invalid(String),
+    /// The trajectory to start from does not fly the problem's waypoints.
+    #[error("the warm start {0}")]
+    WarmStart(String),
     /// The QP subproblem could not be solved.
     #[error("SQP iteration {iteration}: the QP subproblem ended with status {status}")]
     Qp {
@@ -443,6 +446,62 @@ impl PlanProblem {
         (lo, hi)
     }
 
+    /// When `from` passes each waypoint, in order: the first closest approach within 1 m after
+    /// the previous one's.
+    fn passing_times(&self, from: &Trajectory) -> Result<Vec<f64>, PlanError> {
+        let s = &from.samples;
+        let mut i = 0;
+        let mut times = Vec::with_capacity(self.waypoints.len());
+        for (n, w) in self.waypoints.iter().enumerate() {
+            let dist = |j: usize| position_of(&s[j].x).distance(*w);
+            while i < s.len() && dist(i) > 1.0 {
+                i += 1;
+            }
+            if i == s.len() {
+                return Err(PlanError::WarmStart(format!(
+                    "does not pass waypoint {n} ({w}) within 1 m, in order"
+                )));
+            }
+            while i + 1 < s.len() && dist(i + 1) < dist(i) {
+                i += 1;
+            }
+            times.push(s[i].t - s[0].t);
+            i += 1;
+        }
+        Ok(times)
+    }
+
+    /// An initial guess on `layout` from the trajectory `from`, its segments lasting `durations`.
+    fn guess_from(&self, layout: &Layout, durations: &[f64], from: &Trajectory) -> Vec<f64> {
+        let mut z = vec![0.0; layout.len()];
+        let t0 = from.samples.first().map_or(0.0, |s| s.t);
+        let mut times = vec![0.0];
+        for k in 0..layout.n {
+            let s = layout.segment_of[k];
+            times.push(times[k] + durations[s] / layout.per_segment[s] as f64);
+        }
+        for (s, &d) in durations.iter().enumerate() {
+            z[layout.t(s)] = d;
+        }
+        let at = |t: f64| from.state_at(t0 + t);
+        for (k, &t) in times.iter().enumerate() {
+            z[layout.x(k)..layout.x(k) + STATE_DIM].copy_from_slice(&at(t));
+            if k < layout.n {
+                let (x0, x1) = (at(t), at(times[k + 1]));
+                let h = times[k + 1] - t;
+                let u: Input<f64> = if self.thrust_is_input {
+                    at(t + 0.5 * h)[T..T + 4].try_into().unwrap_or([0.0; 4])
+                } else {
+                    std::array::from_fn(|i| (x1[T + i] - x0[T + i]) / h)
+                };
+                z[layout.u(k)..layout.u(k) + INPUT_DIM].copy_from_slice(&u);
+            }
+        }
+        let fixed = if self.free_start_thrust { T } else { STATE_DIM };
+        z[..fixed].copy_from_slice(&self.start[..fixed]);
+        z
+    }
+
     /// A straight-line initial guess flown at the guess speed, level, at hover thrust.
     fn initial_guess(&self, layout: &Layout, speed: f64) -> Vec<f64> {
         let mut z = vec![0.0; layout.len()];
@@ -598,10 +657,52 @@ pub fn plan(
     settings: &PlanSettings,
     on_iteration: &mut dyn FnMut(PlanProgress),
 ) -> Result<Plan, PlanError> {
+    solve(problem, settings, None, on_iteration)
+}
+
+/// [`plan`] started from an earlier trajectory `from` instead of the straight-line guess: a warm
+/// start after a change of tolerance, limits or mesh, or a continuation from an easier problem.
+/// Each waypoint's segment starts out ending where `from` passes closest to it, in order.
+///
+/// # Errors
+/// As [`plan`]; [`PlanError::WarmStart`] when `from` does not pass every waypoint in order
+/// within 1 m.
+pub fn plan_from(
+    problem: &PlanProblem,
+    settings: &PlanSettings,
+    from: &Trajectory,
+    on_iteration: &mut dyn FnMut(PlanProgress),
+) -> Result<Plan, PlanError> {
+    solve(problem, settings, Some(from), on_iteration)
+}
+
+fn solve(
+    problem: &PlanProblem,
+    settings: &PlanSettings,
+    from: Option<&Trajectory>,
+    on_iteration: &mut dyn FnMut(PlanProgress),
+) -> Result<Plan, PlanError> {
     problem.validate()?;
     let started = Instant::now();
-    let mut layout = problem.layout(&problem.spread(&problem.segment_lengths()));
-    let mut z = problem.initial_guess(&layout, settings.guess_speed_m_s);
+    let (mut layout, mut z) = match from {
+        None => {
+            let layout = problem.layout(&problem.spread(&problem.segment_lengths()));
+            let z = problem.initial_guess(&layout, settings.guess_speed_m_s);
+            (layout, z)
+        }
+        Some(from) => {
+            let passes = problem.passing_times(from)?;
+            let durations: Vec<f64> = std::iter::once(0.0)
+                .chain(passes.iter().copied())
+                .collect::<Vec<_>>()
+                .windows(2)
+                .map(|w| (w[1] - w[0]).max(0.05))
+                .collect();
+            let layout = problem.layout(&problem.spread(&durations));
+            let z = problem.guess_from(&layout, &durations, from);
+            (layout, z)
+        }
+    };
     let mut sqp = Sqp {
         iteration: 0,
         penalty: 10.0,
