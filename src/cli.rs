@@ -433,7 +433,10 @@ fn plan(args: &PlanArgs) -> Result<(), CliError> {
         ..PlanSettings::default()
     };
     let warm_start = match &args.warm_start {
-        Some(path) => Some(Trajectory::load(path).map_err(|e| CliError::BadInput(e.to_string()))?),
+        Some(path) => Some((
+            path,
+            Trajectory::load(path).map_err(|e| CliError::BadInput(e.to_string()))?,
+        )),
         None => None,
     };
     let bar = if args.quiet {
@@ -458,22 +461,20 @@ fn plan(args: &PlanArgs) -> Result<(), CliError> {
             p.total_time_s, p.max_defect, p.step
         ));
     };
+    let planning_error = |e: PlanError| match e {
+        PlanError::Invalid(_) | PlanError::WarmStart(_) => CliError::BadInput(e.to_string()),
+        PlanError::Qp { .. } => CliError::Failed(e.into()),
+    };
     let result = match &warm_start {
-        Some(from) => reference::plan_from(&problem, &settings, from, &mut on_iteration),
-        None => reference::plan(&problem, &settings, &mut on_iteration),
+        Some((path, from)) => reference::plan_from(&problem, &settings, from, &mut on_iteration)
+            .map_err(|e| match e {
+                PlanError::WarmStart(_) => CliError::BadInput(format!("{}: {e}", path.display())),
+                e => planning_error(e),
+            }),
+        None => reference::plan(&problem, &settings, &mut on_iteration).map_err(planning_error),
     };
     bar.finish_and_clear();
-    let planned = result.map_err(|e| match e {
-        PlanError::Invalid(_) => CliError::BadInput(e.to_string()),
-        PlanError::WarmStart(_) => CliError::BadInput(format!(
-            "{}: {e}",
-            args.warm_start
-                .as_deref()
-                .unwrap_or(Path::new("-"))
-                .display()
-        )),
-        PlanError::Qp { .. } => CliError::Failed(e.into()),
-    })?;
+    let planned = result?;
     let flies = match &track {
         Some(track) => {
             let name = args.output.as_deref().unwrap_or(Path::new("<plan>"));

@@ -291,7 +291,10 @@ fn plan_refuses_an_unknown_track_and_limits_below_hover() {
         "tracks/split_s_ref.csv",
         "--quiet",
     ]);
-    assert_bad_input(&out, &["tracks/split_s_ref.csv", "does not pass waypoint"]);
+    assert_bad_input(
+        &out,
+        &["tracks/split_s_ref.csv", "the warm start does not start"],
+    );
 }
 
 #[test]

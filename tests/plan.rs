@@ -142,8 +142,19 @@ fn a_warm_start_begins_at_the_plan_it_is_given_and_a_foreign_one_is_refused() {
     let tightened = plan_from(&tight, &settings, &cold.trajectory, &mut |_| {}).unwrap();
     assert!(tightened.max_waypoint_miss_m <= 0.2 + 1e-6);
     assert!(tightened.max_dynamics_defect_m < 1e-3 && tightened.max_limit_violation < 1e-6);
-    // Another track's reference does not pass this one's gates.
+    // Another track's reference starts elsewhere; half a lap does not pass every gate.
     let foreign = Trajectory::builtin("split_s").unwrap();
     let err = plan_from(&problem, &settings, &foreign, &mut |_| {}).unwrap_err();
-    assert!(matches!(err, PlanError::WarmStart(_)), "{err}");
+    assert!(
+        matches!(err, PlanError::WarmStart(_)) && err.to_string().contains("start"),
+        "{err}"
+    );
+    let mut half = cold.trajectory.clone();
+    half.samples.truncate(half.samples.len() / 2);
+    let err = plan_from(&problem, &settings, &half, &mut |_| {}).unwrap_err();
+    assert!(
+        matches!(err, PlanError::WarmStart(_))
+            && err.to_string().contains("does not pass waypoint"),
+        "{err}"
+    );
 }

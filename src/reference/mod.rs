@@ -9,7 +9,8 @@ mod planner;
 
 pub use path::ArcPath;
 pub use planner::{
-    Plan, PlanError, PlanProblem, PlanProgress, PlanSettings, Ramp, plan, plan_from,
+    Plan, PlanError, PlanProblem, PlanProgress, PlanSettings, Ramp, WARM_START_REACH_M, plan,
+    plan_from,
 };
 
 use std::fmt::Write as _;

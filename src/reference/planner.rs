@@ -192,6 +192,15 @@ impl Layout {
     fn len(&self) -> usize {
         self.t(self.per_segment.len())
     }
+    /// The time of every node, from 0, when segment `s` lasts `durations[s]`.
+    fn node_times(&self, durations: &[f64]) -> Vec<f64> {
+        let mut t = vec![0.0];
+        for k in 0..self.n {
+            let s = self.segment_of[k];
+            t.push(t[k] + durations[s] / self.per_segment[s] as f64);
+        }
+        t
+    }
     /// Global indices of interval `k`'s variables, in the order of [`NZ`].
     fn interval(&self, k: usize) -> [usize; NZ] {
         std::array::from_fn(|i| match i {
@@ -446,57 +455,67 @@ impl PlanProblem {
         (lo, hi)
     }
 
-    /// When `from` passes each waypoint, in order: the first closest approach within 1 m after
-    /// the previous one's.
+    /// When `from` passes each waypoint, in order: the first closest approach within reach
+    /// ([`WARM_START_REACH_M`]) at or after the previous one's, s from `from`'s start.
     fn passing_times(&self, from: &Trajectory) -> Result<Vec<f64>, PlanError> {
         let s = &from.samples;
+        let start = DVec3::from_slice(&self.start[P..P + 3]);
+        match s.first() {
+            Some(first) if position_of(&first.x).distance(start) <= WARM_START_REACH_M => {}
+            _ => {
+                return Err(PlanError::WarmStart(format!(
+                    "does not start within {WARM_START_REACH_M} m of the start {start}"
+                )));
+            }
+        }
+        let reach = WARM_START_REACH_M.max(self.tolerance_m + 0.5 * WARM_START_REACH_M);
         let mut i = 0;
         let mut times = Vec::with_capacity(self.waypoints.len());
         for (n, w) in self.waypoints.iter().enumerate() {
             let dist = |j: usize| position_of(&s[j].x).distance(*w);
-            while i < s.len() && dist(i) > 1.0 {
+            // A NaN position is never within reach.
+            while i < s.len() && dist(i).partial_cmp(&reach) != Some(std::cmp::Ordering::Less) {
                 i += 1;
             }
             if i == s.len() {
                 return Err(PlanError::WarmStart(format!(
-                    "does not pass waypoint {n} ({w}) within 1 m, in order"
+                    "does not pass waypoint {n} ({w}) within {reach} m, in order"
                 )));
             }
             while i + 1 < s.len() && dist(i + 1) < dist(i) {
                 i += 1;
             }
             times.push(s[i].t - s[0].t);
-            i += 1;
         }
         Ok(times)
     }
 
-    /// An initial guess on `layout` from the trajectory `from`, its segments lasting `durations`.
+    /// An initial guess on `layout` from the trajectory `from`, its segments lasting `durations`:
+    /// `from` in the solver's convention (with thrust as the input, each interval holds the
+    /// thrust `from` holds from its start, and a node's thrust is the previous interval's),
+    /// sampled onto the layout; the fixed part of the start state is the problem's.
     fn guess_from(&self, layout: &Layout, durations: &[f64], from: &Trajectory) -> Vec<f64> {
-        let mut z = vec![0.0; layout.len()];
-        let t0 = from.samples.first().map_or(0.0, |s| s.t);
-        let mut times = vec![0.0];
-        for k in 0..layout.n {
-            let s = layout.segment_of[k];
-            times.push(times[k] + durations[s] / layout.per_segment[s] as f64);
-        }
-        for (s, &d) in durations.iter().enumerate() {
-            z[layout.t(s)] = d;
-        }
-        let at = |t: f64| from.state_at(t0 + t);
-        for (k, &t) in times.iter().enumerate() {
-            z[layout.x(k)..layout.x(k) + STATE_DIM].copy_from_slice(&at(t));
-            if k < layout.n {
-                let (x0, x1) = (at(t), at(times[k + 1]));
-                let h = times[k + 1] - t;
-                let u: Input<f64> = if self.thrust_is_input {
-                    at(t + 0.5 * h)[T..T + 4].try_into().unwrap_or([0.0; 4])
-                } else {
-                    std::array::from_fn(|i| (x1[T + i] - x0[T + i]) / h)
-                };
-                z[layout.u(k)..layout.u(k) + INPUT_DIM].copy_from_slice(&u);
+        let mut z = if self.thrust_is_input {
+            let held = Trajectory {
+                samples: from
+                    .samples
+                    .iter()
+                    .map(|a| Sample {
+                        t: a.t,
+                        x: a.x,
+                        u: std::array::from_fn(|i| a.x[T + i]),
+                    })
+                    .collect(),
+            };
+            let mut z = sample_onto(layout, durations, &held);
+            for k in 0..layout.n {
+                let (x, u) = (layout.x(k + 1), layout.u(k));
+                z.copy_within(u..u + INPUT_DIM, x + T);
             }
-        }
+            z
+        } else {
+            sample_onto(layout, durations, from)
+        };
         let fixed = if self.free_start_thrust { T } else { STATE_DIM };
         z[..fixed].copy_from_slice(&self.start[..fixed]);
         z
@@ -662,11 +681,12 @@ pub fn plan(
 
 /// [`plan`] started from an earlier trajectory `from` instead of the straight-line guess: a warm
 /// start after a change of tolerance, limits or mesh, or a continuation from an easier problem.
-/// Each waypoint's segment starts out ending where `from` passes closest to it, in order.
+/// Each waypoint's segment starts out ending at `from`'s first closest approach to it (see
+/// [`WARM_START_REACH_M`]), in order, and the nodes take `from`'s states at their times.
 ///
 /// # Errors
-/// As [`plan`]; [`PlanError::WarmStart`] when `from` does not pass every waypoint in order
-/// within 1 m.
+/// As [`plan`]; [`PlanError::WarmStart`] when `from` does not start at the problem's start or
+/// does not pass every waypoint in order.
 pub fn plan_from(
     problem: &PlanProblem,
     settings: &PlanSettings,
@@ -675,6 +695,9 @@ pub fn plan_from(
 ) -> Result<Plan, PlanError> {
     solve(problem, settings, Some(from), on_iteration)
 }
+
+/// How near a warm start must come to each waypoint (or the tolerance plus this, if larger), m.
+pub const WARM_START_REACH_M: f64 = 1.0;
 
 fn solve(
     problem: &PlanProblem,
@@ -692,11 +715,12 @@ fn solve(
         }
         Some(from) => {
             let passes = problem.passing_times(from)?;
+            // The segments last what they last in `from` (the SQP lifts any below its bound).
             let durations: Vec<f64> = std::iter::once(0.0)
                 .chain(passes.iter().copied())
                 .collect::<Vec<_>>()
                 .windows(2)
-                .map(|w| (w[1] - w[0]).max(0.05))
+                .map(|w| w[1] - w[0])
                 .collect();
             let layout = problem.layout(&problem.spread(&durations));
             let z = problem.guess_from(&layout, &durations, from);
@@ -707,8 +731,8 @@ fn solve(
         iteration: 0,
         penalty: 10.0,
     };
-    // Intervals are first spread by length; once the segment times are known they are re-spread
-    // by time, so that every interval lasts about as long (what CPC's uniform step gives). Coarse
+    // Intervals are first spread by length (by time, from a warm start); once the segment times
+    // are known they are re-spread by time, so that every interval lasts about as long (what CPC's uniform step gives). Coarse
     // intervals where the drone turns slowly around would otherwise cost agility.
     for round in 0..=REMESH_ROUNDS {
         let last = round == REMESH_ROUNDS;
@@ -846,20 +870,15 @@ impl Sqp {
 }
 
 /// The iterate `z` on `old` carried over to the mesh `new` (same segments, other interval
-/// counts): states interpolated in time, inputs held from the old interval covering each new node.
+/// counts).
 fn remesh(old: &Layout, z: &[f64], new: &Layout) -> Vec<f64> {
-    let nodes = |layout: &Layout, z: &[f64]| -> Vec<f64> {
-        let mut t = vec![0.0];
-        for k in 0..layout.n {
-            let s = layout.segment_of[k];
-            t.push(t[k] + z[layout.t(s)] / layout.per_segment[s] as f64);
-        }
-        t
-    };
-    let old_t = nodes(old, z);
-    let samples = (0..=old.n)
-        .map(|k| Sample {
-            t: old_t[k],
+    let durations: Vec<f64> = (0..old.per_segment.len()).map(|s| z[old.t(s)]).collect();
+    let samples = old
+        .node_times(&durations)
+        .into_iter()
+        .enumerate()
+        .map(|(k, t)| Sample {
+            t,
             x: std::array::from_fn(|i| z[old.x(k) + i]),
             u: if k < old.n {
                 std::array::from_fn(|i| z[old.u(k) + i])
@@ -868,20 +887,28 @@ fn remesh(old: &Layout, z: &[f64], new: &Layout) -> Vec<f64> {
             },
         })
         .collect();
-    let trajectory = Trajectory { samples };
-    let mut out = vec![0.0; new.len()];
-    for s in 0..new.per_segment.len() {
-        out[new.t(s)] = z[old.t(s)];
+    // Node 0 too: the old node 0 (its free thrusts, if any, as optimised).
+    sample_onto(new, &durations, &Trajectory { samples })
+}
+
+/// The trajectory `from` on `layout` with segments lasting `durations`, from `from`'s start:
+/// node states interpolated in time, each interval's input held from the sample of `from` that
+/// covers the interval's start (its last sample's input is never used).
+fn sample_onto(layout: &Layout, durations: &[f64], from: &Trajectory) -> Vec<f64> {
+    let s = &from.samples;
+    let t0 = s.first().map_or(0.0, |a| a.t);
+    let mut out = vec![0.0; layout.len()];
+    for (seg, &d) in durations.iter().enumerate() {
+        out[layout.t(seg)] = d;
     }
-    let new_t = nodes(new, &out);
-    for (k, &t) in new_t.iter().enumerate() {
-        // Node 0 too: the old node 0 (its free thrusts, if any, as optimised).
-        let x = trajectory.state_at(t);
-        out[new.x(k)..new.x(k) + STATE_DIM].copy_from_slice(&x);
-        if k < new.n {
-            let j = old_t.partition_point(|&a| a <= t + 1e-12).clamp(1, old.n) - 1;
-            let u = old.u(j);
-            out[new.u(k)..new.u(k) + INPUT_DIM].copy_from_slice(&z[u..u + INPUT_DIM]);
+    for (k, t) in layout.node_times(durations).into_iter().enumerate() {
+        out[layout.x(k)..layout.x(k) + STATE_DIM].copy_from_slice(&from.state_at(t0 + t));
+        if k < layout.n {
+            let j = s
+                .partition_point(|a| a.t <= t0 + t + 1e-12)
+                .clamp(1, s.len().max(2) - 1)
+                - 1;
+            out[layout.u(k)..layout.u(k) + INPUT_DIM].copy_from_slice(&s[j].u);
         }
     }
     out
@@ -1197,6 +1224,56 @@ mod tests {
         assert!((rate_xy(full) - 15.0).abs() < 1e-12);
         assert!((hi[layout.x(full) + T] - p.quad.thrust_max_n).abs() < 1e-12);
         assert!(rate_xy(full - 2) < 15.0);
+    }
+
+    #[test]
+    fn a_plans_own_trajectory_warm_starts_it_where_it_was() {
+        // Both input conventions: CPC's held thrusts and the rate inputs of a track's plan.
+        let track = Track::resolve("circle").unwrap();
+        for problem in [
+            PlanProblem {
+                intervals: 60,
+                ..PlanProblem::cpc_split_s()
+            },
+            PlanProblem::for_track(&track, 1, &QuadParams::default(), 1.0),
+        ] {
+            let layout = problem.layout(&problem.spread(&problem.segment_lengths()));
+            let mut z = problem.initial_guess(&layout, 6.0);
+            // Inputs that differ from interval to interval, the thrusts following them as the
+            // solver's convention has it, so that an off-by-one interval shows.
+            for k in 0..layout.n {
+                for i in 0..INPUT_DIM {
+                    let u = layout.u(k) + i;
+                    if problem.thrust_is_input {
+                        z[u] = 2.0 + 0.01 * k as f64 + 0.1 * i as f64;
+                        z[layout.x(k + 1) + T + i] = z[u];
+                    } else {
+                        z[u] = (k % 7) as f64 - 3.0 + i as f64;
+                    }
+                }
+            }
+            let (lo, hi) = problem.bounds(&layout);
+            let plan = finish(&problem, &layout, &z, &lo, &hi, 0, false, Instant::now());
+            let passes = problem.passing_times(&plan.trajectory).unwrap();
+            let durations: Vec<f64> = (0..layout.per_segment.len())
+                .map(|s| z[layout.t(s)])
+                .collect();
+            let mut end = 0.0;
+            for (s, d) in durations.iter().enumerate() {
+                end += d;
+                assert!((passes[s] - end).abs() < 1e-9, "{}: pass {s}", problem.name);
+            }
+            let guess = problem.guess_from(&layout, &durations, &plan.trajectory);
+            for (i, (g, v)) in guess.iter().zip(&z).enumerate() {
+                // The start's free thrusts are a guess either way.
+                let free = problem.free_start_thrust && (T..T + 4).contains(&i);
+                assert!(
+                    free || (g - v).abs() < 1e-9,
+                    "{}: z[{i}] {g} vs {v}",
+                    problem.name
+                );
+            }
+        }
     }
 
     #[test]
