@@ -22,15 +22,21 @@ fn the_cpc_problem_is_rpg_time_optimal_split_s() {
     assert!((p.quad.arm_m / std::f64::consts::SQRT_2 - 0.15).abs() < 1e-12);
 }
 
-#[test]
-fn a_planned_lap_satisfies_the_model_limits_and_gates() {
+/// One lap of the circle on a coarse mesh (80 intervals), and settings allowing `iterations`.
+fn a_lap_of_the_circle(iterations: usize) -> (Track, PlanProblem, PlanSettings) {
     let track = Track::resolve("circle").unwrap();
     let mut problem = PlanProblem::for_track(&track, 1, &QuadParams::default(), 1.0);
     problem.intervals = 80;
     let settings = PlanSettings {
-        max_iterations: 80,
+        max_iterations: iterations,
         ..PlanSettings::default()
     };
+    (track, problem, settings)
+}
+
+#[test]
+fn a_planned_lap_satisfies_the_model_limits_and_gates() {
+    let (track, problem, settings) = a_lap_of_the_circle(80);
     let mut iterations = 0;
     let planned = plan(&problem, &settings, &mut |p| iterations = p.iteration).unwrap();
     assert_eq!(iterations, planned.iterations);
@@ -102,13 +108,7 @@ fn csv_round_trips_and_malformed_lines_name_line_and_column() {
 
 #[test]
 fn a_warm_start_begins_at_the_plan_it_is_given_and_a_foreign_one_is_refused() {
-    let track = Track::resolve("circle").unwrap();
-    let mut problem = PlanProblem::for_track(&track, 1, &QuadParams::default(), 1.0);
-    problem.intervals = 80;
-    let settings = PlanSettings {
-        max_iterations: 60,
-        ..PlanSettings::default()
-    };
+    let (_, problem, settings) = a_lap_of_the_circle(60);
     let cold = plan(&problem, &settings, &mut |_| {}).unwrap();
     let settings = PlanSettings {
         max_iterations: 20,
@@ -136,11 +136,15 @@ fn a_warm_start_begins_at_the_plan_it_is_given_and_a_foreign_one_is_refused() {
     assert!(warm.max_waypoint_miss_m <= problem.tolerance_m + 1e-6);
     // A tighter tolerance from the same start meets it and the model.
     let tight = PlanProblem {
-        tolerance_m: 0.2,
+        tolerance_m: 0.1,
         ..problem.clone()
     };
     let tightened = plan_from(&tight, &settings, &cold.trajectory, &mut |_| {}).unwrap();
-    assert!(tightened.max_waypoint_miss_m <= 0.2 + 1e-6);
+    assert!(
+        tightened.max_waypoint_miss_m <= 0.1 + 1e-6,
+        "{} m",
+        tightened.max_waypoint_miss_m
+    );
     assert!(tightened.max_dynamics_defect_m < 1e-3 && tightened.max_limit_violation < 1e-6);
     // Another track's reference starts elsewhere; half a lap does not pass every gate.
     let foreign = Trajectory::builtin("split_s").unwrap();
@@ -156,5 +160,35 @@ fn a_warm_start_begins_at_the_plan_it_is_given_and_a_foreign_one_is_refused() {
         matches!(err, PlanError::WarmStart(_))
             && err.to_string().contains("does not pass waypoint"),
         "{err}"
+    );
+}
+
+#[test]
+fn a_warm_start_outside_a_tighter_tolerance_ends_inside_it() {
+    // CPC's problem on a coarse mesh, planned at 0.356 m and continued at its own 0.3 m: the
+    // start lies outside the waypoints' cones, and the merit must bring it back inside.
+    let strict = PlanProblem {
+        intervals: 60,
+        ..PlanProblem::cpc_split_s()
+    };
+    let loose = PlanProblem {
+        tolerance_m: 0.356,
+        ..strict.clone()
+    };
+    let settings = PlanSettings {
+        max_iterations: 60,
+        ..PlanSettings::default()
+    };
+    let from = plan(&loose, &settings, &mut |_| {}).unwrap();
+    assert!(
+        from.max_waypoint_miss_m > 0.35,
+        "{} m",
+        from.max_waypoint_miss_m
+    );
+    let planned = plan_from(&strict, &settings, &from.trajectory, &mut |_| {}).unwrap();
+    assert!(
+        planned.max_waypoint_miss_m <= 0.3 + 1e-6,
+        "{} m",
+        planned.max_waypoint_miss_m
     );
 }

@@ -826,12 +826,14 @@ impl Sqp {
             let (step, duals) =
                 solve_qp(&qp).map_err(|status| PlanError::Qp { iteration, status })?;
 
-            // ℓ₁ merit: total time + penalty · Σ|defect|; the QP step keeps bounds and cones.
+            // ℓ₁ merit: total time + penalty · (Σ|defect| + Σ waypoint excess); the QP step
+            // keeps bounds and cones (the cones are linear in the positions, so the full step
+            // meets them and the excess shrinks at least in proportion to the step).
             let max_dual = duals.iter().fold(0.0_f64, |m, d| m.max(d.abs()));
             self.penalty = self.penalty.max(2.0 * max_dual + 1.0);
-            let defect = l1_defect_of(&models);
-            let merit0 = total_time(z) + self.penalty * defect;
-            let slope = total_time(&step) - self.penalty * defect;
+            let infeasibility = l1_defect_of(&models) + waypoint_excess(problem, layout, z);
+            let merit0 = total_time(z) + self.penalty * infeasibility;
+            let slope = total_time(&step) - self.penalty * infeasibility;
             let mut alpha = 1.0;
             let mut candidate;
             loop {
@@ -840,8 +842,10 @@ impl Sqp {
                     .zip(&step)
                     .map(|(a, d)| a + alpha * d)
                     .collect::<Vec<_>>();
-                let merit =
-                    total_time(&candidate) + self.penalty * l1_defect(problem, layout, &candidate);
+                let merit = total_time(&candidate)
+                    + self.penalty
+                        * (l1_defect(problem, layout, &candidate)
+                            + waypoint_excess(problem, layout, &candidate));
                 if merit <= merit0 + 1e-4 * alpha * slope.min(0.0) || alpha < 1e-3 {
                     break;
                 }
@@ -860,7 +864,10 @@ impl Sqp {
                 max_defect,
                 step: alpha,
             });
-            if max_defect < defect_tol && (previous_time - now_time).abs() < time_tol {
+            if max_defect < defect_tol
+                && waypoint_excess(problem, layout, z) < defect_tol
+                && (previous_time - now_time).abs() < time_tol
+            {
                 return Ok(true);
             }
             previous_time = now_time;
@@ -955,6 +962,26 @@ fn max_defect(problem: &PlanProblem, layout: &Layout, z: &[f64]) -> f64 {
                 .fold(0.0_f64, |m, d| m.max(d.abs()))
         })
         .reduce(|| 0.0, f64::max)
+}
+
+/// The distance from each waypoint to the node that must pass it.
+fn waypoint_misses<'a>(
+    problem: &'a PlanProblem,
+    layout: &'a Layout,
+    z: &'a [f64],
+) -> impl Iterator<Item = f64> + 'a {
+    problem.waypoints.iter().enumerate().map(|(s, w)| {
+        let x = layout.x(layout.segment_end[s]);
+        DVec3::from_slice(&z[x..x + 3]).distance(*w)
+    })
+}
+
+/// How far the waypoint nodes lie outside the tolerance, summed, m (zero on any iterate of a
+/// cold start, which begins on the waypoints; a warm start at another tolerance begins outside).
+fn waypoint_excess(problem: &PlanProblem, layout: &Layout, z: &[f64]) -> f64 {
+    waypoint_misses(problem, layout, z)
+        .map(|d| (d - problem.tolerance_m).max(0.0))
+        .sum()
 }
 
 fn l1_defect_of(models: &[IntervalModel]) -> f64 {
@@ -1166,15 +1193,7 @@ fn finish(
     let max_limit_violation = (0..z.len())
         .map(|i| (lo[i] - z[i]).max(z[i] - hi[i]).max(0.0))
         .fold(0.0, f64::max);
-    let max_waypoint_miss_m = problem
-        .waypoints
-        .iter()
-        .enumerate()
-        .map(|(s, w)| {
-            let x = layout.x(layout.segment_end[s]);
-            DVec3::from_slice(&z[x..x + 3]).distance(*w)
-        })
-        .fold(0.0, f64::max);
+    let max_waypoint_miss_m = waypoint_misses(problem, layout, z).fold(0.0, f64::max);
     let c = problem.quad.constants::<f64>();
     let max_dynamics_defect_m = (0..layout.n)
         .into_par_iter()
