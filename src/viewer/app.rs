@@ -550,18 +550,20 @@ impl RaceApp {
         ui.separator();
         egui::CollapsingHeader::new("Track editor")
             .open(std::mem::take(&mut self.open_editor).then_some(true))
-            .show(ui, |ui| match self.editor.ui(ui, &self.quad) {
-                EditorAction::None => {}
-                EditorAction::Fly => self.fly_edited_track(),
-                EditorAction::Reference(trajectory) => {
-                    self.reference = Some(Arc::new(*trajectory));
-                    self.fly_edited_track();
-                    if self.reference.is_none() {
-                        self.editor.message = Some(
-                            "the track changed during the replan: its reference does not fly \
+            .show(ui, |ui| {
+                match self.editor.ui(ui, &self.quad, self.reference.as_ref()) {
+                    EditorAction::None => {}
+                    EditorAction::Fly => self.fly_edited_track(),
+                    EditorAction::Reference(trajectory) => {
+                        self.reference = Some(Arc::new(*trajectory));
+                        self.fly_edited_track();
+                        if self.reference.is_none() {
+                            self.editor.message = Some(
+                                "the track changed during the replan: its reference does not fly \
                              the edit; replan again"
-                                .to_owned(),
-                        );
+                                    .to_owned(),
+                            );
+                        }
                     }
                 }
             });

@@ -6,12 +6,13 @@
 //! operations are plain methods so tests drive them without a window.
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::sync::mpsc::{self, Receiver};
 
 use eframe::egui;
 
 use crate::model::QuadParams;
-use crate::reference::{self, PlanProblem, PlanSettings, Trajectory};
+use crate::reference::{self, PlanError, PlanProblem, PlanSettings, Trajectory};
 use crate::render::Camera;
 use crate::track::{Gate, Track, TrackError};
 
@@ -41,7 +42,24 @@ struct Replan {
 
 enum ReplanMessage {
     Progress(reference::PlanProgress),
-    Done(Result<Trajectory, String>),
+    /// The trajectory, and whether it was continued from the reference.
+    Done(Result<(Trajectory, bool), String>),
+}
+
+/// `problem` planned from `from` when that passes its waypoints, afresh otherwise; the plan, and
+/// whether it was continued from `from`.
+fn plan_from_or_afresh(
+    problem: &PlanProblem,
+    settings: &PlanSettings,
+    from: Option<&Trajectory>,
+    report: &mut dyn FnMut(reference::PlanProgress),
+) -> Result<(reference::Plan, bool), PlanError> {
+    match from.map(|from| reference::plan_from(problem, settings, from, &mut *report)) {
+        Some(Err(PlanError::WarmStart(_))) | None => {
+            reference::plan(problem, settings, report).map(|plan| (plan, false))
+        }
+        Some(warm) => warm.map(|plan| (plan, true)),
+    }
 }
 
 /// The editor's state.
@@ -229,19 +247,20 @@ impl TrackEditor {
     }
 
     /// Starts planning the edited track's reference (its laps, the full limits of `quad`) on a
-    /// background thread; a replan already running is left to finish unheard.
-    pub fn start_replan(&mut self, quad: &QuadParams) {
+    /// background thread; a replan already running is left to finish unheard. With the current
+    /// reference `from`, the plan is continued from it (`plan --warm-start`: after a small edit
+    /// it still passes near every gate), and planned afresh when it does not fly the edit.
+    pub fn start_replan(&mut self, quad: &QuadParams, from: Option<Arc<Trajectory>>) {
         let (tx, rx) = mpsc::channel();
         let problem = PlanProblem::for_track(&self.track, self.track.laps, quad, 1.0);
         let settings = PlanSettings::default();
         std::thread::spawn(move || {
             let progress = tx.clone();
-            let result = reference::plan(&problem, &settings, &mut |p| {
-                // The window may have closed or started another replan: nobody to tell.
-                let _ = progress.send(ReplanMessage::Progress(p));
-            })
-            .map(|plan| plan.trajectory)
-            .map_err(|e| e.to_string());
+            // The window may have closed or started another replan: nobody to tell.
+            let mut report = |p| drop(progress.send(ReplanMessage::Progress(p)));
+            let result = plan_from_or_afresh(&problem, &settings, from.as_deref(), &mut report)
+                .map(|(plan, warm)| (plan.trajectory, warm))
+                .map_err(|e| e.to_string());
             let _ = tx.send(ReplanMessage::Done(result));
         });
         self.replan = Some(Replan {
@@ -265,8 +284,12 @@ impl TrackEditor {
             }
         }
         match done? {
-            Ok(trajectory) => {
-                self.message = Some(format!("replanned: {:.2} s", trajectory.duration_s()));
+            Ok((trajectory, warm)) => {
+                self.message = Some(format!(
+                    "replanned{}: {:.2} s",
+                    if warm { " from the reference" } else { "" },
+                    trajectory.duration_s()
+                ));
                 self.replan = None;
                 Some(trajectory)
             }
@@ -285,8 +308,13 @@ impl TrackEditor {
     }
 
     /// The editor panel: gate list, the selected gate's fields, the start pose, validation,
-    /// file and replan controls.
-    pub fn ui(&mut self, ui: &mut egui::Ui, quad: &QuadParams) -> EditorAction {
+    /// file and replan controls (a replan continues from `reference`, the one flown now).
+    pub fn ui(
+        &mut self,
+        ui: &mut egui::Ui,
+        quad: &QuadParams,
+        reference: Option<&Arc<Trajectory>>,
+    ) -> EditorAction {
         let mut action = EditorAction::None;
         ui.horizontal(|ui| {
             ui.label("file");
@@ -359,7 +387,7 @@ impl TrackEditor {
                     }
                     let replan = ui.add_enabled(!self.replanning(), egui::Button::new("Replan"));
                     if replan.clicked() {
-                        self.start_replan(quad);
+                        self.start_replan(quad, reference.cloned());
                     }
                 });
             }
@@ -560,6 +588,33 @@ pub fn default_path(track: &Track) -> PathBuf {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_replan_continues_from_a_reference_that_still_flies_the_edit() {
+        let mut track = Track::resolve("circle").unwrap();
+        let mut problem = PlanProblem::for_track(&track, 1, &QuadParams::default(), 1.0);
+        problem.intervals = 80;
+        let settings = PlanSettings {
+            max_iterations: 20,
+            ..PlanSettings::default()
+        };
+        let (first, warm) = plan_from_or_afresh(&problem, &settings, None, &mut |_| {}).unwrap();
+        assert!(!warm);
+        // A gate moved by 0.2 m: the old plan still passes near every gate.
+        track.gates[2].position[0] += 0.2;
+        let moved = PlanProblem {
+            waypoints: PlanProblem::for_track(&track, 1, &QuadParams::default(), 1.0).waypoints,
+            ..problem.clone()
+        };
+        let (plan, warm) =
+            plan_from_or_afresh(&moved, &settings, Some(&first.trajectory), &mut |_| {}).unwrap();
+        assert!(warm && plan.max_waypoint_miss_m <= moved.tolerance_m + 1e-6);
+        // Another track's reference does not: planned afresh.
+        let foreign = Trajectory::builtin("split_s").unwrap();
+        let (_, warm) =
+            plan_from_or_afresh(&moved, &settings, Some(&foreign), &mut |_| {}).unwrap();
+        assert!(!warm);
+    }
 
     fn temp(name: &str) -> PathBuf {
         let dir = std::env::temp_dir().join(format!("mppi-editor-{}", std::process::id()));
