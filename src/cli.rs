@@ -96,8 +96,9 @@ struct PlanArgs {
     #[arg(long, default_value_t = 1.0, value_parser = fraction)]
     limit_fraction: f64,
     /// Start from this trajectory (a CSV from `plan`) instead of a straight line: a warm start
-    /// after changing the tolerance, the limits or the intervals. It must pass every waypoint
-    /// in order within 1 m.
+    /// after changing the tolerance, the limits, the intervals or a gate a little. It must begin
+    /// within 1 m of the start and pass every waypoint in order within 1 m (or the tolerance
+    /// plus 0.5 m, if more).
     #[arg(long, value_name = "FILE.csv")]
     warm_start: Option<PathBuf>,
     /// Write the trajectory to this CSV file (atomically).

@@ -148,7 +148,7 @@ pub enum PlanError {
     /// The problem is malformed.
     #[error("invalid planning problem: {0}")]
     Invalid(String),
-    /// The trajectory to start from does not fly the problem's waypoints.
+    /// The trajectory to start from does not begin at the start or pass the waypoints in order.
     #[error("the warm start {0}")]
     WarmStart(String),
     /// The QP subproblem could not be solved.
@@ -696,7 +696,8 @@ pub fn plan_from(
     solve(problem, settings, Some(from), on_iteration)
 }
 
-/// How near a warm start must come to each waypoint (or the tolerance plus this, if larger), m.
+/// How near a warm start must begin to the start and come to each waypoint, m; for a waypoint
+/// at least the tolerance plus half of this (a plan at a looser tolerance still qualifies).
 pub const WARM_START_REACH_M: f64 = 1.0;
 
 fn solve(
@@ -732,8 +733,9 @@ fn solve(
         penalty: 10.0,
     };
     // Intervals are first spread by length (by time, from a warm start); once the segment times
-    // are known they are re-spread by time, so that every interval lasts about as long (what CPC's uniform step gives). Coarse
-    // intervals where the drone turns slowly around would otherwise cost agility.
+    // are known they are re-spread by time, so that every interval lasts about as long (what
+    // CPC's uniform step gives). Coarse intervals where the drone turns slowly around would
+    // otherwise cost agility.
     for round in 0..=REMESH_ROUNDS {
         let last = round == REMESH_ROUNDS;
         let (time_tol, budget) = if last {
