@@ -26,6 +26,7 @@ use crate::ocp::{self, OcpSettings};
 use crate::record::{self, Recorder, Sink};
 use crate::reference::{self, PlanError, PlanProblem, PlanSettings, Trajectory};
 use crate::sim::{self, RunReport, SimConfig};
+use crate::sweep::{self, SweepRun, Vary};
 use crate::track::Track;
 use crate::{fsutil, paper, viewer};
 
@@ -54,6 +55,10 @@ enum Command {
     /// (`table2.md`, `.csv`), Table III (`table3.md`), Fig. 5 (`thrust_split_s.png`, `.svg`) and
     /// every run (`results.json`) into a directory.
     Bench(BenchArgs),
+    /// Tune: fly the same races at several values of `fly`'s flags (every combination × track ×
+    /// seed) and print one row per setting and track: finished runs, time ratio, waypoint
+    /// distance, tracking RMSE and step time, each over the seeds.
+    Sweep(SweepArgs),
     /// Watch MPPI fly and retune it live: the race on the GPU backend, drawn on the same device
     /// (drone, gates, trail, prediction, the fan of sampled trajectories), with a tuning panel.
     /// `--screenshot` renders offscreen instead and writes a PNG.
@@ -188,6 +193,32 @@ struct BenchArgs {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
+}
+
+#[derive(Args, Debug)]
+struct SweepArgs {
+    /// A flag of `fly` and the values to fly it at, `NAME=V1,V2,…` (e.g. `mu=5,8,12`); repeat it
+    /// to fly every combination.
+    #[arg(long = "vary", value_name = "NAME=V1,V2,…", required = true)]
+    vary: Vec<Vary>,
+    /// Tracks to fly, comma-separated (built-in names, `tracks/<name>.ron`, or paths).
+    #[arg(long, value_delimiter = ',', default_value = "circle,figure8,split_s")]
+    tracks: Vec<String>,
+    /// Seeds, comma-separated: each setting flies each track once per seed.
+    #[arg(long, value_delimiter = ',', default_value = "1,2,3")]
+    seeds: Vec<u64>,
+    /// Also write the table (`sweep.md`, `sweep.csv`) and every run (`results.json`) here.
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// Print the rows as one JSON object instead of the Markdown table.
+    #[arg(long)]
+    json: bool,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+    /// `fly` flags every run shares, after `--` (e.g. `-- --objective tracking --backend cpu`).
+    #[arg(last = true, value_name = "FLY FLAGS")]
+    fly: Vec<String>,
 }
 
 #[derive(Args, Debug)]
@@ -381,6 +412,7 @@ pub fn main() -> ExitCode {
         Some(Command::Fly(args)) => fly(&args),
         Some(Command::BenchSolver(args)) => bench_solver(&args),
         Some(Command::Bench(args)) => bench(&args),
+        Some(Command::Sweep(args)) => sweep(&args),
         Some(Command::Gui(args)) => gui(&args),
         Some(Command::Plan(args)) => plan(&args),
         None => gui(&GuiArgs::parse_from(["gui"])),
@@ -562,9 +594,20 @@ fn fly(args: &FlyArgs) -> Result<(), CliError> {
     }
 }
 
-/// Flies the race `args` describe and returns its report (compared with the reference when there
-/// is one), showing gates passed on `bar`: what `fly` prints and what `bench` collects.
-fn fly_report(args: &FlyArgs, bar: &ProgressBar) -> Result<RunReport, CliError> {
+/// What a flight needs, built and checked from the `fly` arguments.
+struct Flight {
+    track: Track,
+    laps: u32,
+    quad: QuadParams,
+    /// The reference and its race time, when there is one.
+    reference: Option<(Arc<Trajectory>, f64)>,
+    controller: Box<dyn Controller>,
+    config: SimConfig,
+}
+
+/// The flight `args` describe, its MPPI on `backend`: every input checked (track, reference,
+/// parameters), so `sweep` can build each of its runs before flying any.
+fn prepare_flight(args: &FlyArgs, backend: BackendChoice) -> Result<Flight, CliError> {
     let track = Track::resolve(&args.track).map_err(|e| CliError::BadInput(e.to_string()))?;
     let laps = args.laps.unwrap_or(track.laps);
     let quad = QuadParams {
@@ -573,8 +616,9 @@ fn fly_report(args: &FlyArgs, bar: &ProgressBar) -> Result<RunReport, CliError> 
         ..QuadParams::default()
     };
     let reference = load_reference(args, &track, laps)?;
-    let mut controller = controller(
+    let controller = controller(
         args,
+        backend,
         &track,
         &quad,
         reference.as_ref().map(|(r, _)| r.clone()),
@@ -586,6 +630,27 @@ fn fly_report(args: &FlyArgs, bar: &ProgressBar) -> Result<RunReport, CliError> 
     config
         .validate()
         .map_err(|e| CliError::BadInput(format!("--period-ms: {e}")))?;
+    Ok(Flight {
+        track,
+        laps,
+        quad,
+        reference,
+        controller,
+        config,
+    })
+}
+
+/// Flies the race `args` describe and returns its report (compared with the reference when there
+/// is one), showing gates passed on `bar`: what `fly` prints and what `bench` and `sweep` collect.
+fn fly_report(args: &FlyArgs, bar: &ProgressBar) -> Result<RunReport, CliError> {
+    let Flight {
+        track,
+        laps,
+        quad,
+        reference,
+        mut controller,
+        config,
+    } = prepare_flight(args, args.backend)?;
     let mut recorder = open_recorder(args)?;
     if let Some(r) = recorder.as_mut() {
         r.log_setup(
@@ -659,6 +724,7 @@ fn load_reference(
 /// The controller the `fly` arguments describe: MPPI on its backend, or the OCP.
 fn controller(
     args: &FlyArgs,
+    backend: BackendChoice,
     track: &Track,
     quad: &QuadParams,
     reference: Option<Arc<Trajectory>>,
@@ -698,11 +764,7 @@ fn controller(
     )
     .map_err(CliError::BadInput)?;
     Ok(Box::new(on_backend(
-        args.backend,
-        track,
-        quad,
-        params,
-        objective,
+        backend, track, quad, params, objective,
     )?))
 }
 
@@ -870,8 +932,35 @@ fn bench(args: &BenchArgs) -> Result<(), CliError> {
     }
     std::fs::create_dir_all(&args.out)
         .map_err(|e| CliError::BadInput(format!("--out {}: {e}", args.out.display())))?;
-    let commands = bench_commands(args, bench_backend(args.backend));
-    let bar = if args.quiet {
+    let commands = bench_commands(args, settle_backend(args.backend))
+        .iter()
+        .map(|argv| parse_fly(argv).map_err(|e| CliError::Failed(e.into())))
+        .collect::<Result<Vec<_>, _>>()?;
+    let runs: Vec<paper::BenchRun> = fly_all(&commands, args.quiet)?
+        .into_iter()
+        .map(|(command, report)| paper::BenchRun { command, report })
+        .collect();
+    write_bench_outputs(args, &names, &runs)
+}
+
+/// A `fly` run: the command that reproduces it (`mppi-racing fly …`) and its parsed arguments.
+type FlyCommand = (String, FlyArgs);
+
+/// A `fly` command line (`fly` and its arguments) parsed, with the command that reproduces it.
+fn parse_fly(argv: &[String]) -> Result<FlyCommand, clap::Error> {
+    let parsed =
+        Cli::try_parse_from(std::iter::once("mppi-racing").chain(argv.iter().map(String::as_str)))?;
+    let Some(Command::Fly(fly_args)) = parsed.command else {
+        unreachable!("the command line starts with `fly`");
+    };
+    Ok((format!("mppi-racing {}", argv.join(" ")), *fly_args))
+}
+
+/// Flies each parsed command in turn, with a progress bar over the runs unless `quiet`, and
+/// returns each command with its report. Ctrl-C stops after the run in flight, which is not a
+/// result; the finished ones are returned.
+fn fly_all(commands: &[FlyCommand], quiet: bool) -> Result<Vec<(String, RunReport)>, CliError> {
+    let bar = if quiet {
         ProgressBar::hidden()
     } else {
         let bar = ProgressBar::new(commands.len() as u64);
@@ -886,29 +975,129 @@ fn bench(args: &BenchArgs) -> Result<(), CliError> {
     };
     let stop = interrupt_flag();
     let mut runs = Vec::new();
-    for argv in &commands {
-        let command = format!("mppi-racing {}", argv.join(" "));
+    for (command, fly_args) in commands {
         bar.set_message(command.clone());
-        let parsed = Cli::try_parse_from(
-            std::iter::once("mppi-racing")
-                .chain(argv.iter().map(String::as_str))
-                .chain(["--quiet"]),
-        )
-        .map_err(|e| CliError::Failed(e.into()))?;
-        let Some(Command::Fly(fly_args)) = parsed.command else {
-            unreachable!("the command line starts with `fly`");
-        };
-        let report = fly_report(&fly_args, &ProgressBar::hidden())?;
+        let report = fly_report(fly_args, &ProgressBar::hidden())?;
         if stop.load(Ordering::Relaxed) {
-            // Ctrl-C: the interrupted run is not a result; the finished ones are written.
             break;
         }
-        runs.push(paper::BenchRun { command, report });
+        runs.push((command.clone(), report));
         bar.inc(1);
     }
     bar.finish_and_clear();
+    Ok(runs)
+}
 
-    write_bench_outputs(args, &names, &runs)
+/// The runs of a sweep, each its setting's label and its `fly` command line, checked (parsed,
+/// and its track, reference and controller built on the CPU backend) before any flies: bad
+/// input stops the sweep at once, not half-way.
+fn sweep_commands(args: &SweepArgs) -> Result<Vec<(String, FlyCommand)>, CliError> {
+    if args.seeds.is_empty() || args.tracks.is_empty() {
+        return Err(CliError::BadInput(
+            "--tracks and --seeds need at least one value".to_owned(),
+        ));
+    }
+    let own = |flag: &str| {
+        let name = flag.trim_start_matches("--");
+        ["track", "seed"].contains(&name.split_once('=').map_or(name, |(n, _)| n))
+    };
+    if let Some(flag) = args
+        .vary
+        .iter()
+        .map(|v| v.flag.as_str())
+        .chain(
+            args.fly
+                .iter()
+                .map(String::as_str)
+                .filter(|f| f.starts_with("--")),
+        )
+        .find(|f| own(f))
+    {
+        return Err(CliError::BadInput(format!(
+            "sweep: --{}: the sweep sets the track and the seed of each run; give them as \
+             --tracks and --seeds",
+            flag.trim_start_matches("--")
+        )));
+    }
+    let mut auto = None;
+    let mut runs = Vec::new();
+    for setting in sweep::settings(&args.vary) {
+        for track in &args.tracks {
+            for seed in &args.seeds {
+                let mut argv: Vec<String> = ["fly", "--track", track, "--seed", &seed.to_string()]
+                    .map(str::to_owned)
+                    .into();
+                argv.extend(sweep::flags(&setting));
+                argv.extend(args.fly.iter().cloned());
+                let (command, mut fly_args) = parse_fly(&argv).map_err(|e| {
+                    let message = e.to_string();
+                    let first = message.lines().next().unwrap_or_default();
+                    CliError::BadInput(format!(
+                        "sweep: `mppi-racing {}`: {}",
+                        argv.join(" "),
+                        first.trim_start_matches("error: ")
+                    ))
+                })?;
+                if fly_args.record.is_some() || fly_args.spawn_viewer {
+                    return Err(CliError::BadInput(
+                        "sweep: --record and --spawn-viewer record one flight; fly it on its \
+                         own with `mppi-racing fly`"
+                            .to_owned(),
+                    ));
+                }
+                if fly_args.backend == BackendChoice::Auto {
+                    fly_args.backend =
+                        *auto.get_or_insert_with(|| match settle_backend(BackendChoice::Auto) {
+                            "gpu" => BackendChoice::Gpu,
+                            _ => BackendChoice::Cpu,
+                        });
+                }
+                prepare_flight(&fly_args, BackendChoice::Cpu).map_err(|e| match e {
+                    CliError::BadInput(m) => CliError::BadInput(format!("sweep: {command}: {m}")),
+                    other @ CliError::Failed(_) => other,
+                })?;
+                runs.push((sweep::label(&setting), (command, fly_args)));
+            }
+        }
+    }
+    Ok(runs)
+}
+
+/// Flies every setting of the swept flags × track × seed and prints one row per setting and
+/// track (with `--out`, also writes the table and every run).
+fn sweep(args: &SweepArgs) -> Result<(), CliError> {
+    let (settings, commands): (Vec<String>, Vec<FlyCommand>) =
+        sweep_commands(args)?.into_iter().unzip();
+    if let Some(dir) = &args.out {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| CliError::BadInput(format!("--out {}: {e}", dir.display())))?;
+    }
+    let runs: Vec<SweepRun> = fly_all(&commands, args.quiet)?
+        .into_iter()
+        .zip(settings)
+        .map(|((command, report), setting)| SweepRun {
+            setting,
+            command,
+            report,
+        })
+        .collect();
+    let rows = sweep::summarise(&runs);
+    let table = sweep::markdown(&rows);
+    if let Some(dir) = &args.out {
+        let results = serde_json::to_vec(&runs).map_err(|e| CliError::Failed(e.into()))?;
+        write_output(dir, "results.json", &results)?;
+        write_output(dir, "sweep.md", table.as_bytes())?;
+        write_output(dir, "sweep.csv", sweep::csv(&rows).as_bytes())?;
+    }
+    let mut out = std::io::stdout().lock();
+    let written = if args.json {
+        serde_json::to_writer(&mut out, &serde_json::json!({ "rows": rows }))
+            .map_err(std::io::Error::from)
+            .and_then(|()| writeln!(out))
+    } else {
+        write!(out, "{table}")
+    };
+    written.map_err(|e| CliError::Failed(e.into()))
 }
 
 /// The `fly` command lines of a bench: every track × (solver, objective) × seed.
@@ -951,11 +1140,7 @@ fn write_bench_outputs(
     );
     let (table2_md, table2_csv) = paper::table2(runs, tracks);
     let table3_md = paper::table3(runs, &machine);
-    let write = |name: &str, bytes: &[u8]| {
-        let path = args.out.join(name);
-        fsutil::write_atomic(&path, bytes)
-            .map_err(|e| CliError::Failed(anyhow::anyhow!("{}: {e}", path.display())))
-    };
+    let write = |name: &str, bytes: &[u8]| write_output(&args.out, name, bytes);
     let results = serde_json::to_vec(runs).map_err(|e| CliError::Failed(e.into()))?;
     write("results.json", &results)?;
     write("table2.md", table2_md.as_bytes())?;
@@ -994,8 +1179,16 @@ fn write_bench_outputs(
     .map_err(|e| CliError::Failed(e.into()))
 }
 
-/// The MPPI backend every bench run uses: `auto` is settled once, with one notice.
-fn bench_backend(choice: BackendChoice) -> &'static str {
+/// Writes `bytes` to the file `name` in `dir`, atomically.
+fn write_output(dir: &Path, name: &str, bytes: &[u8]) -> Result<(), CliError> {
+    let path = dir.join(name);
+    fsutil::write_atomic(&path, bytes)
+        .map_err(|e| CliError::Failed(anyhow::anyhow!("{}: {e}", path.display())))
+}
+
+/// The MPPI backend every run of a bench or a sweep uses: `auto` is settled once, with one
+/// notice (a hardware GPU, else the CPU).
+fn settle_backend(choice: BackendChoice) -> &'static str {
     match choice {
         BackendChoice::Cpu => "cpu",
         BackendChoice::Gpu => "gpu",

@@ -33,6 +33,7 @@ pub mod record;
 pub mod reference;
 pub mod render;
 pub mod sim;
+pub mod sweep;
 pub mod track;
 pub mod viewer;
 

@@ -407,3 +407,96 @@ fn bench_writes_the_papers_tables_and_figure() {
     );
     std::fs::remove_dir_all(&out).ok();
 }
+
+#[test]
+fn sweep_tabulates_each_setting_per_track_and_its_runs_reproduce() {
+    let out = std::env::temp_dir().join(format!("mppi-sweep-{}", std::process::id()));
+    let run = mppi(&[
+        "sweep",
+        "--vary",
+        "samples=1024,2048",
+        "--tracks",
+        "circle",
+        "--seeds",
+        "1,2",
+        "--quiet",
+        "--out",
+        out.to_str().unwrap(),
+        "--",
+        "--laps",
+        "1",
+        "--backend",
+        "cpu",
+    ]);
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    // One row per setting, each over both seeds, every lap flown.
+    let rows: Vec<&str> = stdout
+        .lines()
+        .filter(|l| l.starts_with("| samples="))
+        .collect();
+    assert_eq!(rows.len(), 2, "{stdout}");
+    for (row, samples) in rows.iter().zip(["1024", "2048"]) {
+        assert!(
+            row.starts_with(&format!("| samples={samples} | circle | 2/2 |")),
+            "{row}"
+        );
+    }
+    assert_eq!(
+        std::fs::read_to_string(out.join("sweep.md")).unwrap(),
+        stdout
+    );
+    assert_eq!(
+        std::fs::read_to_string(out.join("sweep.csv"))
+            .unwrap()
+            .lines()
+            .count(),
+        3
+    );
+    let results: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("results.json")).unwrap()).unwrap();
+    let runs = results.as_array().unwrap();
+    assert_eq!(runs.len(), 4);
+    // The recorded command flies the same race again, to the last digit.
+    let last = &runs[3];
+    assert_eq!(last["setting"], "samples=2048");
+    let command = last["command"].as_str().unwrap();
+    let argv: Vec<&str> = command
+        .strip_prefix("mppi-racing ")
+        .unwrap()
+        .split(' ')
+        .chain(["--json", "--quiet"])
+        .collect();
+    assert!(argv.contains(&"--seed") && argv.contains(&"2"), "{command}");
+    let again: serde_json::Value = serde_json::from_slice(&mppi(&argv).stdout).unwrap();
+    assert_eq!(again["flight_time_s"], last["report"]["flight_time_s"]);
+    std::fs::remove_dir_all(&out).ok();
+}
+
+#[test]
+fn sweep_refuses_bad_flags_before_flying() {
+    for (args, needle) in [
+        (&["--vary", "nosuch=1"][..], "--nosuch"),
+        (&["--vary", "lambda=1,-1"][..], "--lambda"),
+        (&["--vary", "mu"][..], "NAME=V1,V2"),
+        (&["--vary", "seed=1,2"][..], "--seeds"),
+        (
+            &["--vary", "mu=8", "--", "--track", "circle"][..],
+            "--tracks",
+        ),
+        (
+            &["--vary", "mu=8", "--", "--record", "x.rrd"][..],
+            "--record",
+        ),
+    ] {
+        let mut argv = vec!["sweep", "--quiet"];
+        argv.extend(args);
+        let out = mppi(&argv);
+        assert_bad_input(&out, &[needle]);
+        assert!(out.stdout.is_empty(), "{args:?} flew");
+    }
+}

@@ -73,7 +73,7 @@ impl StepLog {
 }
 
 /// Everything a run reports; `--json` prints it as one object.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Default, Serialize)]
 pub struct RunReport {
     /// Track name.
     pub track: String,

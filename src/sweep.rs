@@ -1,0 +1,371 @@
+//! Parameter sweeps: the same flights at several values of `fly`'s flags, summarised per setting
+//! and track (`mppi-racing sweep`). Tuning a controller means comparing settings over seeds and
+//! tracks at once; a sweep flies every combination and reports each one's spread (finished runs,
+//! time ratio, waypoint distance, tracking RMSE, step time) in one table.
+
+use std::fmt::Write as _;
+use std::str::FromStr;
+
+use serde::Serialize;
+
+use crate::paper::mean;
+use crate::sim::RunReport;
+
+/// One swept flag of `fly` and its values, written `NAME=V1,V2,…` on the command line.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Vary {
+    /// The long flag without its dashes, e.g. `mu` for `--mu`.
+    pub flag: String,
+    /// Its values, in the order given.
+    pub values: Vec<String>,
+}
+
+impl FromStr for Vary {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        let (flag, values) = s.split_once('=').ok_or_else(|| {
+            format!("expected NAME=V1,V2,… (a flag of `fly` and its values), got '{s}'")
+        })?;
+        let flag = flag.trim().trim_start_matches("--");
+        if flag.is_empty() || !flag.chars().all(|c| c.is_ascii_alphanumeric() || c == '-') {
+            return Err(format!("'{flag}' is not the name of a flag of `fly`"));
+        }
+        let values: Vec<String> = values.split(',').map(|v| v.trim().to_owned()).collect();
+        if values.iter().any(String::is_empty) {
+            return Err(format!("--{flag}: an empty value in '{s}'"));
+        }
+        Ok(Self {
+            flag: flag.to_owned(),
+            values,
+        })
+    }
+}
+
+/// A setting: one value for each swept flag, as `(flag, value)`.
+pub type Setting = Vec<(String, String)>;
+
+/// Every combination of the swept values, the first flag varying slowest (no flag: the one
+/// empty setting, the defaults).
+#[must_use]
+pub fn settings(varies: &[Vary]) -> Vec<Setting> {
+    varies.iter().fold(vec![Vec::new()], |combinations, vary| {
+        combinations
+            .iter()
+            .flat_map(|prefix| {
+                vary.values.iter().map(move |value| {
+                    let mut setting = prefix.clone();
+                    setting.push((vary.flag.clone(), value.clone()));
+                    setting
+                })
+            })
+            .collect()
+    })
+}
+
+/// A setting as its table label, e.g. `mu=5 lambda=1` (`defaults` for the empty one).
+#[must_use]
+pub fn label(setting: &[(String, String)]) -> String {
+    if setting.is_empty() {
+        return "defaults".to_owned();
+    }
+    let pairs: Vec<String> = setting.iter().map(|(f, v)| format!("{f}={v}")).collect();
+    pairs.join(" ")
+}
+
+/// The flags that put `setting` on a `fly` command line.
+#[must_use]
+pub fn flags(setting: &[(String, String)]) -> Vec<String> {
+    setting
+        .iter()
+        .flat_map(|(f, v)| [format!("--{f}"), v.clone()])
+        .collect()
+}
+
+/// One flight of a sweep.
+#[derive(Clone, Debug, Serialize)]
+pub struct SweepRun {
+    /// The setting's label ([`label`]).
+    pub setting: String,
+    /// `mppi-racing fly …`, the command that reproduces the run.
+    pub command: String,
+    /// What it measured.
+    pub report: RunReport,
+}
+
+/// The smallest, median and largest of some values.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Spread {
+    /// Smallest value.
+    pub min: f64,
+    /// Median (the mean of the middle two for an even count).
+    pub median: f64,
+    /// Largest value.
+    pub max: f64,
+}
+
+impl Spread {
+    /// The spread of the finite `values`; `None` without any.
+    fn of(values: impl Iterator<Item = f64>) -> Option<Self> {
+        let mut v: Vec<f64> = values.filter(|x| x.is_finite()).collect();
+        v.sort_by(f64::total_cmp);
+        let n = v.len();
+        let median = match n {
+            0 => return None,
+            _ if n % 2 == 1 => v[n / 2],
+            _ => 0.5 * (v[n / 2 - 1] + v[n / 2]),
+        };
+        Some(Self {
+            min: v[0],
+            median,
+            max: v[n - 1],
+        })
+    }
+}
+
+/// One setting on one track, over its seeds.
+#[derive(Clone, Debug, Serialize)]
+pub struct SweepRow {
+    /// The setting's label.
+    pub setting: String,
+    /// Track name.
+    pub track: String,
+    /// Runs flown.
+    pub runs: usize,
+    /// Runs that passed every gate of every lap.
+    pub finished: usize,
+    /// Runs that crashed.
+    pub crashed: usize,
+    /// Misses (target planes crossed beside the opening) over all runs.
+    pub gates_missed: usize,
+    /// Flight time over the reference's race time, finished runs.
+    pub time_ratio: Option<Spread>,
+    /// Flight time, s, finished runs.
+    pub flight_time_s: Option<Spread>,
+    /// Mean over the runs of their mean waypoint distance, m.
+    pub waypoint_dist_mean_m: Option<f64>,
+    /// Largest waypoint distance of any run, m.
+    pub waypoint_dist_max_m: Option<f64>,
+    /// Tracking RMSE to the reference, m, finished runs (tracking only).
+    pub tracking_rmse_m: Option<Spread>,
+    /// Median over the runs of their median control-step time, ms.
+    pub solve_ms_median: Option<f64>,
+}
+
+/// The rows of `runs`, one per setting and track, in the order they first appear.
+#[must_use]
+pub fn summarise(runs: &[SweepRun]) -> Vec<SweepRow> {
+    let mut keys: Vec<(&str, &str)> = Vec::new();
+    for run in runs {
+        let key = (run.setting.as_str(), run.report.track.as_str());
+        if !keys.contains(&key) {
+            keys.push(key);
+        }
+    }
+    keys.into_iter()
+        .map(|(setting, track)| {
+            let reports: Vec<&RunReport> = runs
+                .iter()
+                .filter(|r| r.setting == setting && r.report.track == track)
+                .map(|r| &r.report)
+                .collect();
+            let finished = || reports.iter().filter(|r| r.finished);
+            SweepRow {
+                setting: setting.to_owned(),
+                track: track.to_owned(),
+                runs: reports.len(),
+                finished: finished().count(),
+                crashed: reports.iter().filter(|r| r.crashed).count(),
+                gates_missed: reports.iter().map(|r| r.gates_missed).sum(),
+                time_ratio: Spread::of(finished().filter_map(|r| r.time_ratio)),
+                flight_time_s: Spread::of(finished().filter_map(|r| r.flight_time_s)),
+                waypoint_dist_mean_m: mean(reports.iter().filter_map(|r| r.waypoint_dist_mean_m)),
+                waypoint_dist_max_m: reports
+                    .iter()
+                    .filter_map(|r| r.waypoint_dist_max_m)
+                    .reduce(f64::max),
+                tracking_rmse_m: Spread::of(finished().filter_map(|r| r.tracking_rmse_m)),
+                solve_ms_median: Spread::of(reports.iter().map(|r| r.solve_ms_median))
+                    .map(|s| s.median),
+            }
+        })
+        .collect()
+}
+
+/// A spread as `median (min–max)`, one value when they agree to the digits shown, `–` without
+/// any.
+fn spread_cell(s: Option<Spread>, decimals: usize) -> String {
+    let Some(s) = s else {
+        return "–".to_owned();
+    };
+    let [median, min, max] = [s.median, s.min, s.max].map(|v| format!("{v:.decimals$}"));
+    if min == max {
+        median
+    } else {
+        format!("{median} ({min}–{max})")
+    }
+}
+
+fn value_cell(v: Option<f64>, decimals: usize) -> String {
+    v.map_or_else(|| "–".to_owned(), |v| format!("{v:.decimals$}"))
+}
+
+/// The rows as a Markdown table.
+#[must_use]
+pub fn markdown(rows: &[SweepRow]) -> String {
+    let mut md = String::from(
+        "| setting | track | finished | time ratio | flight time (s) | waypoint mean / max (m) \
+         | tracking RMSE (m) | missed | crashed | step median (ms) |\n\
+         |---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for r in rows {
+        let _ = writeln!(
+            md,
+            "| {} | {} | {}/{} | {} | {} | {} / {} | {} | {} | {} | {} |",
+            r.setting,
+            r.track,
+            r.finished,
+            r.runs,
+            spread_cell(r.time_ratio, 3),
+            spread_cell(r.flight_time_s, 2),
+            value_cell(r.waypoint_dist_mean_m, 3),
+            value_cell(r.waypoint_dist_max_m, 3),
+            spread_cell(r.tracking_rmse_m, 3),
+            r.gates_missed,
+            r.crashed,
+            value_cell(r.solve_ms_median, 2),
+        );
+    }
+    md
+}
+
+/// The rows as CSV (empty fields where a value is missing).
+#[must_use]
+pub fn csv(rows: &[SweepRow]) -> String {
+    let mut csv = String::from(
+        "setting,track,runs,finished,crashed,gates_missed,\
+         time_ratio_min,time_ratio_median,time_ratio_max,\
+         flight_time_min_s,flight_time_median_s,flight_time_max_s,\
+         waypoint_dist_mean_m,waypoint_dist_max_m,\
+         tracking_rmse_min_m,tracking_rmse_median_m,tracking_rmse_max_m,solve_ms_median\n",
+    );
+    let value = |v: Option<f64>| v.map(|v| format!("{v:.6}")).unwrap_or_default();
+    let spread = |s: Option<Spread>| {
+        [s.map(|s| s.min), s.map(|s| s.median), s.map(|s| s.max)]
+            .map(value)
+            .join(",")
+    };
+    for r in rows {
+        let _ = writeln!(
+            csv,
+            "\"{}\",\"{}\",{},{},{},{},{},{},{},{},{},{}",
+            r.setting.replace('"', "\"\""),
+            r.track.replace('"', "\"\""),
+            r.runs,
+            r.finished,
+            r.crashed,
+            r.gates_missed,
+            spread(r.time_ratio),
+            spread(r.flight_time_s),
+            value(r.waypoint_dist_mean_m),
+            value(r.waypoint_dist_max_m),
+            spread(r.tracking_rmse_m),
+            value(r.solve_ms_median),
+        );
+    }
+    csv
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_vary_names_a_flag_and_its_values() {
+        let v: Vary = "mu=5, 8,12".parse().unwrap();
+        assert_eq!(v.flag, "mu");
+        assert_eq!(v.values, ["5", "8", "12"]);
+        assert_eq!("--q-near=0".parse::<Vary>().unwrap().flag, "q-near");
+        for bad in ["mu", "=5", "mu=", "mu=5,,8", "m u=1"] {
+            assert!(bad.parse::<Vary>().is_err(), "{bad} was accepted");
+        }
+    }
+
+    #[test]
+    fn settings_are_every_combination_first_flag_slowest() {
+        let varies = ["mu=5,8".parse().unwrap(), "lambda=1,3,10".parse().unwrap()];
+        let all = settings(&varies);
+        let labels: Vec<String> = all.iter().map(|s| label(s)).collect();
+        assert_eq!(
+            labels,
+            [
+                "mu=5 lambda=1",
+                "mu=5 lambda=3",
+                "mu=5 lambda=10",
+                "mu=8 lambda=1",
+                "mu=8 lambda=3",
+                "mu=8 lambda=10"
+            ]
+        );
+        assert_eq!(flags(&all[4]), ["--mu", "8", "--lambda", "3"]);
+        assert_eq!(settings(&[]), [Vec::<(String, String)>::new()]);
+        assert_eq!(label(&[]), "defaults");
+    }
+
+    fn report(track: &str, finished: bool, ratio: f64, solve_ms: f64) -> RunReport {
+        RunReport {
+            track: track.to_owned(),
+            finished,
+            crashed: !finished,
+            time_ratio: Some(ratio),
+            flight_time_s: finished.then_some(ratio * 10.0),
+            waypoint_dist_mean_m: Some(0.2 + ratio / 10.0),
+            waypoint_dist_max_m: Some(ratio / 2.0),
+            solve_ms_median: solve_ms,
+            ..RunReport::default()
+        }
+    }
+
+    #[test]
+    fn a_row_spreads_over_the_finished_runs_of_one_setting_and_track() {
+        let run = |setting: &str, report| SweepRun {
+            setting: setting.to_owned(),
+            command: String::new(),
+            report,
+        };
+        let runs = [
+            run("mu=5", report("circle", true, 1.10, 3.0)),
+            run("mu=5", report("circle", true, 1.04, 4.0)),
+            run("mu=5", report("circle", false, 2.00, 5.0)),
+            run("mu=5", report("split_s", true, 1.30, 6.0)),
+            run("mu=8", report("circle", true, 1.02, 2.0)),
+        ];
+        let rows = summarise(&runs);
+        let keys: Vec<(&str, &str)> = rows
+            .iter()
+            .map(|r| (r.setting.as_str(), r.track.as_str()))
+            .collect();
+        assert_eq!(
+            keys,
+            [("mu=5", "circle"), ("mu=5", "split_s"), ("mu=8", "circle")]
+        );
+        let circle = &rows[0];
+        assert_eq!((circle.runs, circle.finished, circle.crashed), (3, 2, 1));
+        // The run that did not finish counts for the waypoints and step times, not for the ratio.
+        let ratio = circle.time_ratio.unwrap();
+        assert_eq!((ratio.min, ratio.max), (1.04, 1.10));
+        assert!((ratio.median - 1.07).abs() < 1e-12);
+        assert_eq!(circle.waypoint_dist_max_m, Some(1.0));
+        assert_eq!(circle.solve_ms_median, Some(4.0));
+        assert!(circle.tracking_rmse_m.is_none());
+        let md = markdown(&rows);
+        assert!(
+            md.contains("| mu=5 | circle | 2/3 | 1.070 (1.040–1.100) |"),
+            "{md}"
+        );
+        assert!(md.contains("| mu=8 | circle | 1/1 | 1.020 |"), "{md}");
+        let csv = csv(&rows);
+        assert_eq!(csv.lines().count(), 4);
+        assert!(csv.contains("\"mu=5\",\"circle\",3,2,1,0,1.040000,1.070000,1.100000"));
+    }
+}
