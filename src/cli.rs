@@ -198,8 +198,9 @@ struct BenchArgs {
 #[derive(Args, Debug)]
 struct SweepArgs {
     /// A flag of `fly` and the values to fly it at, `NAME=V1,V2,…` (e.g. `mu=5,8,12`); repeat it
-    /// to fly every combination.
-    #[arg(long = "vary", value_name = "NAME=V1,V2,…", required = true)]
+    /// to fly every combination. Without it the sweep flies `fly`'s defaults (and the flags after
+    /// `--`) over the tracks and seeds.
+    #[arg(long, value_name = "NAME=V1,V2,…")]
     vary: Vec<Vary>,
     /// Tracks to fly, comma-separated (built-in names, `tracks/<name>.ron`, or paths).
     #[arg(long, value_delimiter = ',', default_value = "circle,figure8,split_s")]
@@ -605,8 +606,9 @@ struct Flight {
     config: SimConfig,
 }
 
-/// The flight `args` describe, its MPPI on `backend`: every input checked (track, reference,
-/// parameters), so `sweep` can build each of its runs before flying any.
+/// The flight `args` describe, its MPPI on `backend`: the track, the reference, the
+/// parameters and the controller built and checked (not the recorder, nor a GPU's limits), so
+/// `sweep` can build each of its runs on the CPU before flying any.
 fn prepare_flight(args: &FlyArgs, backend: BackendChoice) -> Result<Flight, CliError> {
     let track = Track::resolve(&args.track).map_err(|e| CliError::BadInput(e.to_string()))?;
     let laps = args.laps.unwrap_or(track.laps);
@@ -932,15 +934,20 @@ fn bench(args: &BenchArgs) -> Result<(), CliError> {
     }
     std::fs::create_dir_all(&args.out)
         .map_err(|e| CliError::BadInput(format!("--out {}: {e}", args.out.display())))?;
-    let commands = bench_commands(args, settle_backend(args.backend))
+    let commands = bench_commands(args, backend_flag(settle_backend(args.backend)))
         .iter()
         .map(|argv| parse_fly(argv).map_err(|e| CliError::Failed(e.into())))
         .collect::<Result<Vec<_>, _>>()?;
-    let runs: Vec<paper::BenchRun> = fly_all(&commands, args.quiet)?
+    let flown = fly_all(&commands, args.quiet)?;
+    let runs: Vec<paper::BenchRun> = flown
+        .runs
         .into_iter()
         .map(|(command, report)| paper::BenchRun { command, report })
         .collect();
-    write_bench_outputs(args, &names, &runs)
+    if !runs.is_empty() {
+        write_bench_outputs(args, &names, &runs)?;
+    }
+    flown.ended
 }
 
 /// A `fly` run: the command that reproduces it (`mppi-racing fly …`) and its parsed arguments.
@@ -956,10 +963,19 @@ fn parse_fly(argv: &[String]) -> Result<FlyCommand, clap::Error> {
     Ok((format!("mppi-racing {}", argv.join(" ")), *fly_args))
 }
 
+/// The runs `fly_all` flew, and how it ended: `Ok` when every run flew or Ctrl-C stopped it, the
+/// error of the run that could not fly otherwise.
+struct Flown {
+    runs: Vec<(String, RunReport)>,
+    ended: Result<(), CliError>,
+}
+
 /// Flies each parsed command in turn, with a progress bar over the runs unless `quiet`, and
-/// returns each command with its report. Ctrl-C stops after the run in flight, which is not a
-/// result; the finished ones are returned.
-fn fly_all(commands: &[FlyCommand], quiet: bool) -> Result<Vec<(String, RunReport)>, CliError> {
+/// returns each command with its report. A run that cannot fly ends the loop with its error, and
+/// Ctrl-C ends the run in flight, which is left out; either way the runs already flown are kept
+/// (and said on stderr), so the caller can still write them. A run whose controller failed is
+/// kept, and named on stderr.
+fn fly_all(commands: &[FlyCommand], quiet: bool) -> Result<Flown, CliError> {
     let bar = if quiet {
         ProgressBar::hidden()
     } else {
@@ -975,51 +991,43 @@ fn fly_all(commands: &[FlyCommand], quiet: bool) -> Result<Vec<(String, RunRepor
     };
     let stop = interrupt_flag();
     let mut runs = Vec::new();
+    let mut ended = Ok(());
     for (command, fly_args) in commands {
         bar.set_message(command.clone());
-        let report = fly_report(fly_args, &ProgressBar::hidden())?;
+        let report = match fly_report(fly_args, &ProgressBar::hidden()) {
+            Ok(report) => report,
+            Err(e) => {
+                ended = Err(e);
+                break;
+            }
+        };
         if stop.load(Ordering::Relaxed) {
             break;
+        }
+        if let Some(e) = &report.error {
+            bar.suspend(|| eprintln!("warning: {command}: the controller failed: {e}"));
         }
         runs.push((command.clone(), report));
         bar.inc(1);
     }
     bar.finish_and_clear();
-    Ok(runs)
+    if runs.len() < commands.len() {
+        eprintln!(
+            "note: stopped after {} of {} runs; the results cover those",
+            runs.len(),
+            commands.len()
+        );
+    }
+    Ok(Flown { runs, ended })
 }
 
 /// The runs of a sweep, each its setting's label and its `fly` command line, checked (parsed,
 /// and its track, reference and controller built on the CPU backend) before any flies: bad
-/// input stops the sweep at once, not half-way.
+/// input stops the sweep at once, not half-way. `--backend auto` is settled once and written
+/// into each command, so the command reproduces the run.
 fn sweep_commands(args: &SweepArgs) -> Result<Vec<(String, FlyCommand)>, CliError> {
-    if args.seeds.is_empty() || args.tracks.is_empty() {
-        return Err(CliError::BadInput(
-            "--tracks and --seeds need at least one value".to_owned(),
-        ));
-    }
-    let own = |flag: &str| {
-        let name = flag.trim_start_matches("--");
-        ["track", "seed"].contains(&name.split_once('=').map_or(name, |(n, _)| n))
-    };
-    if let Some(flag) = args
-        .vary
-        .iter()
-        .map(|v| v.flag.as_str())
-        .chain(
-            args.fly
-                .iter()
-                .map(String::as_str)
-                .filter(|f| f.starts_with("--")),
-        )
-        .find(|f| own(f))
-    {
-        return Err(CliError::BadInput(format!(
-            "sweep: --{}: the sweep sets the track and the seed of each run; give them as \
-             --tracks and --seeds",
-            flag.trim_start_matches("--")
-        )));
-    }
-    let mut auto = None;
+    check_sweep_axes(args)?;
+    let mut settled = None;
     let mut runs = Vec::new();
     for setting in sweep::settings(&args.vary) {
         for track in &args.tracks {
@@ -1029,31 +1037,27 @@ fn sweep_commands(args: &SweepArgs) -> Result<Vec<(String, FlyCommand)>, CliErro
                     .into();
                 argv.extend(sweep::flags(&setting));
                 argv.extend(args.fly.iter().cloned());
-                let (command, mut fly_args) = parse_fly(&argv).map_err(|e| {
+                let shown = format!("mppi-racing {}", argv.join(" "));
+                let bad = |m: &str| CliError::BadInput(format!("sweep: `{shown}`: {m}"));
+                let clap_bad = |e: clap::Error| {
                     let message = e.to_string();
                     let first = message.lines().next().unwrap_or_default();
-                    CliError::BadInput(format!(
-                        "sweep: `mppi-racing {}`: {}",
-                        argv.join(" "),
-                        first.trim_start_matches("error: ")
-                    ))
-                })?;
+                    bad(first.trim_start_matches("error: "))
+                };
+                let (_, fly_args) = parse_fly(&argv).map_err(clap_bad)?;
                 if fly_args.record.is_some() || fly_args.spawn_viewer {
-                    return Err(CliError::BadInput(
-                        "sweep: --record and --spawn-viewer record one flight; fly it on its \
-                         own with `mppi-racing fly`"
-                            .to_owned(),
+                    return Err(bad(
+                        "--record and --spawn-viewer record one flight; fly it on its own",
                     ));
                 }
-                if fly_args.backend == BackendChoice::Auto {
-                    fly_args.backend =
-                        *auto.get_or_insert_with(|| match settle_backend(BackendChoice::Auto) {
-                            "gpu" => BackendChoice::Gpu,
-                            _ => BackendChoice::Cpu,
-                        });
+                if fly_args.backend == BackendChoice::Auto && fly_args.solver == SolverKind::Mppi {
+                    let backend =
+                        *settled.get_or_insert_with(|| settle_backend(BackendChoice::Auto));
+                    set_backend(&mut argv, backend);
                 }
+                let (command, fly_args) = parse_fly(&argv).map_err(clap_bad)?;
                 prepare_flight(&fly_args, BackendChoice::Cpu).map_err(|e| match e {
-                    CliError::BadInput(m) => CliError::BadInput(format!("sweep: {command}: {m}")),
+                    CliError::BadInput(m) => CliError::BadInput(format!("sweep: `{command}`: {m}")),
                     other @ CliError::Failed(_) => other,
                 })?;
                 runs.push((sweep::label(&setting), (command, fly_args)));
@@ -1063,8 +1067,75 @@ fn sweep_commands(args: &SweepArgs) -> Result<Vec<(String, FlyCommand)>, CliErro
     Ok(runs)
 }
 
+/// Refuses a sweep whose tracks or seeds are empty or repeat (their rows would merge), or that
+/// sets a run's track or seed itself.
+fn check_sweep_axes(args: &SweepArgs) -> Result<(), CliError> {
+    if args.seeds.is_empty() || args.tracks.is_empty() {
+        return Err(CliError::BadInput(
+            "--tracks and --seeds need at least one value".to_owned(),
+        ));
+    }
+    if let Some(seed) = args
+        .seeds
+        .iter()
+        .enumerate()
+        .find_map(|(i, s)| args.seeds[..i].contains(s).then_some(s))
+    {
+        return Err(CliError::BadInput(format!(
+            "--seeds: {seed} is given twice"
+        )));
+    }
+    let mut names: Vec<(String, &str)> = Vec::new();
+    for entry in &args.tracks {
+        let track =
+            Track::resolve(entry).map_err(|e| CliError::BadInput(format!("--tracks: {e}")))?;
+        if let Some((_, other)) = names.iter().find(|(name, _)| *name == track.name) {
+            return Err(CliError::BadInput(format!(
+                "--tracks: {other} and {entry} are both the track '{}'",
+                track.name
+            )));
+        }
+        names.push((track.name, entry));
+    }
+    let own = |flag: &str| {
+        let name = flag.trim_start_matches("--");
+        ["track", "seed"].contains(&name.split_once('=').map_or(name, |(n, _)| n))
+    };
+    let flags = args.vary.iter().map(|v| v.flag.as_str()).chain(
+        args.fly
+            .iter()
+            .map(String::as_str)
+            .filter(|f| f.starts_with("--")),
+    );
+    for flag in flags {
+        if own(flag) {
+            return Err(CliError::BadInput(format!(
+                "sweep: --{}: the sweep sets the track and the seed of each run; give them as \
+                 --tracks and --seeds",
+                flag.trim_start_matches("--")
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// Sets `--backend` on the `fly` command line `argv` to `backend`: in place of `auto`, or added.
+fn set_backend(argv: &mut Vec<String>, backend: BackendChoice) {
+    let name = backend_flag(backend);
+    if let Some(i) = argv.iter().position(|a| a == "--backend") {
+        if let Some(value) = argv.get_mut(i + 1) {
+            name.clone_into(value);
+        }
+    } else if let Some(a) = argv.iter_mut().find(|a| a.starts_with("--backend=")) {
+        *a = format!("--backend={name}");
+    } else {
+        argv.extend(["--backend".to_owned(), name.to_owned()]);
+    }
+}
+
 /// Flies every setting of the swept flags × track × seed and prints one row per setting and
-/// track (with `--out`, also writes the table and every run).
+/// track (with `--out`, also writes the table and every run). A run that cannot fly ends the
+/// sweep with its error after the table of the runs before it.
 fn sweep(args: &SweepArgs) -> Result<(), CliError> {
     let (settings, commands): (Vec<String>, Vec<FlyCommand>) =
         sweep_commands(args)?.into_iter().unzip();
@@ -1072,7 +1143,9 @@ fn sweep(args: &SweepArgs) -> Result<(), CliError> {
         std::fs::create_dir_all(dir)
             .map_err(|e| CliError::BadInput(format!("--out {}: {e}", dir.display())))?;
     }
-    let runs: Vec<SweepRun> = fly_all(&commands, args.quiet)?
+    let flown = fly_all(&commands, args.quiet)?;
+    let runs: Vec<SweepRun> = flown
+        .runs
         .into_iter()
         .zip(settings)
         .map(|((command, report), setting)| SweepRun {
@@ -1083,12 +1156,8 @@ fn sweep(args: &SweepArgs) -> Result<(), CliError> {
         .collect();
     let rows = sweep::summarise(&runs);
     let table = sweep::markdown(&rows);
-    if let Some(dir) = &args.out {
-        let results = serde_json::to_vec(&runs).map_err(|e| CliError::Failed(e.into()))?;
-        write_output(dir, "results.json", &results)?;
-        write_output(dir, "sweep.md", table.as_bytes())?;
-        write_output(dir, "sweep.csv", sweep::csv(&rows).as_bytes())?;
-    }
+    // Printed before the files are written: a full disk at the end of a long sweep does not
+    // take the table with it.
     let mut out = std::io::stdout().lock();
     let written = if args.json {
         serde_json::to_writer(&mut out, &serde_json::json!({ "rows": rows }))
@@ -1097,7 +1166,14 @@ fn sweep(args: &SweepArgs) -> Result<(), CliError> {
     } else {
         write!(out, "{table}")
     };
-    written.map_err(|e| CliError::Failed(e.into()))
+    written.map_err(|e| CliError::Failed(e.into()))?;
+    if let Some(dir) = &args.out {
+        let results = serde_json::to_vec(&runs).map_err(|e| CliError::Failed(e.into()))?;
+        write_output(dir, "results.json", &results)?;
+        write_output(dir, "sweep.md", table.as_bytes())?;
+        write_output(dir, "sweep.csv", sweep::csv(&rows).as_bytes())?;
+    }
+    flown.ended
 }
 
 /// The `fly` command lines of a bench: every track × (solver, objective) × seed.
@@ -1188,24 +1264,32 @@ fn write_output(dir: &Path, name: &str, bytes: &[u8]) -> Result<(), CliError> {
 
 /// The MPPI backend every run of a bench or a sweep uses: `auto` is settled once, with one
 /// notice (a hardware GPU, else the CPU).
-fn settle_backend(choice: BackendChoice) -> &'static str {
+fn settle_backend(choice: BackendChoice) -> BackendChoice {
     match choice {
-        BackendChoice::Cpu => "cpu",
-        BackendChoice::Gpu => "gpu",
         BackendChoice::Auto => match crate::gpu::GpuContext::new() {
-            Ok(ctx) if !ctx.is_software() => "gpu",
+            Ok(ctx) if !ctx.is_software() => BackendChoice::Gpu,
             Ok(ctx) => {
                 eprintln!(
                     "note: only the software adapter {} exists; MPPI runs on the CPU backend",
                     ctx.adapter_name()
                 );
-                "cpu"
+                BackendChoice::Cpu
             }
             Err(e) => {
                 eprintln!("note: {e}; MPPI runs on the CPU backend");
-                "cpu"
+                BackendChoice::Cpu
             }
         },
+        chosen => chosen,
+    }
+}
+
+/// `backend` as the value of `fly --backend`.
+fn backend_flag(backend: BackendChoice) -> &'static str {
+    match backend {
+        BackendChoice::Auto => "auto",
+        BackendChoice::Cpu => "cpu",
+        BackendChoice::Gpu => "gpu",
     }
 }
 

@@ -35,6 +35,13 @@ impl FromStr for Vary {
         if values.iter().any(String::is_empty) {
             return Err(format!("--{flag}: an empty value in '{s}'"));
         }
+        if let Some(v) = values
+            .iter()
+            .enumerate()
+            .find_map(|(i, v)| values[..i].contains(v).then_some(v))
+        {
+            return Err(format!("--{flag}: {v} is given twice"));
+        }
         Ok(Self {
             flag: flag.to_owned(),
             values,
@@ -73,13 +80,11 @@ pub fn label(setting: &[(String, String)]) -> String {
     pairs.join(" ")
 }
 
-/// The flags that put `setting` on a `fly` command line.
+/// The flags that put `setting` on a `fly` command line, each `--flag=value` (one word, so a
+/// value that begins with `-` is not read as a flag).
 #[must_use]
 pub fn flags(setting: &[(String, String)]) -> Vec<String> {
-    setting
-        .iter()
-        .flat_map(|(f, v)| [format!("--{f}"), v.clone()])
-        .collect()
+    setting.iter().map(|(f, v)| format!("--{f}={v}")).collect()
 }
 
 /// One flight of a sweep.
@@ -286,7 +291,7 @@ mod tests {
         assert_eq!(v.flag, "mu");
         assert_eq!(v.values, ["5", "8", "12"]);
         assert_eq!("--q-near=0".parse::<Vary>().unwrap().flag, "q-near");
-        for bad in ["mu", "=5", "mu=", "mu=5,,8", "m u=1"] {
+        for bad in ["mu", "=5", "mu=", "mu=5,,8", "m u=1", "mu=5,8,5"] {
             assert!(bad.parse::<Vary>().is_err(), "{bad} was accepted");
         }
     }
@@ -307,11 +312,13 @@ mod tests {
                 "mu=8 lambda=10"
             ]
         );
-        assert_eq!(flags(&all[4]), ["--mu", "8", "--lambda", "3"]);
+        assert_eq!(flags(&all[4]), ["--mu=8", "--lambda=3"]);
         assert_eq!(settings(&[]), [Vec::<(String, String)>::new()]);
         assert_eq!(label(&[]), "defaults");
     }
 
+    /// A run on `track` (its time ratio set even when it did not finish, which a real report
+    /// never has, to show that the summary leaves it out).
     fn report(track: &str, finished: bool, ratio: f64, solve_ms: f64) -> RunReport {
         RunReport {
             track: track.to_owned(),

@@ -465,15 +465,20 @@ fn sweep_tabulates_each_setting_per_track_and_its_runs_reproduce() {
     let last = &runs[3];
     assert_eq!(last["setting"], "samples=2048");
     let command = last["command"].as_str().unwrap();
+    assert_eq!(
+        command,
+        "mppi-racing fly --track circle --seed 2 --samples=2048 --laps 1 --backend cpu"
+    );
     let argv: Vec<&str> = command
         .strip_prefix("mppi-racing ")
         .unwrap()
         .split(' ')
         .chain(["--json", "--quiet"])
         .collect();
-    assert!(argv.contains(&"--seed") && argv.contains(&"2"), "{command}");
     let again: serde_json::Value = serde_json::from_slice(&mppi(&argv).stdout).unwrap();
-    assert_eq!(again["flight_time_s"], last["report"]["flight_time_s"]);
+    for key in ["flight_time_s", "waypoint_dist_mean_m", "passes"] {
+        assert_eq!(again[key], last["report"][key], "{key}");
+    }
     std::fs::remove_dir_all(&out).ok();
 }
 
@@ -483,14 +488,26 @@ fn sweep_refuses_bad_flags_before_flying() {
         (&["--vary", "nosuch=1"][..], "--nosuch"),
         (&["--vary", "lambda=1,-1"][..], "--lambda"),
         (&["--vary", "mu"][..], "NAME=V1,V2"),
+        (&["--vary", "mu=5,8,5"][..], "5 is given twice"),
         (&["--vary", "seed=1,2"][..], "--seeds"),
         (
             &["--vary", "mu=8", "--", "--track", "circle"][..],
             "--tracks",
         ),
+        (&["--vary", "mu=8", "--", "--seed=3"][..], "--seeds"),
+        (&["--vary", "mu=8", "--", "--mu", "5"][..], "--mu"),
         (
             &["--vary", "mu=8", "--", "--record", "x.rrd"][..],
             "--record",
+        ),
+        (
+            &["--vary", "mu=8", "--", "--spawn-viewer"][..],
+            "--spawn-viewer",
+        ),
+        (&["--seeds", "1,2,1"][..], "1 is given twice"),
+        (
+            &["--tracks", "circle,tracks/circle.ron"][..],
+            "both the track 'circle'",
         ),
     ] {
         let mut argv = vec!["sweep", "--quiet"];

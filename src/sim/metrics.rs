@@ -73,7 +73,8 @@ impl StepLog {
 }
 
 /// Everything a run reports; `--json` prints it as one object.
-#[derive(Clone, Debug, Default, Serialize)]
+#[derive(Clone, Debug, Serialize)]
+#[cfg_attr(test, derive(Default))]
 pub struct RunReport {
     /// Track name.
     pub track: String,
