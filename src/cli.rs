@@ -960,7 +960,26 @@ fn parse_fly(argv: &[String]) -> Result<FlyCommand, clap::Error> {
     let Some(Command::Fly(fly_args)) = parsed.command else {
         unreachable!("the command line starts with `fly`");
     };
-    Ok((format!("mppi-racing {}", argv.join(" ")), *fly_args))
+    Ok((shell_command(argv), *fly_args))
+}
+
+/// `mppi-racing` and `argv` as one line a POSIX shell runs as given: a word with anything but
+/// letters, digits and `-_.,/=:+@%` is single-quoted (a path with a space stays one argument).
+fn shell_command(argv: &[String]) -> String {
+    let word = |a: &String| {
+        let plain = !a.is_empty()
+            && a.chars()
+                .all(|c| c.is_ascii_alphanumeric() || "-_.,/=:+@%".contains(c));
+        if plain {
+            a.clone()
+        } else {
+            format!("'{}'", a.replace('\'', "'\\''"))
+        }
+    };
+    std::iter::once("mppi-racing".to_owned())
+        .chain(argv.iter().map(word))
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
 /// The runs `fly_all` flew, and how it ended: `Ok` when every run flew or Ctrl-C stopped it, the
@@ -1037,7 +1056,7 @@ fn sweep_commands(args: &SweepArgs) -> Result<Vec<(String, FlyCommand)>, CliErro
                     .into();
                 argv.extend(sweep::flags(&setting));
                 argv.extend(args.fly.iter().cloned());
-                let shown = format!("mppi-racing {}", argv.join(" "));
+                let shown = shell_command(&argv);
                 let bad = |m: &str| CliError::BadInput(format!("sweep: `{shown}`: {m}"));
                 let clap_bad = |e: clap::Error| {
                     let message = e.to_string();
@@ -1468,4 +1487,18 @@ fn cpu_name() -> String {
                 .map(|(_, name)| name.trim().to_owned())
         })
         .unwrap_or_else(|| "cpu".to_owned())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_recorded_command_quotes_the_words_a_shell_would_split() {
+        let argv = ["fly", "--reference", "my ref.csv", "--mu=8", "it's", ""].map(str::to_owned);
+        assert_eq!(
+            shell_command(&argv),
+            r"mppi-racing fly --reference 'my ref.csv' --mu=8 'it'\''s' ''"
+        );
+    }
 }

@@ -223,12 +223,14 @@ pub fn markdown(rows: &[SweepRow]) -> String {
          | tracking RMSE (m) | missed | crashed | step median (ms) |\n\
          |---|---|---|---|---|---|---|---|---|---|\n",
     );
+    // A `|` in a setting or a track name would end its cell.
+    let cell = |text: &str| text.replace('|', "\\|");
     for r in rows {
         let _ = writeln!(
             md,
             "| {} | {} | {}/{} | {} | {} | {} / {} | {} | {} | {} | {} |",
-            r.setting,
-            r.track,
+            cell(&r.setting),
+            cell(&r.track),
             r.finished,
             r.runs,
             spread_cell(r.time_ratio, 3),
@@ -346,6 +348,7 @@ mod tests {
             run("mu=5", report("circle", false, 2.00, 5.0)),
             run("mu=5", report("split_s", true, 1.30, 6.0)),
             run("mu=8", report("circle", true, 1.02, 2.0)),
+            run("name=a|b", report("circle", true, 1.02, 2.0)),
         ];
         let rows = summarise(&runs);
         let keys: Vec<(&str, &str)> = rows
@@ -354,7 +357,12 @@ mod tests {
             .collect();
         assert_eq!(
             keys,
-            [("mu=5", "circle"), ("mu=5", "split_s"), ("mu=8", "circle")]
+            [
+                ("mu=5", "circle"),
+                ("mu=5", "split_s"),
+                ("mu=8", "circle"),
+                ("name=a|b", "circle")
+            ]
         );
         let circle = &rows[0];
         assert_eq!((circle.runs, circle.finished, circle.crashed), (3, 2, 1));
@@ -371,8 +379,9 @@ mod tests {
             "{md}"
         );
         assert!(md.contains("| mu=8 | circle | 1/1 | 1.020 |"), "{md}");
+        assert!(md.contains("| name=a\\|b | circle |"), "{md}");
         let csv = csv(&rows);
-        assert_eq!(csv.lines().count(), 4);
+        assert_eq!(csv.lines().count(), 5);
         assert!(csv.contains("\"mu=5\",\"circle\",3,2,1,0,1.040000,1.070000,1.100000"));
     }
 }
