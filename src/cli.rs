@@ -934,7 +934,7 @@ fn bench(args: &BenchArgs) -> Result<(), CliError> {
     }
     std::fs::create_dir_all(&args.out)
         .map_err(|e| CliError::BadInput(format!("--out {}: {e}", args.out.display())))?;
-    let commands = bench_commands(args, backend_flag(settle_backend(args.backend)))
+    let commands = bench_commands(args, &backend_flag(settle_backend(args.backend)))
         .iter()
         .map(|argv| parse_fly(argv).map_err(|e| CliError::Failed(e.into())))
         .collect::<Result<Vec<_>, _>>()?;
@@ -1094,12 +1094,7 @@ fn check_sweep_axes(args: &SweepArgs) -> Result<(), CliError> {
             "--tracks and --seeds need at least one value".to_owned(),
         ));
     }
-    if let Some(seed) = args
-        .seeds
-        .iter()
-        .enumerate()
-        .find_map(|(i, s)| args.seeds[..i].contains(s).then_some(s))
-    {
+    if let Some(seed) = sweep::first_repeat(&args.seeds) {
         return Err(CliError::BadInput(format!(
             "--seeds: {seed} is given twice"
         )));
@@ -1143,12 +1138,12 @@ fn set_backend(argv: &mut Vec<String>, backend: BackendChoice) {
     let name = backend_flag(backend);
     if let Some(i) = argv.iter().position(|a| a == "--backend") {
         if let Some(value) = argv.get_mut(i + 1) {
-            name.clone_into(value);
+            *value = name;
         }
     } else if let Some(a) = argv.iter_mut().find(|a| a.starts_with("--backend=")) {
         *a = format!("--backend={name}");
     } else {
-        argv.extend(["--backend".to_owned(), name.to_owned()]);
+        argv.extend(["--backend".to_owned(), name]);
     }
 }
 
@@ -1303,13 +1298,12 @@ fn settle_backend(choice: BackendChoice) -> BackendChoice {
     }
 }
 
-/// `backend` as the value of `fly --backend`.
-fn backend_flag(backend: BackendChoice) -> &'static str {
-    match backend {
-        BackendChoice::Auto => "auto",
-        BackendChoice::Cpu => "cpu",
-        BackendChoice::Gpu => "gpu",
-    }
+/// `backend` as the value of `fly --backend` (the name clap parses it from).
+fn backend_flag(backend: BackendChoice) -> String {
+    backend
+        .to_possible_value()
+        .map(|v| v.get_name().to_owned())
+        .unwrap_or_default()
 }
 
 /// One controller step per call from a fixed flight state, timed; median and spread.

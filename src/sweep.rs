@@ -35,11 +35,7 @@ impl FromStr for Vary {
         if values.iter().any(String::is_empty) {
             return Err(format!("--{flag}: an empty value in '{s}'"));
         }
-        if let Some(v) = values
-            .iter()
-            .enumerate()
-            .find_map(|(i, v)| values[..i].contains(v).then_some(v))
-        {
+        if let Some(v) = first_repeat(&values) {
             return Err(format!("--{flag}: {v} is given twice"));
         }
         Ok(Self {
@@ -47,6 +43,15 @@ impl FromStr for Vary {
             values,
         })
     }
+}
+
+/// The first item of `items` that an earlier one equals (a repeated value, seed or track would
+/// fly the same runs twice and merge their rows).
+pub fn first_repeat<T: PartialEq>(items: &[T]) -> Option<&T> {
+    items
+        .iter()
+        .enumerate()
+        .find_map(|(i, v)| items[..i].contains(v).then_some(v))
 }
 
 /// A setting: one value for each swept flag, as `(flag, value)`.
