@@ -193,6 +193,10 @@ struct BenchArgs {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
+    /// `fly` flags every run shares, after `--` (e.g. `-- --thrust-max 10`); the bench sets each
+    /// run's track, seed, solver, objective and backend itself.
+    #[arg(last = true, value_name = "FLY FLAGS")]
+    fly: Vec<String>,
 }
 
 #[derive(Args, Debug)]
@@ -932,12 +936,22 @@ fn bench(args: &BenchArgs) -> Result<(), CliError> {
         }
         names.push(t.name);
     }
+    refuse_own_flags(
+        "bench",
+        flag_names(&args.fly),
+        &["track", "seed", "solver", "objective", "backend"],
+        "the bench sets the track, seed, solver and objective of each run; give the tracks, \
+         seeds and backend as its --tracks, --seeds and --backend",
+    )?;
+    let mut settled = None;
+    let commands = bench_commands(args)
+        .into_iter()
+        .map(|argv| batch_fly("bench", argv, &mut settled))
+        .collect::<Result<Vec<_>, _>>()?;
     std::fs::create_dir_all(&args.out)
         .map_err(|e| CliError::BadInput(format!("--out {}: {e}", args.out.display())))?;
-    let commands = bench_commands(args, &backend_flag(settle_backend(args.backend)))
-        .iter()
-        .map(|argv| parse_fly(argv).map_err(|e| CliError::Failed(e.into())))
-        .collect::<Result<Vec<_>, _>>()?;
+    // The shared flags are the same in every run, so the first one's thrust limit is the bench's.
+    let thrust_max_n = commands.first().map_or(0.0, |(_, fly)| fly.thrust_max);
     let flown = fly_all(&commands, args.quiet)?;
     let runs: Vec<paper::BenchRun> = flown
         .runs
@@ -945,7 +959,7 @@ fn bench(args: &BenchArgs) -> Result<(), CliError> {
         .map(|(command, report)| paper::BenchRun { command, report })
         .collect();
     if !runs.is_empty() {
-        write_bench_outputs(args, &names, &runs)?;
+        write_bench_outputs(args, &names, &runs, thrust_max_n)?;
     }
     flown.ended
 }
@@ -963,9 +977,15 @@ fn parse_fly(argv: &[String]) -> Result<FlyCommand, clap::Error> {
     Ok((shell_command(argv), *fly_args))
 }
 
-/// `mppi-racing` and `argv` as one line a POSIX shell runs as given: a word with anything but
-/// letters, digits and `-_.,/=:+@%` is single-quoted (a path with a space stays one argument).
+/// `mppi-racing` and `argv` as one line a POSIX shell runs as given.
 fn shell_command(argv: &[String]) -> String {
+    format!("mppi-racing {}", shell_words(argv))
+}
+
+/// The words `argv` joined into one line a POSIX shell splits back into them: a word with
+/// anything but letters, digits and `-_.,/=:+@%` is single-quoted (a path with a space stays one
+/// argument).
+fn shell_words(argv: &[String]) -> String {
     let word = |a: &String| {
         let plain = !a.is_empty()
             && a.chars()
@@ -976,10 +996,7 @@ fn shell_command(argv: &[String]) -> String {
             format!("'{}'", a.replace('\'', "'\\''"))
         }
     };
-    std::iter::once("mppi-racing".to_owned())
-        .chain(argv.iter().map(word))
-        .collect::<Vec<_>>()
-        .join(" ")
+    argv.iter().map(word).collect::<Vec<_>>().join(" ")
 }
 
 /// The runs `fly_all` flew, and how it ended: `Ok` when every run flew or Ctrl-C stopped it, the
@@ -1056,34 +1073,69 @@ fn sweep_commands(args: &SweepArgs) -> Result<Vec<(String, FlyCommand)>, CliErro
                     .into();
                 argv.extend(sweep::flags(&setting));
                 argv.extend(args.fly.iter().cloned());
-                let shown = shell_command(&argv);
-                let bad = |m: &str| CliError::BadInput(format!("sweep: `{shown}`: {m}"));
-                let clap_bad = |e: clap::Error| {
-                    let message = e.to_string();
-                    let first = message.lines().next().unwrap_or_default();
-                    bad(first.trim_start_matches("error: "))
-                };
-                let (_, fly_args) = parse_fly(&argv).map_err(clap_bad)?;
-                if fly_args.record.is_some() || fly_args.spawn_viewer {
-                    return Err(bad(
-                        "--record and --spawn-viewer record one flight; fly it on its own",
-                    ));
-                }
-                if fly_args.backend == BackendChoice::Auto && fly_args.solver == SolverKind::Mppi {
-                    let backend =
-                        *settled.get_or_insert_with(|| settle_backend(BackendChoice::Auto));
-                    set_backend(&mut argv, backend);
-                }
-                let (command, fly_args) = parse_fly(&argv).map_err(clap_bad)?;
-                prepare_flight(&fly_args, BackendChoice::Cpu).map_err(|e| match e {
-                    CliError::BadInput(m) => CliError::BadInput(format!("sweep: `{command}`: {m}")),
-                    other @ CliError::Failed(_) => other,
-                })?;
-                runs.push((sweep::label(&setting), (command, fly_args)));
+                let command = batch_fly("sweep", argv, &mut settled)?;
+                runs.push((sweep::label(&setting), command));
             }
         }
     }
     Ok(runs)
+}
+
+/// The `fly` command line `argv` of a batch (bench or sweep) made ready before anything flies:
+/// parsed and built on the CPU, so a bad flag, value, track, reference or parameter is refused
+/// at once (exit code 2, the command named), with `--backend auto` settled once for the whole
+/// batch (`settled`) and written into the command that reproduces the run. A recording is one
+/// flight's, so a batch refuses it.
+fn batch_fly(
+    batch: &str,
+    mut argv: Vec<String>,
+    settled: &mut Option<BackendChoice>,
+) -> Result<FlyCommand, CliError> {
+    let shown = shell_command(&argv);
+    let bad = |m: &str| CliError::BadInput(format!("{batch}: `{shown}`: {m}"));
+    let clap_bad = |e: clap::Error| {
+        let message = e.to_string();
+        let first = message.lines().next().unwrap_or_default();
+        bad(first.trim_start_matches("error: "))
+    };
+    let (_, fly_args) = parse_fly(&argv).map_err(clap_bad)?;
+    if fly_args.record.is_some() || fly_args.spawn_viewer {
+        return Err(bad(
+            "--record and --spawn-viewer record one flight; fly it on its own",
+        ));
+    }
+    if fly_args.backend == BackendChoice::Auto && fly_args.solver == SolverKind::Mppi {
+        let backend = *settled.get_or_insert_with(|| settle_backend(BackendChoice::Auto));
+        set_backend(&mut argv, backend);
+    }
+    let (command, fly_args) = parse_fly(&argv).map_err(clap_bad)?;
+    prepare_flight(&fly_args, BackendChoice::Cpu).map_err(|e| match e {
+        CliError::BadInput(m) => CliError::BadInput(format!("{batch}: `{command}`: {m}")),
+        other @ CliError::Failed(_) => other,
+    })?;
+    Ok((command, fly_args))
+}
+
+/// Refuses the `fly` flags among `names` (without their dashes) that a batch sets for each run
+/// itself (`own`), saying where they go instead (`hint`).
+fn refuse_own_flags<'a>(
+    batch: &str,
+    names: impl IntoIterator<Item = &'a str>,
+    own: &[&str],
+    hint: &str,
+) -> Result<(), CliError> {
+    match names.into_iter().find(|name| own.contains(name)) {
+        Some(name) => Err(CliError::BadInput(format!("{batch}: --{name}: {hint}"))),
+        None => Ok(()),
+    }
+}
+
+/// The names (without dashes or `=value`) of the flags among the `fly` arguments `argv`.
+fn flag_names(argv: &[String]) -> impl Iterator<Item = &str> {
+    argv.iter().filter_map(|a| {
+        let name = a.strip_prefix("--")?;
+        Some(name.split_once('=').map_or(name, |(n, _)| n))
+    })
 }
 
 /// Refuses a sweep whose tracks or seeds are empty or repeat (their rows would merge), or that
@@ -1111,26 +1163,15 @@ fn check_sweep_axes(args: &SweepArgs) -> Result<(), CliError> {
         }
         names.push((track.name, entry));
     }
-    let own = |flag: &str| {
-        let name = flag.trim_start_matches("--");
-        ["track", "seed"].contains(&name.split_once('=').map_or(name, |(n, _)| n))
-    };
-    let flags = args.vary.iter().map(|v| v.flag.as_str()).chain(
-        args.fly
+    refuse_own_flags(
+        "sweep",
+        args.vary
             .iter()
-            .map(String::as_str)
-            .filter(|f| f.starts_with("--")),
-    );
-    for flag in flags {
-        if own(flag) {
-            return Err(CliError::BadInput(format!(
-                "sweep: --{}: the sweep sets the track and the seed of each run; give them as \
-                 --tracks and --seeds",
-                flag.trim_start_matches("--")
-            )));
-        }
-    }
-    Ok(())
+            .map(|v| v.flag.as_str())
+            .chain(flag_names(&args.fly)),
+        &["track", "seed"],
+        "the sweep sets the track and the seed of each run; give them as --tracks and --seeds",
+    )
 }
 
 /// Sets `--backend` on the `fly` command line `argv` to `backend`: in place of `auto`, or added.
@@ -1191,7 +1232,8 @@ fn sweep(args: &SweepArgs) -> Result<(), CliError> {
 }
 
 /// The `fly` command lines of a bench: every track × (solver, objective) × seed.
-fn bench_commands(args: &BenchArgs, backend: &str) -> Vec<Vec<String>> {
+fn bench_commands(args: &BenchArgs) -> Vec<Vec<String>> {
+    let backend = backend_flag(args.backend);
     let mut commands: Vec<Vec<String>> = Vec::new();
     for track in &args.tracks {
         for (solver, objective) in paper::CONFIGURATIONS {
@@ -1206,8 +1248,9 @@ fn bench_commands(args: &BenchArgs, backend: &str) -> Vec<Vec<String>> {
                 let seed = seed.to_string();
                 argv.extend(["--seed", &seed]);
                 if solver == "mppi" {
-                    argv.extend(["--backend", backend]);
+                    argv.extend(["--backend", &backend]);
                 }
+                argv.extend(args.fly.iter().map(String::as_str));
                 commands.push(argv.into_iter().map(str::to_owned).collect());
             }
         }
@@ -1221,6 +1264,7 @@ fn write_bench_outputs(
     args: &BenchArgs,
     tracks: &[String],
     runs: &[paper::BenchRun],
+    thrust_max_n: f64,
 ) -> Result<(), CliError> {
     let machine = format!(
         "{} ({} threads), {}",
@@ -1228,7 +1272,13 @@ fn write_bench_outputs(
         rayon::current_num_threads(),
         std::env::consts::OS
     );
-    let (table2_md, table2_csv) = paper::table2(runs, tracks);
+    let (mut table2_md, table2_csv) = paper::table2(runs, tracks);
+    if !args.fly.is_empty() {
+        table2_md = format!(
+            "Every run with the `fly` flags `{}`.\n\n{table2_md}",
+            shell_words(&args.fly)
+        );
+    }
     let table3_md = paper::table3(runs, &machine);
     let write = |name: &str, bytes: &[u8]| write_output(&args.out, name, bytes);
     let results = serde_json::to_vec(runs).map_err(|e| CliError::Failed(e.into()))?;
@@ -1249,7 +1299,7 @@ fn write_bench_outputs(
         })
         .collect();
     if !split_s.is_empty() {
-        let limit = 4.0 * QuadParams::default().thrust_max_n;
+        let limit = 4.0 * thrust_max_n;
         let title = format!(
             "Total commanded thrust on Split-S (MPPI, seed {})",
             args.seeds[0]

@@ -366,14 +366,22 @@ fn bench_writes_the_papers_tables_and_figure() {
         "--quiet",
         "--out",
         out.to_str().unwrap(),
+        "--",
+        "--laps",
+        "1",
     ]);
     assert!(
         run.status.success(),
         "{}",
         String::from_utf8_lossy(&run.stderr)
     );
-    // Table II: the paper's 14 columns; the OCP has no gate objective.
+    // Table II: the paper's 14 columns; the OCP has no gate objective. The shared `fly` flags
+    // head it.
     let table2 = std::fs::read_to_string(out.join("table2.md")).unwrap();
+    assert!(
+        table2.starts_with("Every run with the `fly` flags `--laps 1`."),
+        "{table2}"
+    );
     let row = table2.lines().find(|l| l.starts_with("| split_s")).unwrap();
     let cells: Vec<&str> = row.trim_matches('|').split('|').map(str::trim).collect();
     assert_eq!(cells.len(), 14, "{row}");
@@ -388,11 +396,14 @@ fn bench_writes_the_papers_tables_and_figure() {
     let runs = results.as_array().unwrap();
     assert_eq!(runs.len(), 5);
     assert!(runs.iter().all(|r| {
-        r["command"]
-            .as_str()
-            .unwrap()
-            .starts_with("mppi-racing fly")
+        let command = r["command"].as_str().unwrap();
+        command.starts_with("mppi-racing fly") && command.ends_with(" --laps 1")
     }));
+    assert!(
+        runs.iter()
+            .all(|r| r["report"]["laps"] == 1 && r["report"]["finished"] == true),
+        "every run flies the one lap it was given"
+    );
     let table3 = std::fs::read_to_string(out.join("table3.md")).unwrap();
     assert!(table3.contains("tracking / Opt. (SQP-RTI)") && table3.contains("gate / MPPI"));
     assert!(
@@ -406,6 +417,24 @@ fn bench_writes_the_papers_tables_and_figure() {
             .contains("<svg")
     );
     std::fs::remove_dir_all(&out).ok();
+}
+
+#[test]
+fn bench_refuses_bad_fly_flags_before_flying() {
+    let out = std::env::temp_dir().join(format!("mppi-bench-bad-{}", std::process::id()));
+    for (flags, needle) in [
+        (&["--objective", "gate"][..], "--objective: the bench sets"),
+        (&["--backend=cpu"][..], "--backend: the bench sets"),
+        (&["--record", "x.rrd"][..], "--record"),
+        (&["--lambda", "-1"][..], "--lambda"),
+    ] {
+        let mut argv = vec!["bench", "--quiet", "--out", out.to_str().unwrap(), "--"];
+        argv.extend(flags);
+        let run = mppi(&argv);
+        assert_bad_input(&run, &[needle]);
+        assert!(run.stdout.is_empty(), "{flags:?} flew");
+        assert!(!out.exists(), "{flags:?} created {}", out.display());
+    }
 }
 
 #[test]
