@@ -100,6 +100,13 @@ struct PlanArgs {
     /// use (the rest is the tracking controller's margin).
     #[arg(long, default_value_t = 1.0, value_parser = fraction)]
     limit_fraction: f64,
+    /// Highest rotor thrust of the quadrotor planned for, N (as `fly --thrust-max`: plan the
+    /// reference on the limits the controller flies with).
+    #[arg(long, default_value_t = QuadParams::default().thrust_max_n, value_parser = positive_f64, conflicts_with = "problem")]
+    thrust_max: f64,
+    /// Highest rotor-thrust rate of the quadrotor planned for, N/s (as `fly --thrust-rate-max`).
+    #[arg(long, default_value_t = QuadParams::default().thrust_rate_max_n_per_s, value_parser = positive_f64, conflicts_with = "problem")]
+    thrust_rate_max: f64,
     /// Start from this trajectory (a CSV from `plan`) instead of a straight line: a warm start
     /// after changing the tolerance, the limits, the intervals or a gate a little. It must begin
     /// within 1 m of the start and pass every waypoint in order within 1 m (or the tolerance
@@ -457,7 +464,12 @@ fn plan(args: &PlanArgs) -> Result<(), CliError> {
     let mut problem = match &track {
         None => PlanProblem::cpc_split_s(),
         Some(track) => {
-            PlanProblem::for_track(track, laps, &QuadParams::default(), args.limit_fraction)
+            let quad = QuadParams {
+                thrust_max_n: args.thrust_max,
+                thrust_rate_max_n_per_s: args.thrust_rate_max,
+                ..QuadParams::default()
+            };
+            PlanProblem::for_track(track, laps, &quad, args.limit_fraction)
         }
     };
     if let Some(n) = args.intervals {
@@ -612,7 +624,7 @@ struct Flight {
 
 /// The flight `args` describe, its MPPI on `backend`: the track, the reference, the
 /// parameters and the controller built and checked (not the recorder, nor a GPU's limits), so
-/// `sweep` can build each of its runs on the CPU before flying any.
+/// a bench or a sweep can build each of its runs on the CPU before flying any (`batch_fly`).
 fn prepare_flight(args: &FlyArgs, backend: BackendChoice) -> Result<Flight, CliError> {
     let track = Track::resolve(&args.track).map_err(|e| CliError::BadInput(e.to_string()))?;
     let laps = args.laps.unwrap_or(track.laps);
@@ -914,34 +926,43 @@ fn interrupt_flag() -> Arc<AtomicBool> {
     }))
 }
 
-/// Flies every track × (solver, objective) × seed with `fly`'s own defaults, then writes the
+/// Flies every track × (solver, objective) × seed with `fly`'s defaults and the shared flags
+/// after `--`, then writes the
 /// paper's tables and figure. Each run is the `fly` command recorded with it in `results.json`.
 fn bench(args: &BenchArgs) -> Result<(), CliError> {
-    if args.seeds.is_empty() || args.tracks.is_empty() {
-        return Err(CliError::BadInput(
-            "--tracks and --seeds need at least one value".to_owned(),
-        ));
-    }
     // Every track must load and have a reference (tracking and contouring fly against it)
     // before anything flies: a bench does not stop half-way on a track it could not finish.
     let mut names = Vec::new();
-    for track in &args.tracks {
-        let t = Track::resolve(track).map_err(|e| CliError::BadInput(format!("--tracks: {e}")))?;
-        if Trajectory::builtin(&t.name).is_none() {
+    for (track, entry) in batch_tracks(&args.tracks, &args.seeds)?
+        .into_iter()
+        .zip(&args.tracks)
+    {
+        if Trajectory::builtin(&track.name).is_none() {
             return Err(CliError::BadInput(format!(
-                "--tracks {track}: track '{}' has no shipped reference for the tracking and \
+                "--tracks {entry}: track '{}' has no shipped reference for the tracking and \
                  contouring runs; plan one with `mppi-racing plan` and fly it with `fly --reference`",
-                t.name
+                track.name
             )));
         }
-        names.push(t.name);
+        names.push(track.name);
     }
     refuse_own_flags(
         "bench",
         flag_names(&args.fly),
-        &["track", "seed", "solver", "objective", "backend"],
-        "the bench sets the track, seed, solver and objective of each run; give the tracks, \
-         seeds and backend as its --tracks, --seeds and --backend",
+        &[
+            "track",
+            "seed",
+            "solver",
+            "objective",
+            "backend",
+            "reference",
+            "json",
+            "quiet",
+        ],
+        "the bench sets each run's track, seed, solver, objective, backend and reference (it \
+         flies every solver × objective against each track's shipped reference) and writes \
+         its own output; choose the tracks, seeds and backend with its --tracks, --seeds and \
+         --backend, and --quiet for no progress bar",
     )?;
     let mut settled = None;
     let commands = bench_commands(args)
@@ -950,8 +971,9 @@ fn bench(args: &BenchArgs) -> Result<(), CliError> {
         .collect::<Result<Vec<_>, _>>()?;
     std::fs::create_dir_all(&args.out)
         .map_err(|e| CliError::BadInput(format!("--out {}: {e}", args.out.display())))?;
-    // The shared flags are the same in every run, so the first one's thrust limit is the bench's.
-    let thrust_max_n = commands.first().map_or(0.0, |(_, fly)| fly.thrust_max);
+    // Only the shared flags set the thrust limit, so the first run's is every run's (the
+    // tracks and seeds are not empty, so there is a first run).
+    let thrust_max_n = commands[0].1.thrust_max;
     let flown = fly_all(&commands, args.quiet)?;
     let runs: Vec<paper::BenchRun> = flown
         .runs
@@ -1105,7 +1127,7 @@ fn batch_fly(
         ));
     }
     if fly_args.backend == BackendChoice::Auto && fly_args.solver == SolverKind::Mppi {
-        let backend = *settled.get_or_insert_with(|| settle_backend(BackendChoice::Auto));
+        let backend = *settled.get_or_insert_with(settle_auto);
         set_backend(&mut argv, backend);
     }
     let (command, fly_args) = parse_fly(&argv).map_err(clap_bad)?;
@@ -1138,39 +1160,48 @@ fn flag_names(argv: &[String]) -> impl Iterator<Item = &str> {
     })
 }
 
-/// Refuses a sweep whose tracks or seeds are empty or repeat (their rows would merge), or that
-/// sets a run's track or seed itself.
-fn check_sweep_axes(args: &SweepArgs) -> Result<(), CliError> {
-    if args.seeds.is_empty() || args.tracks.is_empty() {
+/// The tracks of a bench or a sweep, loaded, after refusing empty or repeated tracks or seeds
+/// (their runs would merge into one cell or row).
+fn batch_tracks(tracks: &[String], seeds: &[u64]) -> Result<Vec<Track>, CliError> {
+    if seeds.is_empty() || tracks.is_empty() {
         return Err(CliError::BadInput(
             "--tracks and --seeds need at least one value".to_owned(),
         ));
     }
-    if let Some(seed) = sweep::first_repeat(&args.seeds) {
+    if let Some(seed) = sweep::first_repeat(seeds) {
         return Err(CliError::BadInput(format!(
             "--seeds: {seed} is given twice"
         )));
     }
-    let mut names: Vec<(String, &str)> = Vec::new();
-    for entry in &args.tracks {
+    let mut loaded: Vec<(Track, &str)> = Vec::new();
+    for entry in tracks {
         let track =
             Track::resolve(entry).map_err(|e| CliError::BadInput(format!("--tracks: {e}")))?;
-        if let Some((_, other)) = names.iter().find(|(name, _)| *name == track.name) {
+        if let Some((_, other)) = loaded.iter().find(|(t, _)| t.name == track.name) {
             return Err(CliError::BadInput(format!(
                 "--tracks: {other} and {entry} are both the track '{}'",
                 track.name
             )));
         }
-        names.push((track.name, entry));
+        loaded.push((track, entry));
     }
+    Ok(loaded.into_iter().map(|(track, _)| track).collect())
+}
+
+/// Refuses a sweep whose tracks or seeds are empty or repeat, or that sets a run's track or
+/// seed itself.
+fn check_sweep_axes(args: &SweepArgs) -> Result<(), CliError> {
+    batch_tracks(&args.tracks, &args.seeds)?;
     refuse_own_flags(
         "sweep",
         args.vary
             .iter()
             .map(|v| v.flag.as_str())
             .chain(flag_names(&args.fly)),
-        &["track", "seed"],
-        "the sweep sets the track and the seed of each run; give them as --tracks and --seeds",
+        &["track", "seed", "json", "quiet"],
+        "the sweep sets each run's track and seed and writes its own output; give them as its \
+         --tracks and --seeds, and its --json and --quiet for the table as JSON and no \
+         progress bar",
     )
 }
 
@@ -1258,8 +1289,8 @@ fn bench_commands(args: &BenchArgs) -> Vec<Vec<String>> {
     commands
 }
 
-/// Writes the tables, the figure and `results.json` of `runs` into `--out`, and prints the
-/// tables.
+/// Writes the tables, the figure (its limit line at four rotors of `thrust_max_n`) and
+/// `results.json` of `runs` into `--out`, and prints the tables.
 fn write_bench_outputs(
     args: &BenchArgs,
     tracks: &[String],
@@ -1273,13 +1304,15 @@ fn write_bench_outputs(
         std::env::consts::OS
     );
     let (mut table2_md, table2_csv) = paper::table2(runs, tracks);
+    let mut table3_md = paper::table3(runs, &machine);
     if !args.fly.is_empty() {
-        table2_md = format!(
-            "Every run with the `fly` flags `{}`.\n\n{table2_md}",
+        let flags = format!(
+            "Every run with the `fly` flags `{}`.\n\n",
             shell_words(&args.fly)
         );
+        table2_md.insert_str(0, &flags);
+        table3_md.insert_str(0, &flags);
     }
-    let table3_md = paper::table3(runs, &machine);
     let write = |name: &str, bytes: &[u8]| write_output(&args.out, name, bytes);
     let results = serde_json::to_vec(runs).map_err(|e| CliError::Failed(e.into()))?;
     write("results.json", &results)?;
@@ -1326,25 +1359,22 @@ fn write_output(dir: &Path, name: &str, bytes: &[u8]) -> Result<(), CliError> {
         .map_err(|e| CliError::Failed(anyhow::anyhow!("{}: {e}", path.display())))
 }
 
-/// The MPPI backend every run of a bench or a sweep uses: `auto` is settled once, with one
-/// notice (a hardware GPU, else the CPU).
-fn settle_backend(choice: BackendChoice) -> BackendChoice {
-    match choice {
-        BackendChoice::Auto => match crate::gpu::GpuContext::new() {
-            Ok(ctx) if !ctx.is_software() => BackendChoice::Gpu,
-            Ok(ctx) => {
-                eprintln!(
-                    "note: only the software adapter {} exists; MPPI runs on the CPU backend",
-                    ctx.adapter_name()
-                );
-                BackendChoice::Cpu
-            }
-            Err(e) => {
-                eprintln!("note: {e}; MPPI runs on the CPU backend");
-                BackendChoice::Cpu
-            }
-        },
-        chosen => chosen,
+/// What `--backend auto` stands for in a bench or a sweep (`batch_fly` asks once per batch), with
+/// one notice when it is the CPU: a hardware GPU if there is one, otherwise the CPU.
+fn settle_auto() -> BackendChoice {
+    match crate::gpu::GpuContext::new() {
+        Ok(ctx) if !ctx.is_software() => BackendChoice::Gpu,
+        Ok(ctx) => {
+            eprintln!(
+                "note: only the software adapter {} exists; MPPI runs on the CPU backend",
+                ctx.adapter_name()
+            );
+            BackendChoice::Cpu
+        }
+        Err(e) => {
+            eprintln!("note: {e}; MPPI runs on the CPU backend");
+            BackendChoice::Cpu
+        }
     }
 }
 

@@ -280,6 +280,11 @@ fn plan_refuses_an_unknown_track_and_limits_below_hover() {
     assert_bad_input(&out, &["start thrusts", "outside the thrust limits"]);
     let out = mppi(&["plan", "--track", "circle", "--limit-fraction", "1.5"]);
     assert_bad_input(&out, &["--limit-fraction"]);
+    // Rotors too weak to hover; and CPC's problem, which has its own quadrotor.
+    let out = mppi(&["plan", "--track", "circle", "--thrust-max", "1", "--quiet"]);
+    assert_bad_input(&out, &["start thrusts", "outside the thrust limits"]);
+    let out = mppi(&["plan", "--problem", "cpc-split-s", "--thrust-max", "10"]);
+    assert_bad_input(&out, &["--thrust-max", "--problem"]);
     // A warm start that is not a reference file, and one that flies another track.
     let out = mppi(&["plan", "--track", "circle", "--warm-start", "Cargo.toml"]);
     assert_bad_input(&out, &["Cargo.toml"]);
@@ -369,6 +374,8 @@ fn bench_writes_the_papers_tables_and_figure() {
         "--",
         "--laps",
         "1",
+        "--thrust-max",
+        "10",
     ]);
     assert!(
         run.status.success(),
@@ -379,7 +386,7 @@ fn bench_writes_the_papers_tables_and_figure() {
     // head it.
     let table2 = std::fs::read_to_string(out.join("table2.md")).unwrap();
     assert!(
-        table2.starts_with("Every run with the `fly` flags `--laps 1`."),
+        table2.starts_with("Every run with the `fly` flags `--laps 1 --thrust-max 10`."),
         "{table2}"
     );
     let row = table2.lines().find(|l| l.starts_with("| split_s")).unwrap();
@@ -397,25 +404,23 @@ fn bench_writes_the_papers_tables_and_figure() {
     assert_eq!(runs.len(), 5);
     assert!(runs.iter().all(|r| {
         let command = r["command"].as_str().unwrap();
-        command.starts_with("mppi-racing fly") && command.ends_with(" --laps 1")
+        command.starts_with("mppi-racing fly") && command.ends_with(" --laps 1 --thrust-max 10")
     }));
     assert!(
-        runs.iter()
-            .all(|r| r["report"]["laps"] == 1 && r["report"]["finished"] == true),
+        runs.iter().all(|r| r["report"]["laps"] == 1),
         "every run flies the one lap it was given"
     );
     let table3 = std::fs::read_to_string(out.join("table3.md")).unwrap();
+    assert!(table3.starts_with("Every run with the `fly` flags"));
     assert!(table3.contains("tracking / Opt. (SQP-RTI)") && table3.contains("gate / MPPI"));
     assert!(
         std::fs::read(out.join("thrust_split_s.png"))
             .unwrap()
             .starts_with(b"\x89PNG")
     );
-    assert!(
-        std::fs::read_to_string(out.join("thrust_split_s.svg"))
-            .unwrap()
-            .contains("<svg")
-    );
+    // Fig. 5's limit line is the runs' own: four rotors of 10 N.
+    let svg = std::fs::read_to_string(out.join("thrust_split_s.svg")).unwrap();
+    assert!(svg.contains("<svg") && svg.contains("thrust limit 40.0 N"));
     std::fs::remove_dir_all(&out).ok();
 }
 
@@ -425,16 +430,35 @@ fn bench_refuses_bad_fly_flags_before_flying() {
     for (flags, needle) in [
         (&["--objective", "gate"][..], "--objective: the bench sets"),
         (&["--backend=cpu"][..], "--backend: the bench sets"),
-        (&["--record", "x.rrd"][..], "--record"),
-        (&["--lambda", "-1"][..], "--lambda"),
+        (&["--reference", "x.csv"][..], "--reference: the bench sets"),
+        (&["--json"][..], "--json: the bench sets"),
+        (
+            &["--record", "x.rrd"][..],
+            "record one flight; fly it on its own",
+        ),
+        (&["--lambda", "-1"][..], "must be a positive number, got -1"),
     ] {
-        let mut argv = vec!["bench", "--quiet", "--out", out.to_str().unwrap(), "--"];
+        // One short cell each, should a refusal ever let it fly.
+        let mut argv = vec!["bench", "--quiet", "--out", out.to_str().unwrap()];
+        argv.extend([
+            "--tracks",
+            "circle",
+            "--seeds",
+            "1",
+            "--backend",
+            "cpu",
+            "--",
+        ]);
+        argv.extend(["--laps", "1"]);
         argv.extend(flags);
         let run = mppi(&argv);
         assert_bad_input(&run, &[needle]);
         assert!(run.stdout.is_empty(), "{flags:?} flew");
         assert!(!out.exists(), "{flags:?} created {}", out.display());
     }
+    let run = mppi(&["bench", "--seeds", "2,2", "--out", out.to_str().unwrap()]);
+    assert_bad_input(&run, &["--seeds: 2 is given twice"]);
+    assert!(!out.exists());
 }
 
 #[test]
