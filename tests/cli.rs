@@ -549,6 +549,7 @@ fn sweep_refuses_bad_flags_before_flying() {
         ),
         (&["--vary", "mu=8", "--", "--seed=3"][..], "--seeds"),
         (&["--vary", "mu=8", "--", "--mu", "5"][..], "--mu"),
+        (&["--", "--json"][..], "--json: the sweep sets"),
         (
             &["--vary", "mu=8", "--", "--record", "x.rrd"][..],
             "--record",
