@@ -200,7 +200,8 @@ struct BenchArgs {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
-    /// `fly` flags every run shares, after `--` (e.g. `-- --thrust-max 10`); the bench sets each
+    /// `fly` flags every run shares, after `--` (e.g. `-- --thrust-max 10`); `{track}` in them
+    /// stands for each run's track name (`--reference refs/{track}.csv`). The bench sets each
     /// run's track, seed, solver, objective and backend itself.
     #[arg(last = true, value_name = "FLY FLAGS")]
     fly: Vec<String>,
@@ -228,7 +229,8 @@ struct SweepArgs {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
-    /// `fly` flags every run shares, after `--` (e.g. `-- --objective tracking --backend cpu`).
+    /// `fly` flags every run shares, after `--` (e.g. `-- --objective tracking --backend cpu`);
+    /// `{track}` in them, or in a swept value, stands for each run's track name.
     #[arg(last = true, value_name = "FLY FLAGS")]
     fly: Vec<String>,
 }
@@ -932,15 +934,18 @@ fn interrupt_flag() -> Arc<AtomicBool> {
 fn bench(args: &BenchArgs) -> Result<(), CliError> {
     // Every track must load and have a reference (tracking and contouring fly against it)
     // before anything flies: a bench does not stop half-way on a track it could not finish.
+    // A `--reference` among the shared flags is checked with each run (`batch_fly`).
+    let own_reference = flag_names(&args.fly).any(|name| name == "reference");
     let mut names = Vec::new();
     for (track, entry) in batch_tracks(&args.tracks, &args.seeds)?
         .into_iter()
         .zip(&args.tracks)
     {
-        if Trajectory::builtin(&track.name).is_none() {
+        if !own_reference && Trajectory::builtin(&track.name).is_none() {
             return Err(CliError::BadInput(format!(
                 "--tracks {entry}: track '{}' has no shipped reference for the tracking and \
-                 contouring runs; plan one with `mppi-racing plan` and fly it with `fly --reference`",
+                 contouring runs; plan one with `mppi-racing plan` and give it after `--` as \
+                 `--reference FILE.csv` (`{{track}}` in it stands for each track's name)",
                 track.name
             )));
         }
@@ -955,17 +960,15 @@ fn bench(args: &BenchArgs) -> Result<(), CliError> {
             "solver",
             "objective",
             "backend",
-            "reference",
             "json",
             "quiet",
         ],
-        "the bench sets each run's track, seed, solver, objective, backend and reference (it \
-         flies every solver × objective against each track's shipped reference) and writes \
-         its own output; choose the tracks, seeds and backend with its --tracks, --seeds and \
-         --backend, and --quiet for no progress bar",
+        "the bench sets each run's track, seed, solver, objective and backend (it flies every \
+         solver × objective) and writes its own output; choose the tracks, seeds and backend \
+         with its --tracks, --seeds and --backend, and --quiet for no progress bar",
     )?;
     let mut settled = None;
-    let commands = bench_commands(args)
+    let commands = bench_commands(args, &names)
         .into_iter()
         .map(|argv| batch_fly("bench", argv, &mut settled))
         .collect::<Result<Vec<_>, _>>()?;
@@ -1084,17 +1087,17 @@ fn fly_all(commands: &[FlyCommand], quiet: bool) -> Result<Flown, CliError> {
 /// input stops the sweep at once, not half-way. `--backend auto` is settled once and written
 /// into each command, so the command reproduces the run.
 fn sweep_commands(args: &SweepArgs) -> Result<Vec<(String, FlyCommand)>, CliError> {
-    check_sweep_axes(args)?;
+    let tracks = check_sweep_axes(args)?;
     let mut settled = None;
     let mut runs = Vec::new();
     for setting in sweep::settings(&args.vary) {
-        for track in &args.tracks {
+        for (entry, track) in args.tracks.iter().zip(&tracks) {
             for seed in &args.seeds {
-                let mut argv: Vec<String> = ["fly", "--track", track, "--seed", &seed.to_string()]
+                let mut argv: Vec<String> = ["fly", "--track", entry, "--seed", &seed.to_string()]
                     .map(str::to_owned)
                     .into();
-                argv.extend(sweep::flags(&setting));
-                argv.extend(args.fly.iter().cloned());
+                argv.extend(for_track(&sweep::flags(&setting), &track.name));
+                argv.extend(for_track(&args.fly, &track.name));
                 let command = batch_fly("sweep", argv, &mut settled)?;
                 runs.push((sweep::label(&setting), command));
             }
@@ -1188,10 +1191,10 @@ fn batch_tracks(tracks: &[String], seeds: &[u64]) -> Result<Vec<Track>, CliError
     Ok(loaded.into_iter().map(|(track, _)| track).collect())
 }
 
-/// Refuses a sweep whose tracks or seeds are empty or repeat, or that sets a run's track or
-/// seed itself.
-fn check_sweep_axes(args: &SweepArgs) -> Result<(), CliError> {
-    batch_tracks(&args.tracks, &args.seeds)?;
+/// The tracks of a sweep, loaded, after refusing empty or repeated tracks or seeds, and flags
+/// that set a run's track or seed itself.
+fn check_sweep_axes(args: &SweepArgs) -> Result<Vec<Track>, CliError> {
+    let tracks = batch_tracks(&args.tracks, &args.seeds)?;
     refuse_own_flags(
         "sweep",
         args.vary
@@ -1202,7 +1205,14 @@ fn check_sweep_axes(args: &SweepArgs) -> Result<(), CliError> {
         "the sweep sets each run's track and seed and writes its own output; give them as its \
          --tracks and --seeds, and its --json and --quiet for the table as JSON and no \
          progress bar",
-    )
+    )?;
+    Ok(tracks)
+}
+
+/// The `fly` arguments `argv` of one run of a batch on the track `name`: `{track}` in any of
+/// them stands for the track's name (`--reference refs/{track}.csv` gives each track its own).
+fn for_track(argv: &[String], name: &str) -> Vec<String> {
+    argv.iter().map(|a| a.replace("{track}", name)).collect()
 }
 
 /// Sets `--backend` on the `fly` command line `argv` to `backend`: in place of `auto`, or added.
@@ -1263,10 +1273,10 @@ fn sweep(args: &SweepArgs) -> Result<(), CliError> {
 }
 
 /// The `fly` command lines of a bench: every track × (solver, objective) × seed.
-fn bench_commands(args: &BenchArgs) -> Vec<Vec<String>> {
+fn bench_commands(args: &BenchArgs, names: &[String]) -> Vec<Vec<String>> {
     let backend = backend_flag(args.backend);
     let mut commands: Vec<Vec<String>> = Vec::new();
-    for track in &args.tracks {
+    for (track, name) in args.tracks.iter().zip(names) {
         for (solver, objective) in paper::CONFIGURATIONS {
             let seeds = if solver == "ocp" {
                 &args.seeds[..1]
@@ -1281,8 +1291,9 @@ fn bench_commands(args: &BenchArgs) -> Vec<Vec<String>> {
                 if solver == "mppi" {
                     argv.extend(["--backend", &backend]);
                 }
-                argv.extend(args.fly.iter().map(String::as_str));
-                commands.push(argv.into_iter().map(str::to_owned).collect());
+                let mut argv: Vec<String> = argv.into_iter().map(str::to_owned).collect();
+                argv.extend(for_track(&args.fly, name));
+                commands.push(argv);
             }
         }
     }

@@ -376,6 +376,8 @@ fn bench_writes_the_papers_tables_and_figure() {
         "1",
         "--thrust-max",
         "10",
+        "--reference",
+        "tracks/{track}_ref.csv",
     ]);
     assert!(
         run.status.success(),
@@ -386,7 +388,10 @@ fn bench_writes_the_papers_tables_and_figure() {
     // head it.
     let table2 = std::fs::read_to_string(out.join("table2.md")).unwrap();
     assert!(
-        table2.starts_with("Every run with the `fly` flags `--laps 1 --thrust-max 10`."),
+        table2.starts_with(
+            "Every run with the `fly` flags `--laps 1 --thrust-max 10 --reference \
+             'tracks/{track}_ref.csv'`."
+        ),
         "{table2}"
     );
     let row = table2.lines().find(|l| l.starts_with("| split_s")).unwrap();
@@ -404,7 +409,8 @@ fn bench_writes_the_papers_tables_and_figure() {
     assert_eq!(runs.len(), 5);
     assert!(runs.iter().all(|r| {
         let command = r["command"].as_str().unwrap();
-        command.starts_with("mppi-racing fly") && command.ends_with(" --laps 1 --thrust-max 10")
+        command.starts_with("mppi-racing fly")
+            && command.ends_with(" --laps 1 --thrust-max 10 --reference tracks/split_s_ref.csv")
     }));
     assert!(
         runs.iter().all(|r| r["report"]["laps"] == 1),
@@ -430,7 +436,7 @@ fn bench_refuses_bad_fly_flags_before_flying() {
     for (flags, needle) in [
         (&["--objective", "gate"][..], "--objective: the bench sets"),
         (&["--backend=cpu"][..], "--backend: the bench sets"),
-        (&["--reference", "x.csv"][..], "--reference: the bench sets"),
+        (&["--reference", "x.csv"][..], "x.csv: No such file"),
         (&["--json"][..], "--json: the bench sets"),
         (
             &["--record", "x.rrd"][..],
@@ -459,6 +465,24 @@ fn bench_refuses_bad_fly_flags_before_flying() {
     let run = mppi(&["bench", "--seeds", "2,2", "--out", out.to_str().unwrap()]);
     assert_bad_input(&run, &["--seeds: 2 is given twice"]);
     assert!(!out.exists());
+    // One track's reference handed to every track: refused with the run it does not fit.
+    let run = mppi(&[
+        "bench",
+        "--tracks",
+        "circle,split_s",
+        "--backend",
+        "cpu",
+        "--out",
+        out.to_str().unwrap(),
+        "--",
+        "--reference",
+        "tracks/circle_ref.csv",
+    ]);
+    assert_bad_input(
+        &run,
+        &["--track split_s", "not a reference for track 'split_s'"],
+    );
+    assert!(!out.exists());
 }
 
 #[test]
@@ -480,6 +504,8 @@ fn sweep_tabulates_each_setting_per_track_and_its_runs_reproduce() {
         "1",
         "--backend",
         "cpu",
+        "--reference",
+        "tracks/{track}_ref.csv",
     ]);
     let stdout = String::from_utf8_lossy(&run.stdout);
     assert!(
@@ -520,7 +546,8 @@ fn sweep_tabulates_each_setting_per_track_and_its_runs_reproduce() {
     let command = last["command"].as_str().unwrap();
     assert_eq!(
         command,
-        "mppi-racing fly --track circle --seed 2 --samples=2048 --laps 1 --backend cpu"
+        "mppi-racing fly --track circle --seed 2 --samples=2048 --laps 1 --backend cpu \
+         --reference tracks/circle_ref.csv"
     );
     let argv: Vec<&str> = command
         .strip_prefix("mppi-racing ")
