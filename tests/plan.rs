@@ -2,7 +2,7 @@
 
 use std::path::Path;
 
-use mppi_racing::model::QuadParams;
+use mppi_racing::model::{QuadParams, T};
 use mppi_racing::reference::{
     PlanError, PlanProblem, PlanSettings, ReferenceError, Trajectory, plan, plan_from,
 };
@@ -66,6 +66,19 @@ fn shipped_references_fly_three_laps_of_their_tracks() {
             .check_flies(&track, 3, Path::new(name))
             .unwrap_or_else(|e| panic!("{e}"));
         assert!(time > 1.0, "{name}: {time} s");
+        // The same track planned for the paper's 10 N rotors (`plan --thrust-max 10`): it flies
+        // the track too, sooner, and uses thrust the 6.879 N rotors do not have.
+        let path = format!("tracks/10n/{name}_ref.csv");
+        let strong = Trajectory::load(Path::new(&path)).unwrap();
+        let strong_time = strong
+            .check_flies(&track, 3, Path::new(&path))
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert!(strong_time < 0.9 * time, "{path}: {strong_time} s");
+        let most = (0..=1000)
+            .map(|i| strong.state_at(strong.duration_s() * f64::from(i) / 1000.0))
+            .flat_map(|x| x[T..T + 4].to_vec())
+            .fold(0.0, f64::max);
+        assert!((8.0..=10.0 + 1e-9).contains(&most), "{path}: {most} N");
     }
 }
 
