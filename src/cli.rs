@@ -153,6 +153,16 @@ struct GuiArgs {
     /// Objective flown in the screenshot (the window has a menu).
     #[arg(long, value_enum, default_value_t = ObjectiveKind::Gate)]
     objective: ObjectiveKind,
+    /// Reference trajectory (CSV from `plan`) for tracking and contouring (default: the track's
+    /// shipped one).
+    #[arg(long, value_name = "FILE.csv")]
+    reference: Option<PathBuf>,
+    /// Highest rotor thrust, N (as `fly --thrust-max`).
+    #[arg(long, default_value_t = QuadParams::default().thrust_max_n, value_parser = positive_f64)]
+    thrust_max: f64,
+    /// Largest rotor-thrust rate, N/s (as `fly --thrust-rate-max`).
+    #[arg(long, default_value_t = QuadParams::default().thrust_rate_max_n_per_s, value_parser = positive_f64)]
+    thrust_rate_max: f64,
     /// With --screenshot: render the whole window headless (panel, plots, the viewport with the
     /// fan), the gate objective flying; without it, the 3D view alone.
     #[arg(long, requires = "screenshot", conflicts_with_all = ["objective", "fan_stride"])]
@@ -635,7 +645,13 @@ fn prepare_flight(args: &FlyArgs, backend: BackendChoice) -> Result<Flight, CliE
         thrust_max_n: args.thrust_max,
         ..QuadParams::default()
     };
-    let reference = load_reference(args, &track, laps)?;
+    let reference = load_reference(
+        args.reference.as_deref(),
+        args.objective,
+        &track,
+        &args.track,
+        laps,
+    )?;
     let controller = controller(
         args,
         backend,
@@ -715,23 +731,26 @@ fn fly_report(args: &FlyArgs, bar: &ProgressBar) -> Result<RunReport, CliError> 
     Ok(report)
 }
 
-/// The reference of a flight with its race time: `--reference`, else the shipped one of a
-/// built-in track (none for other tracks, which the reference-based objectives then refuse).
+/// The reference of a flight on `track` (given as `track_arg`) with its race time over `laps`:
+/// `file` (`--reference`), else the shipped one of a built-in track (none for other tracks, an
+/// error when `objective` needs one).
 fn load_reference(
-    args: &FlyArgs,
+    file: Option<&Path>,
+    objective: ObjectiveKind,
     track: &Track,
+    track_arg: &str,
     laps: u32,
 ) -> Result<Option<(Arc<Trajectory>, f64)>, CliError> {
     let bad = |e: reference::ReferenceError| CliError::BadInput(e.to_string());
-    let (trajectory, path) = match &args.reference {
-        Some(path) => (Trajectory::load(path).map_err(bad)?, path.clone()),
+    let (trajectory, path) = match file {
+        Some(path) => (Trajectory::load(path).map_err(bad)?, path.to_path_buf()),
         None => match Trajectory::builtin(&track.name) {
             Some(t) => (t, PathBuf::from(format!("tracks/{}_ref.csv", track.name))),
-            None if args.objective.needs_reference() => {
+            None if objective.needs_reference() => {
                 return Err(CliError::BadInput(format!(
                     "track '{}' has no shipped reference: make one with `mppi-racing plan --track \
-                     {} -o ref.csv` and pass `--reference ref.csv`",
-                    track.name, args.track
+                     {track_arg} -o ref.csv` and pass `--reference ref.csv`",
+                    track.name
                 )));
             }
             None => return Ok(None),
@@ -1505,8 +1524,31 @@ fn gui(args: &GuiArgs) -> Result<(), CliError> {
     params
         .validate()
         .map_err(|e| CliError::BadInput(e.to_string()))?;
+    let quad = QuadParams {
+        thrust_max_n: args.thrust_max,
+        thrust_rate_max_n_per_s: args.thrust_rate_max,
+        ..QuadParams::default()
+    };
+    // Only the screenshot of the 3D view flies its objective from the start; the window offers
+    // the reference-based ones when there is a reference.
+    let flown = if args.screenshot.is_some() && !args.window {
+        args.objective
+    } else {
+        ObjectiveKind::Gate
+    };
+    let reference = load_reference(
+        args.reference.as_deref(),
+        flown,
+        &track,
+        &args.track,
+        track.laps,
+    )?;
+    let setup = viewer::RaceSetup {
+        quad,
+        reference: reference.map(|(r, _)| r),
+    };
     let Some(screenshot) = &args.screenshot else {
-        return viewer::app::run(&track, params).map_err(|e| match e {
+        return viewer::app::run(&track, setup, params).map_err(|e| match e {
             viewer::ViewerError::Input(msg) => CliError::BadInput(msg),
             other => CliError::Failed(other.into()),
         });
@@ -1522,6 +1564,7 @@ fn gui(args: &GuiArgs) -> Result<(), CliError> {
     if args.window {
         let frame_ms = viewer::app::window_screenshot(
             &track,
+            setup,
             params,
             args.frames,
             (args.width, args.height),
@@ -1543,6 +1586,7 @@ fn gui(args: &GuiArgs) -> Result<(), CliError> {
         fan_stride: args.fan_stride,
         params,
         objective: args.objective,
+        setup,
     };
     let report = viewer::screenshot(&track, &request, screenshot).map_err(|e| match e {
         viewer::ViewerError::Input(msg) => CliError::BadInput(msg),

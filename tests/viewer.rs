@@ -10,7 +10,7 @@ use mppi_racing::gpu::GpuContext;
 use mppi_racing::mppi::MppiParams;
 use mppi_racing::render::Camera;
 use mppi_racing::track::Track;
-use mppi_racing::viewer::{ScreenshotRequest, screenshot};
+use mppi_racing::viewer::{RaceSetup, ScreenshotRequest, screenshot};
 
 fn have_gpu() -> bool {
     match GpuContext::new() {
@@ -55,6 +55,7 @@ fn shoot(fan_stride: u32, name: &str) -> (u32, u32, Vec<u8>) {
             ..MppiParams::default()
         },
         objective: mppi_racing::objective::ObjectiveKind::Gate,
+        setup: RaceSetup::shipped(&track),
     };
     let report = screenshot(&track, &request, &path).unwrap();
     assert_eq!(report.frames, 25);
@@ -112,7 +113,9 @@ fn window(track: &str) -> egui_kittest::Harness<'static, mppi_racing::viewer::ap
     egui_kittest::Harness::builder()
         .with_size([1280.0, 720.0])
         .wgpu_setup(shared_device(&ctx))
-        .build_eframe(move |_| RaceApp::new(ctx, &track, params).unwrap())
+        .build_eframe(move |_| {
+            RaceApp::new(ctx, &track, RaceSetup::shipped(&track), params).unwrap()
+        })
 }
 
 /// Opens the combo box labelled `menu` and picks `item`, letting the window run a few frames for
@@ -364,7 +367,15 @@ fn gui_screenshot_window_renders_the_panel_and_the_fan_headless() {
         ..MppiParams::default()
     };
     let track = Track::resolve("circle").unwrap();
-    mppi_racing::viewer::app::window_screenshot(&track, params, 12, (960, 540), &path).unwrap();
+    mppi_racing::viewer::app::window_screenshot(
+        &track,
+        RaceSetup::shipped(&track),
+        params,
+        12,
+        (960, 540),
+        &path,
+    )
+    .unwrap();
     let (w, h, pixels) = decode(&path);
     assert_eq!((w, h), (960, 540));
     // The fan's blue in the viewport, and the panel's grey on the left.
@@ -376,5 +387,66 @@ fn gui_screenshot_window_renders_the_panel_and_the_fan_headless() {
         .count();
     assert!(fan > 200, "fan: {fan} blue pixels");
     assert!(panel > 50_000, "panel: {panel} grey pixels");
+    std::fs::remove_file(&path).ok();
+}
+
+#[test]
+fn gui_flies_the_given_rotors_and_reference_and_refuses_a_foreign_one() {
+    let gui = |args: &[&str]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_mppi-racing"))
+            .args([
+                "gui",
+                "--track",
+                "circle",
+                "--frames",
+                "20",
+                "--samples",
+                "1024",
+            ])
+            .args(["--width", "320", "--height", "180"])
+            .args(args)
+            .output()
+            .expect("binary runs")
+    };
+    let path = std::env::temp_dir().join(format!("mppi-gui-10n-{}.png", std::process::id()));
+    let shot = path.to_str().unwrap();
+    // Another track's reference is refused before anything flies, naming the file.
+    let foreign = gui(&[
+        "--screenshot",
+        shot,
+        "--objective",
+        "tracking",
+        "--reference",
+        "tracks/split_s_ref.csv",
+    ]);
+    let stderr = String::from_utf8_lossy(&foreign.stderr);
+    assert_eq!(foreign.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("tracks/split_s_ref.csv")
+            && stderr.contains("not a reference for track 'circle'"),
+        "{stderr}"
+    );
+    assert!(!path.exists());
+    if !have_gpu() {
+        return;
+    }
+    // The paper's 10 N rotors tracking the reference planned for them.
+    let flown = gui(&[
+        "--screenshot",
+        shot,
+        "--objective",
+        "tracking",
+        "--thrust-max",
+        "10",
+        "--reference",
+        "tracks/10n/circle_ref.csv",
+    ]);
+    assert!(
+        flown.status.success(),
+        "{}",
+        String::from_utf8_lossy(&flown.stderr)
+    );
+    let (w, h, _) = decode(&path);
+    assert_eq!((w, h), (320, 180));
     std::fs::remove_file(&path).ok();
 }

@@ -17,7 +17,9 @@ use eframe::egui_wgpu;
 use super::editor::{
     EditorAction, GateDrag, TrackEditor, default_path, dragged_gate, glam_vec2, pick_gate,
 };
-use super::{LiveRecording, Trail, ViewerError, gpu_controller, reference_path, scene_lines};
+use super::{
+    LiveRecording, RaceSetup, Trail, ViewerError, gpu_controller, reference_path, scene_lines,
+};
 use crate::controller::{Controller, SolverKind};
 use crate::gpu::GpuContext;
 use crate::model::{P, QuadParams, T};
@@ -34,12 +36,12 @@ use crate::track::{Gate, GateFrame, Track};
 ///
 /// # Errors
 /// No display, no GPU adapter, or eframe failed to start.
-pub fn run(track: &Track, params: MppiParams) -> Result<(), ViewerError> {
+pub fn run(track: &Track, setup: RaceSetup, params: MppiParams) -> Result<(), ViewerError> {
     if std::env::var_os("DISPLAY").is_none() && std::env::var_os("WAYLAND_DISPLAY").is_none() {
         return Err(ViewerError::NoDisplay);
     }
     let ctx = GpuContext::new()?;
-    let state = RaceApp::new(Arc::clone(&ctx), track, params)?;
+    let state = RaceApp::new(Arc::clone(&ctx), track, setup, params)?;
     let options = eframe::NativeOptions {
         viewport: egui::ViewportBuilder::default()
             .with_inner_size([1400.0, 820.0])
@@ -190,17 +192,18 @@ struct MovingGate {
 }
 
 impl RaceApp {
-    /// The window's state for a race on `track` flown by MPPI with `params` on `ctx`, the device
-    /// eframe must render with (the viewport's texture lives on it).
+    /// The window's state for a race on `track` by `setup`'s quadrotor, flown by MPPI with
+    /// `params` on `ctx`, the device eframe must render with (the viewport's texture lives on it).
     ///
     /// # Errors
     /// The GPU backend or the renderer could not be built on `ctx`.
     pub fn new(
         ctx: Arc<GpuContext>,
         track: &Track,
+        setup: RaceSetup,
         params: MppiParams,
     ) -> Result<Self, ViewerError> {
-        let quad = QuadParams::default();
+        let RaceSetup { quad, reference } = setup;
         let objective_params = ObjectiveParams::default();
         let objective = objective::build(
             ObjectiveKind::Gate,
@@ -211,7 +214,6 @@ impl RaceApp {
         )
         .map_err(ViewerError::Input)?;
         let mppi = gpu_controller(&ctx, track, &quad, params.clone(), objective)?;
-        let reference = Trajectory::builtin(&track.name).map(Arc::new);
         Ok(Self {
             objective: ObjectiveKind::Gate,
             objective_params,
@@ -1068,13 +1070,14 @@ fn editing_settled(ui: &egui::Ui) -> bool {
 /// No GPU adapter, the renderer or the readback failed, or the file cannot be written.
 pub fn window_screenshot(
     track: &Track,
+    setup: RaceSetup,
     params: MppiParams,
     frames: usize,
     size: (u32, u32),
     path: &std::path::Path,
 ) -> Result<f64, ViewerError> {
     let ctx = GpuContext::new()?;
-    let mut app = RaceApp::new(Arc::clone(&ctx), track, params)?;
+    let mut app = RaceApp::new(Arc::clone(&ctx), track, setup, params)?;
     // What eframe would hold: the egui renderer on our device, drawing into an offscreen target.
     let render_state = egui_wgpu::RenderState {
         adapter: ctx.adapter.clone(),

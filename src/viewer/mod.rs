@@ -133,6 +133,27 @@ impl LiveRecording {
     }
 }
 
+/// The quadrotor a viewer race flies and the reference its tracking and contouring follow
+/// (`gui --thrust-max`, `--reference`).
+#[derive(Clone, Debug)]
+pub struct RaceSetup {
+    /// The quadrotor, for the plant and the controllers.
+    pub quad: QuadParams,
+    /// The time-optimal reference, if the track has one.
+    pub reference: Option<Arc<Trajectory>>,
+}
+
+impl RaceSetup {
+    /// The default quadrotor and `track`'s shipped reference, if it has one.
+    #[must_use]
+    pub fn shipped(track: &Track) -> Self {
+        Self {
+            quad: QuadParams::default(),
+            reference: Trajectory::builtin(&track.name).map(Arc::new),
+        }
+    }
+}
+
 /// What `gui --screenshot` renders.
 #[derive(Clone, Debug)]
 pub struct ScreenshotRequest {
@@ -146,8 +167,10 @@ pub struct ScreenshotRequest {
     pub fan_stride: u32,
     /// The optimiser's parameters.
     pub params: MppiParams,
-    /// The objective flown (a reference-based one follows the track's shipped reference).
+    /// The objective flown (a reference-based one follows `setup`'s reference).
     pub objective: ObjectiveKind,
+    /// The quadrotor and the reference.
+    pub setup: RaceSetup,
 }
 
 /// What the screenshot showed, for the command's report.
@@ -174,9 +197,8 @@ pub fn screenshot(
     path: &Path,
 ) -> Result<ScreenshotReport, ViewerError> {
     let ctx = GpuContext::new()?;
-    let quad = QuadParams::default();
+    let RaceSetup { quad, reference } = request.setup.clone();
     let frames = track.frames();
-    let reference = Trajectory::builtin(&track.name).map(Arc::new);
     let reference_points = reference_path(reference.as_deref(), request.objective);
     let objective = objective::build(
         request.objective,
