@@ -475,14 +475,12 @@ fn plan(args: &PlanArgs) -> Result<(), CliError> {
     let laps = args.laps.or(track.as_ref().map(|t| t.laps)).unwrap_or(1);
     let mut problem = match &track {
         None => PlanProblem::cpc_split_s(),
-        Some(track) => {
-            let quad = QuadParams {
-                thrust_max_n: args.thrust_max,
-                thrust_rate_max_n_per_s: args.thrust_rate_max,
-                ..QuadParams::default()
-            };
-            PlanProblem::for_track(track, laps, &quad, args.limit_fraction)
-        }
+        Some(track) => PlanProblem::for_track(
+            track,
+            laps,
+            &rotors(args.thrust_max, args.thrust_rate_max)?,
+            args.limit_fraction,
+        ),
     };
     if let Some(n) = args.intervals {
         problem.intervals = n;
@@ -640,11 +638,7 @@ struct Flight {
 fn prepare_flight(args: &FlyArgs, backend: BackendChoice) -> Result<Flight, CliError> {
     let track = Track::resolve(&args.track).map_err(|e| CliError::BadInput(e.to_string()))?;
     let laps = args.laps.unwrap_or(track.laps);
-    let quad = QuadParams {
-        thrust_rate_max_n_per_s: args.thrust_rate_max,
-        thrust_max_n: args.thrust_max,
-        ..QuadParams::default()
-    };
+    let quad = rotors(args.thrust_max, args.thrust_rate_max)?;
     let reference = load_reference(
         args.reference.as_deref(),
         args.objective,
@@ -729,6 +723,26 @@ fn fly_report(args: &FlyArgs, bar: &ProgressBar) -> Result<RunReport, CliError> 
         r.finish(&report).map_err(|e| CliError::Failed(e.into()))?;
     }
     Ok(report)
+}
+
+/// The quadrotor with rotors of `thrust_max` N and `thrust_rate_max` N/s (`--thrust-max`,
+/// `--thrust-rate-max` of `fly`, `plan` and `gui`), refused when they cannot hold it in hover:
+/// every race starts hovering.
+fn rotors(thrust_max: f64, thrust_rate_max: f64) -> Result<QuadParams, CliError> {
+    let quad = QuadParams {
+        thrust_max_n: thrust_max,
+        thrust_rate_max_n_per_s: thrust_rate_max,
+        ..QuadParams::default()
+    };
+    let hover = quad.hover_thrust_n();
+    if hover > quad.thrust_max_n {
+        return Err(CliError::BadInput(format!(
+            "--thrust-max {thrust_max}: the rotors cannot hold the {} kg quadrotor in hover \
+             ({hover:.3} N each)",
+            quad.mass_kg
+        )));
+    }
+    Ok(quad)
 }
 
 /// The reference of a flight on `track` (given as `track_arg`) with its race time over `laps`:
@@ -1524,11 +1538,7 @@ fn gui(args: &GuiArgs) -> Result<(), CliError> {
     params
         .validate()
         .map_err(|e| CliError::BadInput(e.to_string()))?;
-    let quad = QuadParams {
-        thrust_max_n: args.thrust_max,
-        thrust_rate_max_n_per_s: args.thrust_rate_max,
-        ..QuadParams::default()
-    };
+    let quad = rotors(args.thrust_max, args.thrust_rate_max)?;
     // Only the screenshot of the 3D view flies its objective from the start; the window offers
     // the reference-based ones when there is a reference.
     let flown = if args.screenshot.is_some() && !args.window {

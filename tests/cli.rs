@@ -90,7 +90,7 @@ fn unknown_track_lists_the_builtin_ones() {
 }
 
 #[test]
-fn non_positive_lambda_and_zero_samples_are_refused() {
+fn bad_numbers_and_rotors_too_weak_to_hover_are_refused() {
     assert_bad_input(&mppi(&["fly", "--lambda", "0"]), &["--lambda", "positive"]);
     assert_bad_input(&mppi(&["fly", "--lambda", "-1"]), &["--lambda"]);
     assert_bad_input(&mppi(&["fly", "--lambda", "nan"]), &["--lambda"]);
@@ -99,6 +99,12 @@ fn non_positive_lambda_and_zero_samples_are_refused() {
         &["--samples", "at least 1"],
     );
     assert_bad_input(&mppi(&["fly", "--laps", "0"]), &["--laps"]);
+    // Rotors that cannot hover the 0.85 kg quadrotor the race starts with (2.085 N each).
+    let weak = ["--thrust-max 2: the rotors cannot hold", "(2.085 N each)"];
+    assert_bad_input(&mppi(&["fly", "--thrust-max", "2"]), &weak);
+    let gui = mppi(&["gui", "--thrust-max", "2", "--screenshot", "never.png"]);
+    assert_bad_input(&gui, &weak);
+    assert!(!std::path::Path::new("never.png").exists());
     assert_bad_input(
         &mppi(&["fly", "--period-ms", "2.5"]),
         &["--period-ms", "whole multiple"],
@@ -282,7 +288,10 @@ fn plan_refuses_an_unknown_track_and_limits_below_hover() {
     assert_bad_input(&out, &["--limit-fraction"]);
     // Rotors too weak to hover; and CPC's problem, which has its own quadrotor.
     let out = mppi(&["plan", "--track", "circle", "--thrust-max", "1", "--quiet"]);
-    assert_bad_input(&out, &["start thrusts", "outside the thrust limits"]);
+    assert_bad_input(
+        &out,
+        &["--thrust-max 1: the rotors cannot hold", "in hover"],
+    );
     let out = mppi(&["plan", "--problem", "cpc-split-s", "--thrust-max", "10"]);
     assert_bad_input(&out, &["--thrust-max", "--problem"]);
     // A warm start that is not a reference file, and one that flies another track.
