@@ -726,28 +726,21 @@ fn fly_report(args: &FlyArgs, bar: &ProgressBar) -> Result<RunReport, CliError> 
 }
 
 /// The quadrotor with rotors of `thrust_max` N and `thrust_rate_max` N/s (`--thrust-max`,
-/// `--thrust-rate-max` of `fly`, `plan` and `gui`), refused when they cannot hold it in hover:
-/// every race starts hovering.
+/// `--thrust-rate-max` of `fly`, `plan` and `gui`), refused when they cannot lift it.
 fn rotors(thrust_max: f64, thrust_rate_max: f64) -> Result<QuadParams, CliError> {
     let quad = QuadParams {
         thrust_max_n: thrust_max,
         thrust_rate_max_n_per_s: thrust_rate_max,
         ..QuadParams::default()
     };
-    let hover = quad.hover_thrust_n();
-    if hover > quad.thrust_max_n {
-        return Err(CliError::BadInput(format!(
-            "--thrust-max {thrust_max}: the rotors cannot hold the {} kg quadrotor in hover \
-             ({hover:.3} N each)",
-            quad.mass_kg
-        )));
-    }
+    quad.check_lift()
+        .map_err(|e| CliError::BadInput(format!("--thrust-max: {e}")))?;
     Ok(quad)
 }
 
 /// The reference of a flight on `track` (given as `track_arg`) with its race time over `laps`:
-/// `file` (`--reference`), else the shipped one of a built-in track (none for other tracks, an
-/// error when `objective` needs one).
+/// `file` (`--reference`), which must fly the track, else the shipped one of the track's name
+/// when it flies the track (otherwise none, an error when `objective` needs one).
 fn load_reference(
     file: Option<&Path>,
     objective: ObjectiveKind,
@@ -756,22 +749,33 @@ fn load_reference(
     laps: u32,
 ) -> Result<Option<(Arc<Trajectory>, f64)>, CliError> {
     let bad = |e: reference::ReferenceError| CliError::BadInput(e.to_string());
-    let (trajectory, path) = match file {
-        Some(path) => (Trajectory::load(path).map_err(bad)?, path.to_path_buf()),
-        None => match Trajectory::builtin(&track.name) {
-            Some(t) => (t, PathBuf::from(format!("tracks/{}_ref.csv", track.name))),
-            None if objective.needs_reference() => {
-                return Err(CliError::BadInput(format!(
-                    "track '{}' has no shipped reference: make one with `mppi-racing plan --track \
-                     {track_arg} -o ref.csv` and pass `--reference ref.csv`",
-                    track.name
-                )));
-            }
-            None => return Ok(None),
-        },
-    };
-    let time = trajectory.check_flies(track, laps, &path).map_err(bad)?;
-    Ok(Some((Arc::new(trajectory), time)))
+    if let Some(path) = file {
+        let trajectory = Trajectory::load(path).map_err(bad)?;
+        let time = trajectory.check_flies(track, laps, path).map_err(bad)?;
+        return Ok(Some((Arc::new(trajectory), time)));
+    }
+    // The shipped reference belongs to the shipped track: an edited one of the same name (a local
+    // `tracks/<name>.ron`, say the viewer's save) may not fly it, and then only the objectives
+    // that follow a reference are refused.
+    let plan_one = format!(
+        "make one with `mppi-racing plan --track {track_arg} -o ref.csv` and pass `--reference \
+         ref.csv`"
+    );
+    let shipped = Trajectory::builtin(&track.name).map(|t| {
+        let path = PathBuf::from(format!("tracks/{}_ref.csv", track.name));
+        t.check_flies(track, laps, &path).map(|time| (t, time))
+    });
+    match shipped {
+        Some(Ok((trajectory, time))) => Ok(Some((Arc::new(trajectory), time))),
+        Some(Err(e)) if objective.needs_reference() => {
+            Err(CliError::BadInput(format!("{e}: {plan_one}")))
+        }
+        None if objective.needs_reference() => Err(CliError::BadInput(format!(
+            "track '{}' has no shipped reference: {plan_one}",
+            track.name
+        ))),
+        _ => Ok(None),
+    }
 }
 
 /// The controller the `fly` arguments describe: MPPI on its backend, or the OCP.

@@ -100,11 +100,22 @@ fn bad_numbers_and_rotors_too_weak_to_hover_are_refused() {
     );
     assert_bad_input(&mppi(&["fly", "--laps", "0"]), &["--laps"]);
     // Rotors that cannot hover the 0.85 kg quadrotor the race starts with (2.085 N each).
-    let weak = ["--thrust-max 2: the rotors cannot hold", "(2.085 N each)"];
+    let weak = [
+        "--thrust-max: 2 N is at or below the 2.085 N per rotor",
+        "hovers",
+    ];
     assert_bad_input(&mppi(&["fly", "--thrust-max", "2"]), &weak);
-    let gui = mppi(&["gui", "--thrust-max", "2", "--screenshot", "never.png"]);
-    assert_bad_input(&gui, &weak);
-    assert!(!std::path::Path::new("never.png").exists());
+    let never = std::env::temp_dir().join(format!("mppi-never-{}.png", std::process::id()));
+    let shot = never.to_str().unwrap();
+    assert_bad_input(
+        &mppi(&["gui", "--thrust-max", "2", "--screenshot", shot]),
+        &weak,
+    );
+    assert_bad_input(
+        &mppi(&["gui", "--thrust-rate-max", "0", "--screenshot", shot]),
+        &["--thrust-rate-max"],
+    );
+    assert!(!never.exists());
     assert_bad_input(
         &mppi(&["fly", "--period-ms", "2.5"]),
         &["--period-ms", "whole multiple"],
@@ -271,6 +282,49 @@ fn a_malformed_or_foreign_reference_is_bad_input() {
 }
 
 #[test]
+fn an_edited_track_flies_gate_progress_without_the_shipped_reference() {
+    // The viewer saves an edit under the track's own name: the shipped reference no longer flies
+    // it, so the gate objective flies without one and the reference-based ones say what to do.
+    let edited = CIRCLE.replacen("(4.0, 0.0, 1.5)", "(4.0, 0.5, 2.5)", 1);
+    assert_ne!(edited, CIRCLE, "the first gate moved");
+    let path = temp_track("circle.ron", &edited);
+    let track = path.to_str().unwrap();
+    let out = mppi(&[
+        "fly",
+        "--track",
+        track,
+        "--laps",
+        "1",
+        "--backend",
+        "cpu",
+        "--json",
+        "--quiet",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(report["reference_time_s"].is_null(), "{report}");
+    let out = mppi(&[
+        "fly",
+        "--track",
+        track,
+        "--objective",
+        "tracking",
+        "--quiet",
+    ]);
+    assert_bad_input(
+        &out,
+        &[
+            "not a reference for track 'circle'",
+            "mppi-racing plan --track",
+        ],
+    );
+}
+
+#[test]
 fn plan_refuses_an_unknown_track_and_limits_below_hover() {
     let out = mppi(&["plan", "--track", "no_such_track", "--quiet"]);
     assert_bad_input(&out, &["unknown track 'no_such_track'"]);
@@ -288,10 +342,7 @@ fn plan_refuses_an_unknown_track_and_limits_below_hover() {
     assert_bad_input(&out, &["--limit-fraction"]);
     // Rotors too weak to hover; and CPC's problem, which has its own quadrotor.
     let out = mppi(&["plan", "--track", "circle", "--thrust-max", "1", "--quiet"]);
-    assert_bad_input(
-        &out,
-        &["--thrust-max 1: the rotors cannot hold", "in hover"],
-    );
+    assert_bad_input(&out, &["--thrust-max: 1 N is at or below"]);
     let out = mppi(&["plan", "--problem", "cpc-split-s", "--thrust-max", "10"]);
     assert_bad_input(&out, &["--thrust-max", "--problem"]);
     // A warm start that is not a reference file, and one that flies another track.

@@ -101,11 +101,21 @@ fn the_default_camera_frames_every_gate() {
     }
 }
 
-/// The whole window headless on the shared device (`egui_kittest` on lavapipe in CI).
+/// The whole window headless on the shared device (`egui_kittest` on lavapipe in CI), on the
+/// track's shipped quadrotor and reference.
 fn window(track: &str) -> egui_kittest::Harness<'static, mppi_racing::viewer::app::RaceApp> {
+    let track = Track::resolve(track).unwrap();
+    let setup = RaceSetup::shipped(&track);
+    window_with(track, setup)
+}
+
+/// The whole window headless on `track` with `setup`'s quadrotor and reference.
+fn window_with(
+    track: Track,
+    setup: RaceSetup,
+) -> egui_kittest::Harness<'static, mppi_racing::viewer::app::RaceApp> {
     use mppi_racing::viewer::app::{RaceApp, shared_device};
     let ctx = GpuContext::new().unwrap();
-    let track = Track::resolve(track).unwrap();
     let params = MppiParams {
         samples: 2048,
         ..MppiParams::default()
@@ -113,9 +123,7 @@ fn window(track: &str) -> egui_kittest::Harness<'static, mppi_racing::viewer::ap
     egui_kittest::Harness::builder()
         .with_size([1280.0, 720.0])
         .wgpu_setup(shared_device(&ctx))
-        .build_eframe(move |_| {
-            RaceApp::new(ctx, &track, RaceSetup::shipped(&track), params).unwrap()
-        })
+        .build_eframe(move |_| RaceApp::new(ctx, &track, setup, params).unwrap())
 }
 
 /// Opens the combo box labelled `menu` and picks `item`, letting the window run a few frames for
@@ -427,6 +435,16 @@ fn gui_flies_the_given_rotors_and_reference_and_refuses_a_foreign_one() {
         "{stderr}"
     );
     assert!(!path.exists());
+    // The window refuses it the same way.
+    let window = gui(&[
+        "--screenshot",
+        shot,
+        "--window",
+        "--reference",
+        "tracks/split_s_ref.csv",
+    ]);
+    assert_eq!(window.status.code(), Some(2));
+    assert!(!path.exists());
     if !have_gpu() {
         return;
     }
@@ -449,4 +467,38 @@ fn gui_flies_the_given_rotors_and_reference_and_refuses_a_foreign_one() {
     let (w, h, _) = decode(&path);
     assert_eq!((w, h), (320, 180));
     std::fs::remove_file(&path).ok();
+}
+
+#[test]
+fn the_given_rotors_and_reference_stay_through_objective_solver_and_reset() {
+    use egui_kittest::kittest::Queryable;
+    use mppi_racing::controller::SolverKind;
+    if !have_gpu() {
+        return;
+    }
+    let track = Track::resolve("circle").unwrap();
+    let strong =
+        mppi_racing::reference::Trajectory::load(std::path::Path::new("tracks/10n/circle_ref.csv"))
+            .unwrap();
+    let duration = strong.duration_s();
+    let setup = RaceSetup {
+        quad: mppi_racing::model::QuadParams {
+            thrust_max_n: 10.0,
+            ..mppi_racing::model::QuadParams::default()
+        },
+        reference: Some(std::sync::Arc::new(strong)),
+    };
+    let mut harness = window_with(track, setup);
+    harness.run_steps(3);
+    choose_in_menu(&mut harness, "objective", "tracking");
+    choose_in_menu(&mut harness, "solver", "OCP (SQP-RTI, CPU)");
+    assert_eq!(harness.state().solver(), SolverKind::Ocp);
+    harness.get_by_label("Reset").click();
+    harness.run_steps(2);
+    assert!(harness.state().race_time_s() < 0.2, "the race started again");
+    assert_still_flying(&mut harness, 5, "after the reset");
+    let app = harness.state();
+    assert!((app.quad().thrust_max_n - 10.0).abs() < 1e-12);
+    let reference = app.reference().expect("the given reference");
+    assert!((reference.duration_s() - duration).abs() < 1e-12);
 }

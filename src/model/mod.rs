@@ -94,6 +94,23 @@ impl QuadParams {
         self.mass_kg * GRAVITY / 4.0
     }
 
+    /// Refuses rotors that cannot lift the quadrotor above hover (every race starts hovering),
+    /// naming the thrust needed.
+    ///
+    /// # Errors
+    /// The highest rotor thrust is at or below the hover thrust.
+    pub fn check_lift(&self) -> Result<(), String> {
+        let hover = self.hover_thrust_n();
+        if self.thrust_max_n <= hover {
+            return Err(format!(
+                "{} N is at or below the {hover:.3} N per rotor that hovers the {} kg quadrotor \
+                 (every race starts hovering)",
+                self.thrust_max_n, self.mass_kg
+            ));
+        }
+        Ok(())
+    }
+
     /// The state hovering at `position` with heading `yaw_rad`.
     #[must_use]
     pub fn hover_state(&self, position: [f64; 3], yaw_rad: f64) -> State<f64> {

@@ -144,7 +144,8 @@ pub struct RaceApp {
     pending_objective: Option<(SolverKind, ObjectiveKind, ObjectiveParams)>,
     /// Why the last objective change was refused.
     objective_refused: Option<String>,
-    /// The track's shipped reference, for the reference-based objectives.
+    /// The reference the race started with (given or shipped) or the editor's last replan, for
+    /// the reference-based objectives; none once an edit makes it miss the track.
     reference: Option<Arc<Trajectory>>,
     /// Its positions, drawn while a reference-based objective flies.
     reference_points: Vec<glam::DVec3>,
@@ -396,6 +397,18 @@ impl RaceApp {
     #[must_use]
     pub fn race_time_s(&self) -> f64 {
         self.sim.time_s()
+    }
+
+    /// The quadrotor the race flies (the plant's and the controllers').
+    #[must_use]
+    pub fn quad(&self) -> &QuadParams {
+        &self.quad
+    }
+
+    /// The reference the reference-based objectives follow, if any.
+    #[must_use]
+    pub fn reference(&self) -> Option<&Trajectory> {
+        self.reference.as_deref()
     }
 
     /// Gate `i` of the track being edited.

@@ -100,14 +100,17 @@ impl LiveRecording {
         let metadata = format!(
             "# mppi-racing run (interactive)\n\n| parameter | value |\n|---|---|\n\
              | track | {} |\n| solver | mppi ({backend}) |\n| seed | {} |\n| samples M | {} |\n\
-             | horizon K | {} |\n| Δt | {} s |\n| λ | {} |\n| σ collective, roll, pitch, yaw | {:?} N/s |\n",
+             | horizon K | {} |\n| Δt | {} s |\n| λ | {} |\n| σ collective, roll, pitch, yaw | {:?} N/s |\n\
+             | thrust limit | {} N |\n| thrust-rate limit | {} N/s |\n",
             track.name,
             params.seed,
             params.samples,
             params.horizon,
             params.dt_s,
             params.lambda,
-            params.sigma.as_array()
+            params.sigma.as_array(),
+            quad.thrust_max_n,
+            quad.thrust_rate_max_n_per_s
         );
         recorder.log_setup(track, quad, &metadata);
         Ok(Self { recorder })
@@ -134,12 +137,13 @@ impl LiveRecording {
 }
 
 /// The quadrotor a viewer race flies and the reference its tracking and contouring follow
-/// (`gui --thrust-max`, `--reference`).
+/// (`gui --thrust-max`, `--thrust-rate-max`, `--reference`).
 #[derive(Clone, Debug)]
 pub struct RaceSetup {
     /// The quadrotor, for the plant and the controllers.
     pub quad: QuadParams,
-    /// The time-optimal reference, if the track has one.
+    /// The time-optimal reference (the one given with `--reference`, else the track's shipped
+    /// one), if there is one that flies the track.
     pub reference: Option<Arc<Trajectory>>,
 }
 
