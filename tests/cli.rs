@@ -18,6 +18,18 @@ fn assert_bad_input(out: &Output, needles: &[&str]) {
     assert!(!stderr.contains("panicked"), "{stderr}");
 }
 
+/// Runs `mppi-racing args`, asserts that it succeeded (showing its stderr if not) and returns
+/// the one JSON object it printed.
+fn mppi_json(args: &[&str]) -> serde_json::Value {
+    let out = mppi(args);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("one JSON object")
+}
+
 /// Asserts that `value` has every one of `keys`.
 fn assert_keys(value: &serde_json::Value, keys: &[&str]) {
     for key in keys {
@@ -124,13 +136,7 @@ fn bad_numbers_and_rotors_too_weak_to_hover_are_refused() {
 
 #[test]
 fn json_report_has_the_documented_fields() {
-    let out = mppi(&ONE_LAP_JSON);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    let report = mppi_json(&ONE_LAP_JSON);
     assert_keys(
         &report,
         &[
@@ -162,13 +168,7 @@ fn json_report_has_the_documented_fields() {
 
 #[test]
 fn bench_solver_reports_iteration_times() {
-    let out = mppi(&["bench-solver", "--samples", "256", "--iters", "5", "--json"]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let r: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    let r = mppi_json(&["bench-solver", "--samples", "256", "--iters", "5", "--json"]);
     assert_keys(
         &r,
         &[
@@ -289,7 +289,7 @@ fn an_edited_track_flies_gate_progress_without_the_shipped_reference() {
     assert_ne!(edited, CIRCLE, "the first gate moved");
     let path = temp_track("circle.ron", &edited);
     let track = path.to_str().unwrap();
-    let out = mppi(&[
+    let report = mppi_json(&[
         "fly",
         "--track",
         track,
@@ -300,12 +300,6 @@ fn an_edited_track_flies_gate_progress_without_the_shipped_reference() {
         "--json",
         "--quiet",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert!(report["reference_time_s"].is_null(), "{report}");
     let out = mppi(&[
         "fly",
@@ -366,7 +360,7 @@ fn plan_refuses_an_unknown_track_and_limits_below_hover() {
 fn ocp_tracks_and_contours_three_laps_of_every_track() {
     for track in ["circle", "figure8", "split_s"] {
         for objective in ["tracking", "contouring"] {
-            let out = mppi(&[
+            let r = mppi_json(&[
                 "fly",
                 "--track",
                 track,
@@ -377,12 +371,6 @@ fn ocp_tracks_and_contours_three_laps_of_every_track() {
                 "--json",
                 "--quiet",
             ]);
-            assert!(
-                out.status.success(),
-                "{}",
-                String::from_utf8_lossy(&out.stderr)
-            );
-            let r: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
             let what = format!("{track} {objective}: {r:.200}");
             assert_eq!(r["solver"], "ocp", "{what}");
             assert_eq!(r["end"], "finished", "{what}");

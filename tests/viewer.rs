@@ -495,7 +495,10 @@ fn the_given_rotors_and_reference_stay_through_objective_solver_and_reset() {
     assert_eq!(harness.state().solver(), SolverKind::Ocp);
     harness.get_by_label("Reset").click();
     harness.run_steps(2);
-    assert!(harness.state().race_time_s() < 0.2, "the race started again");
+    assert!(
+        harness.state().race_time_s() < 0.2,
+        "the race started again"
+    );
     assert_still_flying(&mut harness, 5, "after the reset");
     let app = harness.state();
     assert!((app.quad().thrust_max_n - 10.0).abs() < 1e-12);
