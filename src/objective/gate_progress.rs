@@ -62,7 +62,10 @@ pub enum ProgressMeasure {
 pub struct GateProgressParams {
     /// How progress is measured.
     pub progress: ProgressMeasure,
-    /// Cost per metre of progress with [`ProgressMeasure::Linear`].
+    /// Cost per metre of progress with [`ProgressMeasure::Linear`]. 16 against the pass reward's
+    /// 80 per m² (`center_weight`): at 10 the drone traded speed for centred passes (seeds 1–5,
+    /// session 15: time ratios 1.084 / 1.144 / 1.270 on circle / figure-8 / Split-S against
+    /// 1.068 / 1.121 / 1.220 at 16, passing 0.28–0.30 m from the centres instead of 0.32–0.33 m).
     pub linear_progress_weight: f64,
     /// Weight of the near-gate term `Q_near`.
     pub q_near: f64,
@@ -100,7 +103,7 @@ impl Default for GateProgressParams {
     fn default() -> Self {
         Self {
             progress: ProgressMeasure::Linear,
-            linear_progress_weight: 10.0,
+            linear_progress_weight: 16.0,
             q_near: 1.0,
             near_threshold_m: 2.0,
             q_near_mode: QNearMode::Lateral,
