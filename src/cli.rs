@@ -285,12 +285,14 @@ struct FlyArgs {
     /// Softmax temperature λ (in cost units, m²).
     #[arg(long, default_value_t = MppiParams::default().lambda, value_parser = positive_f64, allow_negative_numbers = true)]
     lambda: f64,
-    /// Noise σ of the collective thrust rate, N/s.
-    #[arg(long, default_value_t = NoiseSigma::default().collective, value_parser = non_negative_f32)]
-    sigma_collective: f32,
-    /// Noise σ of the roll / pitch / yaw differential thrust rates, N/s.
-    #[arg(long, default_value_t = NoiseSigma::default().roll, value_parser = non_negative_f32)]
-    sigma_differential: f32,
+    /// Noise σ of the collective thrust rate, N/s [default: 20; tracking, which samples around
+    /// its reference's inputs: 0.5].
+    #[arg(long, value_parser = non_negative_f32)]
+    sigma_collective: Option<f32>,
+    /// Noise σ of the roll / pitch / yaw differential thrust rates, N/s [default: 3; tracking:
+    /// 0.25].
+    #[arg(long, value_parser = non_negative_f32)]
+    sigma_differential: Option<f32>,
     /// Steps each noise draw is held for (1: white noise).
     #[arg(long, default_value_t = MppiParams::default().noise_hold_steps, value_parser = positive_usize)]
     noise_hold: usize,
@@ -796,12 +798,7 @@ fn controller(
         return ocp::build(args.objective, &objective_params, quad, reference, settings)
             .map_err(|e| CliError::BadInput(format!("--solver ocp: {e}")));
     }
-    let sigma = NoiseSigma {
-        collective: args.sigma_collective,
-        roll: args.sigma_differential,
-        pitch: args.sigma_differential,
-        yaw: args.sigma_differential,
-    };
+    let sigma = noise_sigma(args);
     let params = MppiParams {
         samples: args.samples,
         horizon: args.horizon,
@@ -823,6 +820,18 @@ fn controller(
     Ok(Box::new(on_backend(
         backend, track, quad, params, objective,
     )?))
+}
+
+/// The sampling noise the `fly` arguments set: the flags, or the objective's defaults.
+fn noise_sigma(args: &FlyArgs) -> NoiseSigma {
+    let default = NoiseSigma::default_for(args.objective);
+    let differential = args.sigma_differential.unwrap_or(default.roll);
+    NoiseSigma {
+        collective: args.sigma_collective.unwrap_or(default.collective),
+        roll: differential,
+        pitch: differential,
+        yaw: differential,
+    }
 }
 
 /// The objectives' weights the `fly` arguments set.
@@ -911,10 +920,10 @@ fn metadata_markdown(track: &Track, laps: u32, backend: &str, args: &FlyArgs) ->
         ("horizon K", args.horizon.to_string()),
         ("Δt", format!("{} s", args.dt)),
         ("λ (MPPI)", args.lambda.to_string()),
-        (
-            "σ collective, differential (MPPI)",
-            format!("{}, {} N/s", args.sigma_collective, args.sigma_differential),
-        ),
+        ("σ collective, differential (MPPI)", {
+            let sigma = noise_sigma(args);
+            format!("{}, {} N/s", sigma.collective, sigma.roll)
+        }),
         (
             "Q_near",
             format!(
@@ -1534,14 +1543,6 @@ fn median_kernel_times(times: &[KernelTimes]) -> Option<KernelTimes> {
 /// `gui`: the window, or with `--screenshot` fly, render offscreen, write the PNG, print a line.
 fn gui(args: &GuiArgs) -> Result<(), CliError> {
     let track = Track::resolve(&args.track).map_err(|e| CliError::BadInput(e.to_string()))?;
-    let params = MppiParams {
-        samples: args.samples,
-        seed: args.seed,
-        ..MppiParams::default()
-    };
-    params
-        .validate()
-        .map_err(|e| CliError::BadInput(e.to_string()))?;
     let quad = rotors(args.thrust_max, args.thrust_rate_max)?;
     // Only the screenshot of the 3D view flies its objective from the start; the window offers
     // the reference-based ones when there is a reference.
@@ -1550,6 +1551,14 @@ fn gui(args: &GuiArgs) -> Result<(), CliError> {
     } else {
         ObjectiveKind::Gate
     };
+    let params = MppiParams {
+        samples: args.samples,
+        seed: args.seed,
+        ..MppiParams::for_objective(flown)
+    };
+    params
+        .validate()
+        .map_err(|e| CliError::BadInput(e.to_string()))?;
     let reference = load_reference(
         args.reference.as_deref(),
         flown,

@@ -2,6 +2,9 @@
 
 use std::process::{Command, Output};
 
+use mppi_racing::Track;
+use mppi_racing::reference::Trajectory;
+
 fn mppi(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_mppi-racing"))
         .args(args)
@@ -371,11 +374,10 @@ fn ocp_tracks_and_contours_three_laps_of_every_track() {
                 "--json",
                 "--quiet",
             ]);
-            let what = format!("{track} {objective}: {r:.200}");
+            let what = format!("{track} {objective}: {:.200}", r.to_string());
             assert_eq!(r["solver"], "ocp", "{what}");
             assert_eq!(r["end"], "finished", "{what}");
             assert_eq!(r["gates_missed"], 0, "{what}");
-            assert!(r["waypoint_dist_max_m"].as_f64().unwrap() <= 0.40, "{what}");
             // Every QP answered: no step failed or was skipped.
             let statuses = r["solver_status"].as_object().unwrap();
             let steps: u64 = statuses.values().map(|v| v.as_u64().unwrap()).sum();
@@ -390,7 +392,23 @@ fn ocp_tracks_and_contours_three_laps_of_every_track() {
                 "{what}"
             );
             if objective == "tracking" {
-                assert!(r["tracking_rmse_m"].as_f64().unwrap() <= 0.15, "{what}");
+                // On the reference to the millimetre, so through every gate where it passes:
+                // the reference itself crosses figure-8's finish 0.405 m from the centre (its
+                // 0.3 m comes after the line, where a race has ended).
+                assert!(r["tracking_rmse_m"].as_f64().unwrap() <= 0.02, "{what}");
+                let shipped = Track::resolve(track).unwrap();
+                let referee = Trajectory::builtin(track).unwrap().judged(&shipped, 3);
+                let passes = r["passes"].as_array().unwrap();
+                assert_eq!(passes.len(), referee.passes().len(), "{what}");
+                for (flown, planned) in passes.iter().zip(referee.passes()) {
+                    let closest = flown["closest_m"].as_f64().unwrap();
+                    assert!(
+                        (closest - planned.closest_m).abs() < 0.02,
+                        "{what}: {flown}"
+                    );
+                }
+            } else {
+                assert!(r["waypoint_dist_max_m"].as_f64().unwrap() <= 0.40, "{what}");
             }
         }
     }

@@ -2,6 +2,7 @@
 
 use std::ops::ControlFlow;
 
+use mppi_racing::objective::ObjectiveKind;
 use mppi_racing::{
     GateProgress, GateProgressParams, Mppi, MppiParams, QuadParams, RunReport, SimConfig, Track,
     sim,
@@ -120,13 +121,14 @@ fn fly_with_reference(
         .unwrap();
     let reference = std::sync::Arc::new(reference);
     let quad = QuadParams::default();
-    let mut mppi = Mppi::for_track(
-        &track,
-        &quad,
-        MppiParams::default(),
-        make(std::sync::Arc::clone(&reference)),
-    )
-    .unwrap();
+    let objective = make(std::sync::Arc::clone(&reference));
+    let kind = if tracking {
+        ObjectiveKind::Tracking
+    } else {
+        ObjectiveKind::Contouring
+    };
+    let mut mppi =
+        Mppi::for_track(&track, &quad, MppiParams::for_objective(kind), objective).unwrap();
     let mut report = race(&track, laps, &mut mppi);
     report.compare_with_reference(&reference, race_time, tracking);
     report
@@ -139,9 +141,10 @@ fn tracking_follows_the_reference_through_a_lap_of_the_circle() {
         Box::new(Tracking::new(TrackingParams::default(), reference))
     });
     assert!(r.finished && r.gates_missed == 0, "{}", r.summary());
-    // Well inside the gates' 0.75 m half-opening, and close to the reference's own time.
-    assert!(r.tracking_rmse_m.unwrap() < 0.75, "{:?}", r.tracking_rmse_m);
-    assert!(r.time_ratio.unwrap() < 1.1, "{:?}", r.time_ratio);
+    // On the reference (issue 4's 0.15 m), and at its time: sampled around the reference's own
+    // inputs, MPPI neither falls behind nor brakes at the finish.
+    assert!(r.tracking_rmse_m.unwrap() < 0.15, "{:?}", r.tracking_rmse_m);
+    assert!(r.time_ratio.unwrap() < 1.01, "{:?}", r.time_ratio);
 }
 
 #[test]

@@ -505,3 +505,34 @@ fn the_given_rotors_and_reference_stay_through_objective_solver_and_reset() {
     let reference = app.reference().expect("the given reference");
     assert!((reference.duration_s() - duration).abs() < 1e-12);
 }
+
+#[test]
+fn the_sampling_noise_follows_the_objective_in_the_menu() {
+    use mppi_racing::NoiseSigma;
+    use mppi_racing::objective::ObjectiveKind;
+    if !have_gpu() {
+        return;
+    }
+    let mut harness = window("circle");
+    harness.run_steps(2);
+    let sigma = |harness: &egui_kittest::Harness<'_, _>| {
+        let app: &mppi_racing::viewer::app::RaceApp = harness.state();
+        app.mppi_params().sigma
+    };
+    assert_eq!(
+        sigma(&harness),
+        NoiseSigma::default_for(ObjectiveKind::Gate)
+    );
+    // Tracking samples narrowly around its reference's inputs; back on gate progress, widely.
+    choose_in_menu(&mut harness, "objective", "tracking");
+    assert_eq!(
+        sigma(&harness),
+        NoiseSigma::default_for(ObjectiveKind::Tracking)
+    );
+    assert_still_flying(&mut harness, 5, "tracking");
+    choose_in_menu(&mut harness, "objective", "gate");
+    assert_eq!(
+        sigma(&harness),
+        NoiseSigma::default_for(ObjectiveKind::Gate)
+    );
+}

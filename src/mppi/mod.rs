@@ -230,6 +230,9 @@ pub struct Mppi {
     nominal: Vec<Input<f32>>,
     /// Nominal auxiliary input, `K` values (zero when the objective has none).
     aux_nominal: Vec<f32>,
+    /// Leading steps of the nominal that a plan set (an iteration, or [`Mppi::set_nominal`]); the
+    /// warm start fills the others from the objective's feed-forward.
+    planned: usize,
     iteration: u32,
     last_time_s: Option<f64>,
     /// State the last iteration's rollouts started from.
@@ -282,6 +285,7 @@ impl Mppi {
             fall_back: false,
             nominal: vec![[0.0; INPUT_DIM]; params.horizon],
             aux_nominal: vec![0.0; params.horizon],
+            planned: 0,
             iteration: 0,
             last_time_s: None,
             last_x0: [0.0; STATE_DIM],
@@ -327,7 +331,7 @@ impl Mppi {
     }
 
     /// Retunes the optimiser from the next step on, without a restart (the viewer's sliders):
-    /// the nominal is kept, cut or padded with zeros when K changes, and the backend is resized
+    /// the nominal is kept, cut or padded when K changes, and the backend is resized
     /// when M or K change. Invalid parameters are refused and the old ones kept.
     ///
     /// # Errors
@@ -340,6 +344,7 @@ impl Mppi {
         }
         self.nominal.resize(params.horizon, [0.0; INPUT_DIM]);
         self.aux_nominal.resize(params.horizon, 0.0);
+        self.planned = self.planned.min(params.horizon);
         self.params = params;
         Ok(())
     }
@@ -375,6 +380,7 @@ impl Mppi {
         );
         self.nominal.copy_from_slice(nominal);
         self.aux_nominal.copy_from_slice(aux);
+        self.planned = self.params.horizon;
     }
 
     /// Every sample of the last iteration (sample 0 is the unperturbed nominal).
@@ -412,13 +418,25 @@ impl Mppi {
         }
     }
 
-    /// Shifts the nominal forward by `elapsed_s`, interpolating between steps; inputs past the
-    /// end of the old horizon are zero (hold the thrusts).
-    fn warm_start(&mut self, elapsed_s: f64) {
-        // Clamped: past the horizon every input is zero anyway.
-        let shift = (elapsed_s / self.params.dt_s).clamp(0.0, self.params.horizon as f64);
+    /// Shifts the nominal from the step at `last_s` to the one at `time_s`, interpolating between
+    /// steps; the steps past the end of the old plan take the objective's feed-forward, or zero
+    /// (hold the thrusts).
+    fn warm_start(&mut self, last_s: f64, time_s: f64) {
+        // Clamped: past the horizon every input comes from the feed-forward anyway.
+        let dt = self.params.dt_s;
+        let shift = ((time_s - last_s) / dt).clamp(0.0, self.params.horizon as f64);
         let old = self.nominal.clone();
-        let at = |i: usize| old.get(i).copied().unwrap_or([0.0; INPUT_DIM]);
+        let planned = self.planned;
+        let objective = &*self.objective;
+        let at = |i: usize| {
+            if i < planned {
+                return old[i];
+            }
+            let t0 = last_s + i as f64 * dt;
+            objective
+                .feedforward(t0, t0 + dt)
+                .unwrap_or([0.0; INPUT_DIM])
+        };
         let whole = shift.floor() as usize;
         let frac = (shift - shift.floor()) as f32;
         for (k, u) in self.nominal.iter_mut().enumerate() {
@@ -454,17 +472,17 @@ impl Mppi {
 impl Controller for Mppi {
     fn step(&mut self, time_s: f64, state: &State<f64>) -> Result<Input<f64>, ControlError> {
         let started = Instant::now();
-        if let Some(last) = self.last_time_s {
-            self.warm_start(time_s - last);
-        }
-        self.last_time_s = Some(time_s);
         let ctx = StepContext {
             time_s,
             state,
             dt_s: self.params.dt_s,
             horizon: self.params.horizon,
         };
+        // The objective first, so that its feed-forward for the warm start's new steps knows
+        // where the drone is now.
         self.objective.begin_step(&ctx);
+        self.warm_start(self.last_time_s.unwrap_or(time_s), time_s);
+        self.last_time_s = Some(time_s);
         let here = position_of(state);
         // As far as any rollout can fly: current speed plus full acceleration over the horizon.
         let horizon_s = self.params.dt_s * self.params.horizon as f64;
@@ -476,6 +494,7 @@ impl Controller for Mppi {
         // Each further iteration samples around the previous one's result (fresh noise: the
         // iteration counter keys it), refining the same step's plan.
         let mut stats = self.iterate(&x0)?;
+        self.planned = self.params.horizon;
         for _ in 1..self.params.iterations {
             self.iteration = self.iteration.wrapping_add(1);
             stats = self.iterate(&x0)?;

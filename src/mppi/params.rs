@@ -3,6 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::model::LANES;
+use crate::objective::ObjectiveKind;
 
 /// Standard deviations of the sampling noise, N/s, in the collective / roll / pitch / yaw basis.
 ///
@@ -34,6 +35,25 @@ impl Default for NoiseSigma {
 }
 
 impl NoiseSigma {
+    /// The noise MPPI samples `kind` with unless told otherwise. Tracking samples narrowly: its
+    /// nominal starts from the reference's own inputs (the objective's feed-forward), and wide
+    /// noise only takes it off them (seeds 1–3, 3 laps: RMSE 0.04–0.10 m at 0.5 / 0.25 N/s,
+    /// 0.15–0.22 m at 2.5 / 0.5, 0.24–0.70 m at the others' 20 / 3). Gate progress and
+    /// contouring must find their own inputs, and explore (contouring 1.04–1.08 of the
+    /// reference time at 20 / 3, 1.11–1.20 at 2.5 / 3).
+    #[must_use]
+    pub fn default_for(kind: ObjectiveKind) -> Self {
+        match kind {
+            ObjectiveKind::Tracking => Self {
+                collective: 0.5,
+                roll: 0.25,
+                pitch: 0.25,
+                yaw: 0.25,
+            },
+            ObjectiveKind::Gate | ObjectiveKind::Contouring => Self::default(),
+        }
+    }
+
     /// `[collective, roll, pitch, yaw]`.
     #[must_use]
     pub fn as_array(&self) -> [f32; 4] {
@@ -75,6 +95,17 @@ impl Default for MppiParams {
             seed: 1,
             noise_hold_steps: 1,
             iterations: 2,
+        }
+    }
+}
+
+impl MppiParams {
+    /// The defaults, with the sampling noise of `kind` ([`NoiseSigma::default_for`]).
+    #[must_use]
+    pub fn for_objective(kind: ObjectiveKind) -> Self {
+        Self {
+            sigma: NoiseSigma::default_for(kind),
+            ..Self::default()
         }
     }
 }

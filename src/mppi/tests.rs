@@ -102,7 +102,8 @@ fn iterations_of_one_step_are_steps_at_the_same_state() {
 fn warm_start_shifts_by_the_elapsed_time() {
     let mut mppi = controller(1);
     mppi.nominal = (0..mppi.params.horizon).map(|k| [k as f32; 4]).collect();
-    mppi.warm_start(1.5 * mppi.params.dt_s);
+    mppi.planned = mppi.params.horizon;
+    mppi.warm_start(2.0, 2.0 + 1.5 * mppi.params.dt_s);
     assert!((mppi.nominal[0][0] - 1.5).abs() < 1e-5);
     assert!((mppi.nominal[3][2] - 4.5).abs() < 1e-5);
     let k = mppi.params.horizon;
@@ -111,6 +112,69 @@ fn warm_start_shifts_by_the_elapsed_time() {
         "tail fades to zero"
     );
     assert!(mppi.nominal[k - 1].iter().all(|&u| u == 0.0));
+}
+
+/// Costs nothing, and expects the rates `[1, 2, 3, 4] + t` N/s at race time `t`.
+struct FeedForward;
+
+impl Objective for FeedForward {
+    fn name(&self) -> &'static str {
+        "feed-forward"
+    }
+    fn begin_step(&mut self, _: &StepContext<'_>) {}
+    fn cost(&self, _: &Rollout<'_>) -> f64 {
+        0.0
+    }
+    fn end_step(&mut self, _: &StepContext<'_>, _: &Rollout<'_>) {}
+    fn target_gate(&self) -> Option<usize> {
+        None
+    }
+    fn feedforward(&self, t0_s: f64, _t1_s: f64) -> Option<Input<f32>> {
+        Some(std::array::from_fn(|i| (i + 1) as f32 + t0_s as f32))
+    }
+}
+
+#[test]
+fn steps_without_a_plan_start_from_the_objectives_feed_forward() {
+    let quad = QuadParams::default();
+    let frames = Track::resolve("circle").unwrap().frames();
+    // No noise and no cost: the update returns the nominal it started from.
+    let params = MppiParams {
+        samples: 64,
+        sigma: NoiseSigma {
+            collective: 0.0,
+            roll: 0.0,
+            pitch: 0.0,
+            yaw: 0.0,
+        },
+        ..MppiParams::default()
+    };
+    let feasibility = Feasibility::new(FeasibilityParams::default(), &quad, frames);
+    let mut mppi = Mppi::new(params, &quad, Box::new(FeedForward), feasibility).unwrap();
+    let x = quad.hover_state([0.0, 0.0, 2.0], 0.0);
+    let (k_len, dt) = (mppi.params.horizon, mppi.params.dt_s);
+    // The rates at horizon step `k` of the step at `t0`, plus `offset` up to step `planned`.
+    let expect = |mppi: &Mppi, t0: f64, offset: f64, planned: usize| {
+        for (k, u) in mppi.nominal().iter().enumerate() {
+            let t = t0 + k as f64 * dt;
+            for (i, &v) in u.iter().enumerate() {
+                let want = (i + 1) as f64 + t + if k < planned { offset } else { 0.0 };
+                assert!(
+                    (f64::from(v) - want).abs() < 1e-3,
+                    "step {k}: {v} != {want}"
+                );
+            }
+        }
+    };
+    // The first step has no plan: every horizon step comes from the feed-forward.
+    mppi.step(0.0, &x).unwrap();
+    expect(&mppi, 0.0, 0.0, 0);
+    // A plan 2 N/s above it (the thrusts stay inside their limits), one step later: shifted,
+    // and only the new last step fed forward.
+    let raised: Vec<Input<f32>> = mppi.nominal().iter().map(|u| u.map(|v| v + 2.0)).collect();
+    mppi.set_nominal(&raised, &vec![0.0; k_len]);
+    mppi.step(dt, &x).unwrap();
+    expect(&mppi, dt, 2.0, k_len - 1);
 }
 
 #[test]

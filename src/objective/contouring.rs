@@ -15,7 +15,7 @@ use glam::DVec3;
 use serde::{Deserialize, Serialize};
 
 use super::{AuxInput, LaneRollouts, Objective, PackedRollouts, Rollout, StepContext};
-use crate::model::{LANES, Lanes, Real, W, position_of};
+use crate::model::{Input, LANES, Lanes, Real, W, position_of};
 use crate::reference::{ArcPath, Trajectory};
 use crate::track::{LanePoint, dot, lane_position};
 
@@ -104,6 +104,9 @@ pub struct Contouring {
     horizon: usize,
     /// Whether `theta0` has been found once.
     located: bool,
+    /// How far the reference is ahead of the race clock where the drone is now (the reference's
+    /// time at `theta0` minus the measured state's time), s.
+    reference_lead_s: f64,
 }
 
 /// Words before the path window in the WGSL twin's parameters.
@@ -123,6 +126,7 @@ impl Contouring {
             dt: 0.03,
             horizon: 20,
             located: false,
+            reference_lead_s: 0.0,
         }
     }
 }
@@ -177,6 +181,7 @@ impl Objective for Contouring {
             self.params.progress_speed_max,
         );
         self.located = true;
+        self.reference_lead_s = self.path.time_at_arc_length(self.theta0) - ctx.time_s;
         self.dt = ctx.dt_s;
         self.horizon = ctx.horizon;
     }
@@ -242,6 +247,14 @@ impl Objective for Contouring {
 
     fn reference(&self) -> Option<&Trajectory> {
         Some(&self.reference)
+    }
+
+    fn feedforward(&self, t0_s: f64, t1_s: f64) -> Option<Input<f32>> {
+        // The reference's inputs where it was at the drone's progress, on from there at the
+        // reference's own pace.
+        let lead = self.reference_lead_s;
+        let u = self.reference.mean_input(t0_s + lead, t1_s + lead);
+        Some(u.map(|v| v as f32))
     }
 }
 

@@ -256,6 +256,14 @@ pub trait Objective: Send + Sync {
     fn reference(&self) -> Option<&Trajectory> {
         None
     }
+
+    /// The input the objective expects on average over `[t0_s, t1_s]` of the race (a reference's
+    /// own inputs). The optimiser starts the horizon steps it has no plan for from it: every step
+    /// at the first control step, the tail that each warm start adds. `None`: those steps hold
+    /// the thrusts (zero rates).
+    fn feedforward(&self, _t0_s: f64, _t1_s: f64) -> Option<Input<f32>> {
+        None
+    }
 }
 
 #[cfg(test)]

@@ -169,4 +169,11 @@ impl Objective for Tracking {
     fn reference(&self) -> Option<&Trajectory> {
         Some(&self.reference)
     }
+
+    fn feedforward(&self, t0_s: f64, t1_s: f64) -> Option<Input<f32>> {
+        // Sampling starts from the reference's own inputs where MPPI has no plan yet: its
+        // aggressive manoeuvres (45 N/s of differential thrust rate in the first 0.1 s of the
+        // circle) lie many noise σ from the zero rates it would otherwise start from.
+        Some(self.reference.mean_input(t0_s, t1_s).map(|u| u as f32))
+    }
 }

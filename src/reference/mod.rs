@@ -99,8 +99,11 @@ impl Trajectory {
     }
 
     /// The state at time `t`, interpolated: position by cubic Hermite on the velocities (exact to
-    /// the third order of the flown motion), the rest linearly, the quaternion renormalised. Holds
-    /// the end states outside the time span.
+    /// the third order of the flown motion), the rest linearly, the quaternion renormalised.
+    /// Before the start it holds the first state. After the end it flies on at the last
+    /// interval's acceleration (the rest held), as the drone would with its last attitude and
+    /// thrusts: a reference ends just past the finish gate at full speed, and a tracker told to
+    /// stop at its last point would brake before the finish.
     #[must_use]
     pub fn state_at(&self, t: f64) -> State<f64> {
         let s = &self.samples;
@@ -109,7 +112,17 @@ impl Trajectory {
             return s[0].x;
         }
         if i == s.len() {
-            return s[s.len() - 1].x;
+            let end = &s[s.len() - 1];
+            let (mut x, after) = (end.x, t - end.t);
+            let before = s.len().checked_sub(2).map(|j| &s[j]);
+            for j in 0..3 {
+                let accel = before
+                    .filter(|b| end.t > b.t)
+                    .map_or(0.0, |b| (end.x[V + j] - b.x[V + j]) / (end.t - b.t));
+                x[j] += (end.x[V + j] + 0.5 * accel * after) * after;
+                x[V + j] += accel * after;
+            }
+            return x;
         }
         let (a, b) = (&s[i - 1], &s[i]);
         let h = b.t - a.t;
@@ -129,6 +142,34 @@ impl Trajectory {
             *v /= norm;
         }
         x
+    }
+
+    /// The input averaged over `[t0, t1]` (each sample's input is held until the next sample),
+    /// which moves the thrusts over that span as the trajectory does; zero outside its time
+    /// span (the thrusts held).
+    #[must_use]
+    pub fn mean_input(&self, t0: f64, t1: f64) -> Input<f64> {
+        let mut sum = [0.0; INPUT_DIM];
+        if t1 <= t0 {
+            return sum;
+        }
+        let first = self
+            .samples
+            .partition_point(|a| a.t <= t0)
+            .saturating_sub(1);
+        for pair in self.samples[first..].windows(2) {
+            let (a, b) = (&pair[0], &pair[1]);
+            if a.t >= t1 {
+                break;
+            }
+            let overlap = b.t.min(t1) - a.t.max(t0);
+            if overlap > 0.0 {
+                for (s, u) in sum.iter_mut().zip(a.u) {
+                    *s += u * overlap;
+                }
+            }
+        }
+        sum.map(|s| s / (t1 - t0))
     }
 
     /// Positions of every sample, for drawing and for the arc-length path.
@@ -286,6 +327,24 @@ impl Trajectory {
             })
     }
 
+    /// The referee of a `laps`-lap race on `track` after watching this trajectory at 1 ms steps:
+    /// its gate passes are where a drone on the trajectory passes them.
+    #[must_use]
+    pub fn judged(&self, track: &Track, laps: u32) -> Referee {
+        let mut referee = Referee::new(track.frames(), laps);
+        let steps = (self.duration_s() / 1e-3).ceil() as usize;
+        let t0 = self.samples[0].t;
+        let mut a = position_of(&self.samples[0].x);
+        let mut t_a = t0;
+        for i in 1..=steps {
+            let t = t0 + self.duration_s() * i as f64 / steps as f64;
+            let b = position_of(&self.state_at(t));
+            referee.observe(t_a, a, t, b);
+            (a, t_a) = (b, t);
+        }
+        referee
+    }
+
     /// Checks that this trajectory flies `laps` laps of `track`: the referee, fed the sampled
     /// positions, must see every gate passed in order and no crash. Returns the time of the last
     /// gate pass, the reference's race time. `path` names it in errors.
@@ -298,18 +357,7 @@ impl Trajectory {
         laps: u32,
         path: &Path,
     ) -> Result<f64, ReferenceError> {
-        let mut referee = Referee::new(track.frames(), laps);
-        let fine = self.duration_s() / 1e-3;
-        let steps = fine.ceil() as usize;
-        let t0 = self.samples[0].t;
-        let mut a = position_of(&self.samples[0].x);
-        let mut t_a = t0;
-        for i in 1..=steps {
-            let t = t0 + self.duration_s() * i as f64 / steps as f64;
-            let b = position_of(&self.state_at(t));
-            referee.observe(t_a, a, t, b);
-            (a, t_a) = (b, t);
-        }
+        let referee = self.judged(track, laps);
         if referee.finished() && referee.crash().is_none() {
             return Ok(referee.passes().last().map_or(0.0, |p| p.time_s));
         }
@@ -328,5 +376,52 @@ impl Trajectory {
             laps,
             message,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::T;
+
+    #[test]
+    fn mean_inputs_move_the_thrusts_as_the_reference_does() {
+        let reference = Trajectory::builtin("circle").unwrap();
+        // Windows of the MPPI step, which do not line up with the reference's samples.
+        // (The file's times have 1 µs steps, its thrusts and rates 1e-9: a few 1e-5 N apart.)
+        let dt = 0.03;
+        for k in 0..200 {
+            let t = k as f64 * dt;
+            let u = reference.mean_input(t, t + dt);
+            let (from, to) = (reference.state_at(t), reference.state_at(t + dt));
+            for i in 0..4 {
+                let reached = from[T + i] + u[i] * dt;
+                assert!((reached - to[T + i]).abs() < 1e-4, "{t} s, rotor {i}");
+            }
+        }
+        // Past the end the thrusts are held.
+        let end = reference.duration_s();
+        let zero = |u: Input<f64>| u.iter().all(|&v| v == 0.0);
+        assert!(zero(reference.mean_input(end, end + 1.0)));
+        assert!(zero(reference.mean_input(1.0, 1.0)));
+    }
+
+    #[test]
+    fn past_its_end_a_reference_flies_on_at_its_last_acceleration() {
+        let reference = Trajectory::builtin("split_s").unwrap();
+        let [.., before, end] = reference.samples.as_slice() else {
+            panic!("a reference has samples");
+        };
+        let later = reference.state_at(end.t + 0.5);
+        for j in 0..3 {
+            let accel = (end.x[V + j] - before.x[V + j]) / (end.t - before.t);
+            let p = end.x[j] + 0.5 * end.x[V + j] + 0.125 * accel;
+            assert!((later[j] - p).abs() < 1e-12);
+            assert!((later[V + j] - (end.x[V + j] + 0.5 * accel)).abs() < 1e-12);
+        }
+        assert_eq!(later[V + 3..], end.x[V + 3..]);
+        // Before the start it holds the first state.
+        let first = reference.samples[0].x.map(f64::to_bits);
+        assert_eq!(reference.state_at(-1.0).map(f64::to_bits), first);
     }
 }

@@ -98,6 +98,23 @@ impl ArcPath {
         }
     }
 
+    /// The time after its start at which the trajectory reached arc length `theta` (clamped):
+    /// the inverse of [`ArcPath::arc_length_at_time`].
+    #[must_use]
+    pub fn time_at_arc_length(&self, theta: f64) -> f64 {
+        let table = &self.arc_at_time;
+        let i = table.partition_point(|&s| s <= theta);
+        if i == 0 {
+            return 0.0;
+        }
+        if i == table.len() {
+            return (table.len() - 1) as f64 * TIME_STEP_S;
+        }
+        let (a, b) = (table[i - 1], table[i]);
+        let f = if b > a { (theta - a) / (b - a) } else { 0.0 };
+        (i as f64 - 1.0 + f) * TIME_STEP_S
+    }
+
     /// Length of the path, m.
     #[must_use]
     pub fn length(&self) -> f64 {
@@ -273,7 +290,10 @@ mod tests {
         // A point 0.5 m outside the circle at angle 0.5 projects to θ = 1.
         let outside = DVec3::new(2.5 * 0.5f64.cos(), 2.5 * 0.5f64.sin(), 0.0);
         assert!((path.project(outside, 1.2, 1.0) - 1.0).abs() < 1e-3);
-        // Flown at 2 m/s: 1.1 s in, the trajectory is 2.2 m along.
+        // Flown at 2 m/s: 1.1 s in, the trajectory is 2.2 m along, and back.
         assert!((path.arc_length_at_time(1.1) - 2.2).abs() < 1e-3);
+        assert!((path.time_at_arc_length(2.2) - 1.1).abs() < 1e-3);
+        assert!(path.time_at_arc_length(-1.0).abs() < 1e-12);
+        assert!((path.time_at_arc_length(10.0) - 1.55).abs() < 0.011);
     }
 }

@@ -23,7 +23,7 @@ use super::{
 use crate::controller::{Controller, SolverKind};
 use crate::gpu::GpuContext;
 use crate::model::{P, QuadParams, T};
-use crate::mppi::{Mppi, MppiParams};
+use crate::mppi::{Mppi, MppiParams, NoiseSigma};
 use crate::objective::{self, ObjectiveKind, ObjectiveParams};
 use crate::ocp::{self, OcpSettings};
 use crate::record::{self, Sink};
@@ -310,7 +310,8 @@ impl RaceApp {
     }
 
     /// A controller for `kind` with `params`, continuing the race where it is (the gates already
-    /// passed count).
+    /// passed count), on the running MPPI parameters (with `kind`'s default noise if the running
+    /// objective's default was in use).
     fn controller(
         &self,
         kind: ObjectiveKind,
@@ -324,7 +325,11 @@ impl RaceApp {
             self.sim.progress().gates_passed,
         )
         .map_err(ViewerError::Input)?;
-        let params = self.mppi.params().clone();
+        let mut params = self.mppi.params().clone();
+        // The noise follows the objective's default unless the panel has changed it.
+        if params.sigma == NoiseSigma::default_for(self.objective) {
+            params.sigma = NoiseSigma::default_for(kind);
+        }
         if self.on_cpu {
             return Mppi::for_track(&self.track, &self.quad, params, objective)
                 .map_err(|e| ViewerError::Input(e.to_string()));
@@ -372,6 +377,7 @@ impl RaceApp {
                 if self.ocp.is_none() {
                     mppi.set_nominal(self.mppi.nominal(), self.mppi.aux_nominal());
                 }
+                self.edited.sigma = mppi.params().sigma;
                 self.mppi = mppi;
                 None
             }),
