@@ -285,12 +285,12 @@ struct FlyArgs {
     /// Softmax temperature λ (in cost units, m²).
     #[arg(long, default_value_t = MppiParams::default().lambda, value_parser = positive_f64, allow_negative_numbers = true)]
     lambda: f64,
-    /// Noise σ of the collective thrust rate, N/s [default: 20; tracking, which samples around
-    /// its reference's inputs: 0.5].
+    /// Noise σ of the collective thrust rate, N/s [default: 20 for gate progress; 0.5 for
+    /// tracking and 1 for contouring, which sample around their reference's inputs].
     #[arg(long, value_parser = non_negative_f32)]
     sigma_collective: Option<f32>,
-    /// Noise σ of the roll / pitch / yaw differential thrust rates, N/s [default: 3; tracking:
-    /// 0.25].
+    /// Noise σ of the roll / pitch / yaw differential thrust rates, N/s [default: 3 for gate
+    /// progress, 0.25 for tracking, 0.5 for contouring].
     #[arg(long, value_parser = non_negative_f32)]
     sigma_differential: Option<f32>,
     /// Steps each noise draw is held for (1: white noise).
@@ -324,9 +324,9 @@ struct FlyArgs {
     /// Tracking: weight of the position error, per m².
     #[arg(long, default_value_t = TrackingParams::default().position, value_parser = non_negative_f64)]
     q_position: f64,
-    /// Tracking: weight of the velocity error, per (m/s)² (default: 10 for MPPI, 2 for the OCP).
-    #[arg(long, value_parser = non_negative_f64)]
-    q_velocity: Option<f64>,
+    /// Tracking: weight of the velocity error, per (m/s)².
+    #[arg(long, default_value_t = TrackingParams::default().velocity, value_parser = non_negative_f64)]
+    q_velocity: f64,
     /// Tracking: weight of the attitude error `1 − (q·q_ref)²`.
     #[arg(long, default_value_t = TrackingParams::default().attitude, value_parser = non_negative_f64)]
     q_attitude: f64,
@@ -336,9 +336,9 @@ struct FlyArgs {
     /// Tracking: input weight R, per (N/s)² of rotor-thrust rate.
     #[arg(long, default_value_t = TrackingParams::default().input, value_parser = non_negative_f64)]
     r_input: f64,
-    /// Contouring: reward μ per m/s of progress speed (default: 8 for MPPI, 2 for the OCP).
-    #[arg(long, value_parser = non_negative_f64)]
-    mu: Option<f64>,
+    /// Contouring: reward μ per m/s of progress speed.
+    #[arg(long, default_value_t = ContouringParams::default().progress, value_parser = non_negative_f64)]
+    mu: f64,
     /// Contouring: weight of the lag error, per m².
     #[arg(long, default_value_t = ContouringParams::default().lag, value_parser = non_negative_f64)]
     q_lag: f64,
@@ -851,14 +851,14 @@ fn objective_params(args: &FlyArgs) -> ObjectiveParams {
         },
         tracking: TrackingParams {
             position: args.q_position,
-            velocity: args.q_velocity.unwrap_or(defaults.tracking.velocity),
+            velocity: args.q_velocity,
             attitude: args.q_attitude,
             body_rate: args.q_body_rate,
             input: args.r_input,
             terminal: args.q_terminal,
         },
         contouring: ContouringParams {
-            progress: args.mu.unwrap_or(defaults.contouring.progress),
+            progress: args.mu,
             lag: args.q_lag,
             contour: args.q_contour.unwrap_or(defaults.contouring.contour),
             ..ContouringParams::default()

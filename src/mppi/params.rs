@@ -35,22 +35,25 @@ impl Default for NoiseSigma {
 }
 
 impl NoiseSigma {
-    /// The noise MPPI samples `kind` with unless told otherwise. Tracking samples narrowly: its
-    /// nominal starts from the reference's own inputs (the objective's feed-forward), and wide
-    /// noise only takes it off them (seeds 1–3, 3 laps: RMSE 0.04–0.10 m at 0.5 / 0.25 N/s,
-    /// 0.15–0.22 m at 2.5 / 0.5, 0.24–0.70 m at the others' 20 / 3). Gate progress and
-    /// contouring must find their own inputs, and explore (contouring 1.04–1.08 of the
-    /// reference time at 20 / 3, 1.11–1.20 at 2.5 / 3).
+    /// The noise (collective, differential) MPPI samples `kind` with unless told otherwise. The
+    /// reference-based objectives sample narrowly: their nominal starts from the reference's own
+    /// inputs (the objectives' feed-forward), and wide noise only takes them off those (seeds
+    /// 1–3, 3 laps: tracking RMSE 0.04–0.10 m at 0.5 / 0.25 N/s, 0.12–0.22 m at 2.5 / 0.5,
+    /// 0.22–0.83 m at 20 / 3; contouring 1.004–1.036 of the reference time at 1 / 0.5,
+    /// 1.025–1.081 at 20 / 3). Gate progress has no reference and finds its inputs by exploring
+    /// (20 / 3, the default).
     #[must_use]
     pub fn default_for(kind: ObjectiveKind) -> Self {
-        match kind {
-            ObjectiveKind::Tracking => Self {
-                collective: 0.5,
-                roll: 0.25,
-                pitch: 0.25,
-                yaw: 0.25,
-            },
-            ObjectiveKind::Gate | ObjectiveKind::Contouring => Self::default(),
+        let (collective, differential) = match kind {
+            ObjectiveKind::Gate => return Self::default(),
+            ObjectiveKind::Tracking => (0.5, 0.25),
+            ObjectiveKind::Contouring => (1.0, 0.5),
+        };
+        Self {
+            collective,
+            roll: differential,
+            pitch: differential,
+            yaw: differential,
         }
     }
 

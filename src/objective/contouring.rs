@@ -35,8 +35,10 @@ pub struct ContouringParams {
     pub progress_accel: f64,
     /// `R_ΔT`: per (N/s)² of rotor-thrust rate.
     pub thrust_rate: f64,
-    /// `μ`: reward per m/s of progress speed. 8 for MPPI: 5 flew every track 1–4 % slower at the
-    /// same waypoint distance (seeds 1–5, two iterations per step).
+    /// `μ`: reward per m/s of progress speed. 2, for both solvers: MPPI, sampling narrowly around
+    /// the reference's inputs, flew 0.4–3.6 % over the reference time at 2 and 0.8–6.4 % at 8
+    /// (seeds 1–3; at 32 it missed gates); the OCP at 5 entered Split-S's second turn at 18 m/s
+    /// and hit the ground.
     pub progress: f64,
     /// `v_θ,max`, m/s.
     pub progress_speed_max: f64,
@@ -54,7 +56,7 @@ impl Default for ContouringParams {
             body_rate: 0.01,
             progress_accel: 1e-3,
             thrust_rate: 1e-5,
-            progress: 8.0,
+            progress: 2.0,
             progress_speed_max: 30.0,
             progress_accel_max: 20.0,
             progress_accel_sigma: 10.0,

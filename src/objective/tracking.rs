@@ -19,8 +19,9 @@ use crate::reference::Trajectory;
 pub struct TrackingParams {
     /// Per m² of position error.
     pub position: f64,
-    /// Per (m/s)² of velocity error. 10 for MPPI: with 2 it fell behind on Split-S and missed a
-    /// gate on every seed, and tracked the circle at 0.35–0.94 m RMSE (0.31–0.41 m at 10).
+    /// Per (m/s)² of velocity error. 10: with 2, MPPI crashed on Split-S on seeds 1–3 and
+    /// tracked the circle at 0.14–0.21 m RMSE (0.05–0.08 m at 10); the OCP tracks to 2–6 mm
+    /// with either.
     pub velocity: f64,
     /// Per unit of `1 − (q · q_ref)²`.
     pub attitude: f64,

@@ -23,30 +23,18 @@ use crate::controller::{ControlError, Controller, Diagnostics};
 use crate::model::{
     Constants, Dual, INPUT_DIM, Input, QuadParams, STATE_DIM, State, jacobian, position_of, rk4,
 };
-use crate::objective::{FeasibilityParams, ObjectiveKind, ObjectiveParams};
+use crate::objective::{ContouringParams, FeasibilityParams, ObjectiveKind, ObjectiveParams};
 use crate::reference::Trajectory;
 use qp::{Mat, OcpQp, QpSettings, QpStatus};
 
-/// The OCP's default contouring reward `μ` per m/s of progress (MPPI's is 8). A local optimiser
-/// with a 0.6 s horizon follows the reward's gradient all the way: with μ = 5 it entered
-/// Split-S's turn after its second gate at 18 m/s and hit the ground (measured); μ = 2 flies
-/// every track (the paper, too, tuned each solver's weights).
-pub const CONTOURING_PROGRESS_WEIGHT: f64 = 2.0;
-
-/// The OCP's default contouring weight per m² of contour error (MPPI's is 200): at 200 its
-/// Split-S run hit the ground; at 400 it flies the three tracks at 1.00–1.02 of the reference
-/// time (measured).
+/// The OCP's default contouring weight per m² of contour error (MPPI's is 200): a local
+/// optimiser with a 0.6 s horizon follows the progress reward's gradient all the way, and at 200
+/// its Split-S run hit the ground; at 400 it flies the three tracks at 1.00–1.02 of the
+/// reference time (measured; the paper, too, tuned each solver's weights).
 pub const CONTOURING_CONTOUR_WEIGHT: f64 = 400.0;
 
-/// The OCP's default tracking weight per (m/s)² of velocity error (MPPI's is 10). The exact
-/// optimiser tracks position best with little of it (RMSE 0.05–0.11 m at 2 against 0.13–0.22 m
-/// at 10, measured on the three tracks); MPPI, whose update is nearly an argmin, needs the
-/// velocity error to see a lag coming.
-pub const TRACKING_VELOCITY_WEIGHT: f64 = 2.0;
-
-/// The objectives' weights a solver starts from (`fly` without `--mu` / `--q-contour` /
-/// `--q-velocity`): the objectives' own defaults, which are MPPI's, with the OCP's in
-/// [`set_solver_weights`].
+/// The objectives' weights a solver starts from (`fly` without `--q-contour`): the objectives'
+/// own defaults, which are MPPI's, with the OCP's in [`set_solver_weights`].
 #[must_use]
 pub fn default_objective_params(solver: crate::controller::SolverKind) -> ObjectiveParams {
     let mut params = ObjectiveParams::default();
@@ -54,29 +42,14 @@ pub fn default_objective_params(solver: crate::controller::SolverKind) -> Object
     params
 }
 
-/// Sets the weights whose defaults differ between the solvers to `solver`'s, keeping the rest
-/// (the viewer's solver menu): MPPI's are the objectives' own defaults, the OCP's
-/// [`CONTOURING_PROGRESS_WEIGHT`], [`CONTOURING_CONTOUR_WEIGHT`] and
-/// [`TRACKING_VELOCITY_WEIGHT`].
+/// Sets the weight whose default differs between the solvers, the contour weight, to
+/// `solver`'s, keeping the rest (the viewer's solver menu): MPPI's is the objective's own
+/// default, the OCP's [`CONTOURING_CONTOUR_WEIGHT`].
 pub fn set_solver_weights(params: &mut ObjectiveParams, solver: crate::controller::SolverKind) {
-    let (progress, contour, velocity) = match solver {
-        crate::controller::SolverKind::Mppi => {
-            let own = ObjectiveParams::default();
-            (
-                own.contouring.progress,
-                own.contouring.contour,
-                own.tracking.velocity,
-            )
-        }
-        crate::controller::SolverKind::Ocp => (
-            CONTOURING_PROGRESS_WEIGHT,
-            CONTOURING_CONTOUR_WEIGHT,
-            TRACKING_VELOCITY_WEIGHT,
-        ),
+    params.contouring.contour = match solver {
+        crate::controller::SolverKind::Mppi => ContouringParams::default().contour,
+        crate::controller::SolverKind::Ocp => CONTOURING_CONTOUR_WEIGHT,
     };
-    params.contouring.progress = progress;
-    params.contouring.contour = contour;
-    params.tracking.velocity = velocity;
 }
 
 /// Horizon, step and QP settings of the NMPC.

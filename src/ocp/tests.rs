@@ -50,23 +50,11 @@ fn the_solver_weights_switch_both_ways_and_leave_the_other_weights() {
     let own = ObjectiveParams::default();
     let mut params = own.clone();
     params.contouring.lag = 33.0;
-    let weights = |p: &ObjectiveParams| {
-        [
-            p.contouring.progress,
-            p.contouring.contour,
-            p.tracking.velocity,
-        ]
-        .map(f64::to_bits)
-    };
+    let weights = |p: &ObjectiveParams| [p.contouring.contour].map(f64::to_bits);
     set_solver_weights(&mut params, SolverKind::Ocp);
     assert_eq!(
         weights(&params),
-        [
-            CONTOURING_PROGRESS_WEIGHT,
-            CONTOURING_CONTOUR_WEIGHT,
-            TRACKING_VELOCITY_WEIGHT
-        ]
-        .map(f64::to_bits)
+        [CONTOURING_CONTOUR_WEIGHT].map(f64::to_bits)
     );
     assert_ne!(
         weights(&params),
