@@ -103,8 +103,8 @@ fn relative(a: f64, b: f64) -> f64 {
 }
 
 /// Runs both backends from the same state for a few control steps of one MPPI iteration (warm
-/// start, gate bookkeeping, temporal rule), each from the same nominal (the CPU's), and compares
-/// every sample's cost and the updated nominal.
+/// start and feed-forward, gate bookkeeping, temporal rule), each from the same nominal (the
+/// CPU's), and compares every sample's cost and the updated nominal.
 fn assert_parity(track: &Track, start: &State<f64>, objective: fn(&Track) -> Box<dyn Objective>) {
     assert_parity_tuned(track, start, objective, |_| {}, 4, &QuadParams::default());
 }
@@ -131,8 +131,12 @@ fn assert_parity_tuned(
     }
     for i in 0..steps {
         let t = 0.02 * f64::from(i);
-        let nominal = cpu.nominal().to_vec();
-        gpu.set_nominal(&nominal, cpu.aux_nominal());
+        // The first step starts both from the objective's feed-forward; later ones the GPU from
+        // the CPU's plan, so that each step compares one iteration from the same nominal.
+        if i > 0 {
+            let nominal = cpu.nominal().to_vec();
+            gpu.set_nominal(&nominal, cpu.aux_nominal());
+        }
         let u_cpu = cpu.step(t, start).unwrap();
         let u_gpu = gpu.step(t, start).unwrap();
         let (a, b) = (cpu.samples().unwrap(), gpu.samples().unwrap());
