@@ -415,6 +415,42 @@ fn ocp_tracks_and_contours_three_laps_of_every_track() {
 }
 
 #[test]
+fn mppi_tracks_and_contours_three_laps_of_every_track_close_to_the_reference() {
+    for track in ["circle", "figure8", "split_s"] {
+        for objective in ["tracking", "contouring"] {
+            let r = mppi_json(&[
+                "fly",
+                "--track",
+                track,
+                "--objective",
+                objective,
+                "--backend",
+                "cpu",
+                "--json",
+                "--quiet",
+            ]);
+            let what = format!("{track} {objective}: {:.300}", r.to_string());
+            assert_eq!(r["end"], "finished", "{what}");
+            assert_eq!(r["gates_missed"], 0, "{what}");
+            let ratio = r["time_ratio"].as_f64().unwrap();
+            if objective == "tracking" {
+                // Issue 4's tracking target, at the reference's own pace.
+                assert!(r["tracking_rmse_m"].as_f64().unwrap() <= 0.15, "{what}");
+                assert!((ratio - 1.0).abs() <= 0.005, "{what}");
+            } else {
+                // Within 5 % of the reference time (seeds 1-5: 0.4-3.6 %), through the gates
+                // about as close as the reference (issue 4: 0.40 m).
+                assert!(ratio <= 1.05, "{what}");
+                assert!(
+                    r["waypoint_dist_mean_m"].as_f64().unwrap() <= 0.40,
+                    "{what}"
+                );
+            }
+        }
+    }
+}
+
+#[test]
 fn ocp_refuses_the_gate_objective() {
     let out = mppi(&["fly", "--solver", "ocp", "--objective", "gate", "--quiet"]);
     assert_bad_input(
