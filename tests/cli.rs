@@ -359,8 +359,10 @@ fn plan_refuses_an_unknown_track_and_limits_below_hover() {
     );
 }
 
-#[test]
-fn ocp_tracks_and_contours_three_laps_of_every_track() {
+/// `fly --solver SOLVER --json` of tracking and contouring on every track, each finished with
+/// no gate missed: (track, objective, report, a description for failures).
+fn reference_flights(solver: &str) -> Vec<(&'static str, &'static str, serde_json::Value, String)> {
+    let mut flights = Vec::new();
     for track in ["circle", "figure8", "split_s"] {
         for objective in ["tracking", "contouring"] {
             let r = mppi_json(&[
@@ -368,60 +370,7 @@ fn ocp_tracks_and_contours_three_laps_of_every_track() {
                 "--track",
                 track,
                 "--solver",
-                "ocp",
-                "--objective",
-                objective,
-                "--json",
-                "--quiet",
-            ]);
-            let what = format!("{track} {objective}: {:.200}", r.to_string());
-            assert_eq!(r["solver"], "ocp", "{what}");
-            assert_eq!(r["end"], "finished", "{what}");
-            assert_eq!(r["gates_missed"], 0, "{what}");
-            // Every QP answered: no step failed or was skipped.
-            let statuses = r["solver_status"].as_object().unwrap();
-            let steps: u64 = statuses.values().map(|v| v.as_u64().unwrap()).sum();
-            assert_eq!(
-                steps,
-                r["series"]["time_s"].as_array().unwrap().len() as u64
-            );
-            assert!(
-                statuses
-                    .keys()
-                    .all(|s| s == "solved" || s == "max_iterations"),
-                "{what}"
-            );
-            if objective == "tracking" {
-                // On the reference to the millimetre, so through every gate where it passes:
-                // the reference itself crosses figure-8's finish 0.405 m from the centre (its
-                // 0.3 m comes after the line, where a race has ended).
-                assert!(r["tracking_rmse_m"].as_f64().unwrap() <= 0.02, "{what}");
-                let shipped = Track::resolve(track).unwrap();
-                let referee = Trajectory::builtin(track).unwrap().judged(&shipped, 3);
-                let passes = r["passes"].as_array().unwrap();
-                assert_eq!(passes.len(), referee.passes().len(), "{what}");
-                for (flown, planned) in passes.iter().zip(referee.passes()) {
-                    let closest = flown["closest_m"].as_f64().unwrap();
-                    assert!(
-                        (closest - planned.closest_m).abs() < 0.02,
-                        "{what}: {flown}"
-                    );
-                }
-            } else {
-                assert!(r["waypoint_dist_max_m"].as_f64().unwrap() <= 0.40, "{what}");
-            }
-        }
-    }
-}
-
-#[test]
-fn mppi_tracks_and_contours_three_laps_of_every_track_close_to_the_reference() {
-    for track in ["circle", "figure8", "split_s"] {
-        for objective in ["tracking", "contouring"] {
-            let r = mppi_json(&[
-                "fly",
-                "--track",
-                track,
+                solver,
                 "--objective",
                 objective,
                 "--backend",
@@ -429,23 +378,70 @@ fn mppi_tracks_and_contours_three_laps_of_every_track_close_to_the_reference() {
                 "--json",
                 "--quiet",
             ]);
-            let what = format!("{track} {objective}: {:.300}", r.to_string());
+            let what = format!("{solver} {track} {objective}: {:.300}", r.to_string());
+            assert_eq!(r["solver"], solver, "{what}");
             assert_eq!(r["end"], "finished", "{what}");
             assert_eq!(r["gates_missed"], 0, "{what}");
-            let ratio = r["time_ratio"].as_f64().unwrap();
-            if objective == "tracking" {
-                // Issue 4's tracking target, at the reference's own pace.
-                assert!(r["tracking_rmse_m"].as_f64().unwrap() <= 0.15, "{what}");
-                assert!((ratio - 1.0).abs() <= 0.005, "{what}");
-            } else {
-                // Within 5 % of the reference time (seeds 1-5: 0.4-3.6 %), through the gates
-                // about as close as the reference (issue 4: 0.40 m).
-                assert!(ratio <= 1.05, "{what}");
+            flights.push((track, objective, r, what));
+        }
+    }
+    flights
+}
+
+#[test]
+fn ocp_tracks_and_contours_three_laps_of_every_track() {
+    for (track, objective, r, what) in reference_flights("ocp") {
+        // Every QP answered: no step failed or was skipped.
+        let statuses = r["solver_status"].as_object().unwrap();
+        let steps: u64 = statuses.values().map(|v| v.as_u64().unwrap()).sum();
+        assert_eq!(
+            steps,
+            r["series"]["time_s"].as_array().unwrap().len() as u64
+        );
+        assert!(
+            statuses
+                .keys()
+                .all(|s| s == "solved" || s == "max_iterations"),
+            "{what}"
+        );
+        if objective == "tracking" {
+            // On the reference to the millimetre, so through every gate where it passes: the
+            // reference itself crosses figure-8's finish 0.405 m from the centre (its 0.3 m
+            // comes after the line, where a race has ended).
+            assert!(r["tracking_rmse_m"].as_f64().unwrap() <= 0.02, "{what}");
+            let shipped = Track::resolve(track).unwrap();
+            let referee = Trajectory::builtin(track).unwrap().judged(&shipped, 3);
+            let passes = r["passes"].as_array().unwrap();
+            assert_eq!(passes.len(), referee.passes().len(), "{what}");
+            for (flown, planned) in passes.iter().zip(referee.passes()) {
+                let closest = flown["closest_m"].as_f64().unwrap();
                 assert!(
-                    r["waypoint_dist_mean_m"].as_f64().unwrap() <= 0.40,
-                    "{what}"
+                    (closest - planned.closest_m).abs() < 0.02,
+                    "{what}: {flown}"
                 );
             }
+        } else {
+            assert!(r["waypoint_dist_max_m"].as_f64().unwrap() <= 0.40, "{what}");
+        }
+    }
+}
+
+#[test]
+fn mppi_tracks_and_contours_three_laps_of_every_track_close_to_the_reference() {
+    for (_, objective, r, what) in reference_flights("mppi") {
+        let ratio = r["time_ratio"].as_f64().unwrap();
+        if objective == "tracking" {
+            // Issue 4's tracking target, at the reference's own pace.
+            assert!(r["tracking_rmse_m"].as_f64().unwrap() <= 0.15, "{what}");
+            assert!((ratio - 1.0).abs() <= 0.005, "{what}");
+        } else {
+            // Within 5 % of the reference time (seeds 1-5: 0.4-3.6 %), through the gates about
+            // as close as the reference (issue 4: 0.40 m).
+            assert!(ratio <= 1.05, "{what}");
+            assert!(
+                r["waypoint_dist_mean_m"].as_f64().unwrap() <= 0.40,
+                "{what}"
+            );
         }
     }
 }

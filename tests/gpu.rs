@@ -537,10 +537,6 @@ impl Objective for BrokenTwin {
     fn cost(&self, _: &Rollout<'_>) -> f64 {
         0.0
     }
-    fn end_step(&mut self, _: &StepContext<'_>, _: &Rollout<'_>) {}
-    fn target_gate(&self) -> Option<usize> {
-        None
-    }
     fn wgsl(&self) -> Option<&'static str> {
         Some("fn objective_start(x0: State) -> ObjectiveCarry { return 1.0; }")
     }

@@ -16,10 +16,6 @@ impl Objective for ReachPoint {
         let end = rollout.position(rollout.states.len() - 1);
         end.distance_squared(DVec3::new(0.3, 0.0, 3.0))
     }
-    fn end_step(&mut self, _: &StepContext<'_>, _: &Rollout<'_>) {}
-    fn target_gate(&self) -> Option<usize> {
-        None
-    }
 }
 
 fn controller(seed: u64) -> Mppi {
@@ -124,10 +120,6 @@ impl Objective for FeedForward {
     fn begin_step(&mut self, _: &StepContext<'_>) {}
     fn cost(&self, _: &Rollout<'_>) -> f64 {
         0.0
-    }
-    fn end_step(&mut self, _: &StepContext<'_>, _: &Rollout<'_>) {}
-    fn target_gate(&self) -> Option<usize> {
-        None
     }
     fn feedforward(&self, t0_s: f64, _t1_s: f64) -> Option<Input<f32>> {
         Some(std::array::from_fn(|i| (i + 1) as f32 + t0_s as f32))

@@ -199,12 +199,6 @@ impl Objective for Contouring {
         Some(self.lane_cost(rollouts).to_array().map(f64::from))
     }
 
-    fn end_step(&mut self, _ctx: &StepContext<'_>, _nominal: &Rollout<'_>) {}
-
-    fn target_gate(&self) -> Option<usize> {
-        None
-    }
-
     fn wgsl(&self) -> Option<&'static str> {
         Some(include_str!("../../shaders/contouring.wgsl"))
     }

@@ -224,11 +224,13 @@ pub trait Objective: Send + Sync {
     }
 
     /// Called once per control step, after its last MPPI iteration, with the rollout of the new
-    /// nominal input sequence.
-    fn end_step(&mut self, ctx: &StepContext<'_>, nominal: &Rollout<'_>);
+    /// nominal input sequence (the gate objective keeps it for its temporal rule).
+    fn end_step(&mut self, _ctx: &StepContext<'_>, _nominal: &Rollout<'_>) {}
 
     /// The gate the objective is currently flying to, if it has that notion.
-    fn target_gate(&self) -> Option<usize>;
+    fn target_gate(&self) -> Option<usize> {
+        None
+    }
 
     /// The objective's WGSL twin for the GPU backend: a module implementing the objective
     /// interface described in `shaders/gate_progress.wgsl`. `None`: CPU only.

@@ -137,12 +137,6 @@ impl Objective for Tracking {
         Some(cost.to_array().map(f64::from))
     }
 
-    fn end_step(&mut self, _ctx: &StepContext<'_>, _nominal: &Rollout<'_>) {}
-
-    fn target_gate(&self) -> Option<usize> {
-        None
-    }
-
     fn wgsl(&self) -> Option<&'static str> {
         Some(include_str!("../../shaders/tracking.wgsl"))
     }
