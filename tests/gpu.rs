@@ -203,7 +203,7 @@ fn tracking_objective(track: &Track) -> Box<dyn Objective> {
     tracking_objective_with(track, TrackingParams::default())
 }
 
-/// [`tracking_objective`] with the OCP's lighter velocity weight (2 instead of MPPI's 10).
+/// [`tracking_objective`] with a lighter velocity weight (2 instead of the default 10).
 fn lightly_damped_tracking_objective(track: &Track) -> Box<dyn Objective> {
     let params = TrackingParams {
         velocity: 2.0,
@@ -305,7 +305,7 @@ fn costs_and_update_agree_with_the_cpu_through_a_row_of_close_gates() {
 fn costs_and_update_agree_with_the_cpu_past_the_uniform_binding() {
     // A 1000-step tracking horizon needs about 24 k parameter words (nominal 8K, reference
     // 16 (K + 1)), more than a 64 KiB uniform binding holds: the kernels switch to a storage array.
-    // Two steps, the second from the updated (non-zero) nominal. With MPPI's velocity weight
+    // Two steps, the second from the updated (non-zero) nominal. With the default velocity weight
     // that nominal's 30 s of open loop tumbles and the costs grow past 1e12, where rounding
     // differences between the backends, amplified over a thousand steps, exceed 1e-4; with the
     // lighter one they stay comparable.

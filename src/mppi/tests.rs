@@ -159,14 +159,14 @@ fn steps_without_a_plan_start_from_the_objectives_feed_forward() {
         }
     };
     // The first step has no plan: every horizon step comes from the feed-forward.
-    mppi.step(0.0, &x).unwrap();
-    expect(&mppi, 0.0, 0.0, 0);
+    mppi.step(0.5, &x).unwrap();
+    expect(&mppi, 0.5, 0.0, 0);
     // A plan 2 N/s above it (the thrusts stay inside their limits), one step later: shifted,
     // and only the new last step fed forward.
     let raised: Vec<Input<f32>> = mppi.nominal().iter().map(|u| u.map(|v| v + 2.0)).collect();
     mppi.set_nominal(&raised, &vec![0.0; k_len]);
-    mppi.step(dt, &x).unwrap();
-    expect(&mppi, dt, 2.0, k_len - 1);
+    mppi.step(0.5 + dt, &x).unwrap();
+    expect(&mppi, 0.5 + dt, 2.0, k_len - 1);
 }
 
 #[test]

@@ -392,4 +392,32 @@ mod tests {
         );
         assert!(expected > 0.5 * o.path.length());
     }
+
+    #[test]
+    fn its_feed_forward_is_the_reference_where_the_drone_is() {
+        // 0.2 s behind the reference: the inputs are the reference's of 0.2 s earlier.
+        let reference = Arc::new(Trajectory::builtin("circle").unwrap());
+        let mut o = Contouring::new(ContouringParams::default(), Arc::clone(&reference));
+        let (t, behind) = (2.0, 0.2);
+        o.begin_step(&StepContext {
+            time_s: t,
+            state: &reference.state_at(t - behind),
+            dt_s: 0.03,
+            horizon: 20,
+        });
+        assert!(
+            (o.reference_lead_s + behind).abs() < 0.01,
+            "{}",
+            o.reference_lead_s
+        );
+        let later = t + 0.3;
+        let want = reference.mean_input(
+            later + o.reference_lead_s,
+            later + 0.03 + o.reference_lead_s,
+        );
+        let got = o.feedforward(later, later + 0.03).unwrap();
+        for (g, w) in got.iter().zip(want) {
+            assert!((f64::from(*g) - w).abs() < 1e-4, "{g} vs {w}");
+        }
+    }
 }

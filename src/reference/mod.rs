@@ -146,7 +146,8 @@ impl Trajectory {
 
     /// The input averaged over `[t0, t1]` (each sample's input is held until the next sample),
     /// which moves the thrusts over that span as the trajectory does; zero outside its time
-    /// span (the thrusts held).
+    /// span (the thrusts held), so a window across its end averages in zeros for the part past
+    /// it.
     #[must_use]
     pub fn mean_input(&self, t0: f64, t1: f64) -> Input<f64> {
         let mut sum = [0.0; INPUT_DIM];
@@ -329,6 +330,9 @@ impl Trajectory {
 
     /// The referee of a `laps`-lap race on `track` after watching this trajectory at 1 ms steps:
     /// its gate passes are where a drone on the trajectory passes them.
+    ///
+    /// # Panics
+    /// If the trajectory has no samples (a loaded or planned one always has).
     #[must_use]
     pub fn judged(&self, track: &Track, laps: u32) -> Referee {
         let mut referee = Referee::new(track.frames(), laps);

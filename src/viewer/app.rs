@@ -136,6 +136,8 @@ pub struct RaceApp {
     trail: Trail,
     /// The parameters being edited; applied at the next control step when valid.
     edited: MppiParams,
+    /// Whether the σ sliders were moved; until then σ is the flying objective's default.
+    noise_tuned: bool,
     /// The objective flying, and every objective's parameters.
     objective: ObjectiveKind,
     objective_params: ObjectiveParams,
@@ -235,6 +237,7 @@ impl RaceApp {
             mppi,
             trail: Trail::default(),
             edited: params,
+            noise_tuned: false,
             refused: None,
             playing: true,
             steps_per_frame: 1,
@@ -310,8 +313,8 @@ impl RaceApp {
     }
 
     /// A controller for `kind` with `params`, continuing the race where it is (the gates already
-    /// passed count), on the running MPPI parameters (with `kind`'s default noise if the running
-    /// objective's default was in use).
+    /// passed count), on the running MPPI parameters (with `kind`'s default noise unless the
+    /// panel's σ sliders were moved).
     fn controller(
         &self,
         kind: ObjectiveKind,
@@ -326,8 +329,7 @@ impl RaceApp {
         )
         .map_err(ViewerError::Input)?;
         let mut params = self.mppi.params().clone();
-        // The noise follows the objective's default unless the panel has changed it.
-        if params.sigma == NoiseSigma::default_for(self.objective) {
+        if !self.noise_tuned {
             params.sigma = NoiseSigma::default_for(kind);
         }
         if self.on_cpu {
@@ -372,9 +374,10 @@ impl RaceApp {
         let built = match solver {
             SolverKind::Ocp => self.ocp_controller(kind, &params).map(Some),
             SolverKind::Mppi => self.controller(kind, &params).map(|mut mppi| {
-                // From MPPI, its running plan; from the OCP, MPPI's plan is stale (it idled), so
-                // the new one starts from hover.
-                if self.ocp.is_none() {
+                // From MPPI, its running plan, unless a reference-based objective takes over
+                // another's (it starts from its reference's inputs, its feed-forward); from the
+                // OCP, MPPI's plan is stale (it idled), so the new one starts afresh.
+                if self.ocp.is_none() && (kind == self.objective || !kind.needs_reference()) {
                     mppi.set_nominal(self.mppi.nominal(), self.mppi.aux_nominal());
                 }
                 self.edited.sigma = mppi.params().sigma;
@@ -495,7 +498,10 @@ impl RaceApp {
                 Ok((mppi, ocp))
             });
         match built {
-            Ok((mppi, ocp)) => (self.mppi, self.ocp) = (mppi, ocp),
+            Ok((mppi, ocp)) => {
+                self.edited.sigma = mppi.params().sigma;
+                (self.mppi, self.ocp) = (mppi, ocp);
+            }
             Err(e) => {
                 self.sim = old;
                 return Err(e);
@@ -646,6 +652,7 @@ impl RaceApp {
             match self.controller(self.objective, &self.objective_params) {
                 Ok(mut mppi) => {
                     mppi.set_nominal(self.mppi.nominal(), self.mppi.aux_nominal());
+                    self.edited.sigma = mppi.params().sigma;
                     self.mppi = mppi;
                 }
                 Err(e) => {
@@ -676,6 +683,7 @@ impl RaceApp {
         ui.add(egui::Slider::new(&mut edited.dt_s, 0.005..=0.1).text("Δt (s)"));
         ui.add(egui::Slider::new(&mut edited.iterations, 1..=8).text("iterations per step"));
         if edited != self.edited {
+            self.noise_tuned |= edited.sigma != self.edited.sigma;
             self.edited = edited;
             self.refused = self
                 .mppi
