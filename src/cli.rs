@@ -287,11 +287,11 @@ struct FlyArgs {
     lambda: f64,
     /// Noise σ of the collective thrust rate, N/s [default: 20 for gate progress; 0.5 for
     /// tracking and 1 for contouring, which sample around their reference's inputs].
-    #[arg(long, value_parser = non_negative_f32)]
+    #[arg(long, value_parser = non_negative_f32, allow_negative_numbers = true)]
     sigma_collective: Option<f32>,
     /// Noise σ of the roll / pitch / yaw differential thrust rates, N/s [default: 3 for gate
     /// progress, 0.25 for tracking, 0.5 for contouring].
-    #[arg(long, value_parser = non_negative_f32)]
+    #[arg(long, value_parser = non_negative_f32, allow_negative_numbers = true)]
     sigma_differential: Option<f32>,
     /// Steps each noise draw is held for (1: white noise).
     #[arg(long, default_value_t = MppiParams::default().noise_hold_steps, value_parser = positive_usize)]
@@ -825,13 +825,10 @@ fn controller(
 /// The sampling noise the `fly` arguments set: the flags, or the objective's defaults.
 fn noise_sigma(args: &FlyArgs) -> NoiseSigma {
     let default = NoiseSigma::default_for(args.objective);
-    let differential = args.sigma_differential.unwrap_or(default.roll);
-    NoiseSigma {
-        collective: args.sigma_collective.unwrap_or(default.collective),
-        roll: differential,
-        pitch: differential,
-        yaw: differential,
-    }
+    NoiseSigma::new(
+        args.sigma_collective.unwrap_or(default.collective),
+        args.sigma_differential.unwrap_or(default.roll),
+    )
 }
 
 /// The objectives' weights the `fly` arguments set.

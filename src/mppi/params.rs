@@ -25,16 +25,22 @@ pub struct NoiseSigma {
 
 impl Default for NoiseSigma {
     fn default() -> Self {
-        Self {
-            collective: 20.0,
-            roll: 3.0,
-            pitch: 3.0,
-            yaw: 3.0,
-        }
+        Self::new(20.0, 3.0)
     }
 }
 
 impl NoiseSigma {
+    /// `collective` on the collective rate, `differential` on each of roll, pitch and yaw.
+    #[must_use]
+    pub fn new(collective: f32, differential: f32) -> Self {
+        Self {
+            collective,
+            roll: differential,
+            pitch: differential,
+            yaw: differential,
+        }
+    }
+
     /// The noise (collective, differential) MPPI samples `kind` with unless told otherwise. The
     /// reference-based objectives sample narrowly: their nominal starts from the reference's own
     /// inputs (the objectives' feed-forward), and wide noise only takes them off those (seeds
@@ -44,16 +50,10 @@ impl NoiseSigma {
     /// (20 / 3, the default).
     #[must_use]
     pub fn default_for(kind: ObjectiveKind) -> Self {
-        let (collective, differential) = match kind {
-            ObjectiveKind::Gate => return Self::default(),
-            ObjectiveKind::Tracking => (0.5, 0.25),
-            ObjectiveKind::Contouring => (1.0, 0.5),
-        };
-        Self {
-            collective,
-            roll: differential,
-            pitch: differential,
-            yaw: differential,
+        match kind {
+            ObjectiveKind::Gate => Self::default(),
+            ObjectiveKind::Tracking => Self::new(0.5, 0.25),
+            ObjectiveKind::Contouring => Self::new(1.0, 0.5),
         }
     }
 

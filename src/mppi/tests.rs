@@ -133,12 +133,7 @@ fn steps_without_a_plan_start_from_the_objectives_feed_forward() {
     // No noise and no cost: the update returns the nominal it started from.
     let params = MppiParams {
         samples: 64,
-        sigma: NoiseSigma {
-            collective: 0.0,
-            roll: 0.0,
-            pitch: 0.0,
-            yaw: 0.0,
-        },
+        sigma: NoiseSigma::new(0.0, 0.0),
         ..MppiParams::default()
     };
     let feasibility = Feasibility::new(FeasibilityParams::default(), &quad, frames);

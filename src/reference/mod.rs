@@ -114,13 +114,16 @@ impl Trajectory {
         if i == s.len() {
             let end = &s[s.len() - 1];
             let (mut x, after) = (end.x, t - end.t);
-            let before = s.len().checked_sub(2).map(|j| &s[j]);
-            for j in 0..3 {
-                let accel = before
-                    .filter(|b| end.t > b.t)
-                    .map_or(0.0, |b| (end.x[V + j] - b.x[V + j]) / (end.t - b.t));
-                x[j] += (end.x[V + j] + 0.5 * accel * after) * after;
-                x[V + j] += accel * after;
+            // The last interval's acceleration (none for a single sample).
+            let accel: [f64; 3] = match s.len().checked_sub(2).map(|j| &s[j]) {
+                Some(b) if end.t > b.t => {
+                    std::array::from_fn(|j| (end.x[V + j] - b.x[V + j]) / (end.t - b.t))
+                }
+                _ => [0.0; 3],
+            };
+            for (j, a) in accel.into_iter().enumerate() {
+                x[j] += (end.x[V + j] + 0.5 * a * after) * after;
+                x[V + j] += a * after;
             }
             return x;
         }
