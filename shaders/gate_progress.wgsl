@@ -20,15 +20,20 @@ const GP_MISS_PENALTY: u32 = 7u;
 const GP_MISS_RADIUS: u32 = 8u;
 const GP_CLEARANCE: u32 = 9u;
 const GP_FREE_RADIUS: u32 = 10u;
+const GP_TIME_WEIGHT: u32 = 11u;
+const GP_TIME_ACCEL: u32 = 12u;
+const GP_TIME_AIM: u32 = 13u;
 const GP_FRAMES: u32 = 16u;
 
 // The modes, as pipeline constants (`GateProgress::gpu_constants`): lavapipe runs both sides of
 // every branch, so a run-time switch would cost every step the arithmetic of the mode not chosen.
 // Linear progress (else squared distance), the lateral Q_near (else the distance form), progress
-// around the frame for states behind the gate (else the straight distance).
+// around the frame for states behind the gate (else the straight distance), the time-to-go of the
+// horizon's last state (else none).
 override GP_LINEAR: bool;
 override GP_LATERAL: bool;
 override GP_DETOUR: bool;
+override GP_TIME: bool;
 
 // The scalar parameters, loaded once per sample (buffer loads are slow on lavapipe).
 struct GpParams {
@@ -42,6 +47,9 @@ struct GpParams {
     miss_radius: f32,
     clearance: f32,
     free_radius: f32,
+    time_weight: f32,
+    time_accel: f32,
+    time_aim: f32,
 }
 
 fn gp_params() -> GpParams {
@@ -56,6 +64,9 @@ fn gp_params() -> GpParams {
         objective_param(GP_MISS_RADIUS),
         objective_param(GP_CLEARANCE),
         objective_param(GP_FREE_RADIUS),
+        objective_param(GP_TIME_WEIGHT),
+        objective_param(GP_TIME_ACCEL),
+        objective_param(GP_TIME_AIM),
     );
 }
 
@@ -66,7 +77,8 @@ fn gp_params() -> GpParams {
 // so each sample classifies its crossings only: lavapipe leaves a loop once no lane goes on,
 // while it would run a per-step branch's body, masked, at every step.
 struct ObjectiveCarry {
-    start: u32, // the quadrotor's target gate (gates passed, modulo the gates)
+    start: u32,    // the quadrotor's target gate (gates passed, modulo the gates)
+    velocity: vec3f, // the last step's velocity, for the time-to-go
 }
 
 // The progress bookkeeping of one sample.
@@ -137,11 +149,90 @@ fn gp_registers(gp: GpParams, f: Frame, k: u32) -> bool {
     return signed_distance(f, previous) < 0.0;
 }
 
-fn objective_start(x0: State) -> ObjectiveCarry {
-    return ObjectiveCarry(u32(objective_param(GP_PASSED)));
+// `GateProgress::reach`: the least time in which a point mass offset `d` from a target and moving
+// at `v`, accelerating at up to `a`, reaches it (the first root of f(t) = |d + v t|² - (a t² / 2)²,
+// bracketed by the unaccelerated path's closest approach or else by the first of GP_TIME_STEPS
+// trial times 0.0125 (j + 1)² s past it, bisected GP_TIME_BISECTIONS times and interpolated; the
+// last trial time if none), and the velocity it arrives with.
+struct Reach {
+    time: f32,
+    arrival: vec3f,
 }
 
-fn objective_step(c: ptr<function, ObjectiveCarry>, k: u32, x: State, u: vec4f, aux: f32) {}
+const GP_TIME_STEPS: u32 = 18u;
+const GP_TIME_BISECTIONS: u32 = 6u;
+
+fn gp_reach_gap(half_a: f32, d: vec3f, v: vec3f, t: f32) -> f32 {
+    let e = d + v * t;
+    let r = half_a * t * t;
+    return dot(e, e) - r * r;
+}
+
+fn gp_reach(gp: GpParams, d: vec3f, v: vec3f) -> Reach {
+    let half_a = 0.5 * gp.time_accel;
+    let f0 = dot(d, d);
+    let vv = dot(v, v);
+    let dv = dot(d, v);
+    let closest = select(0.0, -dv / select(vv, 1e-12, vv < 1e-12), dv < 0.0);
+    let f_closest = gp_reach_gap(half_a, d, v, closest);
+    var found = f_closest <= 0.0;
+    var lo = 0.0;
+    var hi = closest;
+    var f_lo = f0;
+    var f_hi = f_closest;
+    var t_prev = 0.0;
+    var f_prev = f0;
+    for (var j = 0u; j < GP_TIME_STEPS && !found; j++) {
+        let t = 0.0125 * f32((j + 1u) * (j + 1u));
+        let ft = gp_reach_gap(half_a, d, v, t);
+        if ft <= 0.0 {
+            lo = t_prev;
+            hi = t;
+            f_lo = f_prev;
+            f_hi = ft;
+            found = true;
+        }
+        t_prev = t;
+        f_prev = ft;
+    }
+    for (var i = 0u; i < GP_TIME_BISECTIONS; i++) {
+        let mid = 0.5 * (lo + hi);
+        let f_mid = gp_reach_gap(half_a, d, v, mid);
+        let below = f_mid <= 0.0;
+        hi = select(hi, mid, below);
+        f_hi = select(f_hi, f_mid, below);
+        lo = select(mid, lo, below);
+        f_lo = select(f_mid, f_lo, below);
+    }
+    let span = f_lo - f_hi;
+    let root = lo + (hi - lo) * f_lo / select(span, 1.0, span < 1e-12);
+    let cap = 0.0125 * f32(GP_TIME_STEPS * GP_TIME_STEPS);
+    let time = select(cap, root, found);
+    let t = select(time, 1e-3, time < 1e-3);
+    return Reach(time, -2.0 * d / t - v);
+}
+
+// `GateProgress::time_to_go`: first to the point `time_aim` in front of the centre, then on to the
+// centre; from closer in front, or from behind, straight to the centre.
+fn gp_time_to_go(gp: GpParams, f: Frame, p: vec3f, v: vec3f) -> f32 {
+    let d = p - f.center;
+    if dot(f.normal, d) < -gp.time_aim {
+        let aim = -gp.time_aim * f.normal;
+        let first = gp_reach(gp, d - aim, v);
+        return first.time + gp_reach(gp, aim, first.arrival).time;
+    }
+    return gp_reach(gp, d, v).time;
+}
+
+fn objective_start(x0: State) -> ObjectiveCarry {
+    return ObjectiveCarry(u32(objective_param(GP_PASSED)), x0.v);
+}
+
+fn objective_step(c: ptr<function, ObjectiveCarry>, k: u32, x: State, u: vec4f, aux: f32) {
+    if GP_TIME {
+        (*c).velocity = x.v;
+    }
+}
 
 // Moves the bookkeeping to `b` (`sb` and `potential_b`: its signed distance from the target after
 // the step and its potential toward it), adding `events`.
@@ -224,6 +315,9 @@ fn objective_cost(c: ObjectiveCarry, steps: u32) -> f32 {
         }
         gp_cross(&r, k, b, sb);
         k++;
+    }
+    if GP_TIME {
+        r.cost += gp.time_weight * gp_time_to_go(gp, r.frame, r.a, c.velocity);
     }
     return r.cost;
 }

@@ -321,6 +321,20 @@ struct FlyArgs {
     /// Passes this close to the gate centre earn the full centre reward, m.
     #[arg(long, default_value_t = GateProgressParams::default().center_free_radius_m, value_parser = non_negative_f64)]
     center_free_radius: f64,
+    /// Gate progress: cost per second of the point-mass time-to-go from the horizon's last state
+    /// to its target gate (0: off; 25 flew Split-S 4 % faster, the circle and figure-8 1 % slower).
+    #[arg(long, default_value_t = GateProgressParams::default().time_weight, value_parser = non_negative_f64)]
+    time_weight: f64,
+    /// Gate progress: the time-to-go's point-mass acceleration, m/s².
+    #[arg(long, default_value_t = GateProgressParams::default().time_accel_m_s2, value_parser = positive_f64)]
+    time_accel: f64,
+    /// Gate progress: how far in front of a gate the time-to-go aims first, m.
+    #[arg(long, default_value_t = GateProgressParams::default().time_aim_m, value_parser = non_negative_f64)]
+    time_aim: f64,
+    /// Gate progress: speed through a gate's centre at which switching to the next is neutral
+    /// for the time-to-go, m/s.
+    #[arg(long, default_value_t = GateProgressParams::default().time_handover_speed_m_s, value_parser = non_negative_f64)]
+    time_handover_speed: f64,
     /// Tracking: weight of the position error, per m².
     #[arg(long, default_value_t = TrackingParams::default().position, value_parser = non_negative_f64)]
     q_position: f64,
@@ -844,6 +858,10 @@ fn objective_params(args: &FlyArgs) -> ObjectiveParams {
             temporal_rule: args.temporal_rule,
             center_weight: args.center_weight,
             center_free_radius_m: args.center_free_radius,
+            time_weight: args.time_weight,
+            time_accel_m_s2: args.time_accel,
+            time_handover_speed_m_s: args.time_handover_speed,
+            time_aim_m: args.time_aim,
             ..GateProgressParams::default()
         },
         tracking: TrackingParams {
@@ -939,6 +957,17 @@ fn metadata_markdown(track: &Track, laps: u32, backend: &str, args: &FlyArgs) ->
         (
             "centre free radius",
             format!("{} m", args.center_free_radius),
+        ),
+        (
+            "time-to-go",
+            if args.time_weight > 0.0 {
+                format!(
+                    "{} per s (point mass at {} m/s², aiming {} m in front; handover at {} m/s)",
+                    args.time_weight, args.time_accel, args.time_aim, args.time_handover_speed
+                )
+            } else {
+                "off".to_owned()
+            },
         ),
         ("temporal rule", format!("{:?}", args.temporal_rule)),
         ("noise hold (MPPI)", format!("{} steps", args.noise_hold)),

@@ -278,6 +278,21 @@ fn costs_and_update_agree_with_the_cpu_in_the_papers_gate_modes() {
 }
 
 #[test]
+fn costs_and_update_agree_with_the_cpu_with_the_time_to_go() {
+    // Into Split-S's gates[2] at 15 m/s, on toward gates[3]: the horizon's last states are
+    // charged their time-to-go, both legs of it and the handover's share.
+    let track = Track::resolve("split_s").unwrap();
+    let timed = |track: &Track| -> Box<dyn Objective> {
+        let params = GateProgressParams {
+            time_weight: 25.0,
+            ..GateProgressParams::default()
+        };
+        Box::new(GateProgress::new(params, track.frames()).with_passed(2))
+    };
+    assert_parity(&track, &approaching(&track, 2, 4.0, 15.0), timed);
+}
+
+#[test]
 fn costs_and_update_agree_with_the_cpu_through_a_row_of_close_gates() {
     // Gates 1.5 m apart flown at 12 m/s: the nominal passes four within the 0.6 s horizon, so
     // the GPU twin switches target after target (a frame and a handover loaded per pass).

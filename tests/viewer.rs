@@ -319,10 +319,15 @@ fn a_tuning_slider_retunes_the_running_controller() {
     harness
         .get_by_role_and_label(Role::Slider, "λ")
         .set_value_accesskit(3.0);
+    assert!(harness.state().objective_params().gate.time_weight.abs() < 1e-12);
+    harness
+        .get_by_role_and_label(Role::Slider, "time-to-go (per s)")
+        .set_value_accesskit(25.0);
     harness.run_steps(2);
     // The running controller has them at the next control step, without a restart.
     assert_eq!(harness.state().mppi_params().horizon, 30);
     assert!((harness.state().mppi_params().lambda - 3.0).abs() < 1e-9);
+    assert!((harness.state().objective_params().gate.time_weight - 25.0).abs() < 1e-9);
     assert_still_flying(&mut harness, 2, "after the retune");
 }
 

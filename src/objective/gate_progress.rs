@@ -13,13 +13,14 @@
 //! plane beside its opening, or its opening the wrong way, is charged like a miss; progress for
 //! states behind the target gate is measured around its frame; and `Q_near` can act on the
 //! lateral offset from the gate's axis with a weight fading to zero at the threshold, so that
-//! entering the near zone or passing the gate is never more expensive than waiting in front of it.
+//! entering the near zone or passing the gate is never more expensive than waiting in front of it;
+//! and the horizon's last state can be charged its time-to-go to its target (off by default).
 
 use glam::DVec3;
 use serde::{Deserialize, Serialize};
 
 use super::{LaneRollouts, Objective, PackedRollouts, Rollout, StepContext};
-use crate::model::{LANES, LaneMask, Lanes, Real, State, position_of};
+use crate::model::{LANES, LaneMask, Lanes, Real, State, V, position_of};
 use crate::track::{Crossing, GateFrame, LaneFrame, LanePoint, dot, lane_point, lane_position};
 
 /// How the `Q_near` term measures nearness to the current gate.
@@ -94,7 +95,33 @@ pub struct GateProgressParams {
     /// paper's distance to the centre has a minimum behind the gate, where a drone that slipped
     /// past the plane hovers for ever; in front of the gate the two measures are identical.
     pub detour_behind: bool,
+    /// Cost per second of the **time-to-go**: the least time in which a point mass at the
+    /// horizon's last state (its position and velocity) reaches its target gate (0: off, the
+    /// default). The progress term sees only the horizon; this one prices where its last state is
+    /// heading, so a rollout that leaves a gate fast in the wrong direction for the next one pays
+    /// for the turn it has not flown yet. At 25 (seeds 1–5, session 17) Split-S, where the drone
+    /// leaves gates[2] at 20 m/s and swings wide of gates[3], flew 1.168 instead of 1.220 (median
+    /// time ratios), but the circle 1.083 instead of 1.068 and figure-8 1.133 instead of 1.121:
+    /// every terminal term tried cost the circle its pace, so it is a knob, not a default.
+    pub time_weight: f64,
+    /// The point mass's acceleration, in any direction and without gravity, m/s². A shaping
+    /// constant, not the drone's (32 m/s² with gravity flew every track slower: circle 1.12,
+    /// figure-8 1.16 at a weight of 40); 60 flew Split-S fastest of 20–130.
+    pub time_accel_m_s2: f64,
+    /// How far in front of a gate's centre the time-to-go aims first, m (0: straight at the
+    /// centre): coming at a gate from its side pays for the turn into it.
+    pub time_aim_m: f64,
+    /// Speed along a gate's normal, through its centre, from which the time-to-go to the next
+    /// gate is what a switch to it takes off (the time-to-go's share of the handover), m/s.
+    pub time_handover_speed_m_s: f64,
 }
+
+/// How many times [`GateProgress::reach`] tries, `0.0125 (j + 1)²` s for `j < TIME_STEPS` (up to
+/// 4.05 s; closer together at the short times that tell rollouts apart).
+const TIME_STEPS: u32 = 18;
+
+/// How many times [`GateProgress::reach`] halves the interval its root lies in.
+const TIME_BISECTIONS: u32 = 6;
 
 /// How far outside a gate's frame the detour of [`GateProgressParams::detour_behind`] goes, m.
 const DETOUR_CLEARANCE_M: f64 = 0.3;
@@ -113,6 +140,10 @@ impl Default for GateProgressParams {
             miss_penalty: 1.0e3,
             miss_radius_m: 50.0,
             detour_behind: true,
+            time_weight: 0.0,
+            time_accel_m_s2: 60.0,
+            time_aim_m: 1.0,
+            time_handover_speed_m_s: 10.0,
         }
     }
 }
@@ -163,7 +194,9 @@ impl GateProgress {
     /// the progress weight per metre: behind the gate `P_i` leads around the frame) and far from
     /// the next gate, whatever the line to it; as a constant it leaves where a pass goes through
     /// the opening to the pass reward and to the progress beyond, and each step needs one
-    /// potential.
+    /// potential. With the time-to-go on, the handover also takes off the time-to-go to the next
+    /// gate from gate `i`'s centre, flown through at the handover speed: a switch then charges
+    /// only for arriving worse placed than that for the next gate.
     fn handover(&self, i: usize) -> f64 {
         let frame = &self.frames[i];
         let next = &self.lane_frames[(i + 1) % self.frames.len()];
@@ -174,9 +207,108 @@ impl GateProgress {
         } else {
             0.0
         };
-        let centre = frame.center.to_array().map(|v| Lanes::splat(v as f32));
-        f64::from(self.potential_of(Lanes::splat(behind as f32)).lane(0))
-            - f64::from(self.potential(next, &centre).lane(0))
+        let splat = |v: DVec3| v.to_array().map(|x| Lanes::splat(x as f32));
+        let centre = splat(frame.center);
+        let progress = f64::from(self.potential_of(Lanes::splat(behind as f32)).lane(0))
+            - f64::from(self.potential(next, &centre).lane(0));
+        // The time-to-go's share: from the centre, flown through along the normal at the
+        // handover speed, the time to the next gate is what the switch takes off.
+        let through = splat(frame.normal * self.params.time_handover_speed_m_s);
+        let time = f64::from(self.time_to_go(next, &centre, &through).lane(0));
+        progress - self.params.time_weight * time
+    }
+
+    /// The time-to-go from `p` at `v` to the gate (zero with the term off): a point mass
+    /// accelerating at up to `time_accel_m_s2` in any direction flies first to the point
+    /// `time_aim_m` in front of the centre, then on to the centre with the velocity it arrives
+    /// at; from closer in front than that, or from behind, straight to the centre.
+    #[inline(always)]
+    fn time_to_go(&self, frame: &LaneFrame, p: &LanePoint, v: &LanePoint) -> Lanes {
+        if self.params.time_weight == 0.0 {
+            return Lanes::splat(0.0);
+        }
+        let d = frame.offset(p);
+        let aim_m = self.params.time_aim_m as f32;
+        let far = frame.axial(&d).lt(Lanes::splat(-aim_m)).bits();
+        let mut time = Lanes::splat(0.0);
+        if far != 0 {
+            let aim: LanePoint = frame.normal_lanes().map(|n| Lanes::splat(-aim_m) * n);
+            let (to_aim, arrival) = self.reach(&std::array::from_fn(|i| d[i] - aim[i]), v);
+            time = to_aim + self.reach(&aim, &arrival).0;
+        }
+        if far != (1 << LANES) - 1 {
+            let near = LaneMask::from_bits(far ^ ((1 << LANES) - 1));
+            time = Lanes::select(near, self.reach(&d, v).0, time);
+        }
+        time
+    }
+
+    /// The least time in which a point mass offset `d` from a target and moving at `v`,
+    /// accelerating at up to `a = time_accel_m_s2`, reaches it — the first root `t` of
+    /// `f(t) = |d + v t|² − (a t² / 2)²` (at most [`TIME_STEPS`]'s last trial time) — and the
+    /// velocity it arrives with, `−2d / t − v` (constant acceleration `−2(d + v t) / t²`).
+    ///
+    /// Up to the closest approach of the unaccelerated path `f` falls, so a root there is the
+    /// first one; one the trial times could step over (a path that flies through the target
+    /// between two of them). Otherwise the first trial time with `f ≤ 0` brackets it. The root
+    /// is then bisected [`TIME_BISECTIONS`] times and interpolated.
+    #[inline(always)]
+    fn reach(&self, d: &LanePoint, v: &LanePoint) -> (Lanes, LanePoint) {
+        let half_a = Lanes::splat(0.5 * self.params.time_accel_m_s2 as f32);
+        let zero = Lanes::splat(0.0);
+        let f = |t: Lanes| {
+            let e: LanePoint = std::array::from_fn(|i| d[i] + v[i] * t);
+            let r = half_a * t * t;
+            dot(&e, &e) - r * r
+        };
+        let f0 = dot(d, d);
+        // The closest approach, if ahead.
+        let (vv, dv) = (dot(v, v), dot(d, v));
+        let closest = Lanes::select(
+            dv.lt(zero),
+            -dv / Lanes::select(vv.lt(Lanes::splat(1e-12)), Lanes::splat(1e-12), vv),
+            zero,
+        );
+        let f_closest = f(closest);
+        let dip = f_closest.le(zero).bits();
+        let all = (1 << LANES) - 1;
+        // The first trial time past the root, for the other lanes.
+        let (mut lo, mut hi, mut f_lo, mut f_hi) = (zero, closest, f0, f_closest);
+        let mut found = dip;
+        let mut t_prev = zero;
+        let mut f_prev = f0;
+        for j in 0..TIME_STEPS {
+            if found == all {
+                break;
+            }
+            let t = Lanes::splat(0.0125 * ((j + 1) * (j + 1)) as f32);
+            let ft = f(t);
+            let first = LaneMask::from_bits(ft.le(zero).bits() & !found);
+            lo = Lanes::select(first, t_prev, lo);
+            hi = Lanes::select(first, t, hi);
+            f_lo = Lanes::select(first, f_prev, f_lo);
+            f_hi = Lanes::select(first, ft, f_hi);
+            found |= first.bits();
+            (t_prev, f_prev) = (t, ft);
+        }
+        for _ in 0..TIME_BISECTIONS {
+            let mid = Lanes::splat(0.5) * (lo + hi);
+            let f_mid = f(mid);
+            let below = f_mid.le(zero);
+            hi = Lanes::select(below, mid, hi);
+            f_hi = Lanes::select(below, f_mid, f_hi);
+            lo = Lanes::select(below, lo, mid);
+            f_lo = Lanes::select(below, f_lo, f_mid);
+        }
+        let span = f_lo - f_hi;
+        let root = lo
+            + (hi - lo) * f_lo
+                / Lanes::select(span.lt(Lanes::splat(1e-12)), Lanes::splat(1.0), span);
+        let cap = Lanes::splat(0.0125 * (TIME_STEPS * TIME_STEPS) as f32);
+        let time = Lanes::select(LaneMask::from_bits(found), root, cap);
+        let t = Lanes::select(time.lt(Lanes::splat(1e-3)), Lanes::splat(1e-3), time);
+        let arrival = std::array::from_fn(|i| Lanes::splat(-2.0) * d[i] / t - v[i]);
+        (time, arrival)
     }
 
     /// The same objective for a race that has already passed `passed` gates.
@@ -338,6 +470,12 @@ impl GateProgress {
             cost = cost + (potential_b - potential_a) + near_a;
             (a, sa, potential_a) = (b, sb, potential_b);
         }
+        if self.params.time_weight > 0.0 {
+            let last = &states[states.len() - 1];
+            let v = [last[V], last[V + 1], last[V + 2]];
+            let [time] = self.per_target(&ahead, |f| [self.time_to_go(f, &a, &v)]);
+            cost = cost + Lanes::splat(self.params.time_weight as f32) * time;
+        }
         let cost = cost.to_array();
         (
             std::array::from_fn(|l| f64::from(cost[l]) + events[l]),
@@ -422,6 +560,7 @@ impl Objective for GateProgress {
             ("GP_LINEAR", flag(p.progress == ProgressMeasure::Linear)),
             ("GP_LATERAL", flag(p.q_near_mode == QNearMode::Lateral)),
             ("GP_DETOUR", flag(p.detour_behind)),
+            ("GP_TIME", flag(p.time_weight > 0.0)),
         ]
     }
 
@@ -447,9 +586,9 @@ impl Objective for GateProgress {
             p.miss_radius_m,
             DETOUR_CLEARANCE_M,
             p.center_free_radius_m,
-            0.0,
-            0.0,
-            0.0,
+            p.time_weight,
+            p.time_accel_m_s2,
+            p.time_aim_m,
             0.0,
             0.0,
         ];
@@ -580,6 +719,75 @@ mod tests {
             (central - off_centre).abs() < 1e-3,
             "{central} vs {off_centre}"
         );
+    }
+
+    fn with_time_to_go() -> GateProgressParams {
+        GateProgressParams {
+            time_weight: 25.0,
+            ..GateProgressParams::default()
+        }
+    }
+
+    #[test]
+    fn the_time_to_go_is_a_point_mass_accelerating_at_the_gate() {
+        let o = objective(with_time_to_go());
+        let a = o.params.time_accel_m_s2;
+        let splat = |v: [f64; 3]| v.map(|x| Lanes::splat(x as f32));
+        let time = |p: [f64; 3], v: [f64; 3]| {
+            f64::from(
+                o.time_to_go(&o.lane_frames[1], &splat(p), &splat(v))
+                    .lane(0),
+            )
+        };
+        // From rest on the axis, 3 m in front (first to the aim point 1 m in front, then on):
+        // one constant acceleration, √(2d/a).
+        let from_rest = time([1.0, 0.0, 2.0], [0.0; 3]);
+        assert!(
+            (from_rest / (2.0 * 3.0 / a).sqrt() - 1.0).abs() < 0.02,
+            "{from_rest}"
+        );
+        // Closer than the aim point, straight at the centre.
+        let near = time([3.5, 0.0, 2.0], [0.0; 3]);
+        assert!((near / (2.0 * 0.5 / a).sqrt() - 1.0).abs() < 0.02, "{near}");
+        // Moving toward the gate is sooner than at rest, moving away or across later (the
+        // across path's second leg still carries the first one's sideways speed), and coming in
+        // from the side later than from the front at the same distance.
+        let toward = time([1.0, 0.0, 2.0], [10.0, 0.0, 0.0]);
+        let away = time([1.0, 0.0, 2.0], [-10.0, 0.0, 0.0]);
+        let across = time([1.0, 0.0, 2.0], [0.0, 10.0, 0.0]);
+        assert!(
+            toward < from_rest && from_rest < across.min(away),
+            "{toward} {from_rest} {across} {away}"
+        );
+        let side = time([1.88, 2.12, 2.0], [0.0; 3]);
+        assert!(side > from_rest, "{side} {from_rest}");
+    }
+
+    #[test]
+    fn the_time_to_go_charges_a_rollout_for_leaving_a_gate_the_wrong_way() {
+        // Through gate 0 and on to x = 1: heading on to gate 1 (at x = 4), or sideways.
+        let ending = |o: &GateProgress, velocity: [f32; 3]| {
+            let mut states = states_at(&[(-1.0, 0.0), (0.0, 0.0), (1.0, 0.0)]);
+            states[2][V..V + 3].copy_from_slice(&velocity);
+            o.evaluate(&Rollout {
+                states: &states,
+                inputs: &[],
+                aux: &[],
+            })
+        };
+        let off = objective(GateProgressParams::default());
+        assert_eq!(
+            ending(&off, [10.0, 0.0, 0.0]),
+            ending(&off, [0.0, 10.0, 0.0])
+        );
+        let on = objective(with_time_to_go());
+        let (on_course, passes) = ending(&on, [10.0, 0.0, 0.0]);
+        let (sideways, _) = ending(&on, [0.0, 10.0, 0.0]);
+        assert_eq!(passes, 1);
+        assert!(sideways > on_course + 1.0, "{sideways} {on_course}");
+        // The switch itself costs what it did without the term, less the time-to-go's share.
+        let handover_share = on.handovers[0] - off.handovers[0];
+        assert!(handover_share < 0.0);
     }
 
     #[test]

@@ -206,6 +206,13 @@ impl LaneFrame {
         std::array::from_fn(|i| p[i] - self.center[i])
     }
 
+    /// The traversal direction, in every lane.
+    #[inline(always)]
+    #[must_use]
+    pub fn normal_lanes(&self) -> &LanePoint {
+        &self.normal
+    }
+
     /// Signed distance from the gate's plane: negative in front (not yet passed).
     #[inline(always)]
     #[must_use]

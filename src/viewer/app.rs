@@ -402,6 +402,12 @@ impl RaceApp {
         self.mppi.params()
     }
 
+    /// The weights of the running objective (what the objective panel's sliders change).
+    #[must_use]
+    pub fn objective_params(&self) -> &ObjectiveParams {
+        &self.objective_params
+    }
+
     /// The simulated time of the race, s.
     #[must_use]
     pub fn race_time_s(&self) -> f64 {
@@ -730,6 +736,14 @@ impl RaceApp {
                 ui.add(
                     egui::Slider::new(&mut p.gate.near_threshold_m, 0.1..=5.0)
                         .text("Q_near threshold (m)"),
+                );
+                ui.add(
+                    egui::Slider::new(&mut p.gate.time_weight, 0.0..=100.0)
+                        .text("time-to-go (per s)"),
+                )
+                .on_hover_text(
+                    "Charges the horizon's last state the time a point mass needs from it to \
+                     its target gate (0: off)",
                 );
             }
             ObjectiveKind::Tracking => {
