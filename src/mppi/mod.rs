@@ -383,6 +383,20 @@ impl Mppi {
         self.planned = self.params.horizon;
     }
 
+    /// Takes over `other`'s running plan (a controller rebuilt mid-race: another objective's
+    /// weights, another backend): its nominal, how much of it was planned, the time it was
+    /// planned at and its iteration count, so that the next step shifts the plan by the time since
+    /// then and draws the noise `other` would have.
+    ///
+    /// # Panics
+    /// If the two horizons differ.
+    pub fn continue_plan(&mut self, other: &Self) {
+        self.set_nominal(other.nominal(), other.aux_nominal());
+        self.planned = other.planned;
+        self.iteration = other.iteration;
+        self.last_time_s = other.last_time_s;
+    }
+
     /// Every sample of the last iteration (sample 0 is the unperturbed nominal).
     ///
     /// # Errors

@@ -70,6 +70,24 @@ fn same_seed_same_inputs_other_seed_other_inputs() {
 }
 
 #[test]
+fn a_controller_taking_over_a_plan_steps_as_its_owner_would() {
+    // The viewer rebuilds the controller mid-race; the new one must shift the running plan by
+    // the time since it was made, as the old one would have, not fly it from its first step.
+    let x = QuadParams::default().hover_state([0.0, 0.0, 2.0], 0.0);
+    let mut owner = controller(7);
+    owner.step(0.0, &x).unwrap();
+    owner.step(0.02, &x).unwrap();
+    let mut heir = controller(7);
+    heir.continue_plan(&owner);
+    let mut copied = controller(7);
+    copied.set_nominal(owner.nominal(), owner.aux_nominal());
+    let expected = owner.step(0.04, &x).unwrap();
+    assert_eq!(heir.step(0.04, &x).unwrap(), expected);
+    assert_eq!(heir.nominal(), owner.nominal());
+    assert_ne!(copied.step(0.04, &x).unwrap(), expected);
+}
+
+#[test]
 fn iterations_of_one_step_are_steps_at_the_same_state() {
     // Three iterations in one control step refine the plan exactly as three steps at the same
     // time and state would: the same noise (keyed by the iteration counter), nominal and input.

@@ -378,7 +378,7 @@ impl RaceApp {
                 // another's (it starts from its reference's inputs, its feed-forward); from the
                 // OCP, MPPI's plan is stale (it idled), so the new one starts afresh.
                 if self.ocp.is_none() && (kind == self.objective || !kind.needs_reference()) {
-                    mppi.set_nominal(self.mppi.nominal(), self.mppi.aux_nominal());
+                    mppi.continue_plan(&self.mppi);
                 }
                 self.edited.sigma = mppi.params().sigma;
                 self.mppi = mppi;
@@ -657,7 +657,7 @@ impl RaceApp {
             self.on_cpu = on_cpu;
             match self.controller(self.objective, &self.objective_params) {
                 Ok(mut mppi) => {
-                    mppi.set_nominal(self.mppi.nominal(), self.mppi.aux_nominal());
+                    mppi.continue_plan(&self.mppi);
                     self.edited.sigma = mppi.params().sigma;
                     self.mppi = mppi;
                 }
