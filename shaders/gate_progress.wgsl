@@ -70,8 +70,9 @@ fn gp_params() -> GpParams {
     );
 }
 
-// The gate objective needs only positions, so it runs after the rollout, over the positions
-// the rollout kept (`path_position`); the step loop carries nothing for it. Its steps are of
+// The gate objective needs only positions (and, with the time-to-go, the last velocity, which the
+// step hook keeps), so it runs after the rollout, over the positions the rollout kept
+// (`path_position`). Its steps are of
 // two kinds: those that stay on one side of the target's plane (progress and Q_near only) and
 // the few that change side (pass, miss, switch). A loop over the first kind stops at the second,
 // so each sample classifies its crossings only: lavapipe leaves a loop once no lane goes on,
@@ -151,16 +152,16 @@ fn gp_registers(gp: GpParams, f: Frame, k: u32) -> bool {
 
 // `GateProgress::reach`: the least time in which a point mass offset `d` from a target and moving
 // at `v`, accelerating at up to `a`, reaches it (the first root of f(t) = |d + v t|² - (a t² / 2)²,
-// bracketed by the unaccelerated path's closest approach or else by the first of GP_TIME_STEPS
-// trial times 0.0125 (j + 1)² s past it, bisected GP_TIME_BISECTIONS times and interpolated; the
-// last trial time if none), and the velocity it arrives with.
+// bracketed by the first of GP_TIME_STEPS trial times 0.0125 (j + 1)² s with f <= 0, the trial
+// times stopping at f's first minimum if f dips to zero there; bisected GP_TIME_BISECTIONS times
+// and interpolated; the last trial time if none), and the velocity it arrives with.
 struct Reach {
     time: f32,
     arrival: vec3f,
 }
 
 const GP_TIME_STEPS: u32 = 18u;
-const GP_TIME_BISECTIONS: u32 = 6u;
+const GP_TIME_BISECTIONS: u32 = 8u;
 
 fn gp_reach_gap(half_a: f32, d: vec3f, v: vec3f, t: f32) -> f32 {
     let e = d + v * t;
@@ -168,22 +169,43 @@ fn gp_reach_gap(half_a: f32, d: vec3f, v: vec3f, t: f32) -> f32 {
     return dot(e, e) - r * r;
 }
 
+// f' after the closest approach `closest`: 2|v|²(t - closest) - a²t³.
+fn gp_reach_slope(vv: f32, closest: f32, accel: f32, t: f32) -> f32 {
+    return 2.0 * vv * (t - closest) - accel * accel * t * t * t;
+}
+
 fn gp_reach(gp: GpParams, d: vec3f, v: vec3f) -> Reach {
-    let half_a = 0.5 * gp.time_accel;
+    let accel = gp.time_accel;
+    let half_a = 0.5 * accel;
     let f0 = dot(d, d);
     let vv = dot(v, v);
     let dv = dot(d, v);
-    let closest = select(0.0, -dv / select(vv, 1e-12, vv < 1e-12), dv < 0.0);
-    let f_closest = gp_reach_gap(half_a, d, v, closest);
-    var found = f_closest <= 0.0;
-    var lo = 0.0;
-    var hi = closest;
-    var f_lo = f0;
-    var f_hi = f_closest;
+    let approaching = dv < 0.0;
+    // The closest approach, and f's first minimum at or after it.
+    let closest = select(0.0, -dv / max(vv, 1e-12), approaching);
+    let top = sqrt(2.0 / 3.0 * vv) / accel;
+    let turns = closest < top && 0.0 < gp_reach_slope(vv, closest, accel, top) && approaching;
+    var lo = closest;
+    var hi = top;
+    for (var i = 0u; i < GP_TIME_BISECTIONS; i++) {
+        let mid = 0.5 * (lo + hi);
+        let falling = gp_reach_slope(vv, closest, accel, mid) < 0.0;
+        lo = select(lo, mid, falling);
+        hi = select(mid, hi, falling);
+    }
+    let minimum = select(closest, hi, turns);
+    let dips = gp_reach_gap(half_a, d, v, minimum) <= 0.0 && approaching;
+    let limit = select(3.40282347e38, minimum, dips);
+    let there = f0 <= 0.0;
+    var found = there;
     var t_prev = 0.0;
     var f_prev = f0;
+    var f_lo = f0;
+    var f_hi = f0;
+    lo = 0.0;
+    hi = 0.0;
     for (var j = 0u; j < GP_TIME_STEPS && !found; j++) {
-        let t = 0.0125 * f32((j + 1u) * (j + 1u));
+        let t = min(0.0125 * f32((j + 1u) * (j + 1u)), limit);
         let ft = gp_reach_gap(half_a, d, v, t);
         if ft <= 0.0 {
             lo = t_prev;
@@ -204,24 +226,27 @@ fn gp_reach(gp: GpParams, d: vec3f, v: vec3f) -> Reach {
         lo = select(mid, lo, below);
         f_lo = select(f_mid, f_lo, below);
     }
-    let span = f_lo - f_hi;
-    let root = lo + (hi - lo) * f_lo / select(span, 1.0, span < 1e-12);
+    var span = f_lo - f_hi;
+    span = select(span, 1.0, span < 1e-12);
+    let root = lo + (hi - lo) * f_lo / span;
     let cap = 0.0125 * f32(GP_TIME_STEPS * GP_TIME_STEPS);
-    let time = select(cap, root, found);
-    let t = select(time, 1e-3, time < 1e-3);
-    return Reach(time, -2.0 * d / t - v);
+    let time = select(select(cap, root, found), 0.0, there);
+    // The acceleration that reaches the target at `time`, toward where the unaccelerated path
+    // would be (none if that is the target).
+    let e = d + v * time;
+    let miss = dot(e, e);
+    let pull = select(accel * time / sqrt(max(miss, 1e-12)), 0.0, miss < 1e-12);
+    return Reach(time, v - pull * e);
 }
 
-// `GateProgress::time_to_go`: first to the point `time_aim` in front of the centre, then on to the
-// centre; from closer in front, or from behind, straight to the centre.
+// `GateProgress::time_to_go`: first to the point on the axis `time_aim` in front of the centre
+// (closer in, at the state's own distance in front; behind the gate, the centre), then on to the
+// centre.
 fn gp_time_to_go(gp: GpParams, f: Frame, p: vec3f, v: vec3f) -> f32 {
     let d = p - f.center;
-    if dot(f.normal, d) < -gp.time_aim {
-        let aim = -gp.time_aim * f.normal;
-        let first = gp_reach(gp, d - aim, v);
-        return first.time + gp_reach(gp, aim, first.arrival).time;
-    }
-    return gp_reach(gp, d, v).time;
+    let aim = -min(max(-dot(f.normal, d), 0.0), gp.time_aim) * f.normal;
+    let first = gp_reach(gp, d - aim, v);
+    return first.time + gp_reach(gp, aim, first.arrival).time;
 }
 
 fn objective_start(x0: State) -> ObjectiveCarry {

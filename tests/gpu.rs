@@ -280,7 +280,8 @@ fn costs_and_update_agree_with_the_cpu_in_the_papers_gate_modes() {
 #[test]
 fn costs_and_update_agree_with_the_cpu_with_the_time_to_go() {
     // Into Split-S's gates[2] at 15 m/s, on toward gates[3]: the horizon's last states are
-    // charged their time-to-go, both legs of it and the handover's share.
+    // charged their time-to-go, both legs of it (the handovers, with the time-to-go's share, are
+    // the CPU's, uploaded).
     let track = Track::resolve("split_s").unwrap();
     let timed = |track: &Track| -> Box<dyn Objective> {
         let params = GateProgressParams {

@@ -81,10 +81,14 @@ fn a_controller_taking_over_a_plan_steps_as_its_owner_would() {
     heir.continue_plan(&owner);
     let mut copied = controller(7);
     copied.set_nominal(owner.nominal(), owner.aux_nominal());
-    let expected = owner.step(0.04, &x).unwrap();
-    assert_eq!(heir.step(0.04, &x).unwrap(), expected);
-    assert_eq!(heir.nominal(), owner.nominal());
-    assert_ne!(copied.step(0.04, &x).unwrap(), expected);
+    // Bit for bit: the same plan, shift, noise and update.
+    let input_bits = |u: Input<f64>| u.map(f64::to_bits);
+    let plan_bits =
+        |plan: &[Input<f32>]| -> Vec<u32> { plan.iter().flatten().map(|v| v.to_bits()).collect() };
+    let expected = input_bits(owner.step(0.04, &x).unwrap());
+    assert_eq!(input_bits(heir.step(0.04, &x).unwrap()), expected);
+    assert_eq!(plan_bits(heir.nominal()), plan_bits(owner.nominal()));
+    assert_ne!(input_bits(copied.step(0.04, &x).unwrap()), expected);
 }
 
 #[test]

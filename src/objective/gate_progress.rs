@@ -100,8 +100,8 @@ pub struct GateProgressParams {
     /// default). The progress term sees only the horizon; this one prices where its last state is
     /// heading, so a rollout that leaves a gate fast in the wrong direction for the next one pays
     /// for the turn it has not flown yet. At 25 (seeds 1–5, session 17) Split-S, where the drone
-    /// leaves gates[2] at 20 m/s and swings wide of gates[3], flew 1.168 instead of 1.220 (median
-    /// time ratios), but the circle 1.083 instead of 1.068 and figure-8 1.133 instead of 1.121:
+    /// leaves gates[2] at 20 m/s and swings wide of gates[3], flew 1.161 instead of 1.220 (median
+    /// time ratios), but the circle 1.101 instead of 1.068 and figure-8 1.127 instead of 1.121:
     /// every terminal term tried cost the circle its pace, so it is a knob, not a default.
     pub time_weight: f64,
     /// The point mass's acceleration, in any direction and without gravity, m/s². A shaping
@@ -120,8 +120,11 @@ pub struct GateProgressParams {
 /// 4.05 s; closer together at the short times that tell rollouts apart).
 const TIME_STEPS: u32 = 18;
 
-/// How many times [`GateProgress::reach`] halves the interval its root lies in.
-const TIME_BISECTIONS: u32 = 6;
+/// How many times [`GateProgress::reach`] halves the intervals its minimum and its root lie in.
+const TIME_BISECTIONS: u32 = 8;
+
+/// Every lane, as mask bits.
+const ALL_LANES: u32 = (1 << LANES) - 1;
 
 /// How far outside a gate's frame the detour of [`GateProgressParams::detour_behind`] goes, m.
 const DETOUR_CLEARANCE_M: f64 = 0.3;
@@ -219,69 +222,76 @@ impl GateProgress {
     }
 
     /// The time-to-go from `p` at `v` to the gate (zero with the term off): a point mass
-    /// accelerating at up to `time_accel_m_s2` in any direction flies first to the point
-    /// `time_aim_m` in front of the centre, then on to the centre with the velocity it arrives
-    /// at; from closer in front than that, or from behind, straight to the centre.
+    /// accelerating at up to `time_accel_m_s2` in any direction flies first to the point on the
+    /// gate's axis `time_aim_m` in front of the centre (or, closer in, at its own distance in
+    /// front; so the aim point meets the centre at the plane, and behind the gate is the centre),
+    /// then on to the centre with the velocity it arrives at: coming at a gate from its side pays
+    /// for the turn into it.
     #[inline(always)]
     fn time_to_go(&self, frame: &LaneFrame, p: &LanePoint, v: &LanePoint) -> Lanes {
-        if self.params.time_weight == 0.0 {
+        if self.params.time_weight <= 0.0 {
             return Lanes::splat(0.0);
         }
         let d = frame.offset(p);
-        let aim_m = self.params.time_aim_m as f32;
-        let far = frame.axial(&d).lt(Lanes::splat(-aim_m)).bits();
-        let mut time = Lanes::splat(0.0);
-        if far != 0 {
-            let aim: LanePoint = frame.normal_lanes().map(|n| Lanes::splat(-aim_m) * n);
-            let (to_aim, arrival) = self.reach(&std::array::from_fn(|i| d[i] - aim[i]), v);
-            time = to_aim + self.reach(&aim, &arrival).0;
-        }
-        if far != (1 << LANES) - 1 {
-            let near = LaneMask::from_bits(far ^ ((1 << LANES) - 1));
-            time = Lanes::select(near, self.reach(&d, v).0, time);
-        }
-        time
+        let aim_m = (-frame.axial(&d))
+            .max(Lanes::splat(0.0))
+            .min(Lanes::splat(self.params.time_aim_m as f32));
+        let aim: LanePoint = frame.normal_lanes().map(|n| -aim_m * n);
+        let (to_aim, arrival) = self.reach(&std::array::from_fn(|i| d[i] - aim[i]), v);
+        to_aim + self.reach(&aim, &arrival).0
     }
 
     /// The least time in which a point mass offset `d` from a target and moving at `v`,
     /// accelerating at up to `a = time_accel_m_s2`, reaches it — the first root `t` of
-    /// `f(t) = |d + v t|² − (a t² / 2)²` (at most [`TIME_STEPS`]'s last trial time) — and the
-    /// velocity it arrives with, `−2d / t − v` (constant acceleration `−2(d + v t) / t²`).
+    /// `f(t) = |d + v t|² − (a t² / 2)²`, at most [`TIME_STEPS`]'s last trial time — and the
+    /// velocity it arrives with, `v − a t (d + v t) / |d + v t|`.
     ///
-    /// Up to the closest approach of the unaccelerated path `f` falls, so a root there is the
-    /// first one; one the trial times could step over (a path that flies through the target
-    /// between two of them). Otherwise the first trial time with `f ≤ 0` brackets it. The root
-    /// is then bisected [`TIME_BISECTIONS`] times and interpolated.
+    /// The trial times bracket the root: the first with `f ≤ 0` and the one before. They could
+    /// step over a root where `f` dips below zero and comes back (a fast path past the target):
+    /// `f` falls up to its first minimum (the unaccelerated path's closest approach, or past it,
+    /// where `f′ = 2|v|²(t − t_c) − a²t³` turns up), so if it is at or below zero there, the trial
+    /// times stop at that minimum, and the root is the one below it. The bracket is then bisected
+    /// [`TIME_BISECTIONS`] times and interpolated.
     #[inline(always)]
     fn reach(&self, d: &LanePoint, v: &LanePoint) -> (Lanes, LanePoint) {
-        let half_a = Lanes::splat(0.5 * self.params.time_accel_m_s2 as f32);
-        let zero = Lanes::splat(0.0);
+        let accel = self.params.time_accel_m_s2 as f32;
+        let (zero, half_a) = (Lanes::splat(0.0), Lanes::splat(0.5 * accel));
         let f = |t: Lanes| {
             let e: LanePoint = std::array::from_fn(|i| d[i] + v[i] * t);
             let r = half_a * t * t;
             dot(&e, &e) - r * r
         };
         let f0 = dot(d, d);
-        // The closest approach, if ahead.
         let (vv, dv) = (dot(v, v), dot(d, v));
-        let closest = Lanes::select(
-            dv.lt(zero),
-            -dv / Lanes::select(vv.lt(Lanes::splat(1e-12)), Lanes::splat(1e-12), vv),
-            zero,
-        );
-        let f_closest = f(closest);
-        let dip = f_closest.le(zero).bits();
-        let all = (1 << LANES) - 1;
-        // The first trial time past the root, for the other lanes.
-        let (mut lo, mut hi, mut f_lo, mut f_hi) = (zero, closest, f0, f_closest);
-        let mut found = dip;
-        let mut t_prev = zero;
-        let mut f_prev = f0;
+        let approaching = dv.lt(zero);
+        // The closest approach, and f's first minimum at or after it.
+        let closest = Lanes::select(approaching, -dv / vv.max(Lanes::splat(1e-12)), zero);
+        let slope = |t: Lanes| {
+            Lanes::splat(2.0) * vv * (t - closest) - Lanes::splat(accel * accel) * t * t * t
+        };
+        let top = (Lanes::splat(2.0 / 3.0) * vv).sqrt() / Lanes::splat(accel);
+        let turns = closest.lt(top).bits() & zero.lt(slope(top)).bits() & approaching.bits();
+        let (mut lo, mut hi) = (closest, top);
+        for _ in 0..TIME_BISECTIONS {
+            let mid = Lanes::splat(0.5) * (lo + hi);
+            let falling = slope(mid).lt(zero);
+            lo = Lanes::select(falling, mid, lo);
+            hi = Lanes::select(falling, hi, mid);
+        }
+        let minimum = Lanes::select(LaneMask::from_bits(turns), hi, closest);
+        let dips = f(minimum).le(zero).bits() & approaching.bits();
+        let limit = Lanes::select(LaneMask::from_bits(dips), minimum, Lanes::splat(f32::MAX));
+        // Already there: no time at all.
+        let there = f0.le(zero).bits();
+        let mut found = there;
+        let (mut t_prev, mut f_prev) = (zero, f0);
+        let (mut f_lo, mut f_hi) = (f0, f0);
+        (lo, hi) = (zero, zero);
         for j in 0..TIME_STEPS {
-            if found == all {
+            if found == ALL_LANES {
                 break;
             }
-            let t = Lanes::splat(0.0125 * ((j + 1) * (j + 1)) as f32);
+            let t = Lanes::splat(0.0125 * ((j + 1) * (j + 1)) as f32).min(limit);
             let ft = f(t);
             let first = LaneMask::from_bits(ft.le(zero).bits() & !found);
             lo = Lanes::select(first, t_prev, lo);
@@ -301,14 +311,24 @@ impl GateProgress {
             f_lo = Lanes::select(below, f_lo, f_mid);
         }
         let span = f_lo - f_hi;
-        let root = lo
-            + (hi - lo) * f_lo
-                / Lanes::select(span.lt(Lanes::splat(1e-12)), Lanes::splat(1.0), span);
+        let span = Lanes::select(span.lt(Lanes::splat(1e-12)), Lanes::splat(1.0), span);
+        let root = lo + (hi - lo) * f_lo / span;
         let cap = Lanes::splat(0.0125 * (TIME_STEPS * TIME_STEPS) as f32);
-        let time = Lanes::select(LaneMask::from_bits(found), root, cap);
-        let t = Lanes::select(time.lt(Lanes::splat(1e-3)), Lanes::splat(1e-3), time);
-        let arrival = std::array::from_fn(|i| Lanes::splat(-2.0) * d[i] / t - v[i]);
-        (time, arrival)
+        let time = Lanes::select(
+            LaneMask::from_bits(there),
+            zero,
+            Lanes::select(LaneMask::from_bits(found), root, cap),
+        );
+        // The acceleration that reaches the target at `time`, toward where the unaccelerated
+        // path would be (none if that is the target).
+        let e: LanePoint = std::array::from_fn(|i| d[i] + v[i] * time);
+        let miss = dot(&e, &e);
+        let pull = Lanes::select(
+            miss.lt(Lanes::splat(1e-12)),
+            zero,
+            Lanes::splat(accel) * time / miss.max(Lanes::splat(1e-12)).sqrt(),
+        );
+        (time, std::array::from_fn(|i| v[i] - pull * e[i]))
     }
 
     /// The same objective for a race that has already passed `passed` gates.
@@ -728,30 +748,74 @@ mod tests {
         }
     }
 
+    fn lanes(v: [f64; 3]) -> LanePoint {
+        v.map(|x| Lanes::splat(x as f32))
+    }
+
+    #[test]
+    fn a_point_mass_reaches_its_target_in_the_least_time() {
+        let o = objective(with_time_to_go());
+        let a = o.params.time_accel_m_s2;
+        let reach = |d: [f64; 3], v: [f64; 3]| f64::from(o.reach(&lanes(d), &lanes(v)).0.lane(0));
+        // 10 m out on a line, at speed s toward the target or away from it: accelerating
+        // straight at it, |L ∓ s t| = a t² / 2. Slow approaches too, whose unaccelerated
+        // closest approach lies far beyond the root.
+        for s in [0.0, 0.01, 0.1, 0.3, 1.0, 10.0, 30.0] {
+            let toward = (-s + (s * s + 2.0 * a * 10.0).sqrt()) / a;
+            let away = (s + (s * s + 2.0 * a * 10.0).sqrt()) / a;
+            let got = reach([-10.0, 0.0, 0.0], [s, 0.0, 0.0]);
+            assert!(
+                (got / toward - 1.0).abs() < 1e-3,
+                "toward at {s}: {got} against {toward}"
+            );
+            let got = reach([-10.0, 0.0, 0.0], [-s, 0.0, 0.0]);
+            assert!(
+                (got / away - 1.0).abs() < 1e-3,
+                "away at {s}: {got} against {away}"
+            );
+        }
+        // Already there; and a fast path past the target, whose reachable window opens after
+        // the closest approach, changes smoothly with its miss distance.
+        assert!(reach([0.0; 3], [5.0, 0.0, 0.0]).abs() < 1e-9);
+        let past = |m| reach([-10.0, m, 0.0], [40.0, 0.0, 0.0]);
+        assert!(
+            (past(1.87) - past(1.88)).abs() < 0.01,
+            "{} {}",
+            past(1.87),
+            past(1.88)
+        );
+        // Too far for the trial times: their last, 4.05 s, toward or not.
+        let slow = objective(GateProgressParams {
+            time_accel_m_s2: 1.0,
+            ..with_time_to_go()
+        });
+        for v in [[0.0; 3], [1.0, 0.0, 0.0]] {
+            let t = f64::from(slow.reach(&lanes([-20.0, 0.0, 0.0]), &lanes(v)).0.lane(0));
+            assert!((t - 4.05).abs() < 1e-6, "{t}");
+        }
+    }
+
     #[test]
     fn the_time_to_go_is_a_point_mass_accelerating_at_the_gate() {
         let o = objective(with_time_to_go());
         let a = o.params.time_accel_m_s2;
-        let splat = |v: [f64; 3]| v.map(|x| Lanes::splat(x as f32));
         let time = |p: [f64; 3], v: [f64; 3]| {
             f64::from(
-                o.time_to_go(&o.lane_frames[1], &splat(p), &splat(v))
+                o.time_to_go(&o.lane_frames[1], &lanes(p), &lanes(v))
                     .lane(0),
             )
         };
         // From rest on the axis, 3 m in front (first to the aim point 1 m in front, then on):
-        // one constant acceleration, √(2d/a).
+        // one constant acceleration, √(2d/a); from 0.5 m, the same.
         let from_rest = time([1.0, 0.0, 2.0], [0.0; 3]);
         assert!(
-            (from_rest / (2.0 * 3.0 / a).sqrt() - 1.0).abs() < 0.02,
+            (from_rest / (2.0 * 3.0 / a).sqrt() - 1.0).abs() < 1e-3,
             "{from_rest}"
         );
-        // Closer than the aim point, straight at the centre.
         let near = time([3.5, 0.0, 2.0], [0.0; 3]);
-        assert!((near / (2.0 * 0.5 / a).sqrt() - 1.0).abs() < 0.02, "{near}");
-        // Moving toward the gate is sooner than at rest, moving away or across later (the
-        // across path's second leg still carries the first one's sideways speed), and coming in
-        // from the side later than from the front at the same distance.
+        assert!((near / (2.0 * 0.5 / a).sqrt() - 1.0).abs() < 1e-3, "{near}");
+        // Moving toward the gate is sooner than at rest, moving away or across later, and
+        // coming in from the side later than from the front at the same distance.
         let toward = time([1.0, 0.0, 2.0], [10.0, 0.0, 0.0]);
         let away = time([1.0, 0.0, 2.0], [-10.0, 0.0, 0.0]);
         let across = time([1.0, 0.0, 2.0], [0.0, 10.0, 0.0]);
@@ -761,6 +825,10 @@ mod tests {
         );
         let side = time([1.88, 2.12, 2.0], [0.0; 3]);
         assert!(side > from_rest, "{side} {from_rest}");
+        // No step where the aim point stops at the state's own distance in front.
+        let outside = time([2.999, 2.0, 2.0], [0.0; 3]);
+        let inside = time([3.001, 2.0, 2.0], [0.0; 3]);
+        assert!((outside - inside).abs() < 0.01, "{outside} {inside}");
     }
 
     #[test]
@@ -785,9 +853,14 @@ mod tests {
         let (sideways, _) = ending(&on, [0.0, 10.0, 0.0]);
         assert_eq!(passes, 1);
         assert!(sideways > on_course + 1.0, "{sideways} {on_course}");
-        // The switch itself costs what it did without the term, less the time-to-go's share.
-        let handover_share = on.handovers[0] - off.handovers[0];
-        assert!(handover_share < 0.0);
+        // The switch costs what it did without the term, less the next gate's time-to-go from
+        // a pass through the centre at the handover speed.
+        let centre = lanes(on.frames[0].center.to_array());
+        let through = lanes((on.frames[0].normal * on.params.time_handover_speed_m_s).to_array());
+        let time = on.time_to_go(&on.lane_frames[1], &centre, &through).lane(0);
+        let share = -on.params.time_weight * f64::from(time);
+        assert!(share < -1.0, "{share}");
+        assert!((on.handovers[0] - off.handovers[0] - share).abs() < 1e-9);
     }
 
     #[test]
