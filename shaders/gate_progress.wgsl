@@ -153,7 +153,7 @@ fn gp_registers(gp: GpParams, f: Frame, k: u32) -> bool {
 // `GateProgress::reach`: the least time in which a point mass offset `d` from a target and moving
 // at `v`, accelerating at up to `a`, reaches it (the first root of f(t) = |d + v t|² - (a t² / 2)²,
 // bracketed by the first of GP_TIME_STEPS trial times 0.0125 (j + 1)² s with f <= 0, the trial
-// times stopping at f's first minimum if f dips to zero there; bisected GP_TIME_BISECTIONS times
+// times stopping at f's first minimum, found by Newton steps, if f dips to zero there; bisected GP_TIME_BISECTIONS times
 // and interpolated; the last trial time if none), and the velocity it arrives with.
 struct Reach {
     time: f32,
@@ -162,6 +162,7 @@ struct Reach {
 
 const GP_TIME_STEPS: u32 = 18u;
 const GP_TIME_BISECTIONS: u32 = 8u;
+const GP_TIME_NEWTON_STEPS: u32 = 4u;
 
 fn gp_reach_gap(half_a: f32, d: vec3f, v: vec3f, t: f32) -> f32 {
     let e = d + v * t;
@@ -185,15 +186,13 @@ fn gp_reach(gp: GpParams, d: vec3f, v: vec3f) -> Reach {
     let closest = select(0.0, -dv / max(vv, 1e-12), approaching);
     let top = sqrt(2.0 / 3.0 * vv) / accel;
     let turns = closest < top && 0.0 < gp_reach_slope(vv, closest, accel, top) && approaching;
-    var lo = closest;
-    var hi = top;
-    for (var i = 0u; i < GP_TIME_BISECTIONS; i++) {
-        let mid = 0.5 * (lo + hi);
-        let falling = gp_reach_slope(vv, closest, accel, mid) < 0.0;
-        lo = select(lo, mid, falling);
-        hi = select(mid, hi, falling);
+    // Newton from `closest` up to f's first minimum (f' rises and is concave up to `top`).
+    var minimum = closest;
+    for (var i = 0u; i < GP_TIME_NEWTON_STEPS; i++) {
+        let curvature = 2.0 * vv - (3.0 * accel * accel) * minimum * minimum;
+        let step = gp_reach_slope(vv, closest, accel, minimum) / max(curvature, 1e-12);
+        minimum = select(closest, minimum - step, turns);
     }
-    let minimum = select(closest, hi, turns);
     let dips = gp_reach_gap(half_a, d, v, minimum) <= 0.0 && approaching;
     let limit = select(3.40282347e38, minimum, dips);
     let there = f0 <= 0.0;
@@ -202,12 +201,13 @@ fn gp_reach(gp: GpParams, d: vec3f, v: vec3f) -> Reach {
     var f_prev = f0;
     var f_lo = f0;
     var f_hi = f0;
-    lo = 0.0;
-    hi = 0.0;
+    var lo = 0.0;
+    var hi = 0.0;
     for (var j = 0u; j < GP_TIME_STEPS && !found; j++) {
         let t = min(0.0125 * f32((j + 1u) * (j + 1u)), limit);
         let ft = gp_reach_gap(half_a, d, v, t);
-        if ft <= 0.0 {
+        // At the minimum the root is below, whatever the rounding of f there.
+        if ft <= 0.0 || limit <= t {
             lo = t_prev;
             hi = t;
             f_lo = f_prev;
@@ -227,7 +227,7 @@ fn gp_reach(gp: GpParams, d: vec3f, v: vec3f) -> Reach {
         f_lo = select(f_mid, f_lo, below);
     }
     var span = f_lo - f_hi;
-    span = select(span, 1.0, span < 1e-12);
+    span = select(span, 1.0, span <= 0.0);
     let root = lo + (hi - lo) * f_lo / span;
     let cap = 0.0125 * f32(GP_TIME_STEPS * GP_TIME_STEPS);
     let time = select(select(cap, root, found), 0.0, there);

@@ -322,7 +322,7 @@ struct FlyArgs {
     #[arg(long, default_value_t = GateProgressParams::default().center_free_radius_m, value_parser = non_negative_f64)]
     center_free_radius: f64,
     /// Gate progress: cost per second of the point-mass time-to-go from the horizon's last state
-    /// to its target gate (0: off; 25 flew Split-S 5 % faster and the circle 3 % slower).
+    /// to its target gate (0: off; 25 flew Split-S 6 % faster and the circle 5 % slower).
     #[arg(long, default_value_t = GateProgressParams::default().time_weight, value_parser = non_negative_f64)]
     time_weight: f64,
     /// Gate progress: the time-to-go's point-mass acceleration, m/s².

@@ -100,8 +100,8 @@ pub struct GateProgressParams {
     /// default). The progress term sees only the horizon; this one prices where its last state is
     /// heading, so a rollout that leaves a gate fast in the wrong direction for the next one pays
     /// for the turn it has not flown yet. At 25 (seeds 1–5, session 17) Split-S, where the drone
-    /// leaves gates[2] at 20 m/s and swings wide of gates[3], flew 1.161 instead of 1.220 (median
-    /// time ratios), but the circle 1.101 instead of 1.068 and figure-8 1.127 instead of 1.121:
+    /// leaves gates[2] at 20 m/s and swings wide of gates[3], flew 1.146 instead of 1.220 (median
+    /// time ratios), but the circle 1.118 instead of 1.068 and figure-8 1.135 instead of 1.121:
     /// every terminal term tried cost the circle its pace, so it is a knob, not a default.
     pub time_weight: f64,
     /// The point mass's acceleration, in any direction and without gravity, m/s². A shaping
@@ -120,8 +120,11 @@ pub struct GateProgressParams {
 /// 4.05 s; closer together at the short times that tell rollouts apart).
 const TIME_STEPS: u32 = 18;
 
-/// How many times [`GateProgress::reach`] halves the intervals its minimum and its root lie in.
+/// How many times [`GateProgress::reach`] halves the interval its root lies in.
 const TIME_BISECTIONS: u32 = 8;
+
+/// Newton steps of [`GateProgress::reach`] toward the first minimum of its reach function.
+const TIME_NEWTON_STEPS: u32 = 4;
 
 /// Every lane, as mask bits.
 const ALL_LANES: u32 = (1 << LANES) - 1;
@@ -221,6 +224,11 @@ impl GateProgress {
         progress - self.params.time_weight * time
     }
 
+    /// Whether the time-to-go term is on (a positive weight and acceleration).
+    fn times_to_go(&self) -> bool {
+        self.params.time_weight > 0.0 && self.params.time_accel_m_s2 > 0.0
+    }
+
     /// The time-to-go from `p` at `v` to the gate (zero with the term off): a point mass
     /// accelerating at up to `time_accel_m_s2` in any direction flies first to the point on the
     /// gate's axis `time_aim_m` in front of the centre (or, closer in, at its own distance in
@@ -229,7 +237,7 @@ impl GateProgress {
     /// for the turn into it.
     #[inline(always)]
     fn time_to_go(&self, frame: &LaneFrame, p: &LanePoint, v: &LanePoint) -> Lanes {
-        if self.params.time_weight <= 0.0 {
+        if !self.times_to_go() {
             return Lanes::splat(0.0);
         }
         let d = frame.offset(p);
@@ -247,11 +255,12 @@ impl GateProgress {
     /// velocity it arrives with, `v − a t (d + v t) / |d + v t|`.
     ///
     /// The trial times bracket the root: the first with `f ≤ 0` and the one before. They could
-    /// step over a root where `f` dips below zero and comes back (a fast path past the target):
-    /// `f` falls up to its first minimum (the unaccelerated path's closest approach, or past it,
-    /// where `f′ = 2|v|²(t − t_c) − a²t³` turns up), so if it is at or below zero there, the trial
-    /// times stop at that minimum, and the root is the one below it. The bracket is then bisected
-    /// [`TIME_BISECTIONS`] times and interpolated.
+    /// step over a root where `f` dips below zero and comes back (a fast path past the target or
+    /// straight at it): `f` falls up to its first minimum (the unaccelerated path's closest
+    /// approach, or past it, where `f′ = 2|v|²(t − t_c) − a²t³` turns up; [`TIME_NEWTON_STEPS`]
+    /// Newton steps), so if it is at or below zero there, the trial times stop at that minimum,
+    /// and the root is the one below it. The bracket is then bisected [`TIME_BISECTIONS`] times
+    /// and interpolated.
     #[inline(always)]
     fn reach(&self, d: &LanePoint, v: &LanePoint) -> (Lanes, LanePoint) {
         let accel = self.params.time_accel_m_s2 as f32;
@@ -270,15 +279,18 @@ impl GateProgress {
             Lanes::splat(2.0) * vv * (t - closest) - Lanes::splat(accel * accel) * t * t * t
         };
         let top = (Lanes::splat(2.0 / 3.0) * vv).sqrt() / Lanes::splat(accel);
-        let turns = closest.lt(top).bits() & zero.lt(slope(top)).bits() & approaching.bits();
-        let (mut lo, mut hi) = (closest, top);
-        for _ in 0..TIME_BISECTIONS {
-            let mid = Lanes::splat(0.5) * (lo + hi);
-            let falling = slope(mid).lt(zero);
-            lo = Lanes::select(falling, mid, lo);
-            hi = Lanes::select(falling, hi, mid);
+        let turns = LaneMask::from_bits(
+            closest.lt(top).bits() & zero.lt(slope(top)).bits() & approaching.bits(),
+        );
+        // Up to `top`, f′ rises and is concave: Newton from `closest` climbs to its zero from
+        // below without passing it, so f falls all the way to `minimum`.
+        let mut minimum = closest;
+        for _ in 0..TIME_NEWTON_STEPS {
+            let curvature =
+                Lanes::splat(2.0) * vv - Lanes::splat(3.0 * accel * accel) * minimum * minimum;
+            let step = slope(minimum) / curvature.max(Lanes::splat(1e-12));
+            minimum = Lanes::select(turns, minimum - step, closest);
         }
-        let minimum = Lanes::select(LaneMask::from_bits(turns), hi, closest);
         let dips = f(minimum).le(zero).bits() & approaching.bits();
         let limit = Lanes::select(LaneMask::from_bits(dips), minimum, Lanes::splat(f32::MAX));
         // Already there: no time at all.
@@ -286,14 +298,15 @@ impl GateProgress {
         let mut found = there;
         let (mut t_prev, mut f_prev) = (zero, f0);
         let (mut f_lo, mut f_hi) = (f0, f0);
-        (lo, hi) = (zero, zero);
+        let (mut lo, mut hi) = (zero, zero);
         for j in 0..TIME_STEPS {
             if found == ALL_LANES {
                 break;
             }
             let t = Lanes::splat(0.0125 * ((j + 1) * (j + 1)) as f32).min(limit);
             let ft = f(t);
-            let first = LaneMask::from_bits(ft.le(zero).bits() & !found);
+            // At the minimum the root is below, whatever the rounding of f there.
+            let first = LaneMask::from_bits((ft.le(zero).bits() | limit.le(t).bits()) & !found);
             lo = Lanes::select(first, t_prev, lo);
             hi = Lanes::select(first, t, hi);
             f_lo = Lanes::select(first, f_prev, f_lo);
@@ -311,7 +324,7 @@ impl GateProgress {
             f_lo = Lanes::select(below, f_lo, f_mid);
         }
         let span = f_lo - f_hi;
-        let span = Lanes::select(span.lt(Lanes::splat(1e-12)), Lanes::splat(1.0), span);
+        let span = Lanes::select(span.le(zero), Lanes::splat(1.0), span);
         let root = lo + (hi - lo) * f_lo / span;
         let cap = Lanes::splat(0.0125 * (TIME_STEPS * TIME_STEPS) as f32);
         let time = Lanes::select(
@@ -490,7 +503,7 @@ impl GateProgress {
             cost = cost + (potential_b - potential_a) + near_a;
             (a, sa, potential_a) = (b, sb, potential_b);
         }
-        if self.params.time_weight > 0.0 {
+        if self.times_to_go() {
             let last = &states[states.len() - 1];
             let v = [last[V], last[V + 1], last[V + 2]];
             let [time] = self.per_target(&ahead, |f| [self.time_to_go(f, &a, &v)]);
@@ -580,7 +593,7 @@ impl Objective for GateProgress {
             ("GP_LINEAR", flag(p.progress == ProgressMeasure::Linear)),
             ("GP_LATERAL", flag(p.q_near_mode == QNearMode::Lateral)),
             ("GP_DETOUR", flag(p.detour_behind)),
-            ("GP_TIME", flag(p.time_weight > 0.0)),
+            ("GP_TIME", flag(self.times_to_go())),
         ]
     }
 
@@ -772,6 +785,15 @@ mod tests {
             assert!(
                 (got / away - 1.0).abs() < 1e-3,
                 "away at {s}: {got} against {away}"
+            );
+        }
+        // Fast and close, straight at it: the root before the path overshoots, not after.
+        for (l, s) in [(1.0, 30.0), (0.5, 25.0), (0.25, 15.0)] {
+            let expected = (-s + (s * s + 2.0 * a * l).sqrt()) / a;
+            let got = reach([-l, 0.0, 0.0], [s, 0.0, 0.0]);
+            assert!(
+                (got / expected - 1.0).abs() < 1e-3,
+                "{l} m at {s}: {got} against {expected}"
             );
         }
         // Already there; and a fast path past the target, whose reachable window opens after
