@@ -183,6 +183,9 @@ struct BenchSolverArgs {
     /// Timed iterations (after 10 untimed warm-up iterations).
     #[arg(long, default_value_t = 200, value_parser = positive_usize)]
     iters: usize,
+    /// The gate objective's time-to-go weight (as `fly --time-weight`; 0: off, its default).
+    #[arg(long, default_value_t = GateProgressParams::default().time_weight, value_parser = non_negative_f64)]
+    time_weight: f64,
     /// Also time each GPU kernel by timestamp queries and report their medians
     /// (`kernels_ms_median`); the timestamps' readback adds to the iteration time.
     #[arg(long)]
@@ -1480,10 +1483,11 @@ fn bench_solver(args: &BenchSolverArgs) -> Result<(), CliError> {
         iterations: 1,
         ..MppiParams::default()
     };
-    let objective = Box::new(GateProgress::new(
-        GateProgressParams::default(),
-        track.frames(),
-    ));
+    let gate = GateProgressParams {
+        time_weight: args.time_weight,
+        ..GateProgressParams::default()
+    };
+    let objective = Box::new(GateProgress::new(gate, track.frames()));
     let mut mppi = on_backend(args.backend, &track, &quad, params, objective)?;
     if args.kernels && !mppi.time_kernels(true) {
         return Err(CliError::BadInput(format!(
@@ -1527,6 +1531,7 @@ fn bench_solver(args: &BenchSolverArgs) -> Result<(), CliError> {
             "samples": args.samples,
             "horizon": args.horizon,
             "iters": args.iters,
+            "time_weight": args.time_weight,
             "ms_median": median,
             "ms_p10": p10,
             "ms_p90": p90,

@@ -180,6 +180,7 @@ fn bench_solver_reports_iteration_times() {
             "samples",
             "horizon",
             "iters",
+            "time_weight",
             "ms_median",
             "ms_p10",
             "ms_p90",
@@ -188,6 +189,11 @@ fn bench_solver_reports_iteration_times() {
     assert_eq!(
         (r["samples"].as_u64(), r["iters"].as_u64()),
         (Some(256), Some(5))
+    );
+    assert_eq!(
+        r["time_weight"].as_f64(),
+        Some(0.0),
+        "the gate objective's default"
     );
     let (p10, p50, p90) = (
         r["ms_p10"].as_f64().unwrap(),
