@@ -21,7 +21,9 @@ use serde::{Deserialize, Serialize};
 
 use super::{LaneRollouts, Objective, PackedRollouts, Rollout, StepContext};
 use crate::model::{LANES, LaneMask, Lanes, Real, State, V, position_of};
-use crate::track::{Crossing, GateFrame, LaneFrame, LanePoint, dot, lane_point, lane_position};
+use crate::track::{
+    Crossing, GateFrame, LaneFrame, LanePoint, dot, lane_point, lane_position, splat_point,
+};
 
 /// How the `Q_near` term measures nearness to the current gate.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -213,13 +215,12 @@ impl GateProgress {
         } else {
             0.0
         };
-        let splat = |v: DVec3| v.to_array().map(|x| Lanes::splat(x as f32));
-        let centre = splat(frame.center);
+        let centre = splat_point(frame.center);
         let progress = f64::from(self.potential_of(Lanes::splat(behind as f32)).lane(0))
             - f64::from(self.potential(next, &centre).lane(0));
         // The time-to-go's share: from the centre, flown through along the normal at the
         // handover speed, the time to the next gate is what the switch takes off.
-        let through = splat(frame.normal * self.params.time_handover_speed_m_s);
+        let through = splat_point(frame.normal * self.params.time_handover_speed_m_s);
         let time = f64::from(self.time_to_go(next, &centre, &through).lane(0));
         progress - self.params.time_weight * time
     }
@@ -762,7 +763,7 @@ mod tests {
     }
 
     fn lanes(v: [f64; 3]) -> LanePoint {
-        v.map(|x| Lanes::splat(x as f32))
+        splat_point(DVec3::from_array(v))
     }
 
     #[test]
@@ -892,11 +893,10 @@ mod tests {
                 detour_behind,
                 ..GateProgressParams::default()
             });
-            let point = |p: DVec3| p.to_array().map(|v| Lanes::splat(v as f32));
             let (gate, next) = (&o.frames[0], &o.lane_frames[1]);
-            let behind = point(gate.center + gate.normal * 1e-4);
+            let behind = splat_point(gate.center + gate.normal * 1e-4);
             let expected = f64::from(o.potential(&o.lane_frames[0], &behind).lane(0))
-                - f64::from(o.potential(next, &point(gate.center)).lane(0));
+                - f64::from(o.potential(next, &splat_point(gate.center)).lane(0));
             // 0.1 mm behind is worth 1e-3 of straight progress (the weight is 10 per metre).
             assert!(
                 (o.handovers[0] - expected).abs() < 2e-3,

@@ -186,12 +186,11 @@ impl LaneFrame {
     /// `frame` broadcast to every lane.
     #[must_use]
     pub fn new(frame: &GateFrame) -> Self {
-        let splat = |v: DVec3| v.to_array().map(|c| Lanes::splat(c as f32));
         Self {
-            center: splat(frame.center),
-            normal: splat(frame.normal),
-            axis_w: splat(frame.axis_w),
-            axis_h: splat(frame.axis_h),
+            center: splat_point(frame.center),
+            normal: splat_point(frame.normal),
+            axis_w: splat_point(frame.axis_w),
+            axis_h: splat_point(frame.axis_h),
             outer: [
                 (frame.half_w + frame.border) as f32,
                 (frame.half_h + frame.border) as f32,
@@ -257,6 +256,12 @@ impl LaneFrame {
         let behind_distance = Lanes::select(Lanes::splat(1.0).le(scale), beside, around);
         Lanes::select(behind.le(zero), straight, behind_distance)
     }
+}
+
+/// `p` in every lane.
+#[must_use]
+pub fn splat_point(p: DVec3) -> LanePoint {
+    p.to_array().map(|c| Lanes::splat(c as f32))
 }
 
 /// The position of lane `l` of `p`, in `f64` for the exact crossing tests.
@@ -364,10 +369,7 @@ mod tests {
         let g = gate_facing_x();
         let lanes = LaneFrame::new(&g);
         let c = g.center;
-        let at = |p: DVec3| {
-            let p = p.to_array().map(|v| Lanes::splat(v as f32));
-            f64::from(lanes.distance_from_front(&p, 0.3).lane(0))
-        };
+        let at = |p: DVec3| f64::from(lanes.distance_from_front(&splat_point(p), 0.3).lane(0));
         // In front: straight distance.
         let p = c + DVec3::new(-2.0, 0.5, 0.0);
         assert!((at(p) - p.distance(c)).abs() < 1e-5);

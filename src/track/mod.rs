@@ -8,6 +8,7 @@ mod geometry;
 
 pub use geometry::{
     Crossing, GateFrame, LaneFrame, LanePoint, MISS_RADIUS_M, dot, lane_point, lane_position,
+    splat_point,
 };
 
 use std::path::{Path, PathBuf};
