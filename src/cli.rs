@@ -88,13 +88,13 @@ struct PlanArgs {
     problem: Option<PlanProblemKind>,
     /// Shooting intervals in total (default: about one per 0.3 m of the gate polyline; 400 for
     /// the CPC problem).
-    #[arg(long, value_parser = positive_usize)]
+    #[arg(long, value_parser = positive_usize, allow_negative_numbers = true)]
     intervals: Option<usize>,
     /// Most SQP iterations.
-    #[arg(long, default_value_t = 300, value_parser = positive_usize)]
+    #[arg(long, default_value_t = 300, value_parser = positive_usize, allow_negative_numbers = true)]
     max_iterations: usize,
     /// Waypoint tolerance, m (default 0.3).
-    #[arg(long, value_parser = positive_f64)]
+    #[arg(long, value_parser = positive_f64, allow_negative_numbers = true)]
     tolerance: Option<f64>,
     /// Fraction of the quadrotor's thrust, thrust-rate and body-rate limits a track's plan may
     /// use (the rest is the tracking controller's margin).
@@ -102,10 +102,10 @@ struct PlanArgs {
     limit_fraction: f64,
     /// Highest rotor thrust of the quadrotor planned for, N (as `fly --thrust-max`: plan the
     /// reference on the limits the controller flies with).
-    #[arg(long, default_value_t = QuadParams::default().thrust_max_n, value_parser = positive_f64, conflicts_with = "problem")]
+    #[arg(long, default_value_t = QuadParams::default().thrust_max_n, value_parser = positive_f64, conflicts_with = "problem", allow_negative_numbers = true)]
     thrust_max: f64,
     /// Highest rotor-thrust rate of the quadrotor planned for, N/s (as `fly --thrust-rate-max`).
-    #[arg(long, default_value_t = QuadParams::default().thrust_rate_max_n_per_s, value_parser = positive_f64, conflicts_with = "problem")]
+    #[arg(long, default_value_t = QuadParams::default().thrust_rate_max_n_per_s, value_parser = positive_f64, conflicts_with = "problem", allow_negative_numbers = true)]
     thrust_rate_max: f64,
     /// Start from this trajectory (a CSV from `plan`) instead of a straight line: a warm start
     /// after changing the tolerance, the limits, the intervals or a gate a little. It must begin
@@ -133,7 +133,7 @@ struct GuiArgs {
     #[arg(long, value_name = "FILE.png")]
     screenshot: Option<PathBuf>,
     /// Control steps to fly (one frame each) before the picture is taken.
-    #[arg(long, default_value_t = 120, value_parser = positive_usize)]
+    #[arg(long, default_value_t = 120, value_parser = positive_usize, allow_negative_numbers = true)]
     frames: usize,
     /// Image width, pixels.
     #[arg(long, default_value_t = 1280, value_parser = clap::value_parser!(u32).range(16..=8192))]
@@ -142,7 +142,7 @@ struct GuiArgs {
     #[arg(long, default_value_t = 720, value_parser = clap::value_parser!(u32).range(16..=8192))]
     height: u32,
     /// Number of samples M.
-    #[arg(long, default_value_t = 8192, value_parser = positive_usize)]
+    #[arg(long, default_value_t = 8192, value_parser = positive_usize, allow_negative_numbers = true)]
     samples: usize,
     /// Draw every N-th sampled trajectory (1: all M).
     #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u32).range(1..))]
@@ -158,10 +158,10 @@ struct GuiArgs {
     #[arg(long, value_name = "FILE.csv")]
     reference: Option<PathBuf>,
     /// Highest rotor thrust, N (as `fly --thrust-max`).
-    #[arg(long, default_value_t = QuadParams::default().thrust_max_n, value_parser = positive_f64)]
+    #[arg(long, default_value_t = QuadParams::default().thrust_max_n, value_parser = positive_f64, allow_negative_numbers = true)]
     thrust_max: f64,
     /// Largest rotor-thrust rate, N/s (as `fly --thrust-rate-max`).
-    #[arg(long, default_value_t = QuadParams::default().thrust_rate_max_n_per_s, value_parser = positive_f64)]
+    #[arg(long, default_value_t = QuadParams::default().thrust_rate_max_n_per_s, value_parser = positive_f64, allow_negative_numbers = true)]
     thrust_rate_max: f64,
     /// With --screenshot: render the whole window headless (panel, plots, the viewport with the
     /// fan), the gate objective flying; without it, the 3D view alone.
@@ -175,16 +175,16 @@ struct BenchSolverArgs {
     #[arg(long, value_enum, default_value_t = BackendChoice::Cpu)]
     backend: BackendChoice,
     /// Number of samples M.
-    #[arg(long, default_value_t = 8192, value_parser = positive_usize)]
+    #[arg(long, default_value_t = 8192, value_parser = positive_usize, allow_negative_numbers = true)]
     samples: usize,
     /// Horizon K in steps.
-    #[arg(long, default_value_t = 20, value_parser = positive_usize)]
+    #[arg(long, default_value_t = 20, value_parser = positive_usize, allow_negative_numbers = true)]
     horizon: usize,
     /// Timed iterations (after 10 untimed warm-up iterations).
-    #[arg(long, default_value_t = 200, value_parser = positive_usize)]
+    #[arg(long, default_value_t = 200, value_parser = positive_usize, allow_negative_numbers = true)]
     iters: usize,
     /// The gate objective's time-to-go weight (as `fly --time-weight`; 0: off, its default).
-    #[arg(long, default_value_t = GateProgressParams::default().time_weight, value_parser = non_negative_f64)]
+    #[arg(long, default_value_t = GateProgressParams::default().time_weight, value_parser = non_negative_f64, allow_negative_numbers = true)]
     time_weight: f64,
     /// Also time each GPU kernel by timestamp queries and report their medians
     /// (`kernels_ms_median`); the timestamps' readback adds to the iteration time.
@@ -277,10 +277,10 @@ struct FlyArgs {
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Number of samples M.
-    #[arg(long, default_value_t = 8192, value_parser = positive_usize)]
+    #[arg(long, default_value_t = 8192, value_parser = positive_usize, allow_negative_numbers = true)]
     samples: usize,
     /// Horizon K in steps.
-    #[arg(long, default_value_t = 20, value_parser = positive_usize)]
+    #[arg(long, default_value_t = 20, value_parser = positive_usize, allow_negative_numbers = true)]
     horizon: usize,
     /// Prediction step Δt, s.
     #[arg(long, default_value_t = 0.03, value_parser = positive_f64, allow_negative_numbers = true)]
@@ -297,85 +297,85 @@ struct FlyArgs {
     #[arg(long, value_parser = non_negative_f32, allow_negative_numbers = true)]
     sigma_differential: Option<f32>,
     /// Steps each noise draw is held for (1: white noise).
-    #[arg(long, default_value_t = MppiParams::default().noise_hold_steps, value_parser = positive_usize)]
+    #[arg(long, default_value_t = MppiParams::default().noise_hold_steps, value_parser = positive_usize, allow_negative_numbers = true)]
     noise_hold: usize,
     /// MPPI iterations per control step (1–64), each sampling around the previous one's result
     /// (1: the paper's single update).
-    #[arg(long, default_value_t = MppiParams::default().iterations, value_parser = positive_usize)]
+    #[arg(long, default_value_t = MppiParams::default().iterations, value_parser = positive_usize, allow_negative_numbers = true)]
     iterations: usize,
     /// How progress toward the target gate is measured (`squared`: the paper's eq. 7).
     #[arg(long, value_enum, default_value_t = GateProgressParams::default().progress)]
     progress: ProgressMeasure,
     /// Cost per metre of progress with `--progress linear`.
-    #[arg(long, default_value_t = GateProgressParams::default().linear_progress_weight, value_parser = positive_f64)]
+    #[arg(long, default_value_t = GateProgressParams::default().linear_progress_weight, value_parser = positive_f64, allow_negative_numbers = true)]
     progress_weight: f64,
     /// Weight `Q_near` of the near-gate term.
-    #[arg(long, default_value_t = GateProgressParams::default().q_near, value_parser = non_negative_f64)]
+    #[arg(long, default_value_t = GateProgressParams::default().q_near, value_parser = non_negative_f64, allow_negative_numbers = true)]
     q_near: f64,
     /// Distance from the gate within which `Q_near` acts, m.
-    #[arg(long, default_value_t = GateProgressParams::default().near_threshold_m, value_parser = positive_f64)]
+    #[arg(long, default_value_t = GateProgressParams::default().near_threshold_m, value_parser = positive_f64, allow_negative_numbers = true)]
     q_near_threshold: f64,
     /// Form of the near-gate term.
     #[arg(long, value_enum, default_value_t = GateProgressParams::default().q_near_mode)]
     q_near_mode: QNearMode,
     /// Weight of the crossing offset from the gate centre, per m².
-    #[arg(long, default_value_t = GateProgressParams::default().center_weight, value_parser = non_negative_f64)]
+    #[arg(long, default_value_t = GateProgressParams::default().center_weight, value_parser = non_negative_f64, allow_negative_numbers = true)]
     center_weight: f64,
     /// Passes this close to the gate centre earn the full centre reward, m.
-    #[arg(long, default_value_t = GateProgressParams::default().center_free_radius_m, value_parser = non_negative_f64)]
+    #[arg(long, default_value_t = GateProgressParams::default().center_free_radius_m, value_parser = non_negative_f64, allow_negative_numbers = true)]
     center_free_radius: f64,
     /// Gate progress: cost per second of the point-mass time-to-go from the horizon's last state
     /// to its target gate (0: off; 25 flew Split-S 6 % faster and the circle 5 % slower).
-    #[arg(long, default_value_t = GateProgressParams::default().time_weight, value_parser = non_negative_f64)]
+    #[arg(long, default_value_t = GateProgressParams::default().time_weight, value_parser = non_negative_f64, allow_negative_numbers = true)]
     time_weight: f64,
     /// Gate progress: the time-to-go's point-mass acceleration, m/s².
-    #[arg(long, default_value_t = GateProgressParams::default().time_accel_m_s2, value_parser = positive_f64)]
+    #[arg(long, default_value_t = GateProgressParams::default().time_accel_m_s2, value_parser = positive_f64, allow_negative_numbers = true)]
     time_accel: f64,
     /// Gate progress: how far in front of a gate the time-to-go aims first, m.
-    #[arg(long, default_value_t = GateProgressParams::default().time_aim_m, value_parser = non_negative_f64)]
+    #[arg(long, default_value_t = GateProgressParams::default().time_aim_m, value_parser = non_negative_f64, allow_negative_numbers = true)]
     time_aim: f64,
     /// Gate progress: speed through a gate's centre at which switching to the next is neutral
     /// for the time-to-go, m/s.
-    #[arg(long, default_value_t = GateProgressParams::default().time_handover_speed_m_s, value_parser = non_negative_f64)]
+    #[arg(long, default_value_t = GateProgressParams::default().time_handover_speed_m_s, value_parser = non_negative_f64, allow_negative_numbers = true)]
     time_handover_speed: f64,
     /// Tracking: weight of the position error, per m².
-    #[arg(long, default_value_t = TrackingParams::default().position, value_parser = non_negative_f64)]
+    #[arg(long, default_value_t = TrackingParams::default().position, value_parser = non_negative_f64, allow_negative_numbers = true)]
     q_position: f64,
     /// Tracking: weight of the velocity error, per (m/s)².
-    #[arg(long, default_value_t = TrackingParams::default().velocity, value_parser = non_negative_f64)]
+    #[arg(long, default_value_t = TrackingParams::default().velocity, value_parser = non_negative_f64, allow_negative_numbers = true)]
     q_velocity: f64,
     /// Tracking: weight of the attitude error `1 − (q·q_ref)²`.
-    #[arg(long, default_value_t = TrackingParams::default().attitude, value_parser = non_negative_f64)]
+    #[arg(long, default_value_t = TrackingParams::default().attitude, value_parser = non_negative_f64, allow_negative_numbers = true)]
     q_attitude: f64,
     /// Tracking: weight of the body-rate error, per (rad/s)².
-    #[arg(long, default_value_t = TrackingParams::default().body_rate, value_parser = non_negative_f64)]
+    #[arg(long, default_value_t = TrackingParams::default().body_rate, value_parser = non_negative_f64, allow_negative_numbers = true)]
     q_body_rate: f64,
     /// Tracking: input weight R, per (N/s)² of rotor-thrust rate.
-    #[arg(long, default_value_t = TrackingParams::default().input, value_parser = non_negative_f64)]
+    #[arg(long, default_value_t = TrackingParams::default().input, value_parser = non_negative_f64, allow_negative_numbers = true)]
     r_input: f64,
     /// Contouring: reward μ per m/s of progress speed.
-    #[arg(long, default_value_t = ContouringParams::default().progress, value_parser = non_negative_f64)]
+    #[arg(long, default_value_t = ContouringParams::default().progress, value_parser = non_negative_f64, allow_negative_numbers = true)]
     mu: f64,
     /// Contouring: weight of the lag error, per m².
-    #[arg(long, default_value_t = ContouringParams::default().lag, value_parser = non_negative_f64)]
+    #[arg(long, default_value_t = ContouringParams::default().lag, value_parser = non_negative_f64, allow_negative_numbers = true)]
     q_lag: f64,
     /// Contouring: weight of the contour error, per m² (default: 200 for MPPI, 400 for the OCP).
-    #[arg(long, value_parser = non_negative_f64)]
+    #[arg(long, value_parser = non_negative_f64, allow_negative_numbers = true)]
     q_contour: Option<f64>,
     /// Tracking: terminal weight `Q_K = q_terminal · Q`.
-    #[arg(long, default_value_t = TrackingParams::default().terminal, value_parser = non_negative_f64)]
+    #[arg(long, default_value_t = TrackingParams::default().terminal, value_parser = non_negative_f64, allow_negative_numbers = true)]
     q_terminal: f64,
     /// The temporal condition on predicted gate passes.
     #[arg(long, value_enum, default_value_t = GateProgressParams::default().temporal_rule)]
     temporal_rule: TemporalRule,
     /// Largest rotor-thrust rate of the quadrotor, N/s.
-    #[arg(long, default_value_t = QuadParams::default().thrust_rate_max_n_per_s, value_parser = positive_f64)]
+    #[arg(long, default_value_t = QuadParams::default().thrust_rate_max_n_per_s, value_parser = positive_f64, allow_negative_numbers = true)]
     thrust_rate_max: f64,
     /// Highest rotor thrust, N.
-    #[arg(long, default_value_t = QuadParams::default().thrust_max_n, value_parser = positive_f64)]
+    #[arg(long, default_value_t = QuadParams::default().thrust_max_n, value_parser = positive_f64, allow_negative_numbers = true)]
     thrust_max: f64,
     /// Controller period, ms.
-    #[arg(long, default_value_t = SimConfig::default().control_period_s * 1e3, value_parser = positive_f64)]
+    #[arg(long, default_value_t = SimConfig::default().control_period_s * 1e3, value_parser = positive_f64, allow_negative_numbers = true)]
     period_ms: f64,
     /// Record the run for Rerun: to a running viewer (no value; see --record-url) or to an
     /// `.rrd` file (a path).
@@ -409,7 +409,7 @@ fn positive_usize(s: &str) -> Result<usize, String> {
     match s.parse::<usize>() {
         Ok(v) if v > 0 => Ok(v),
         Ok(_) => Err("must be at least 1".into()),
-        Err(e) => Err(e.to_string()),
+        Err(_) => Err(format!("must be a whole number of at least 1, got {s}")),
     }
 }
 

@@ -109,6 +109,15 @@ fn bad_numbers_and_rotors_too_weak_to_hover_are_refused() {
     assert_bad_input(&mppi(&["fly", "--lambda", "0"]), &["--lambda", "positive"]);
     assert_bad_input(&mppi(&["fly", "--lambda", "-1"]), &["--lambda"]);
     assert_bad_input(&mppi(&["fly", "--lambda", "nan"]), &["--lambda"]);
+    // A negative value is refused with the flag's rule, not as an unknown argument.
+    assert_bad_input(
+        &mppi(&["fly", "--time-weight", "-1"]),
+        &["--time-weight", "≥ 0, got -1"],
+    );
+    assert_bad_input(
+        &mppi(&["fly", "--samples", "-3"]),
+        &["--samples", "at least 1, got -3"],
+    );
     assert_bad_input(
         &mppi(&["fly", "--samples", "0"]),
         &["--samples", "at least 1"],
