@@ -25,7 +25,7 @@ use crate::objective::{
 use crate::ocp::{self, OcpSettings};
 use crate::record::{self, Recorder, Sink};
 use crate::reference::{self, PlanError, PlanProblem, PlanSettings, Trajectory};
-use crate::sim::{self, RunReport, SimConfig};
+use crate::sim::{self, GatePass, RunReport, SimConfig};
 use crate::sweep::{self, SweepRun, Vary};
 use crate::track::Track;
 use crate::{fsutil, paper, viewer};
@@ -640,13 +640,16 @@ fn fly(args: &FlyArgs) -> Result<(), CliError> {
     }
 }
 
+/// A reference, and where it passes the gates of the race.
+type RaceReference = (Arc<Trajectory>, Vec<GatePass>);
+
 /// What a flight needs, built and checked from the `fly` arguments.
 struct Flight {
     track: Track,
     laps: u32,
     quad: QuadParams,
-    /// The reference and its race time, when there is one.
-    reference: Option<(Arc<Trajectory>, f64)>,
+    /// The reference and its gate passes, when there is one.
+    reference: Option<RaceReference>,
     controller: Box<dyn Controller>,
     config: SimConfig,
 }
@@ -735,8 +738,8 @@ fn fly_report(args: &FlyArgs, bar: &ProgressBar) -> Result<RunReport, CliError> 
         },
     );
     report.seed = args.seed;
-    if let Some((reference, time)) = &reference {
-        report.compare_with_reference(reference, *time, args.objective == ObjectiveKind::Tracking);
+    if let Some((reference, passes)) = &reference {
+        report.compare_with_reference(reference, passes, args.objective == ObjectiveKind::Tracking);
     }
     if let Some(r) = recorder {
         r.finish(&report).map_err(|e| CliError::Failed(e.into()))?;
@@ -757,7 +760,7 @@ fn rotors(thrust_max: f64, thrust_rate_max: f64) -> Result<QuadParams, CliError>
     Ok(quad)
 }
 
-/// The reference of a flight on `track` (given as `track_arg`) with its race time over `laps`:
+/// The reference of a flight on `track` (given as `track_arg`) with its gate passes over `laps`:
 /// `file` (`--reference`), which must fly the track, else the shipped one of the track's name
 /// when it flies the track (otherwise none, an error when `objective` needs one).
 fn load_reference(
@@ -766,12 +769,12 @@ fn load_reference(
     track: &Track,
     track_arg: &str,
     laps: u32,
-) -> Result<Option<(Arc<Trajectory>, f64)>, CliError> {
+) -> Result<Option<RaceReference>, CliError> {
     let bad = |e: reference::ReferenceError| CliError::BadInput(e.to_string());
     if let Some(path) = file {
         let trajectory = Trajectory::load(path).map_err(bad)?;
-        let time = trajectory.check_flies(track, laps, path).map_err(bad)?;
-        return Ok(Some((Arc::new(trajectory), time)));
+        let passes = trajectory.race(track, laps, path).map_err(bad)?;
+        return Ok(Some((Arc::new(trajectory), passes)));
     }
     // The shipped reference belongs to the shipped track: an edited one of the same name (a local
     // `tracks/<name>.ron`, say the viewer's save) may not fly it, and then only the objectives
@@ -782,10 +785,10 @@ fn load_reference(
     );
     let shipped = Trajectory::builtin(&track.name).map(|t| {
         let path = PathBuf::from(format!("tracks/{}_ref.csv", track.name));
-        t.check_flies(track, laps, &path).map(|time| (t, time))
+        t.race(track, laps, &path).map(|passes| (t, passes))
     });
     match shipped {
-        Some(Ok((trajectory, time))) => Ok(Some((Arc::new(trajectory), time))),
+        Some(Ok((trajectory, passes))) => Ok(Some((Arc::new(trajectory), passes))),
         Some(Err(e)) if objective.needs_reference() => {
             Err(CliError::BadInput(format!("{e}: {plan_one}")))
         }

@@ -428,6 +428,15 @@ fn ocp_tracks_and_contours_three_laps_of_every_track() {
             let referee = Trajectory::builtin(track).unwrap().judged(&shipped, 3);
             let passes = r["passes"].as_array().unwrap();
             assert_eq!(passes.len(), referee.passes().len(), "{what}");
+            // The report carries where the reference passes each gate, leg by leg.
+            let planned_times: Vec<f64> = r["reference_pass_times_s"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|t| t.as_f64().unwrap())
+                .collect();
+            let judged: Vec<f64> = referee.passes().iter().map(|p| p.time_s).collect();
+            assert_eq!(planned_times, judged, "{what}");
             for (flown, planned) in passes.iter().zip(referee.passes()) {
                 let closest = flown["closest_m"].as_f64().unwrap();
                 assert!(

@@ -116,8 +116,8 @@ fn fly_with_reference(
 ) -> RunReport {
     let track = Track::resolve(track).unwrap();
     let reference = mppi_racing::reference::Trajectory::builtin(&track.name).unwrap();
-    let race_time = reference
-        .check_flies(&track, laps, std::path::Path::new("ref"))
+    let reference_passes = reference
+        .race(&track, laps, std::path::Path::new("ref"))
         .unwrap();
     let reference = std::sync::Arc::new(reference);
     let quad = QuadParams::default();
@@ -130,7 +130,7 @@ fn fly_with_reference(
     let mut mppi =
         Mppi::for_track(&track, &quad, MppiParams::for_objective(kind), objective).unwrap();
     let mut report = race(&track, laps, &mut mppi);
-    report.compare_with_reference(&reference, race_time, tracking);
+    report.compare_with_reference(&reference, &reference_passes, tracking);
     report
 }
 

@@ -157,6 +157,48 @@ fn assert_still_flying(
 }
 
 #[test]
+fn the_lap_timer_shows_how_far_behind_the_reference_the_race_is() {
+    use egui_kittest::kittest::Queryable;
+    if !have_gpu() {
+        return;
+    }
+    let mut harness = window("circle");
+    assert!(
+        harness.query_by_label("gap (s)").is_some(),
+        "the gap column"
+    );
+    // The circle's first gate comes within about 0.5 s: fly until it is passed.
+    for _ in 0..60 {
+        if !harness.state().passes().is_empty() {
+            break;
+        }
+        harness.run_steps(5);
+    }
+    let app = harness.state();
+    let track = Track::resolve("circle").unwrap();
+    let planned = app
+        .reference()
+        .expect("the circle's shipped reference")
+        .race(&track, track.laps, std::path::Path::new("ref"))
+        .unwrap();
+    let flown = app.passes();
+    let last = flown.len().checked_sub(1).expect("a gate passed");
+    let gap = format!("{:+.2}", flown[last].time_s - planned[last].time_s);
+    assert!(
+        harness.query_by_label(&gap).is_some(),
+        "the gap {gap} in the lap timer"
+    );
+    // Without a reference the column goes.
+    let setup = RaceSetup {
+        reference: None,
+        ..RaceSetup::shipped(&track)
+    };
+    let mut bare = window_with(track, setup);
+    bare.run_steps(2);
+    assert!(bare.query_by_label("gap (s)").is_none());
+}
+
+#[test]
 fn the_window_flies_with_the_fan_and_its_panels() {
     if !have_gpu() {
         return;

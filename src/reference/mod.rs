@@ -20,7 +20,7 @@ use glam::DVec3;
 
 use crate::fsutil;
 use crate::model::{INPUT_DIM, Input, Q, STATE_DIM, State, V, position_of};
-use crate::sim::Referee;
+use crate::sim::{GatePass, Referee};
 use crate::track::Track;
 
 /// The CSV header: time, the 17 state components, the 4 inputs.
@@ -364,9 +364,24 @@ impl Trajectory {
         laps: u32,
         path: &Path,
     ) -> Result<f64, ReferenceError> {
+        self.race(track, laps, path)
+            .map(|passes| passes.last().map_or(0.0, |p| p.time_s))
+    }
+
+    /// The gate passes of the race this trajectory flies on `track`, in race order, after
+    /// [`Self::check_flies`]'s check: a run compares its own passes with these leg by leg.
+    ///
+    /// # Errors
+    /// [`ReferenceError::WrongTrack`] saying which gate was not passed.
+    pub fn race(
+        &self,
+        track: &Track,
+        laps: u32,
+        path: &Path,
+    ) -> Result<Vec<GatePass>, ReferenceError> {
         let referee = self.judged(track, laps);
         if referee.finished() && referee.crash().is_none() {
-            return Ok(referee.passes().last().map_or(0.0, |p| p.time_s));
+            return Ok(referee.passes().to_vec());
         }
         let message = match referee.crash() {
             Some(crash) => format!("the trajectory crashes: {crash}"),

@@ -4,7 +4,7 @@ use std::collections::BTreeMap;
 
 use serde::Serialize;
 
-use super::{Referee, speed, total_thrust};
+use super::{GatePass, Referee, speed, total_thrust};
 use crate::controller::{Controller, Diagnostics};
 use crate::model::{Q, State, W, position_of};
 use crate::reference::Trajectory;
@@ -133,27 +133,38 @@ pub struct RunReport {
     pub reference_time_s: Option<f64>,
     /// Flight time over reference time.
     pub time_ratio: Option<f64>,
+    /// When the reference passes each gate the run passed (the same order as `passes`), s.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub reference_pass_times_s: Vec<f64>,
     /// Root mean square of the position error to the reference at equal times, m (tracking).
     pub tracking_rmse_m: Option<f64>,
     /// Standard deviation of that position error over the flight, m (tracking).
     pub tracking_rmse_std_m: Option<f64>,
     /// Each gate pass.
-    pub passes: Vec<super::GatePass>,
+    pub passes: Vec<GatePass>,
     /// Per-control-step series (thrust over time, speed, optimiser diagnostics).
     pub series: Series,
 }
 
 impl RunReport {
-    /// Adds the comparison with a reference whose race time is `reference_time_s`; with
-    /// `tracking`, also the position error to it at equal times over the flight.
+    /// Adds the comparison with a reference that passes the gates as `reference_passes` (its
+    /// race, [`Trajectory::race`]): its race time, the time ratio, its time at each of the run's
+    /// passes; with `tracking`, also the position error to it at equal times over the flight.
     pub fn compare_with_reference(
         &mut self,
         reference: &Trajectory,
-        reference_time_s: f64,
+        reference_passes: &[GatePass],
         tracking: bool,
     ) {
+        let reference_time_s = reference_passes.last().map_or(0.0, |p| p.time_s);
         self.reference_time_s = Some(reference_time_s);
         self.time_ratio = self.flight_time_s.map(|t| t / reference_time_s);
+        // Both races pass the gates in the same order, so the i-th passes match.
+        self.reference_pass_times_s = reference_passes
+            .iter()
+            .take(self.passes.len())
+            .map(|p| p.time_s)
+            .collect();
         if !tracking || self.series.time_s.is_empty() {
             return;
         }
@@ -245,6 +256,7 @@ impl RunReport {
             max_speed_m_s: series.speed_m_s.iter().copied().fold(0.0, f64::max),
             reference_time_s: None,
             time_ratio: None,
+            reference_pass_times_s: Vec::new(),
             tracking_rmse_m: None,
             tracking_rmse_std_m: None,
             passes,
@@ -290,13 +302,72 @@ impl RunReport {
                 opt(self.waypoint_dist_mean_m, "m"),
                 opt(self.waypoint_dist_max_m, "m")
             ),
-            format!(
-                "  solve time median {:.2} ms, p99 {:.2} ms; simulated in {:.1} s wall",
-                self.solve_ms_median, self.solve_ms_p99, self.sim_wall_s
-            ),
         ]
+        .into_iter()
+        .chain(self.reference_lines())
+        .chain([format!(
+            "  solve time median {:.2} ms, p99 {:.2} ms; simulated in {:.1} s wall",
+            self.solve_ms_median, self.solve_ms_p99, self.sim_wall_s
+        )])
+        .collect::<Vec<_>>()
         .join("\n")
     }
+
+    /// The summary's comparison with the reference: its race time and the time ratio, and the
+    /// legs (from the previous pass, or the start, to a gate) that lost the most time against it.
+    fn reference_lines(&self) -> Vec<String> {
+        const SHOWN: usize = 3;
+        let Some(reference_time_s) = self.reference_time_s else {
+            return Vec::new();
+        };
+        let run: Vec<f64> = self.passes.iter().map(|p| p.time_s).collect();
+        let mut losses: Vec<(usize, f64)> = leg_losses(&run, &self.reference_pass_times_s)
+            .into_iter()
+            .enumerate()
+            .filter(|&(_, loss)| loss > 0.0)
+            .collect();
+        losses.sort_by(|a, b| b.1.total_cmp(&a.1));
+        let legs: Vec<String> = losses
+            .iter()
+            .take(SHOWN)
+            .map(|&(i, loss)| {
+                let pass = &self.passes[i];
+                format!("gate {} of lap {} (+{loss:.2} s)", pass.gate, pass.lap + 1)
+            })
+            .collect();
+        let ratio = self
+            .time_ratio
+            .map_or("–".to_owned(), |r| format!("{r:.3}"));
+        let mut lines = vec![format!(
+            "  reference {reference_time_s:.3} s, time ratio {ratio}"
+        )];
+        if !legs.is_empty() {
+            lines.push(format!(
+                "  most time lost on the legs to {}",
+                legs.join(", ")
+            ));
+        }
+        lines
+    }
+}
+
+/// How much longer than the reference each leg took, s: leg `i` runs from pass `i − 1` (the
+/// start for the first) to pass `i`, and `run` and `reference` are the two races' pass times
+/// (the shorter one sets how many legs compare).
+fn leg_losses(run: &[f64], reference: &[f64]) -> Vec<f64> {
+    let legs = |times: &[f64]| -> Vec<f64> {
+        let starts = std::iter::once(0.0).chain(times.iter().copied());
+        times
+            .iter()
+            .zip(starts)
+            .map(|(end, start)| end - start)
+            .collect()
+    };
+    legs(run)
+        .iter()
+        .zip(legs(reference))
+        .map(|(flown, planned)| flown - planned)
+        .collect()
 }
 
 /// The `q`-quantile (0..=1) of sorted `values` by nearest rank; 0 for an empty slice.
@@ -307,4 +378,76 @@ pub fn percentile(sorted: &[f64], q: f64) -> f64 {
     }
     let rank = (q * sorted.len() as f64).ceil() as usize;
     sorted[rank.clamp(1, sorted.len()) - 1]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pass(gate: usize, lap: u32, time_s: f64) -> GatePass {
+        GatePass {
+            gate,
+            lap,
+            time_s,
+            offset_m: 0.0,
+            closest_m: 0.0,
+        }
+    }
+
+    #[test]
+    fn each_leg_is_charged_what_it_lost_against_the_reference() {
+        // The run loses 0.3 s on its second leg and wins 0.1 s back on its third; the
+        // reference's fourth pass has no leg of the run to compare with.
+        let losses = leg_losses(&[1.0, 2.3, 3.2], &[1.0, 2.0, 3.0, 4.0]);
+        assert_eq!(losses.len(), 3);
+        for (got, want) in losses.iter().zip([0.0, 0.3, -0.1]) {
+            assert!((got - want).abs() < 1e-12, "{losses:?}");
+        }
+    }
+
+    #[test]
+    fn the_summary_names_the_legs_that_lost_the_most_against_the_reference() {
+        let reference = Trajectory::builtin("circle").unwrap();
+        let planned = [
+            pass(0, 0, 1.0),
+            pass(1, 0, 2.0),
+            pass(0, 1, 3.0),
+            pass(1, 1, 4.0),
+        ];
+        let flown = vec![
+            pass(0, 0, 1.1),
+            pass(1, 0, 2.6),
+            pass(0, 1, 3.5),
+            pass(1, 1, 4.4),
+        ];
+        let mut report = RunReport {
+            passes: flown.clone(),
+            flight_time_s: Some(4.4),
+            ..RunReport::default()
+        };
+        report.compare_with_reference(&reference, &planned, false);
+        assert_eq!(report.reference_pass_times_s, [1.0, 2.0, 3.0, 4.0]);
+        assert!(
+            report.summary().contains(
+                "  reference 4.000 s, time ratio 1.100\n  most time lost on the legs to gate 1 of lap 1 \
+                 (+0.50 s), gate 0 of lap 1 (+0.10 s)\n"
+            ),
+            "{}",
+            report.summary()
+        );
+        // A run that did not finish compares the legs it flew, and has no time ratio.
+        let mut unfinished = RunReport {
+            passes: flown[..2].to_vec(),
+            ..RunReport::default()
+        };
+        unfinished.compare_with_reference(&reference, &planned, false);
+        assert_eq!(unfinished.reference_pass_times_s, [1.0, 2.0]);
+        assert!(
+            unfinished.summary().contains(
+                "time ratio –\n  most time lost on the legs to gate 1 of lap 1 (+0.50 s), gate 0"
+            ),
+            "{}",
+            unfinished.summary()
+        );
+    }
 }

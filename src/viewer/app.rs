@@ -151,6 +151,8 @@ pub struct RaceApp {
     reference: Option<Arc<Trajectory>>,
     /// Its positions, drawn while a reference-based objective flies.
     reference_points: Vec<glam::DVec3>,
+    /// Where it passes the gates of the race (empty without one), for the lap timer's gap.
+    reference_passes: Vec<sim::GatePass>,
     /// Why the last edit was refused.
     refused: Option<String>,
     playing: bool,
@@ -217,6 +219,10 @@ impl RaceApp {
         )
         .map_err(ViewerError::Input)?;
         let mppi = gpu_controller(&ctx, track, &quad, params.clone(), objective)?;
+        let reference_passes = reference
+            .as_deref()
+            .and_then(|r| reference_race(r, track))
+            .unwrap_or_default();
         Ok(Self {
             objective: ObjectiveKind::Gate,
             objective_params,
@@ -226,6 +232,7 @@ impl RaceApp {
             objective_refused: None,
             reference_points: Vec::new(),
             reference,
+            reference_passes,
             renderer: SceneRenderer::new(Arc::clone(&ctx), OFFSCREEN_FORMAT)?,
             sim: Simulation::new(track, track.laps, &quad, &SimConfig::default()),
             frames: track.frames(),
@@ -414,6 +421,12 @@ impl RaceApp {
         self.sim.time_s()
     }
 
+    /// The gates passed so far in the race.
+    #[must_use]
+    pub fn passes(&self) -> &[sim::GatePass] {
+        self.sim.passes()
+    }
+
     /// The quadrotor the race flies (the plant's and the controllers').
     #[must_use]
     pub fn quad(&self) -> &QuadParams {
@@ -460,14 +473,12 @@ impl RaceApp {
     fn fly_edited_track(&mut self) {
         self.track = self.editor.track.clone();
         self.frames = self.track.frames();
-        let flies = self.reference.as_ref().is_some_and(|r| {
-            r.check_flies(
-                &self.track,
-                self.track.laps,
-                std::path::Path::new("reference"),
-            )
-            .is_ok()
-        });
+        let race = self
+            .reference
+            .as_deref()
+            .and_then(|r| reference_race(r, &self.track));
+        let flies = race.is_some();
+        self.reference_passes = race.unwrap_or_default();
         if !flies {
             self.reference = None;
             if self.objective.needs_reference() {
@@ -792,14 +803,24 @@ impl RaceApp {
         }
     }
 
-    /// Lap times and gate splits of the race so far.
+    /// Lap times and gate splits of the race so far, and how far behind the reference each lap's
+    /// last pass is when the race has one.
     fn lap_timer(&self, ui: &mut egui::Ui) {
         let gates = self.track.gates.len();
         let passes = self.sim.passes();
+        let gap = |pass: usize| {
+            self.reference_passes
+                .get(pass)
+                .map(|r| format!("{:+.2}", passes[pass].time_s - r.time_s))
+        };
         egui::Grid::new("lap timer").striped(true).show(ui, |ui| {
             ui.label("lap");
             ui.label("time (s)");
             ui.label("gate splits (s)");
+            if !self.reference_passes.is_empty() {
+                ui.label("gap (s)")
+                    .on_hover_text("behind the reference at the lap's last gate pass");
+            }
             ui.end_row();
             let mut lap_start = 0.0;
             let mut rows: Vec<&[sim::GatePass]> = passes.chunks(gates).collect();
@@ -825,6 +846,10 @@ impl RaceApp {
                     ui.label(format!("{:.2}…", self.sim.time_s() - lap_start));
                 }
                 ui.label(splits.join(" "));
+                if !self.reference_passes.is_empty() {
+                    let last = chunk.last().map(|_| lap * gates + chunk.len() - 1);
+                    ui.label(last.and_then(gap).unwrap_or_default());
+                }
                 ui.end_row();
             }
         });
@@ -1094,6 +1119,13 @@ impl RaceApp {
             self.editor.undo();
         }
     }
+}
+
+/// Where `reference` passes the gates of a race on `track`, or `None` if it does not fly it.
+fn reference_race(reference: &Trajectory, track: &Track) -> Option<Vec<sim::GatePass>> {
+    reference
+        .race(track, track.laps, std::path::Path::new("reference"))
+        .ok()
 }
 
 /// Whether no edit is under way: no pointer button held (a drag is one undo step) and no field
