@@ -167,27 +167,31 @@ fn the_lap_timer_shows_how_far_behind_the_reference_the_race_is() {
         harness.query_by_label("gap (s)").is_some(),
         "the gap column"
     );
-    // The circle's first gate comes within about 0.5 s: fly until it is passed.
-    for _ in 0..60 {
-        if !harness.state().passes().is_empty() {
+    // Fly into the second lap (the circle's laps take about 2.3 s): the lap timer's first row
+    // ends at the lap's last gate, the second at the last gate passed so far.
+    let track = Track::resolve("circle").unwrap();
+    let gates = track.gates.len();
+    for _ in 0..100 {
+        if harness.state().passes().len() > gates {
             break;
         }
         harness.run_steps(5);
     }
     let app = harness.state();
-    let track = Track::resolve("circle").unwrap();
     let planned = app
         .reference()
         .expect("the circle's shipped reference")
         .race(&track, track.laps, std::path::Path::new("ref"))
         .unwrap();
     let flown = app.passes();
-    let last = flown.len().checked_sub(1).expect("a gate passed");
-    let gap = format!("{:+.2}", flown[last].time_s - planned[last].time_s);
-    assert!(
-        harness.query_by_label(&gap).is_some(),
-        "the gap {gap} in the lap timer"
-    );
+    assert!(flown.len() > gates, "{} gates passed", flown.len());
+    for last in [gates - 1, flown.len() - 1] {
+        let gap = format!("{:+.2}", flown[last].time_s - planned[last].time_s);
+        assert!(
+            harness.query_by_label(&gap).is_some(),
+            "the gap {gap} at pass {last} in the lap timer"
+        );
+    }
     // Without a reference the column goes.
     let setup = RaceSetup {
         reference: None,

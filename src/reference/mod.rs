@@ -368,8 +368,9 @@ impl Trajectory {
             .map(|passes| passes.last().map_or(0.0, |p| p.time_s))
     }
 
-    /// The gate passes of the race this trajectory flies on `track`, in race order, after
-    /// [`Self::check_flies`]'s check: a run compares its own passes with these leg by leg.
+    /// The gate passes of the `laps`-lap race this trajectory flies on `track`, in race order,
+    /// once the referee has seen it pass every gate without a crash: a run compares its own
+    /// passes with these leg by leg. `path` names it in errors.
     ///
     /// # Errors
     /// [`ReferenceError::WrongTrack`] saying which gate was not passed.

@@ -133,9 +133,10 @@ pub struct RunReport {
     pub reference_time_s: Option<f64>,
     /// Flight time over reference time.
     pub time_ratio: Option<f64>,
-    /// When the reference passes each gate the run passed (the same order as `passes`), s.
-    #[serde(skip_serializing_if = "Vec::is_empty")]
-    pub reference_pass_times_s: Vec<f64>,
+    /// When the reference passes each gate the run passed (the same order as `passes`), s;
+    /// present when a reference is.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reference_pass_times_s: Option<Vec<f64>>,
     /// Root mean square of the position error to the reference at equal times, m (tracking).
     pub tracking_rmse_m: Option<f64>,
     /// Standard deviation of that position error over the flight, m (tracking).
@@ -160,11 +161,13 @@ impl RunReport {
         self.reference_time_s = Some(reference_time_s);
         self.time_ratio = self.flight_time_s.map(|t| t / reference_time_s);
         // Both races pass the gates in the same order, so the i-th passes match.
-        self.reference_pass_times_s = reference_passes
-            .iter()
-            .take(self.passes.len())
-            .map(|p| p.time_s)
-            .collect();
+        self.reference_pass_times_s = Some(
+            reference_passes
+                .iter()
+                .take(self.passes.len())
+                .map(|p| p.time_s)
+                .collect(),
+        );
         if !tracking || self.series.time_s.is_empty() {
             return;
         }
@@ -256,7 +259,7 @@ impl RunReport {
             max_speed_m_s: series.speed_m_s.iter().copied().fold(0.0, f64::max),
             reference_time_s: None,
             time_ratio: None,
-            reference_pass_times_s: Vec::new(),
+            reference_pass_times_s: None,
             tracking_rmse_m: None,
             tracking_rmse_std_m: None,
             passes,
@@ -321,7 +324,8 @@ impl RunReport {
             return Vec::new();
         };
         let run: Vec<f64> = self.passes.iter().map(|p| p.time_s).collect();
-        let mut losses: Vec<(usize, f64)> = leg_losses(&run, &self.reference_pass_times_s)
+        let planned = self.reference_pass_times_s.as_deref().unwrap_or_default();
+        let mut losses: Vec<(usize, f64)> = leg_losses(&run, planned)
             .into_iter()
             .enumerate()
             .filter(|&(_, loss)| loss > 0.0)
@@ -426,7 +430,10 @@ mod tests {
             ..RunReport::default()
         };
         report.compare_with_reference(&reference, &planned, false);
-        assert_eq!(report.reference_pass_times_s, [1.0, 2.0, 3.0, 4.0]);
+        assert_eq!(
+            report.reference_pass_times_s.as_deref(),
+            Some(&[1.0, 2.0, 3.0, 4.0][..])
+        );
         assert!(
             report.summary().contains(
                 "  reference 4.000 s, time ratio 1.100\n  most time lost on the legs to gate 1 of lap 1 \
@@ -441,7 +448,10 @@ mod tests {
             ..RunReport::default()
         };
         unfinished.compare_with_reference(&reference, &planned, false);
-        assert_eq!(unfinished.reference_pass_times_s, [1.0, 2.0]);
+        assert_eq!(
+            unfinished.reference_pass_times_s.clone().unwrap(),
+            [1.0, 2.0]
+        );
         assert!(
             unfinished.summary().contains(
                 "time ratio –\n  most time lost on the legs to gate 1 of lap 1 (+0.50 s), gate 0"

@@ -818,8 +818,9 @@ impl RaceApp {
             ui.label("time (s)");
             ui.label("gate splits (s)");
             if !self.reference_passes.is_empty() {
-                ui.label("gap (s)")
-                    .on_hover_text("behind the reference at the lap's last gate pass");
+                ui.label("gap (s)").on_hover_text(
+                    "how far behind the reference the lap's last gate pass is (negative: ahead)",
+                );
             }
             ui.end_row();
             let mut lap_start = 0.0;
@@ -1082,7 +1083,16 @@ impl RaceApp {
             ui.ctx().request_repaint();
         }
         if self.sim.over() && self.report.is_none() {
-            self.report = Some(self.sim.report(self.active(), false));
+            let mut report = self.sim.report(self.active(), false);
+            if let Some(reference) = self
+                .reference
+                .as_deref()
+                .filter(|_| !self.reference_passes.is_empty())
+            {
+                let tracking = self.objective == ObjectiveKind::Tracking;
+                report.compare_with_reference(reference, &self.reference_passes, tracking);
+            }
+            self.report = Some(report);
             self.playing = false;
             if self.recording.is_some() {
                 self.toggle_recording(); // the race is over: close the file
