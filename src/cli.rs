@@ -397,12 +397,32 @@ struct FlyArgs {
     /// Fly anyway, without recording, when the viewer cannot be reached.
     #[arg(long)]
     record_best_effort: bool,
+    /// Write the flown trajectory to this CSV file (atomically): the state at every control step
+    /// and where the race ended, in the reference's columns, with the thrust rates that acted
+    /// until the next row, so `--reference` and other tools read it.
+    #[arg(long, value_name = "FILE.csv")]
+    trajectory: Option<PathBuf>,
     /// Print one JSON object on stdout instead of the summary.
     #[arg(long)]
     json: bool,
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
+}
+
+/// Refuses an output file `path` (given with `flag`) whose directory does not exist, before any
+/// work is done.
+fn check_output_dir(flag: &str, path: &Path) -> Result<(), CliError> {
+    let dir = fsutil::parent_dir(path);
+    if dir.is_dir() {
+        Ok(())
+    } else {
+        Err(CliError::BadInput(format!(
+            "{flag} {}: directory {} does not exist",
+            path.display(),
+            dir.display()
+        )))
+    }
 }
 
 fn positive_usize(s: &str) -> Result<usize, String> {
@@ -511,6 +531,9 @@ fn plan(args: &PlanArgs) -> Result<(), CliError> {
         max_iterations: args.max_iterations,
         ..PlanSettings::default()
     };
+    if let Some(path) = &args.output {
+        check_output_dir("--output", path)?;
+    }
     let warm_start = match &args.warm_start {
         Some(path) => Some((
             path,
@@ -703,6 +726,9 @@ fn fly_report(args: &FlyArgs, bar: &ProgressBar) -> Result<RunReport, CliError> 
         mut controller,
         config,
     } = prepare_flight(args, args.backend)?;
+    if let Some(path) = &args.trajectory {
+        check_output_dir("--trajectory", path)?;
+    }
     let mut recorder = open_recorder(args)?;
     if let Some(r) = recorder.as_mut() {
         r.log_setup(
@@ -713,6 +739,8 @@ fn fly_report(args: &FlyArgs, bar: &ProgressBar) -> Result<RunReport, CliError> 
     }
     let stop = interrupt_flag();
 
+    // The measured state at every control step, for --trajectory.
+    let mut flown = Vec::new();
     bar.set_length((track.gates.len() * laps as usize) as u64);
     bar.set_position(0);
     bar.set_message(format!("{} t = 0.0 s", track.name));
@@ -727,6 +755,9 @@ fn fly_report(args: &FlyArgs, bar: &ProgressBar) -> Result<RunReport, CliError> 
             bar.set_message(format!("{} t = {:.1} s", track.name, p.time_s));
         },
         &mut |mut view| {
+            if args.trajectory.is_some() {
+                flown.push((view.time_s, *view.state));
+            }
             if let Some(r) = recorder.as_mut() {
                 r.log_step(&mut view);
             }
@@ -743,6 +774,16 @@ fn fly_report(args: &FlyArgs, bar: &ProgressBar) -> Result<RunReport, CliError> 
     }
     if let Some(r) = recorder {
         r.finish(&report).map_err(|e| CliError::Failed(e.into()))?;
+    }
+    if let Some(path) = &args.trajectory {
+        // The control steps, and the state the race ended in (the finish, for a finished run;
+        // an interrupted one ends at its last control step).
+        if flown.last().is_none_or(|&(t, _)| report.final_state.0 > t) {
+            flown.push(report.final_state);
+        }
+        Trajectory::from_states(&flown)
+            .save(path)
+            .map_err(|e| CliError::Failed(e.into()))?;
     }
     Ok(report)
 }
@@ -1202,9 +1243,9 @@ fn batch_fly(
         bad(first.trim_start_matches("error: "))
     };
     let (_, fly_args) = parse_fly(&argv).map_err(clap_bad)?;
-    if fly_args.record.is_some() || fly_args.spawn_viewer {
+    if fly_args.record.is_some() || fly_args.spawn_viewer || fly_args.trajectory.is_some() {
         return Err(bad(
-            "--record and --spawn-viewer record one flight; fly it on its own",
+            "--record, --spawn-viewer and --trajectory record one flight; fly it on its own",
         ));
     }
     if fly_args.backend == BackendChoice::Auto && fly_args.solver == SolverKind::Mppi {
@@ -1610,14 +1651,7 @@ fn gui(args: &GuiArgs) -> Result<(), CliError> {
             other => CliError::Failed(other.into()),
         });
     };
-    let dir = crate::fsutil::parent_dir(screenshot);
-    if !dir.is_dir() {
-        return Err(CliError::BadInput(format!(
-            "--screenshot {}: directory {} does not exist",
-            screenshot.display(),
-            dir.display()
-        )));
-    }
+    check_output_dir("--screenshot", screenshot)?;
     if args.window {
         let frame_ms = viewer::app::window_screenshot(
             &track,

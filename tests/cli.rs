@@ -3,6 +3,7 @@
 use std::process::{Command, Output};
 
 use mppi_racing::Track;
+use mppi_racing::model::T;
 use mppi_racing::reference::Trajectory;
 
 fn mppi(args: &[&str]) -> Output {
@@ -372,6 +373,54 @@ fn plan_refuses_an_unknown_track_and_limits_below_hover() {
         &out,
         &["tracks/split_s_ref.csv", "the warm start does not start"],
     );
+    // An output file in a directory that does not exist, before any planning.
+    let out = mppi(&["plan", "--track", "circle", "-o", "no/such/dir/ref.csv"]);
+    assert_bad_input(&out, &["--output no/such/dir/ref.csv", "does not exist"]);
+}
+
+#[test]
+fn a_flown_trajectory_is_a_reference_of_its_own_race() {
+    let dir = std::env::temp_dir().join(format!("mppi-cli-flown-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("flown.csv");
+    let file = path.to_str().unwrap();
+    let report = mppi_json(&[&ONE_LAP_JSON[..], &["--trajectory", file]].concat());
+    assert_eq!(report["end"], "finished", "{report}");
+    // It loads as a reference, and the referee sees it fly the lap as the run did: every gate,
+    // the last one at the run's flight time (the file ends where the race did).
+    let flown = Trajectory::load(&path).unwrap();
+    let track = Track::resolve("circle").unwrap();
+    let race_time = flown.check_flies(&track, 1, &path).unwrap();
+    let flight_time = report["flight_time_s"].as_f64().unwrap();
+    assert!(
+        (race_time - flight_time).abs() < 2e-3,
+        "{race_time} against {flight_time} s"
+    );
+    // Its thrust rates carry each sample's thrusts to the next one's.
+    for pair in flown.samples.windows(2) {
+        let dt = pair[1].t - pair[0].t;
+        for r in 0..4 {
+            let reached = pair[0].x[T + r] + pair[0].u[r] * dt;
+            assert!(
+                (reached - pair[1].x[T + r]).abs() < 1e-6,
+                "at {} s",
+                pair[0].t
+            );
+        }
+    }
+    // A directory that does not exist is refused before anything flies.
+    let out = mppi(
+        &[
+            &ONE_LAP_JSON[..],
+            &["--trajectory", "no/such/dir/flown.csv"],
+        ]
+        .concat(),
+    );
+    assert_bad_input(
+        &out,
+        &["--trajectory no/such/dir/flown.csv", "does not exist"],
+    );
+    assert!(out.stdout.is_empty(), "no report");
 }
 
 /// `fly --solver SOLVER --json` of tracking and contouring on every track, each finished with
@@ -562,6 +611,10 @@ fn bench_refuses_bad_fly_flags_before_flying() {
         (&["--json"][..], "--json: the bench sets"),
         (
             &["--record", "x.rrd"][..],
+            "record one flight; fly it on its own",
+        ),
+        (
+            &["--trajectory", "x.csv"][..],
             "record one flight; fly it on its own",
         ),
         (&["--lambda", "-1"][..], "must be a positive number, got -1"),

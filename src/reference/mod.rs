@@ -19,7 +19,7 @@ use std::path::{Path, PathBuf};
 use glam::DVec3;
 
 use crate::fsutil;
-use crate::model::{INPUT_DIM, Input, Q, STATE_DIM, State, V, position_of};
+use crate::model::{INPUT_DIM, Input, Q, STATE_DIM, State, T, V, position_of};
 use crate::sim::{GatePass, Referee};
 use crate::track::Track;
 
@@ -89,6 +89,26 @@ pub enum ReferenceError {
 }
 
 impl Trajectory {
+    /// The trajectory through `states` (time, state) in increasing time, each sample's input the
+    /// thrust rates that carry its thrusts to the next sample's (the last holds them): a
+    /// flight's control steps in the form of a reference.
+    #[must_use]
+    pub fn from_states(states: &[(f64, State<f64>)]) -> Self {
+        let samples = states
+            .iter()
+            .enumerate()
+            .map(|(i, &(t, x))| {
+                let u = states
+                    .get(i + 1)
+                    .map_or([0.0; INPUT_DIM], |&(next_t, next)| {
+                        std::array::from_fn(|r| (next[T + r] - x[T + r]) / (next_t - t))
+                    });
+                Sample { t, x, u }
+            })
+            .collect();
+        Self { samples }
+    }
+
     /// Duration from the first to the last sample, s.
     #[must_use]
     pub fn duration_s(&self) -> f64 {
@@ -405,7 +425,6 @@ impl Trajectory {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::T;
 
     #[test]
     fn mean_inputs_move_the_thrusts_as_the_reference_does() {

@@ -6,7 +6,7 @@ use serde::Serialize;
 
 use super::{GatePass, Referee, speed, total_thrust};
 use crate::controller::{Controller, Diagnostics};
-use crate::model::{Q, State, W, position_of};
+use crate::model::{Q, STATE_DIM, State, W, position_of};
 use crate::reference::Trajectory;
 use crate::track::Track;
 use glam::DVec3;
@@ -143,6 +143,9 @@ pub struct RunReport {
     pub tracking_rmse_std_m: Option<f64>,
     /// Each gate pass.
     pub passes: Vec<GatePass>,
+    /// The simulated time and the plant's state when the run ended (not in the JSON).
+    #[serde(skip)]
+    pub final_state: (f64, State<f64>),
     /// Per-control-step series (thrust over time, speed, optimiser diagnostics).
     pub series: Series,
 }
@@ -263,6 +266,7 @@ impl RunReport {
             tracking_rmse_m: None,
             tracking_rmse_std_m: None,
             passes,
+            final_state: (0.0, [0.0; STATE_DIM]),
             series,
         }
     }
@@ -328,7 +332,8 @@ impl RunReport {
         let mut losses: Vec<(usize, f64)> = leg_losses(&run, planned)
             .into_iter()
             .enumerate()
-            .filter(|&(_, loss)| loss > 0.0)
+            // A leg that lost less than the printed 0.01 s is not worth naming.
+            .filter(|&(_, loss)| loss >= 0.005)
             .collect();
         losses.sort_by(|a, b| b.1.total_cmp(&a.1));
         let legs: Vec<String> = losses

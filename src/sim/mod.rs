@@ -273,6 +273,7 @@ impl Simulation {
             &self.steps,
             wall_s,
         );
+        report.final_state = (self.time_s(), self.x);
         if interrupted {
             report.end = "interrupted";
         }
