@@ -410,19 +410,11 @@ struct FlyArgs {
     quiet: bool,
 }
 
-/// Refuses an output file `path` (given with `flag`) whose directory does not exist, before any
-/// work is done.
-fn check_output_dir(flag: &str, path: &Path) -> Result<(), CliError> {
-    let dir = fsutil::parent_dir(path);
-    if dir.is_dir() {
-        Ok(())
-    } else {
-        Err(CliError::BadInput(format!(
-            "{flag} {}: directory {} does not exist",
-            path.display(),
-            dir.display()
-        )))
-    }
+/// Refuses an output file `path` (given with `flag`) that could not be created, before the work
+/// that would write it.
+fn check_output(flag: &str, path: &Path) -> Result<(), CliError> {
+    fsutil::check_creatable(path)
+        .map_err(|reason| CliError::BadInput(format!("{flag} {}: {reason}", path.display())))
 }
 
 fn positive_usize(s: &str) -> Result<usize, String> {
@@ -532,7 +524,7 @@ fn plan(args: &PlanArgs) -> Result<(), CliError> {
         ..PlanSettings::default()
     };
     if let Some(path) = &args.output {
-        check_output_dir("--output", path)?;
+        check_output("--output", path)?;
     }
     let warm_start = match &args.warm_start {
         Some(path) => Some((
@@ -718,6 +710,9 @@ fn prepare_flight(args: &FlyArgs, backend: BackendChoice) -> Result<Flight, CliE
 /// Flies the race `args` describe and returns its report (compared with the reference when there
 /// is one), showing gates passed on `bar`: what `fly` prints and what `bench` and `sweep` collect.
 fn fly_report(args: &FlyArgs, bar: &ProgressBar) -> Result<RunReport, CliError> {
+    if let Some(path) = &args.trajectory {
+        check_output("--trajectory", path)?;
+    }
     let Flight {
         track,
         laps,
@@ -726,9 +721,6 @@ fn fly_report(args: &FlyArgs, bar: &ProgressBar) -> Result<RunReport, CliError> 
         mut controller,
         config,
     } = prepare_flight(args, args.backend)?;
-    if let Some(path) = &args.trajectory {
-        check_output_dir("--trajectory", path)?;
-    }
     let mut recorder = open_recorder(args)?;
     if let Some(r) = recorder.as_mut() {
         r.log_setup(
@@ -781,9 +773,17 @@ fn fly_report(args: &FlyArgs, bar: &ProgressBar) -> Result<RunReport, CliError> 
         if flown.last().is_none_or(|&(t, _)| report.final_state.0 > t) {
             flown.push(report.final_state);
         }
-        Trajectory::from_states(&flown)
-            .save(path)
-            .map_err(|e| CliError::Failed(e.into()))?;
+        if flown.len() < 2 {
+            // The report says why (a controller that failed at once, an interrupt).
+            eprintln!(
+                "warning: --trajectory {}: the race ended at its start; nothing written",
+                path.display()
+            );
+        } else {
+            Trajectory::from_states(&flown)
+                .save(path)
+                .map_err(|e| CliError::Failed(e.into()))?;
+        }
     }
     Ok(report)
 }
@@ -1651,7 +1651,7 @@ fn gui(args: &GuiArgs) -> Result<(), CliError> {
             other => CliError::Failed(other.into()),
         });
     };
-    check_output_dir("--screenshot", screenshot)?;
+    check_output("--screenshot", screenshot)?;
     if args.window {
         let frame_ms = viewer::app::window_screenshot(
             &track,

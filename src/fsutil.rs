@@ -35,3 +35,20 @@ pub fn parent_dir(path: &Path) -> &Path {
         _ => Path::new("."),
     }
 }
+
+/// Why a file could not be created at `path`, checked before any work that would end by writing
+/// it: `path` is a directory, or its directory does not exist.
+///
+/// # Errors
+/// The reason, in words.
+pub fn check_creatable(path: &Path) -> Result<(), String> {
+    if path.is_dir() {
+        return Err("is a directory".into());
+    }
+    let dir = parent_dir(path);
+    if dir.is_dir() {
+        Ok(())
+    } else {
+        Err(format!("directory {} does not exist", dir.display()))
+    }
+}

@@ -294,21 +294,10 @@ impl Recorder {
 
 /// Fails early for a file that cannot be created, without leaving one behind.
 fn check_writable(path: &Path) -> Result<(), RecordError> {
-    let unwritable = |reason: String| RecordError::Unwritable {
+    crate::fsutil::check_creatable(path).map_err(|reason| RecordError::Unwritable {
         path: path.to_owned(),
         reason,
-    };
-    if path.is_dir() {
-        return Err(unwritable("is a directory".into()));
-    }
-    let dir = crate::fsutil::parent_dir(path);
-    if !dir.is_dir() {
-        return Err(unwritable(format!(
-            "directory {} does not exist",
-            dir.display()
-        )));
-    }
-    Ok(())
+    })
 }
 
 /// Checks that something accepts TCP connections at the viewer URL's host and port. The SDK

@@ -3,7 +3,7 @@
 use std::process::{Command, Output};
 
 use mppi_racing::Track;
-use mppi_racing::model::T;
+use mppi_racing::model::{INPUT_DIM, T};
 use mppi_racing::reference::Trajectory;
 
 fn mppi(args: &[&str]) -> Output {
@@ -399,7 +399,7 @@ fn a_flown_trajectory_is_a_reference_of_its_own_race() {
     // Its thrust rates carry each sample's thrusts to the next one's.
     for pair in flown.samples.windows(2) {
         let dt = pair[1].t - pair[0].t;
-        for r in 0..4 {
+        for r in 0..INPUT_DIM {
             let reached = pair[0].x[T + r] + pair[0].u[r] * dt;
             assert!(
                 (reached - pair[1].x[T + r]).abs() < 1e-6,
@@ -408,7 +408,8 @@ fn a_flown_trajectory_is_a_reference_of_its_own_race() {
             );
         }
     }
-    // A directory that does not exist is refused before anything flies.
+    // A directory that does not exist, or a directory as the file, is refused before anything
+    // flies.
     let out = mppi(
         &[
             &ONE_LAP_JSON[..],
@@ -421,6 +422,9 @@ fn a_flown_trajectory_is_a_reference_of_its_own_race() {
         &["--trajectory no/such/dir/flown.csv", "does not exist"],
     );
     assert!(out.stdout.is_empty(), "no report");
+    let out = mppi(&[&ONE_LAP_JSON[..], &["--trajectory", dir.to_str().unwrap()]].concat());
+    assert_bad_input(&out, &["is a directory"]);
+    std::fs::remove_dir_all(&dir).ok();
 }
 
 /// `fly --solver SOLVER --json` of tracking and contouring on every track, each finished with

@@ -101,6 +101,7 @@ impl Trajectory {
                 let u = states
                     .get(i + 1)
                     .map_or([0.0; INPUT_DIM], |&(next_t, next)| {
+                        debug_assert!(next_t > t, "states in increasing time");
                         std::array::from_fn(|r| (next[T + r] - x[T + r]) / (next_t - t))
                     });
                 Sample { t, x, u }
