@@ -275,6 +275,23 @@ impl Recorder {
     /// The first error met while logging or flushing.
     pub fn finish(mut self, report: &RunReport) -> Result<(), RecordError> {
         self.log_trail();
+        // How far behind the reference each gate pass is, at the pass's time (on the sim-time
+        // timeline only: a pass falls between control steps).
+        if let Some(planned) = &report.reference_pass_times_s {
+            self.rec.disable_timeline("step");
+            let lines = SeriesLines::new().with_names(["behind the reference at the pass"]);
+            let r = self.rec.log_static("plots/gap_to_reference_s", &lines);
+            self.keep(r);
+            for (pass, reference) in report.passes.iter().zip(planned) {
+                self.rec
+                    .set_time("sim_time", Duration::from_secs_f64(pass.time_s));
+                let r = self.rec.log(
+                    "plots/gap_to_reference_s",
+                    &Scalars::new([pass.time_s - reference]),
+                );
+                self.keep(r);
+            }
+        }
         let summary = format!("```\n{}\n```", report.summary());
         let r = self
             .rec

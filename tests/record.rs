@@ -82,6 +82,13 @@ fn a_recorded_flight_has_the_scene_and_one_pose_per_step() {
         "one drone pose per control step"
     );
     assert_eq!(rows["/plots/speed_m_s"], steps);
+    // The gap to the circle's shipped reference at every gate pass, and the series' name.
+    let passes = report["passes"].as_array().unwrap().len();
+    assert_eq!(
+        rows["/plots/gap_to_reference_s"],
+        passes + 1,
+        "one gap per gate pass"
+    );
 }
 
 #[test]
