@@ -160,6 +160,41 @@ pub struct SweepRow {
     pub tracking_rmse_m: Option<Spread>,
     /// Median over the runs of their median control-step time, ms.
     pub solve_ms_median: Option<f64>,
+    /// The leg that lost the most time to the reference, in the median over the finished runs.
+    pub worst_leg: Option<WorstLeg>,
+}
+
+/// A leg of the race (from the previous gate pass, or the start, to a gate) and the time it
+/// lost to the reference.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct WorstLeg {
+    /// The gate the leg ends at.
+    pub gate: usize,
+    /// Its lap (0-based).
+    pub lap: u32,
+    /// The median over the runs of the time it lost, s.
+    pub loss_s: f64,
+}
+
+impl WorstLeg {
+    /// The leg with the largest median loss over `reports` (finished runs of one race, compared
+    /// with one reference); `None` without a reference or a run.
+    fn of<'a>(reports: impl Iterator<Item = &'a RunReport>) -> Option<Self> {
+        let reports: Vec<&RunReport> = reports.collect();
+        let losses: Vec<Vec<f64>> = reports.iter().map(|r| r.leg_losses_s()).collect();
+        let legs = losses.iter().map(Vec::len).min()?;
+        (0..legs)
+            .filter_map(|i| {
+                let median = Spread::of(losses.iter().map(|l| l[i]))?.median;
+                let pass = &reports[0].passes[i];
+                Some(Self {
+                    gate: pass.gate,
+                    lap: pass.lap,
+                    loss_s: median,
+                })
+            })
+            .max_by(|a, b| a.loss_s.total_cmp(&b.loss_s))
+    }
 }
 
 /// The rows of `runs`, one per setting and track, in the order they first appear.
@@ -197,6 +232,7 @@ pub fn summarise(runs: &[SweepRun]) -> Vec<SweepRow> {
                 tracking_rmse_m: Spread::of(finished().filter_map(|r| r.tracking_rmse_m)),
                 solve_ms_median: Spread::of(reports.iter().map(|r| r.solve_ms_median))
                     .map(|s| s.median),
+                worst_leg: WorstLeg::of(finished().copied()),
             }
         })
         .collect()
@@ -225,15 +261,15 @@ fn value_cell(v: Option<f64>, decimals: usize) -> String {
 pub fn markdown(rows: &[SweepRow]) -> String {
     let mut md = String::from(
         "| setting | track | finished | time ratio | flight time (s) | waypoint mean / max (m) \
-         | tracking RMSE (m) | missed | crashed | step median (ms) |\n\
-         |---|---|---|---|---|---|---|---|---|---|\n",
+         | tracking RMSE (m) | missed | crashed | step median (ms) | worst leg (s) |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     // A `|` in a setting or a track name would end its cell.
     let cell = |text: &str| text.replace('|', "\\|");
     for r in rows {
         let _ = writeln!(
             md,
-            "| {} | {} | {}/{} | {} | {} | {} / {} | {} | {} | {} | {} |",
+            "| {} | {} | {}/{} | {} | {} | {} / {} | {} | {} | {} | {} | {} |",
             cell(&r.setting),
             cell(&r.track),
             r.finished,
@@ -246,6 +282,12 @@ pub fn markdown(rows: &[SweepRow]) -> String {
             r.gates_missed,
             r.crashed,
             value_cell(r.solve_ms_median, 2),
+            r.worst_leg.map_or("–".to_owned(), |w| format!(
+                "to gate {}, lap {}: {:+.2}",
+                w.gate,
+                w.lap + 1,
+                w.loss_s
+            )),
         );
     }
     md
@@ -259,7 +301,8 @@ pub fn csv(rows: &[SweepRow]) -> String {
          time_ratio_min,time_ratio_median,time_ratio_max,\
          flight_time_min_s,flight_time_median_s,flight_time_max_s,\
          waypoint_dist_mean_m,waypoint_dist_max_m,\
-         tracking_rmse_min_m,tracking_rmse_median_m,tracking_rmse_max_m,solve_ms_median\n",
+         tracking_rmse_min_m,tracking_rmse_median_m,tracking_rmse_max_m,solve_ms_median,\
+         worst_leg_gate,worst_leg_lap,worst_leg_loss_s\n",
     );
     let value = |v: Option<f64>| v.map(|v| format!("{v:.6}")).unwrap_or_default();
     let spread = |s: Option<Spread>| {
@@ -270,7 +313,7 @@ pub fn csv(rows: &[SweepRow]) -> String {
     for r in rows {
         let _ = writeln!(
             csv,
-            "\"{}\",\"{}\",{},{},{},{},{},{},{},{},{},{}",
+            "\"{}\",\"{}\",{},{},{},{},{},{},{},{},{},{},{},{},{}",
             r.setting.replace('"', "\"\""),
             r.track.replace('"', "\"\""),
             r.runs,
@@ -283,6 +326,9 @@ pub fn csv(rows: &[SweepRow]) -> String {
             value(r.waypoint_dist_max_m),
             spread(r.tracking_rmse_m),
             value(r.solve_ms_median),
+            r.worst_leg.map(|w| w.gate.to_string()).unwrap_or_default(),
+            r.worst_leg.map(|w| w.lap.to_string()).unwrap_or_default(),
+            value(r.worst_leg.map(|w| w.loss_s)),
         );
     }
     csv
@@ -388,5 +434,53 @@ mod tests {
         let csv = csv(&rows);
         assert_eq!(csv.lines().count(), 5);
         assert!(csv.contains("\"mu=5\",\"circle\",3,2,1,0,1.040000,1.070000,1.100000"));
+        // Without a reference no leg is the worst.
+        assert!(rows.iter().all(|r| r.worst_leg.is_none()));
+        assert!(md.contains("| 4.00 | – |"), "{md}");
+    }
+
+    #[test]
+    fn the_worst_leg_is_the_one_with_the_largest_median_loss() {
+        use crate::sim::GatePass;
+        // Two gates, one lap; the reference passes them at 1 and 2 s.
+        let flown = |times: [f64; 2]| {
+            let passes = times
+                .iter()
+                .enumerate()
+                .map(|(gate, &time_s)| GatePass {
+                    gate,
+                    lap: 0,
+                    time_s,
+                    offset_m: 0.0,
+                    closest_m: 0.0,
+                })
+                .collect();
+            SweepRun {
+                setting: "s".into(),
+                command: String::new(),
+                report: RunReport {
+                    track: "t".into(),
+                    finished: true,
+                    passes,
+                    reference_pass_times_s: Some(vec![1.0, 2.0]),
+                    ..RunReport::default()
+                },
+            }
+        };
+        // One run loses 0.5 s on its first leg, the other two on their second: the second leg's
+        // median loss (0.2 s) is the larger one.
+        let runs = [flown([1.5, 2.5]), flown([1.0, 2.2]), flown([1.0, 2.3])];
+        let worst = summarise(&runs)[0].worst_leg.unwrap();
+        assert_eq!((worst.gate, worst.lap), (1, 0));
+        assert!((worst.loss_s - 0.2).abs() < 1e-12, "{worst:?}");
+        let rows = summarise(&runs);
+        assert!(markdown(&rows).contains("| to gate 1, lap 1: +0.20 |"));
+        assert!(
+            csv(&rows)
+                .lines()
+                .nth(1)
+                .unwrap()
+                .ends_with(",1,0,0.200000")
+        );
     }
 }

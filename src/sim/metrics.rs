@@ -320,6 +320,17 @@ impl RunReport {
         .join("\n")
     }
 
+    /// How much longer than the reference each leg took, s: leg `i` runs from pass `i − 1` (the
+    /// start for the first) to pass `i`. Empty without a reference.
+    #[must_use]
+    pub fn leg_losses_s(&self) -> Vec<f64> {
+        let run: Vec<f64> = self.passes.iter().map(|p| p.time_s).collect();
+        leg_losses(
+            &run,
+            self.reference_pass_times_s.as_deref().unwrap_or_default(),
+        )
+    }
+
     /// The summary's comparison with the reference: its race time and the time ratio, and the
     /// legs (from the previous pass, or the start, to a gate) that lost the most time against it.
     fn reference_lines(&self) -> Vec<String> {
@@ -327,9 +338,8 @@ impl RunReport {
         let Some(reference_time_s) = self.reference_time_s else {
             return Vec::new();
         };
-        let run: Vec<f64> = self.passes.iter().map(|p| p.time_s).collect();
-        let planned = self.reference_pass_times_s.as_deref().unwrap_or_default();
-        let mut losses: Vec<(usize, f64)> = leg_losses(&run, planned)
+        let mut losses: Vec<(usize, f64)> = self
+            .leg_losses_s()
             .into_iter()
             .enumerate()
             // A leg that lost less than the printed 0.01 s is not worth naming.
