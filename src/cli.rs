@@ -708,7 +708,8 @@ fn prepare_flight(args: &FlyArgs, backend: BackendChoice) -> Result<Flight, CliE
 }
 
 /// Flies the race `args` describe and returns its report (compared with the reference when there
-/// is one), showing gates passed on `bar`: what `fly` prints and what `bench` and `sweep` collect.
+/// is one), showing gates passed on `bar` and writing the recording and the `--trajectory` file
+/// when asked: what `fly` prints and what `bench` and `sweep` collect.
 fn fly_report(args: &FlyArgs, bar: &ProgressBar) -> Result<RunReport, CliError> {
     if let Some(path) = &args.trajectory {
         check_output("--trajectory", path)?;

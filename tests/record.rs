@@ -183,8 +183,17 @@ fn the_windows_record_toggle_logs_one_pose_per_step_it_flies() {
         recording.log(&sim, &mut mppi);
         sim.advance(&mut |_| {});
     }
-    recording.stop(&sim, &mppi).unwrap();
+    // The window hands over its report compared with the reference: the gaps are recorded.
+    let mut report = sim.report(&mppi, false);
+    let reference = mppi_racing::reference::Trajectory::builtin("circle").unwrap();
+    let planned = reference
+        .race(&track, 1, std::path::Path::new("ref"))
+        .unwrap();
+    report.compare_with_reference(&reference, &planned, false);
+    assert!(!report.passes.is_empty(), "a gate passed in 1 s");
+    recording.stop(&report).unwrap();
     let rows = rows_per_entity(&path);
+    assert_eq!(rows["/plots/gap_to_reference_s"], report.passes.len() + 1);
     assert_eq!(
         rows["/world/drone"], 50,
         "one pose per recorded step: {rows:?}"

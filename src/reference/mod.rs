@@ -89,7 +89,8 @@ pub enum ReferenceError {
 }
 
 impl Trajectory {
-    /// The trajectory through `states` (time, state) in increasing time, each sample's input the
+    /// The trajectory through `states` (time, state) in increasing time (checked in debug
+    /// builds), each sample's input the
     /// thrust rates that carry its thrusts to the next sample's (the last holds them): a
     /// flight's control steps in the form of a reference.
     #[must_use]

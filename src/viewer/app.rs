@@ -293,11 +293,25 @@ impl RaceApp {
         self.sim.advance(&mut |_| {});
     }
 
+    /// The race's report so far, compared with the reference when the race has one.
+    fn race_report(&self) -> RunReport {
+        let mut report = self.sim.report(self.active(), false);
+        if let Some(reference) = self
+            .reference
+            .as_deref()
+            .filter(|_| !self.reference_passes.is_empty())
+        {
+            let tracking = self.objective == ObjectiveKind::Tracking;
+            report.compare_with_reference(reference, &self.reference_passes, tracking);
+        }
+        report
+    }
+
     /// The Record toggle: starts or stops recording.
     fn toggle_recording(&mut self) {
         self.refused = None;
         if let Some(recording) = self.recording.take() {
-            if let Err(e) = recording.stop(&self.sim, self.active()) {
+            if let Err(e) = recording.stop(&self.race_report()) {
                 self.refused = Some(e.to_string());
             }
             return;
@@ -1083,16 +1097,7 @@ impl RaceApp {
             ui.ctx().request_repaint();
         }
         if self.sim.over() && self.report.is_none() {
-            let mut report = self.sim.report(self.active(), false);
-            if let Some(reference) = self
-                .reference
-                .as_deref()
-                .filter(|_| !self.reference_passes.is_empty())
-            {
-                let tracking = self.objective == ObjectiveKind::Tracking;
-                report.compare_with_reference(reference, &self.reference_passes, tracking);
-            }
-            self.report = Some(report);
+            self.report = Some(self.race_report());
             self.playing = false;
             if self.recording.is_some() {
                 self.toggle_recording(); // the race is over: close the file

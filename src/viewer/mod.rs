@@ -19,7 +19,7 @@ use crate::objective::{self, Objective, ObjectiveKind, ObjectiveParams};
 use crate::record::{self, RecordError, Recorder, Sink};
 use crate::reference::Trajectory;
 use crate::render::{Camera, Offscreen, SceneLines, SceneRenderer, write_png};
-use crate::sim::{self, SimConfig, Simulation, StepView};
+use crate::sim::{self, RunReport, SimConfig, Simulation, StepView};
 use crate::track::{GateFrame, Track};
 
 /// Speed at which the trail turns fully red, m/s.
@@ -127,12 +127,12 @@ impl LiveRecording {
         });
     }
 
-    /// Logs the run's metrics and closes the recording.
+    /// Logs the run's metrics (`report`, the race's so far) and closes the recording.
     ///
     /// # Errors
     /// Logging or flushing failed.
-    pub fn stop(self, sim: &Simulation, controller: &dyn Controller) -> Result<(), RecordError> {
-        self.recorder.finish(&sim.report(controller, false))
+    pub fn stop(self, report: &RunReport) -> Result<(), RecordError> {
+        self.recorder.finish(report)
     }
 }
 
