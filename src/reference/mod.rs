@@ -90,9 +90,8 @@ pub enum ReferenceError {
 
 impl Trajectory {
     /// The trajectory through `states` (time, state) in increasing time (checked in debug
-    /// builds), each sample's input the
-    /// thrust rates that carry its thrusts to the next sample's (the last holds them): a
-    /// flight's control steps in the form of a reference.
+    /// builds), each sample's input the thrust rates that carry its thrusts to the next sample's
+    /// (the last holds them): a flight's control steps in the form of a reference.
     #[must_use]
     pub fn from_states(states: &[(f64, State<f64>)]) -> Self {
         let samples = states
