@@ -1,12 +1,12 @@
 //! The interface every controller implements, and what it reports about each step.
 
 use glam::DVec3;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::model::{Input, State};
 
 /// The optimisers to choose from (`fly --solver`, `bench`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 pub enum SolverKind {
     /// Model Predictive Path Integral control (sampling).
     Mppi,

@@ -7,7 +7,8 @@ use std::fmt::Write as _;
 use plotters::prelude::*;
 use serde::Serialize;
 
-use crate::sim::{RunReport, percentile};
+use crate::sim::RunReport;
+use crate::stats::{self, mean};
 
 /// One run of the benchmark: the `fly` command that reproduces it, and its report.
 #[derive(Clone, Debug, Serialize)]
@@ -38,12 +39,6 @@ fn cell<'a>(
         .map(|r| &r.report)
         .filter(|r| r.track == track && r.solver == solver && r.objective == objective)
         .collect()
-}
-
-/// The mean of `values`; `None` without any.
-pub(crate) fn mean(values: impl Iterator<Item = f64>) -> Option<f64> {
-    let (sum, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
-    (n > 0).then(|| sum / n as f64)
 }
 
 /// One metric of a cell for the Markdown table and the CSV: the mean over the cell's runs, `–`
@@ -216,11 +211,10 @@ pub fn table3(runs: &[BenchRun], machine: &str) -> String {
         if reports.is_empty() {
             continue;
         }
-        let mut steps: Vec<f64> = reports
+        let steps: Vec<f64> = reports
             .iter()
             .flat_map(|r| r.series.solve_ms.iter().copied())
             .collect();
-        steps.sort_by(f64::total_cmp);
         let label = match solver {
             "ocp" => format!("{objective} / Opt. (SQP-RTI)"),
             _ => format!("{objective} / MPPI"),
@@ -228,8 +222,8 @@ pub fn table3(runs: &[BenchRun], machine: &str) -> String {
         let _ = writeln!(
             md,
             "| {label} | {:.3} | {:.3} | {} | {} | {} ({}) |",
-            percentile(&steps, 0.5),
-            percentile(&steps, 0.99),
+            stats::median(steps.iter().copied()).unwrap_or(0.0),
+            stats::percentile(steps.iter().copied(), 0.99).unwrap_or(0.0),
             steps.len(),
             reports.len(),
             reports[0].backend,

@@ -8,8 +8,8 @@ use std::str::FromStr;
 
 use serde::Serialize;
 
-use crate::paper::mean;
 use crate::sim::RunReport;
+use crate::stats::{Spread, mean};
 
 /// One swept flag of `fly` and its values, written `NAME=V1,V2,…` on the command line.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -101,36 +101,6 @@ pub struct SweepRun {
     pub command: String,
     /// What it measured.
     pub report: RunReport,
-}
-
-/// The smallest, median and largest of some values.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
-pub struct Spread {
-    /// Smallest value.
-    pub min: f64,
-    /// Median (the mean of the middle two for an even count).
-    pub median: f64,
-    /// Largest value.
-    pub max: f64,
-}
-
-impl Spread {
-    /// The spread of the finite `values`; `None` without any.
-    fn of(values: impl Iterator<Item = f64>) -> Option<Self> {
-        let mut v: Vec<f64> = values.filter(|x| x.is_finite()).collect();
-        v.sort_by(f64::total_cmp);
-        let n = v.len();
-        let median = match n {
-            0 => return None,
-            _ if n % 2 == 1 => v[n / 2],
-            _ => 0.5 * (v[n / 2 - 1] + v[n / 2]),
-        };
-        Some(Self {
-            min: v[0],
-            median,
-            max: v[n - 1],
-        })
-    }
 }
 
 /// One setting on one track, over its seeds.

@@ -34,13 +34,6 @@ fn mppi_json(args: &[&str]) -> serde_json::Value {
     serde_json::from_slice(&out.stdout).expect("one JSON object")
 }
 
-/// Asserts that `value` has every one of `keys`.
-fn assert_keys(value: &serde_json::Value, keys: &[&str]) {
-    for key in keys {
-        assert!(value.get(key).is_some(), "missing {key} in {value}");
-    }
-}
-
 fn temp_track(name: &str, text: &str) -> std::path::PathBuf {
     let dir = std::env::temp_dir().join(format!("mppi-cli-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
@@ -148,54 +141,63 @@ fn bad_numbers_and_rotors_too_weak_to_hover_are_refused() {
 }
 
 #[test]
-fn json_report_has_the_documented_fields() {
+fn the_json_report_states_what_the_lap_flew() {
     let report = mppi_json(&ONE_LAP_JSON);
-    assert_keys(
-        &report,
-        &[
-            "track",
-            "objective",
-            "solver",
-            "backend",
-            "adapter",
-            "seed",
-            "laps_completed",
-            "finished",
-            "crashed",
-            "crash_reason",
-            "gates_passed",
-            "gates_missed",
-            "flight_time_s",
-            "lap_times_s",
-            "waypoint_dist_mean_m",
-            "waypoint_dist_max_m",
-            "solve_ms_median",
-            "solve_ms_p99",
-            "sim_wall_s",
-        ],
-    );
+    let gates = Track::resolve("circle").unwrap().gates.len();
     assert_eq!(report["track"], "circle");
     assert_eq!(report["objective"], "gate");
+    assert_eq!(report["solver"], "mppi");
+    assert!(
+        ["cpu", "gpu"].contains(&report["backend"].as_str().unwrap()),
+        "{report}"
+    );
+    assert!(!report["adapter"].as_str().unwrap().is_empty(), "{report}");
+    assert_eq!(report["seed"], 1, "fly's default seed");
+    assert_eq!(report["laps"], 1);
     assert_eq!(report["laps_completed"], 1, "{report}");
+    assert_eq!(report["finished"], true);
+    assert_eq!(report["end"], "finished");
+    assert_eq!(report["crashed"], false);
+    assert!(report["crash_reason"].is_null(), "{report}");
+    assert!(report["error"].is_null(), "{report}");
+    assert_eq!(report["gates_passed"].as_u64(), Some(gates as u64));
+    assert_eq!(report["gates_missed"], 0);
+    // One lap: the flight time is the lap time, and the time of the last gate pass.
+    let flight = report["flight_time_s"].as_f64().unwrap();
+    let laps = report["lap_times_s"].as_array().unwrap();
+    assert_eq!(laps.len(), 1, "{report}");
+    assert_eq!(laps[0].as_f64(), Some(flight));
+    let passes = report["passes"].as_array().unwrap();
+    assert_eq!(passes.len(), gates);
+    let last = passes.last().unwrap()["time_s"].as_f64().unwrap();
+    assert!((last - flight).abs() < 1e-9, "{last} vs {flight}");
+    assert!(
+        (1.5..15.0).contains(&flight),
+        "a lap of the circle: {flight} s"
+    );
+    let (mean, max) = (
+        report["waypoint_dist_mean_m"].as_f64().unwrap(),
+        report["waypoint_dist_max_m"].as_f64().unwrap(),
+    );
+    assert!(0.0 <= mean && mean <= max && max < 1.0, "{report}");
+    let (median, p99) = (
+        report["solve_ms_median"].as_f64().unwrap(),
+        report["solve_ms_p99"].as_f64().unwrap(),
+    );
+    assert!(0.0 < median && median <= p99, "{report}");
+    assert!(report["sim_wall_s"].as_f64().unwrap() > 0.0, "{report}");
+    // The shipped reference is flown three laps; compared over the lap flown.
+    let ratio = report["time_ratio"].as_f64().unwrap();
+    let reference = report["reference_time_s"].as_f64().unwrap();
+    assert!((ratio - flight / reference).abs() < 1e-9, "{report}");
 }
 
 #[test]
 fn bench_solver_reports_iteration_times() {
     let r = mppi_json(&["bench-solver", "--samples", "256", "--iters", "5", "--json"]);
-    assert_keys(
-        &r,
-        &[
-            "backend",
-            "adapter",
-            "samples",
-            "horizon",
-            "iters",
-            "time_weight",
-            "ms_median",
-            "ms_p10",
-            "ms_p90",
-        ],
-    );
+    assert_eq!(r["backend"], "cpu", "bench-solver's default backend");
+    assert!(!r["adapter"].as_str().unwrap().is_empty(), "{r}");
+    assert_eq!(r["horizon"], 20, "the default horizon");
     assert_eq!(
         (r["samples"].as_u64(), r["iters"].as_u64()),
         (Some(256), Some(5))
@@ -508,12 +510,12 @@ fn mppi_tracks_and_contours_three_laps_of_every_track_close_to_the_reference() {
     for (_, objective, r, what) in reference_flights("mppi") {
         let ratio = r["time_ratio"].as_f64().unwrap();
         if objective == "tracking" {
-            // Issue 4's tracking target, at the reference's own pace.
+            // The tracking target (RMSE ≤ 0.15 m), at the reference's own pace.
             assert!(r["tracking_rmse_m"].as_f64().unwrap() <= 0.15, "{what}");
             assert!((ratio - 1.0).abs() <= 0.005, "{what}");
         } else {
             // Within 5 % of the reference time (seeds 1-5: 0.4-3.6 %), through the gates about
-            // as close as the reference (issue 4: 0.40 m).
+            // as close as the reference (the target: 0.40 m).
             assert!(ratio <= 1.05, "{what}");
             assert!(
                 r["waypoint_dist_mean_m"].as_f64().unwrap() <= 0.40,
@@ -775,5 +777,44 @@ fn sweep_refuses_bad_flags_before_flying() {
         let out = mppi(&argv);
         assert_bad_input(&out, &[needle]);
         assert!(out.stdout.is_empty(), "{args:?} flew");
+    }
+}
+
+#[test]
+fn flags_a_command_would_ignore_are_refused() {
+    // The OCP samples nothing: MPPI's flags are refused with the reason, not ignored.
+    for flag in [
+        &["--lambda", "2"][..],
+        &["--samples", "1024"],
+        &["--backend", "gpu"],
+    ] {
+        let out = mppi(&[&["fly", "--solver", "ocp", "--objective", "tracking"], flag].concat());
+        assert_bad_input(&out, &[flag[0], "--solver ocp"]);
+    }
+    // A sweep of an MPPI flag over OCP runs would fly one race many times.
+    let out = mppi(&[
+        "sweep",
+        "--vary",
+        "lambda=1,2",
+        "--tracks",
+        "circle",
+        "--seeds",
+        "1",
+        "--",
+        "--solver",
+        "ocp",
+        "--objective",
+        "tracking",
+    ]);
+    assert_bad_input(&out, &["--lambda", "--solver ocp"]);
+    // A prediction step long enough to skip the attitude dynamics is refused, saying why.
+    assert_bad_input(
+        &mppi(&["fly", "--dt", "1e9"]),
+        &["--dt", "at most 0.1", "attitude dynamics"],
+    );
+    // The screenshot's size and length mean nothing without a screenshot.
+    for flag in ["--frames", "--width", "--height"] {
+        let out = mppi(&["gui", flag, "100"]);
+        assert_bad_input(&out, &[flag, "--screenshot"]);
     }
 }

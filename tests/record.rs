@@ -177,7 +177,11 @@ fn the_windows_record_toggle_logs_one_pose_per_step_it_flies() {
     let mut sim = Simulation::new(&track, 1, &quad, &SimConfig::default());
     let path = temp("toggle.rrd");
     let sink = mppi_racing::record::Sink::File(path.clone());
-    let mut recording = LiveRecording::start(&sink, &track, &quad, &params, "cpu").unwrap();
+    let settings = mppi_racing::setup::RaceSettings {
+        mppi: params,
+        ..mppi_racing::setup::RaceSettings::default()
+    };
+    let mut recording = LiveRecording::start(&sink, &track, &settings, "cpu").unwrap();
     for _ in 0..50 {
         sim.control(&mut mppi);
         recording.log(&sim, &mut mppi);

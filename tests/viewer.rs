@@ -49,13 +49,14 @@ fn shoot(fan_stride: u32, name: &str) -> (u32, u32, Vec<u8>) {
         frames: 25,
         width: 480,
         height: 270,
-        fan_stride,
         params: MppiParams {
             samples: 2048,
             ..MppiParams::default()
         },
-        objective: mppi_racing::objective::ObjectiveKind::Gate,
-        setup: RaceSetup::shipped(&track),
+        setup: RaceSetup {
+            fan_stride,
+            ..RaceSetup::shipped(&track)
+        },
     };
     let report = screenshot(&track, &request, &path).unwrap();
     assert_eq!(report.frames, 25);
@@ -400,6 +401,16 @@ fn the_solver_menu_switches_to_the_ocp_and_refuses_the_gate_objective() {
     assert_eq!(harness.state().solver(), SolverKind::Ocp);
     assert_still_flying(&mut harness, 5, "on the OCP");
     assert!(harness.query_by_label_contains("QP solved").is_some());
+    // What the Record toggle writes down names the solver that flies (it said "mppi" once).
+    let settings = harness.state().settings();
+    assert_eq!(settings.solver, SolverKind::Ocp);
+    let track = Track::resolve("circle").unwrap();
+    let metadata = mppi_racing::setup::metadata_markdown("run", &track, 3, "cpu", &settings);
+    assert!(metadata.contains("| solver | ocp (cpu) |"), "{metadata}");
+    assert!(
+        metadata.contains("| objective | Contouring |"),
+        "{metadata}"
+    );
 }
 
 #[test]
@@ -538,6 +549,7 @@ fn the_given_rotors_and_reference_stay_through_objective_solver_and_reset() {
             ..mppi_racing::model::QuadParams::default()
         },
         reference: Some(std::sync::Arc::new(strong)),
+        ..RaceSetup::shipped(&track)
     };
     let mut harness = window_with(track, setup);
     harness.run_steps(3);
@@ -559,7 +571,6 @@ fn the_given_rotors_and_reference_stay_through_objective_solver_and_reset() {
 
 #[test]
 fn the_sampling_noise_follows_the_objective_in_the_menu() {
-    use mppi_racing::NoiseSigma;
     use mppi_racing::objective::ObjectiveKind;
     if !have_gpu() {
         return;
@@ -572,18 +583,18 @@ fn the_sampling_noise_follows_the_objective_in_the_menu() {
     };
     assert_eq!(
         sigma(&harness),
-        NoiseSigma::default_for(ObjectiveKind::Gate)
+        mppi_racing::setup::default_sigma(ObjectiveKind::Gate)
     );
     // Tracking samples narrowly around its reference's inputs; back on gate progress, widely.
     choose_in_menu(&mut harness, "objective", "tracking");
     assert_eq!(
         sigma(&harness),
-        NoiseSigma::default_for(ObjectiveKind::Tracking)
+        mppi_racing::setup::default_sigma(ObjectiveKind::Tracking)
     );
     assert_still_flying(&mut harness, 5, "tracking");
     choose_in_menu(&mut harness, "objective", "gate");
     assert_eq!(
         sigma(&harness),
-        NoiseSigma::default_for(ObjectiveKind::Gate)
+        mppi_racing::setup::default_sigma(ObjectiveKind::Gate)
     );
 }

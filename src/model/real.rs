@@ -180,6 +180,13 @@ impl LaneMask {
         )
     }
 
+    /// The lanes in both masks.
+    #[inline(always)]
+    #[must_use]
+    pub fn and(self, other: Self) -> Self {
+        Self(self.0 & other.0)
+    }
+
     /// One bit per lane, lane `l` in bit `l`.
     #[inline(always)]
     #[must_use]

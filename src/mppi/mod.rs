@@ -17,7 +17,7 @@ mod params;
 pub use cpu::CpuBackend;
 pub use gpu::{GpuBackend, SampledPaths};
 pub use noise::normals;
-pub use params::{MppiParams, NoiseSigma, ParamError};
+pub use params::{DT_RULE, MAX_DT_S, MppiParams, NoiseSigma, ParamError};
 
 use std::time::Instant;
 

@@ -3,7 +3,6 @@
 use serde::{Deserialize, Serialize};
 
 use crate::model::LANES;
-use crate::objective::ObjectiveKind;
 
 /// Standard deviations of the sampling noise, N/s, in the collective / roll / pitch / yaw basis.
 ///
@@ -41,28 +40,20 @@ impl NoiseSigma {
         }
     }
 
-    /// The noise (collective, differential) MPPI samples `kind` with unless told otherwise. The
-    /// reference-based objectives sample narrowly: their nominal starts from the reference's own
-    /// inputs (the objectives' feed-forward), and wide noise only takes them off those (seeds
-    /// 1–3, 3 laps: tracking RMSE 0.04–0.10 m at 0.5 / 0.25 N/s, 0.12–0.22 m at 2.5 / 0.5,
-    /// 0.22–0.83 m at 20 / 3; contouring 1.004–1.036 of the reference time at 1 / 0.5,
-    /// 1.025–1.081 at 20 / 3). Gate progress has no reference and finds its inputs by exploring
-    /// (20 / 3, the default).
-    #[must_use]
-    pub fn default_for(kind: ObjectiveKind) -> Self {
-        match kind {
-            ObjectiveKind::Gate => Self::default(),
-            ObjectiveKind::Tracking => Self::new(0.5, 0.25),
-            ObjectiveKind::Contouring => Self::new(1.0, 0.5),
-        }
-    }
-
     /// `[collective, roll, pitch, yaw]`.
     #[must_use]
     pub fn as_array(&self) -> [f32; 4] {
         [self.collective, self.roll, self.pitch, self.yaw]
     }
 }
+
+/// The longest prediction step Δt, s. One RK4 step of the rollouts is accurate only while it is
+/// short against the attitude dynamics: at the body rates of a race (10 rad/s) the drone turns by
+/// a radian in 0.1 s, and beyond that a rollout no longer predicts where the drone goes.
+pub const MAX_DT_S: f64 = 0.1;
+
+/// What [`MAX_DT_S`] asks of Δt, in words.
+pub const DT_RULE: &str = "must be a positive number of seconds, at most 0.1 (one RK4 step must resolve the attitude dynamics)";
 
 /// Parameters of the sampling optimiser.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -98,17 +89,6 @@ impl Default for MppiParams {
             seed: 1,
             noise_hold_steps: 1,
             iterations: 2,
-        }
-    }
-}
-
-impl MppiParams {
-    /// The defaults, with the sampling noise of `kind` ([`NoiseSigma::default_for`]).
-    #[must_use]
-    pub fn for_objective(kind: ObjectiveKind) -> Self {
-        Self {
-            sigma: NoiseSigma::default_for(kind),
-            ..Self::default()
         }
     }
 }
@@ -158,12 +138,8 @@ impl MppiParams {
                 "must be in 1..=64",
             );
         }
-        if !(self.dt_s.is_finite() && self.dt_s > 0.0) {
-            return err(
-                "dt",
-                self.dt_s.to_string(),
-                "must be a positive number of seconds",
-            );
+        if !(self.dt_s.is_finite() && self.dt_s > 0.0 && self.dt_s <= MAX_DT_S) {
+            return err("dt", self.dt_s.to_string(), DT_RULE);
         }
         if !(self.lambda.is_finite() && self.lambda > 0.0) {
             return err(

@@ -19,6 +19,7 @@
 use glam::DVec3;
 use serde::{Deserialize, Serialize};
 
+use super::point_mass::{Accel, GatePlan, time_to_state};
 use super::{LaneRollouts, Objective, PackedRollouts, Rollout, StepContext};
 use crate::model::{LANES, LaneMask, Lanes, Real, State, V, position_of};
 use crate::track::{
@@ -116,6 +117,17 @@ pub struct GateProgressParams {
     /// Speed along a gate's normal, through its centre, from which the time-to-go to the next
     /// gate is what a switch to it takes off (the time-to-go's share of the handover), m/s.
     pub time_handover_speed_m_s: f64,
+    /// Gates the **cost-to-go** looks ahead (0: off). With it on, the horizon's last state is
+    /// charged, per second, the least time a point mass needs from it through its target gate
+    /// and on through the gates after it, up to this many gates past the race's target
+    /// ([`super::point_mass`]): the race beyond the horizon, priced from the gates alone.
+    pub lookahead_gates: usize,
+    /// Cost per second of the cost-to-go.
+    pub cost_to_go_weight: f64,
+    /// The point mass's horizontal acceleration bound, per axis, m/s².
+    pub pm_accel_horizontal_m_s2: f64,
+    /// Its upward acceleration bound (the thrust's reserve over gravity), m/s².
+    pub pm_accel_up_m_s2: f64,
 }
 
 /// How many times [`GateProgress::reach`] tries, `0.0125 (j + 1)²` s for `j < TIME_STEPS` (up to
@@ -152,6 +164,10 @@ impl Default for GateProgressParams {
             time_accel_m_s2: 60.0,
             time_aim_m: 1.0,
             time_handover_speed_m_s: 10.0,
+            lookahead_gates: 0,
+            cost_to_go_weight: 100.0,
+            pm_accel_horizontal_m_s2: 20.0,
+            pm_accel_up_m_s2: 20.0,
         }
     }
 }
@@ -172,6 +188,8 @@ pub struct GateProgress {
     previous: Option<(f64, Vec<DVec3>)>,
     /// The previous nominal's positions at this iteration's step times (empty: no rule).
     previous_at_steps: Vec<DVec3>,
+    /// The point mass's racing line through the gates, for the cost-to-go (none: off).
+    plan: Option<GatePlan>,
 }
 
 impl GateProgress {
@@ -187,7 +205,20 @@ impl GateProgress {
             last_position: None,
             previous: None,
             previous_at_steps: Vec::new(),
+            plan: None,
         };
+        if objective.params.lookahead_gates > 0 {
+            let frames = &objective.frames;
+            objective.plan = Some(GatePlan::new(
+                frames.iter().map(|f| f.center.to_array()).collect(),
+                &frames
+                    .iter()
+                    .map(|f| f.normal.to_array())
+                    .collect::<Vec<_>>(),
+                8.0,
+                objective.accel(),
+            ));
+        }
         objective.handovers = (0..objective.frames.len())
             .map(|i| objective.handover(i))
             .collect();
@@ -223,6 +254,34 @@ impl GateProgress {
         let through = splat_point(frame.normal * self.params.time_handover_speed_m_s);
         let time = f64::from(self.time_to_go(next, &centre, &through).lane(0));
         progress - self.params.time_weight * time
+    }
+
+    /// The point mass's acceleration bounds for the cost-to-go.
+    fn accel(&self) -> Accel {
+        Accel {
+            horizontal: self.params.pm_accel_horizontal_m_s2,
+            up: self.params.pm_accel_up_m_s2,
+            down: crate::model::GRAVITY,
+        }
+    }
+
+    /// The cost-to-go of lanes at `p` moving at `v` whose target is gate `ahead` past the race's:
+    /// the point mass's time to that gate at its planned velocity, then on to the gate
+    /// `lookahead_gates` past the race's target, weighted.
+    #[inline(always)]
+    fn cost_to_go(&self, plan: &GatePlan, ahead: usize, p: &LanePoint, v: &LanePoint) -> Lanes {
+        let n = self.frames.len();
+        let gate = (self.passed + ahead) % n;
+        let splat = |x: [f64; 3]| x.map(|c| Lanes::splat(c as f32));
+        let to_gate = time_to_state(
+            p,
+            v,
+            &splat(plan.positions[gate]),
+            &splat(plan.velocities[gate]),
+            plan.accel,
+        );
+        let tail = plan.tail_s(gate, self.params.lookahead_gates.saturating_sub(ahead));
+        Lanes::splat(self.params.cost_to_go_weight as f32) * (to_gate + Lanes::splat(tail as f32))
     }
 
     /// Whether the time-to-go term is on (a positive weight and acceleration).
@@ -503,6 +562,27 @@ impl GateProgress {
             }
             cost = cost + (potential_b - potential_a) + near_a;
             (a, sa, potential_a) = (b, sb, potential_b);
+        }
+        if let Some(plan) = &self.plan {
+            let last = &states[states.len() - 1];
+            let v = [last[V], last[V + 1], last[V + 2]];
+            // Per lane's own target: `per_target` gives the frame, the plan wants its index.
+            let lo = ahead.iter().copied().min().unwrap_or(0);
+            let hi = ahead.iter().copied().max().unwrap_or(0);
+            let mut ctg = self.cost_to_go(plan, lo, &a, &v);
+            for j in lo + 1..=hi {
+                let bits = (0..LANES)
+                    .filter(|&l| ahead[l] == j)
+                    .fold(0, |b, l| b | 1 << l);
+                if bits != 0 {
+                    ctg = Lanes::select(
+                        LaneMask::from_bits(bits),
+                        self.cost_to_go(plan, j, &a, &v),
+                        ctg,
+                    );
+                }
+            }
+            cost = cost + ctg;
         }
         if self.times_to_go() {
             let last = &states[states.len() - 1];

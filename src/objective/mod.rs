@@ -7,6 +7,7 @@
 mod contouring;
 mod feasibility;
 mod gate_progress;
+pub mod point_mass;
 mod tracking;
 
 pub use feasibility::{Feasibility, FeasibilityParams};
@@ -55,6 +56,22 @@ impl ObjectiveKind {
     #[must_use]
     pub fn needs_reference(self) -> bool {
         self != Self::Gate
+    }
+
+    /// The sampling noise σ (collective, differential; N/s) MPPI explores this objective with
+    /// unless told otherwise: each objective declares its own, so the optimiser never asks which
+    /// one runs. The reference-based objectives sample narrowly: their nominal starts from the
+    /// reference's own inputs (the objectives' feed-forward), and wide noise only takes them off
+    /// those (seeds 1–3, 3 laps: tracking RMSE 0.04–0.10 m at 0.5 / 0.25 N/s, 0.12–0.22 m at
+    /// 2.5 / 0.5, 0.22–0.83 m at 20 / 3; contouring 1.004–1.036 of the reference time at 1 / 0.5,
+    /// 1.025–1.081 at 20 / 3). Gate progress has no reference and finds its inputs by exploring.
+    #[must_use]
+    pub fn noise_sigma_n_per_s(self) -> [f32; 2] {
+        match self {
+            Self::Gate => [20.0, 3.0],
+            Self::Tracking => [0.5, 0.25],
+            Self::Contouring => [1.0, 0.5],
+        }
     }
 }
 

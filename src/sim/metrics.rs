@@ -8,6 +8,7 @@ use super::{GatePass, Referee, speed, total_thrust};
 use crate::controller::{Controller, Diagnostics};
 use crate::model::{Q, STATE_DIM, State, W, position_of};
 use crate::reference::Trajectory;
+use crate::stats;
 use crate::track::Track;
 use glam::DVec3;
 
@@ -218,10 +219,7 @@ impl RunReport {
         let closest: Vec<f64> = passes.iter().map(|p| p.closest_m).collect();
         let finished = referee.finished();
         let crash = referee.crash();
-        let mut solve_ms = series.solve_ms.clone();
-        solve_ms.sort_by(f64::total_cmp);
-        let mut iterations: Vec<f64> = steps.iterations.iter().map(|&i| i as f64).collect();
-        iterations.sort_by(f64::total_cmp);
+        let iterations = steps.iterations.iter().map(|&i| i as f64);
         Self {
             track: track.name.clone(),
             objective: controller.objective().to_owned(),
@@ -250,14 +248,13 @@ impl RunReport {
                 None
             },
             lap_times_s,
-            waypoint_dist_mean_m: (!closest.is_empty())
-                .then(|| closest.iter().sum::<f64>() / closest.len() as f64),
+            waypoint_dist_mean_m: stats::mean(closest.iter().copied()),
             waypoint_dist_max_m: closest.iter().copied().reduce(f64::max),
-            solve_ms_median: percentile(&solve_ms, 0.5),
-            solve_ms_p99: percentile(&solve_ms, 0.99),
+            solve_ms_median: stats::median(series.solve_ms.iter().copied()).unwrap_or(0.0),
+            solve_ms_p99: stats::percentile(series.solve_ms.iter().copied(), 0.99).unwrap_or(0.0),
             solver_status: steps.statuses.clone(),
             solver_iterations_median: (!steps.statuses.is_empty())
-                .then(|| percentile(&iterations, 0.5)),
+                .then(|| stats::median(iterations).unwrap_or(0.0)),
             sim_wall_s,
             max_speed_m_s: series.speed_m_s.iter().copied().fold(0.0, f64::max),
             reference_time_s: None,
@@ -387,16 +384,6 @@ fn leg_losses(run: &[f64], reference: &[f64]) -> Vec<f64> {
         .zip(legs(reference))
         .map(|(flown, planned)| flown - planned)
         .collect()
-}
-
-/// The `q`-quantile (0..=1) of sorted `values` by nearest rank; 0 for an empty slice.
-#[must_use]
-pub fn percentile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return 0.0;
-    }
-    let rank = (q * sorted.len() as f64).ceil() as usize;
-    sorted[rank.clamp(1, sorted.len()) - 1]
 }
 
 #[cfg(test)]

@@ -4,7 +4,7 @@
 mod metrics;
 mod referee;
 
-pub use metrics::{RunReport, Series, StepLog, percentile};
+pub use metrics::{RunReport, Series, StepLog};
 pub use referee::{CrashReason, Event, GatePass, Referee};
 
 use std::ops::ControlFlow;

@@ -20,12 +20,24 @@ use crate::fsutil;
 /// Width of a gate's solid frame around its opening when a file does not say, m.
 pub const DEFAULT_BORDER_M: f64 = 0.2;
 
-/// The tracks shipped in `tracks/` and embedded in the binary: (name, RON text).
-pub const BUILTIN: [(&str, &str); 3] = [
+/// The tracks shipped in `tracks/` and embedded in the binary: (name, RON text). The paper's
+/// three come first; the rest are the evaluation set ([`EVALUATION`]).
+pub const BUILTIN: [(&str, &str); 7] = [
     ("circle", include_str!("../../tracks/circle.ron")),
     ("figure8", include_str!("../../tracks/figure8.ron")),
     ("split_s", include_str!("../../tracks/split_s.ron")),
+    ("hairpin", include_str!("../../tracks/hairpin.ron")),
+    ("oval", include_str!("../../tracks/oval.ron")),
+    ("dive", include_str!("../../tracks/dive.ron")),
+    ("slalom", include_str!("../../tracks/slalom.ron")),
 ];
+
+/// The paper's tracks, on which the controllers' defaults are tuned.
+pub const TUNING: [&str; 3] = ["circle", "figure8", "split_s"];
+
+/// The evaluation set: tracks no default was ever tuned on, flown to check that what was tuned
+/// on [`TUNING`] holds elsewhere.
+pub const EVALUATION: [&str; 4] = ["hairpin", "oval", "dive", "slalom"];
 
 /// A race track: an ordered loop of gates flown `laps` times from `start`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -328,7 +340,15 @@ mod tests {
 
     #[test]
     fn builtin_tracks_load_with_their_gate_counts() {
-        let counts = [("circle", 6), ("figure8", 6), ("split_s", 7)];
+        let counts = [
+            ("circle", 6),
+            ("figure8", 6),
+            ("split_s", 7),
+            ("hairpin", 6),
+            ("oval", 8),
+            ("dive", 8),
+            ("slalom", 8),
+        ];
         for (name, n) in counts {
             let t = Track::resolve(name).unwrap();
             assert_eq!(t.gates.len(), n, "{name}");

@@ -11,14 +11,15 @@ use std::sync::Arc;
 
 use glam::DVec3;
 
-use crate::controller::{Controller, Diagnostics};
+use crate::controller::{Controller, Diagnostics, SolverKind};
 use crate::gpu::{GpuContext, GpuError};
 use crate::model::{QuadParams, State, position_of};
-use crate::mppi::{GpuBackend, Mppi, MppiParams, SampledPaths};
-use crate::objective::{self, Objective, ObjectiveKind, ObjectiveParams};
+use crate::mppi::MppiParams;
+use crate::objective::ObjectiveKind;
 use crate::record::{self, RecordError, Recorder, Sink};
 use crate::reference::Trajectory;
 use crate::render::{Camera, Offscreen, SceneLines, SceneRenderer, write_png};
+use crate::setup::{self, Device, RaceSettings, SetupError};
 use crate::sim::{self, RunReport, SimConfig, Simulation, StepView};
 use crate::track::{GateFrame, Track};
 
@@ -85,34 +86,25 @@ pub struct LiveRecording {
 }
 
 impl LiveRecording {
-    /// Opens `sink` and logs the scene and the run's parameters.
+    /// Opens `sink` and logs the scene and `settings`, what flies `track` on `backend`.
     ///
     /// # Errors
     /// The sink cannot be opened (unwritable file, unreachable viewer).
     pub fn start(
         sink: &Sink,
         track: &Track,
-        quad: &QuadParams,
-        params: &MppiParams,
+        settings: &RaceSettings,
         backend: &str,
     ) -> Result<Self, RecordError> {
         let mut recorder = Recorder::open(sink, record::DEFAULT_BEST_SAMPLES)?;
-        let metadata = format!(
-            "# mppi-racing run (interactive)\n\n| parameter | value |\n|---|---|\n\
-             | track | {} |\n| solver | mppi ({backend}) |\n| seed | {} |\n| samples M | {} |\n\
-             | horizon K | {} |\n| Δt | {} s |\n| λ | {} |\n| σ collective, roll, pitch, yaw | {:?} N/s |\n\
-             | thrust limit | {} N |\n| thrust-rate limit | {} N/s |\n",
-            track.name,
-            params.seed,
-            params.samples,
-            params.horizon,
-            params.dt_s,
-            params.lambda,
-            params.sigma.as_array(),
-            quad.thrust_max_n,
-            quad.thrust_rate_max_n_per_s
+        let metadata = setup::metadata_markdown(
+            "mppi-racing run (interactive)",
+            track,
+            track.laps,
+            backend,
+            settings,
         );
-        recorder.log_setup(track, quad, &metadata);
+        recorder.log_setup(track, &settings.quad, &metadata);
         Ok(Self { recorder })
     }
 
@@ -136,8 +128,9 @@ impl LiveRecording {
     }
 }
 
-/// The quadrotor a viewer race flies and the reference its tracking and contouring follow
-/// (`gui --thrust-max`, `--thrust-rate-max`, `--reference`).
+/// The quadrotor a viewer race flies, the reference its tracking and contouring follow, the
+/// objective it starts with and how densely it draws the fan (`gui --thrust-max`,
+/// `--thrust-rate-max`, `--reference`, `--objective`, `--fan-stride`).
 #[derive(Clone, Debug)]
 pub struct RaceSetup {
     /// The quadrotor, for the plant and the controllers.
@@ -145,6 +138,10 @@ pub struct RaceSetup {
     /// The time-optimal reference (the one given with `--reference`, else the track's shipped
     /// one), if there is one that flies the track.
     pub reference: Option<Arc<Trajectory>>,
+    /// The objective flown from the start (a reference-based one follows `reference`).
+    pub objective: ObjectiveKind,
+    /// Every `fan_stride`-th sampled trajectory is drawn (1: all M).
+    pub fan_stride: u32,
 }
 
 impl RaceSetup {
@@ -154,6 +151,8 @@ impl RaceSetup {
         Self {
             quad: QuadParams::default(),
             reference: Trajectory::builtin(&track.name).map(Arc::new),
+            objective: ObjectiveKind::Gate,
+            fan_stride: 4,
         }
     }
 }
@@ -167,13 +166,9 @@ pub struct ScreenshotRequest {
     pub width: u32,
     /// Image height, pixels.
     pub height: u32,
-    /// Every `fan_stride`-th sampled trajectory is drawn (1: all M).
-    pub fan_stride: u32,
     /// The optimiser's parameters.
     pub params: MppiParams,
-    /// The objective flown (a reference-based one follows `setup`'s reference).
-    pub objective: ObjectiveKind,
-    /// The quadrotor and the reference.
+    /// The quadrotor, the reference, the objective flown and the fan's stride.
     pub setup: RaceSetup,
 }
 
@@ -201,18 +196,20 @@ pub fn screenshot(
     path: &Path,
 ) -> Result<ScreenshotReport, ViewerError> {
     let ctx = GpuContext::new()?;
-    let RaceSetup { quad, reference } = request.setup.clone();
-    let frames = track.frames();
-    let reference_points = reference_path(reference.as_deref(), request.objective);
-    let objective = objective::build(
-        request.objective,
-        &ObjectiveParams::default(),
-        track.frames(),
+    let RaceSetup {
+        quad,
         reference,
-        0,
-    )
-    .map_err(ViewerError::Input)?;
-    let mut mppi = gpu_controller(&ctx, track, &quad, request.params.clone(), objective)?;
+        objective,
+        fan_stride,
+    } = request.setup.clone();
+    let frames = track.frames();
+    let reference_points = reference_path(reference.as_deref(), objective);
+    let settings = RaceSettings {
+        mppi: request.params.clone(),
+        quad: quad.clone(),
+        ..RaceSettings::for_objective(SolverKind::Mppi, objective)
+    };
+    let mut mppi = setup::controller(&settings, track, reference, Device::Shared(&ctx), 0)?;
     let mut renderer = SceneRenderer::new(Arc::clone(&ctx), crate::render::OFFSCREEN_FORMAT)?;
     let target = Offscreen::new(&ctx, request.width, request.height);
     let camera = Camera::framing(track);
@@ -225,7 +222,7 @@ pub fn screenshot(
         track,
         track.laps,
         &quad,
-        &mut mppi,
+        &mut *mppi,
         &SimConfig::default(),
         &mut |_| {},
         &mut |view| {
@@ -238,27 +235,14 @@ pub fn screenshot(
                 &trail,
                 &reference_points,
             );
-            let fan = view.controller.fan().map(|f| (f, request.fan_stride));
-            let mut encoder = ctx
-                .device
-                .create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                    label: Some("frame"),
-                });
-            renderer.draw(
-                &mut encoder,
-                target.view(),
-                target.size(),
-                &camera,
-                &lines,
-                fan,
-            );
+            let fan = view.controller.fan().map(|f| (f, fan_stride));
             let done = trail.points.len() >= request.frames;
-            let submitted = if done {
-                target.read(&ctx, encoder).map(|p| pixels = Some(p))
-            } else {
-                ctx.queue.submit([encoder.finish()]);
-                Ok(())
-            };
+            let submitted = draw_frame(&ctx, &mut renderer, &target, &camera, &lines, fan, done)
+                .map(|read| {
+                    if read.is_some() {
+                        pixels = read;
+                    }
+                });
             frame_ms.push(last_step.elapsed().as_secs_f64() * 1e3);
             last_step = std::time::Instant::now();
             if let Err(e) = submitted {
@@ -286,16 +270,43 @@ pub fn screenshot(
         path: path.display().to_string(),
         source,
     })?;
-    frame_ms.sort_by(f64::total_cmp);
     Ok(ScreenshotReport {
         adapter: ctx.adapter_name(),
         frames: trail.points.len(),
-        fan_paths: request
-            .params
-            .samples
-            .div_ceil(request.fan_stride.max(1) as usize) as u32,
-        frame_ms_median: sim::percentile(&frame_ms, 0.5),
+        fan_paths: request.params.samples.div_ceil(fan_stride.max(1) as usize) as u32,
+        frame_ms_median: crate::stats::median(frame_ms).unwrap_or(0.0),
     })
+}
+
+/// Draws one frame of `lines` and the `fan` seen by `camera` into `target` and submits it;
+/// returns its pixels when `read` (the last frame).
+fn draw_frame(
+    ctx: &GpuContext,
+    renderer: &mut SceneRenderer,
+    target: &Offscreen,
+    camera: &Camera,
+    lines: &SceneLines,
+    fan: Option<(crate::render::FanSource<'_>, u32)>,
+    read: bool,
+) -> Result<Option<Vec<u8>>, GpuError> {
+    let mut encoder = ctx
+        .device
+        .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+            label: Some("frame"),
+        });
+    renderer.draw(
+        &mut encoder,
+        target.view(),
+        target.size(),
+        camera,
+        lines,
+        fan,
+    );
+    if read {
+        return target.read(ctx, encoder).map(Some);
+    }
+    ctx.queue.submit([encoder.finish()]);
+    Ok(None)
 }
 
 /// Why the viewer (window or screenshot) could not run.
@@ -325,25 +336,11 @@ pub enum ViewerError {
     Window(String),
 }
 
-/// MPPI with the gate objective on `ctx`'s GPU: what the viewer flies.
-///
-/// # Errors
-/// The parameters are out of range or the kernels fail to build.
-pub fn gpu_controller(
-    ctx: &Arc<GpuContext>,
-    track: &Track,
-    quad: &QuadParams,
-    params: MppiParams,
-    objective: Box<dyn Objective>,
-) -> Result<Mppi, ViewerError> {
-    let backend = GpuBackend::new(
-        Arc::clone(ctx),
-        quad,
-        &params,
-        &*objective,
-        SampledPaths::Drawn,
-    )?;
-    Ok(Mppi::for_track(track, quad, params, objective)
-        .map_err(|e| ViewerError::Input(e.to_string()))?
-        .on_backend(Box::new(backend), false))
+impl From<SetupError> for ViewerError {
+    fn from(e: SetupError) -> Self {
+        match e {
+            SetupError::Input(m) => Self::Input(m),
+            SetupError::Gpu(e) => Self::Gpu(e),
+        }
+    }
 }

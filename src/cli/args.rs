@@ -1,0 +1,137 @@
+//! The argument groups several commands share, declared once and flattened into each
+//! (`#[command(flatten)]`), and the value parsers that give every bounded flag its rule.
+
+use std::path::Path;
+
+use clap::{Args, ValueEnum};
+
+use super::CliError;
+use crate::fsutil;
+use crate::model::QuadParams;
+use crate::mppi::{BackendChoice, DT_RULE, MAX_DT_S};
+
+/// `--track`, of `fly`, `plan` and `gui`.
+#[derive(Args, Debug, Clone)]
+pub(super) struct TrackArg {
+    /// Track: a built-in name (`circle`, `figure8`, `split_s`), `tracks/<name>.ron`, or a path.
+    #[arg(long, default_value = "split_s")]
+    pub track: String,
+}
+
+/// The rotors' limits, of `fly`, `plan` and `gui`.
+#[derive(Args, Debug, Clone)]
+pub(super) struct RotorArgs {
+    /// Highest rotor thrust, N (plan a reference on the limits the controller flies with).
+    #[arg(long, default_value_t = QuadParams::default().thrust_max_n, value_parser = positive_f64, allow_negative_numbers = true)]
+    pub thrust_max: f64,
+    /// Largest rotor-thrust rate, N/s.
+    #[arg(long, default_value_t = QuadParams::default().thrust_rate_max_n_per_s, value_parser = positive_f64, allow_negative_numbers = true)]
+    pub thrust_rate_max: f64,
+}
+
+impl RotorArgs {
+    /// The quadrotor with these rotors, refused when they cannot lift it.
+    pub fn quad(&self) -> Result<QuadParams, CliError> {
+        let quad = QuadParams {
+            thrust_max_n: self.thrust_max,
+            thrust_rate_max_n_per_s: self.thrust_rate_max,
+            ..QuadParams::default()
+        };
+        quad.check_lift()
+            .map_err(|e| CliError::BadInput(format!("--thrust-max: {e}")))?;
+        Ok(quad)
+    }
+}
+
+/// `--samples`, of `fly`, `gui` and `bench-solver`.
+#[derive(Args, Debug, Clone)]
+pub(super) struct SamplesArg {
+    /// Number of samples M.
+    #[arg(long, default_value_t = 8192, value_parser = positive_usize, allow_negative_numbers = true)]
+    pub samples: usize,
+}
+
+/// The tracks and seeds a batch (`bench`, `sweep`) flies.
+#[derive(Args, Debug, Clone)]
+pub(super) struct BatchAxes {
+    /// Tracks to fly, comma-separated (built-in names, `tracks/<name>.ron`, or paths).
+    #[arg(long, value_delimiter = ',', default_value = "circle,figure8,split_s")]
+    pub tracks: Vec<String>,
+    /// Seeds, comma-separated: each run flies once per seed (the OCP samples nothing, so a bench
+    /// flies it once, with the first seed).
+    #[arg(long, value_delimiter = ',', default_value = "1,2,3")]
+    pub seeds: Vec<u64>,
+}
+
+/// Refuses an output file `path` (given with `flag`) that could not be created, before the work
+/// that would write it.
+pub(super) fn check_output(flag: &str, path: &Path) -> Result<(), CliError> {
+    fsutil::check_creatable(path)
+        .map_err(|reason| CliError::BadInput(format!("{flag} {}: {reason}", path.display())))
+}
+
+/// `backend` as the value of `fly --backend` (the name clap parses it from).
+pub(super) fn backend_flag(backend: BackendChoice) -> String {
+    backend
+        .to_possible_value()
+        .map(|v| v.get_name().to_owned())
+        .unwrap_or_default()
+}
+
+/// The processor's name from `/proc/cpuinfo`, or `cpu` where there is none.
+pub(super) fn cpu_name() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|info| {
+            info.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split_once(':'))
+                .map(|(_, name)| name.trim().to_owned())
+        })
+        .unwrap_or_else(|| "cpu".to_owned())
+}
+
+pub(super) fn positive_usize(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(v) if v > 0 => Ok(v),
+        Ok(_) => Err("must be at least 1".into()),
+        Err(_) => Err(format!("must be a whole number of at least 1, got {s}")),
+    }
+}
+
+fn parse_f64(s: &str, ok: impl Fn(f64) -> bool, what: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .parse()
+        .map_err(|e: std::num::ParseFloatError| e.to_string())?;
+    if v.is_finite() && ok(v) {
+        Ok(v)
+    } else {
+        Err(format!("must be {what}, got {s}"))
+    }
+}
+
+pub(super) fn positive_f64(s: &str) -> Result<f64, String> {
+    parse_f64(s, |v| v > 0.0, "a positive number")
+}
+
+pub(super) fn fraction(s: &str) -> Result<f64, String> {
+    parse_f64(s, |v| v > 0.0 && v <= 1.0, "a number in (0, 1]")
+}
+
+pub(super) fn non_negative_f64(s: &str) -> Result<f64, String> {
+    parse_f64(s, |v| v >= 0.0, "a number ≥ 0")
+}
+
+pub(super) fn non_negative_f32(s: &str) -> Result<f32, String> {
+    non_negative_f64(s).map(|v| v as f32)
+}
+
+/// A prediction step Δt, s: positive and at most [`MAX_DT_S`].
+pub(super) fn prediction_step(s: &str) -> Result<f64, String> {
+    let v = positive_f64(s).map_err(|_| format!("{DT_RULE}, got {s}"))?;
+    if v <= MAX_DT_S {
+        Ok(v)
+    } else {
+        Err(format!("{DT_RULE}, got {s}"))
+    }
+}

@@ -1,0 +1,291 @@
+//! The cost-to-go of gate progress: the least time a point mass needs to fly from a state through
+//! the next gates, computed online from the gates alone (no reference).
+//!
+//! The model is the one of Teissing, Novosad, Pěnička and Saska, "Real-time planning of
+//! minimum-time trajectories for agile UAV flight" (RA-L 2024), written anew from the paper: each
+//! axis is a double integrator whose acceleration is bounded (the vertical one by what the thrust
+//! gives above gravity, and gravity below), and a segment between two states takes the longest of
+//! the three axes' bang-bang times. The velocities at which the gates are crossed are chosen to
+//! minimise the time of a lap ([`GatePlan::optimise`]), and the time from a gate on through the
+//! gates after it is a table ([`GatePlan::tail_s`]); a rollout's last state is charged only the
+//! closed-form time to its target gate at that gate's velocity ([`time_to_state`]) plus the
+//! table's tail.
+
+use crate::model::{Lanes, Real};
+
+/// Acceleration bounds of the point mass, m/s².
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Accel {
+    /// Along each horizontal axis, either way.
+    pub horizontal: f64,
+    /// Upward (the thrust's reserve above gravity).
+    pub up: f64,
+    /// Downward (gravity, less the least thrust).
+    pub down: f64,
+}
+
+/// A vector of one lane-block of points: x, y, z.
+pub type LaneVec = [Lanes; 3];
+
+/// The least time in which a double integrator `d` short of its target and moving at `v0`
+/// reaches it moving at `v1`, with its acceleration in `[-down, up]`: bang-bang, accelerating
+/// one way and then the other through a peak (or lowest) speed `vm`. Both orders are tried, and
+/// for each the root `vm` that keeps both phases of non-negative length (within rounding); the
+/// quicker valid one is taken.
+#[inline(always)]
+#[must_use]
+pub fn axis_time(d: Lanes, v0: Lanes, v1: Lanes, up: Lanes, down: Lanes) -> Lanes {
+    let (zero, half) = (Lanes::splat(0.0), Lanes::splat(0.5));
+    let inf = Lanes::splat(f32::MAX);
+    let (v0s, v1s) = (v0 * v0, v1 * v1);
+    let tol = Lanes::splat(1e-3) * (Lanes::splat(1.0) + v0.abs() + v1.abs());
+    let k = half / up + half / down;
+    // Up first, then down: d = (vm² − v0²) / 2up + (vm² − v1²) / 2down with vm ≥ v0, v1; the
+    // time grows with vm, so the smaller root if it is valid.
+    let r = (d + half * v0s / up + half * v1s / down) / k;
+    let s = r.max(zero).sqrt();
+    let floor = v0.max(v1) - tol;
+    let vm = Lanes::select(floor.le(-s), -s, s);
+    let t_up = (vm - v0).max(zero) / up + (vm - v1).max(zero) / down;
+    let t_up = Lanes::select(zero.le(r).and(floor.le(vm)), t_up, inf);
+    // Down first, then up: vm ≤ v0, v1; the time falls with vm, so the larger root if valid.
+    let r = (-d + half * v0s / down + half * v1s / up) / k;
+    let s = r.max(zero).sqrt();
+    let ceiling = v0.min(v1) + tol;
+    let vm = Lanes::select(s.le(ceiling), s, -s);
+    let t_down = (v0 - vm).max(zero) / down + (v1 - vm).max(zero) / up;
+    let t_down = Lanes::select(zero.le(r).and(vm.le(ceiling)), t_down, inf);
+    t_up.min(t_down)
+}
+
+/// The point mass's time from `p0` at `v0` to `p1` at `v1`: the slowest axis's.
+#[inline(always)]
+#[must_use]
+pub fn time_to_state(p0: &LaneVec, v0: &LaneVec, p1: &LaneVec, v1: &LaneVec, a: Accel) -> Lanes {
+    let h = Lanes::splat(a.horizontal as f32);
+    let t = |i: usize, up: Lanes, down: Lanes| axis_time(p1[i] - p0[i], v0[i], v1[i], up, down);
+    t(0, h, h)
+        .max(t(1, h, h))
+        .max(t(2, Lanes::splat(a.up as f32), Lanes::splat(a.down as f32)))
+}
+
+/// The same for one state, in `f64` at the caller (computed in lanes: one code for both).
+#[must_use]
+pub fn time_between(p0: [f64; 3], v0: [f64; 3], p1: [f64; 3], v1: [f64; 3], a: Accel) -> f64 {
+    let splat = |v: [f64; 3]| v.map(|x| Lanes::splat(x as f32));
+    f64::from(time_to_state(&splat(p0), &splat(v0), &splat(p1), &splat(v1), a).lane(0))
+}
+
+/// The velocities at which a lap's gates are crossed and the time from each gate to the next:
+/// the point mass's racing line through the gates.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GatePlan {
+    /// Gate centres.
+    pub positions: Vec<[f64; 3]>,
+    /// The velocity through each gate.
+    pub velocities: Vec<[f64; 3]>,
+    /// The time from gate `i` (at its velocity) to gate `i + 1` (at its), s.
+    pub segment_s: Vec<f64>,
+    /// The bounds it was planned with.
+    pub accel: Accel,
+}
+
+impl GatePlan {
+    /// The racing line through the gates at `positions` (in race order, a closed lap) with unit
+    /// normals `normals` (the direction of flight through each): every gate crossed along its
+    /// normal at `speed_guess` to start, then the velocities refined ([`GatePlan::optimise`]).
+    #[must_use]
+    pub fn new(
+        positions: Vec<[f64; 3]>,
+        normals: &[[f64; 3]],
+        speed_guess: f64,
+        accel: Accel,
+    ) -> Self {
+        let velocities = normals.iter().map(|n| n.map(|c| c * speed_guess)).collect();
+        let mut plan = Self {
+            segment_s: vec![0.0; positions.len()],
+            positions,
+            velocities,
+            accel,
+        };
+        plan.optimise(400);
+        plan
+    }
+
+    /// The time of gate `i`'s segment with gate `i`'s velocity `vi` and the next gate's `vj`.
+    fn segment(&self, i: usize, vi: [f64; 3], vj: [f64; 3]) -> f64 {
+        let j = (i + 1) % self.positions.len();
+        time_between(self.positions[i], vi, self.positions[j], vj, self.accel)
+    }
+
+    /// Recomputes every segment's time.
+    fn update_segments(&mut self) {
+        let n = self.positions.len();
+        self.segment_s = (0..n)
+            .map(|i| self.segment(i, self.velocities[i], self.velocities[(i + 1) % n]))
+            .collect();
+    }
+
+    /// The lap's time.
+    #[must_use]
+    pub fn lap_s(&self) -> f64 {
+        self.segment_s.iter().sum()
+    }
+
+    /// Refines the gate velocities to shorten the lap: `rounds` sweeps of a pattern search over
+    /// each gate's velocity components (the two segments meeting at a gate are all its velocity
+    /// changes), each step halved when no move helps. The lap time is a max of per-axis
+    /// bang-bang times: piecewise smooth, with kinks a gradient would stall on.
+    pub fn optimise(&mut self, rounds: usize) {
+        let n = self.positions.len();
+        let mut step = vec![[4.0f64; 3]; n];
+        self.update_segments();
+        for _ in 0..rounds {
+            let mut moved = false;
+            for i in 0..n {
+                let before = (i + n - 1) % n;
+                for axis in 0..3 {
+                    let around = |v: [f64; 3]| {
+                        self.segment(before, self.velocities[before], v)
+                            + self.segment(i, v, self.velocities[(i + 1) % n])
+                    };
+                    let now = around(self.velocities[i]);
+                    let mut best: Option<(f64, [f64; 3])> = None;
+                    for sign in [-1.0, 1.0] {
+                        let mut v = self.velocities[i];
+                        v[axis] += sign * step[i][axis];
+                        let t = around(v);
+                        if t < best.map_or(now, |b| b.0) - 1e-9 {
+                            best = Some((t, v));
+                        }
+                    }
+                    match best {
+                        Some((_, v)) => {
+                            self.velocities[i] = v;
+                            moved = true;
+                        }
+                        None => step[i][axis] *= 0.5,
+                    }
+                }
+            }
+            if !moved && step.iter().flatten().all(|&s| s < 1e-3) {
+                break;
+            }
+        }
+        self.update_segments();
+    }
+
+    /// The time from gate `from` (at its velocity) on through `count` more segments, s.
+    #[must_use]
+    pub fn tail_s(&self, from: usize, count: usize) -> f64 {
+        let n = self.positions.len();
+        (0..count).map(|k| self.segment_s[(from + k) % n]).sum()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const A: Accel = Accel {
+        horizontal: 20.0,
+        up: 20.0,
+        down: 9.81,
+    };
+
+    fn t(p0: [f64; 3], v0: [f64; 3], p1: [f64; 3], v1: [f64; 3]) -> f64 {
+        time_between(p0, v0, p1, v1, A)
+    }
+
+    #[test]
+    fn an_axis_from_rest_to_rest_accelerates_half_way_and_brakes_the_rest() {
+        // 10 m at 20 m/s², rest to rest: 2 √(d/a).
+        let got = t([0.0; 3], [0.0; 3], [10.0, 0.0, 0.0], [0.0; 3]);
+        assert!((got - 2.0 * (10.0f64 / 20.0).sqrt()).abs() < 1e-4, "{got}");
+        // Backwards the same.
+        let back = t([10.0, 0.0, 0.0], [0.0; 3], [0.0; 3], [0.0; 3]);
+        assert!((back - got).abs() < 1e-4, "{back}");
+    }
+
+    #[test]
+    fn arriving_at_the_speed_of_a_flat_out_run_takes_the_run_s_time() {
+        // From rest, 10 m flat out at 20 m/s²: √(2d/a) = 1 s, arriving at 20 m/s.
+        let got = t([0.0; 3], [0.0; 3], [10.0, 0.0, 0.0], [20.0, 0.0, 0.0]);
+        assert!((got - 1.0).abs() < 1e-4, "{got}");
+        // At 10 m/s, 10 m to go at 10 m/s: not d / v = 1 s, but speeding up to
+        // vm = √(a d + v²) = √300 and back, 2 (vm − v) / a.
+        let cruise = t(
+            [0.0; 3],
+            [10.0, 0.0, 0.0],
+            [10.0, 0.0, 0.0],
+            [10.0, 0.0, 0.0],
+        );
+        let vm = 300.0f64.sqrt();
+        assert!((cruise - 2.0 * (vm - 10.0) / 20.0).abs() < 1e-4, "{cruise}");
+    }
+
+    #[test]
+    fn the_slowest_axis_sets_the_time_and_gravity_slows_a_climb() {
+        let x = t([0.0; 3], [0.0; 3], [10.0, 0.0, 0.0], [0.0; 3]);
+        let xy = t([0.0; 3], [0.0; 3], [10.0, 2.0, 0.0], [0.0; 3]);
+        assert!((xy - x).abs() < 1e-4, "the shorter axis waits: {xy} vs {x}");
+        let climb = t([0.0; 3], [0.0; 3], [0.0, 0.0, 10.0], [0.0; 3]);
+        let dive = t([0.0, 0.0, 10.0], [0.0; 3], [0.0; 3], [0.0; 3]);
+        // Up at 20 m/s², braking at 9.81: d = vm²/2 (1/20 + 1/9.81).
+        let vm = (10.0 / (0.5 / 20.0 + 0.5 / 9.81)).sqrt();
+        assert!((climb - (vm / 20.0 + vm / 9.81)).abs() < 1e-3, "{climb}");
+        assert!(
+            (dive - climb).abs() < 1e-3,
+            "braking a dive is the climb's mirror"
+        );
+    }
+
+    #[test]
+    fn overshooting_costs_the_turn_back() {
+        // Moving away at 10 m/s from a target 5 m behind: brake (0.5 s), then come back.
+        let away = t([0.0; 3], [10.0, 0.0, 0.0], [-5.0, 0.0, 0.0], [0.0; 3]);
+        let toward = t([0.0; 3], [-10.0, 0.0, 0.0], [-5.0, 0.0, 0.0], [0.0; 3]);
+        assert!(away > toward + 0.9, "{away} vs {toward}");
+    }
+
+    #[test]
+    fn the_planned_lap_is_quicker_than_crossing_every_gate_at_a_guess() {
+        // A square of gates 10 m apart, flown counter-clockwise.
+        let positions = vec![
+            [10.0, 0.0, 2.0],
+            [10.0, 10.0, 2.0],
+            [0.0, 10.0, 2.0],
+            [0.0, 0.0, 2.0],
+        ];
+        let normals = [
+            [0.0, 1.0, 0.0],
+            [-1.0, 0.0, 0.0],
+            [0.0, -1.0, 0.0],
+            [1.0, 0.0, 0.0],
+        ];
+        let mut guessed = GatePlan {
+            segment_s: vec![0.0; 4],
+            positions: positions.clone(),
+            velocities: normals.iter().map(|n| n.map(|c| c * 5.0)).collect(),
+            accel: A,
+        };
+        guessed.update_segments();
+        let plan = GatePlan::new(positions, &normals, 5.0, A);
+        assert!(
+            plan.lap_s() < guessed.lap_s() - 0.1,
+            "{} vs {}",
+            plan.lap_s(),
+            guessed.lap_s()
+        );
+        // Every gate is crossed forward, at speed.
+        for (v, n) in plan.velocities.iter().zip(&normals) {
+            let along: f64 = v.iter().zip(n).map(|(a, b)| a * b).sum();
+            assert!(along > 3.0, "{v:?} through a gate facing {n:?}");
+        }
+        assert!((plan.tail_s(1, 2) - plan.segment_s[1] - plan.segment_s[2]).abs() < 1e-12);
+        assert!(
+            (plan.tail_s(3, 4) - plan.lap_s()).abs() < 1e-9,
+            "wraps around"
+        );
+    }
+}
