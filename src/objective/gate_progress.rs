@@ -166,7 +166,7 @@ impl Default for GateProgressParams {
             time_handover_speed_m_s: 10.0,
             lookahead_gates: 0,
             cost_to_go_weight: 100.0,
-            pm_accel_horizontal_m_s2: 20.0,
+            pm_accel_horizontal_m_s2: 32.4,
             pm_accel_up_m_s2: 20.0,
         }
     }
@@ -210,12 +210,9 @@ impl GateProgress {
         if objective.params.lookahead_gates > 0 {
             let frames = &objective.frames;
             objective.plan = Some(GatePlan::new(
-                frames.iter().map(|f| f.center.to_array()).collect(),
-                &frames
-                    .iter()
-                    .map(|f| f.normal.to_array())
-                    .collect::<Vec<_>>(),
-                8.0,
+                &frames.iter().map(|f| f.center.to_array()).collect::<Vec<_>>(),
+                &frames.iter().map(|f| f.normal.to_array()).collect::<Vec<_>>(),
+                &[4.0, 8.0, 12.0],
                 objective.accel(),
             ));
         }
@@ -259,9 +256,8 @@ impl GateProgress {
     /// The point mass's acceleration bounds for the cost-to-go.
     fn accel(&self) -> Accel {
         Accel {
-            horizontal: self.params.pm_accel_horizontal_m_s2,
-            up: self.params.pm_accel_up_m_s2,
-            down: crate::model::GRAVITY,
+            thrust: self.params.pm_accel_horizontal_m_s2,
+            gravity: crate::model::GRAVITY,
         }
     }
 
@@ -280,7 +276,9 @@ impl GateProgress {
             &splat(plan.velocities[gate]),
             plan.accel,
         );
-        let tail = plan.tail_s(gate, self.params.lookahead_gates.saturating_sub(ahead));
+        // Every lane measured to the same gate, `lookahead_gates` past the race's target.
+        let race = self.passed;
+        let tail = plan.tail_s(race + ahead, race + self.params.lookahead_gates);
         Lanes::splat(self.params.cost_to_go_weight as f32) * (to_gate + Lanes::splat(tail as f32))
     }
 
@@ -511,6 +509,7 @@ impl GateProgress {
         let zero = Lanes::splat(0.0);
         // Each lane's target, as gates beyond the race's; pass rewards and miss penalties.
         let mut ahead = [0usize; LANES];
+        let mut unregistered = [0usize; LANES];
         let mut events = [0f64; LANES];
         let mut cost = zero;
         let mut a = lane_position(&states[0]);
@@ -546,6 +545,9 @@ impl GateProgress {
                             ahead[l] += 1;
                             events[l] += self.handovers[gate];
                             switched = true;
+                        } else {
+                            // Through, though not yet counted: the cost-to-go starts behind it.
+                            unregistered[l] = 1;
                         }
                     }
                     Crossing::Beside { offset_m } if offset_m <= self.params.miss_radius_m => {
@@ -567,6 +569,7 @@ impl GateProgress {
             let last = &states[states.len() - 1];
             let v = [last[V], last[V + 1], last[V + 2]];
             // Per lane's own target: `per_target` gives the frame, the plan wants its index.
+            let ahead: [usize; LANES] = std::array::from_fn(|l| ahead[l] + unregistered[l]);
             let lo = ahead.iter().copied().min().unwrap_or(0);
             let hi = ahead.iter().copied().max().unwrap_or(0);
             let mut ctg = self.cost_to_go(plan, lo, &a, &v);

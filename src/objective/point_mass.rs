@@ -13,16 +13,25 @@
 
 use crate::model::{Lanes, Real};
 
-/// Acceleration bounds of the point mass, m/s².
+/// What the point mass can accelerate with, m/s²: its thrust's acceleration in any direction
+/// (the quadrotor's rotors together, over its mass), less gravity.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Accel {
-    /// Along each horizontal axis, either way.
-    pub horizontal: f64,
-    /// Upward (the thrust's reserve above gravity).
-    pub up: f64,
-    /// Downward (gravity, less the least thrust).
-    pub down: f64,
+    /// The largest acceleration the thrust gives, in any direction.
+    pub thrust: f64,
+    /// Gravity, downward.
+    pub gravity: f64,
 }
+
+/// How the thrust is shared between the three axes of a segment's frame (along the segment, and
+/// two across it), each a unit vector: the time is the least over these shares, so the model
+/// turns with the geometry instead of favouring the world's axes.
+const SHARES: [[f32; 3]; 4] = [
+    [0.905, 0.302, 0.302],
+    [0.302, 0.905, 0.302],
+    [0.302, 0.302, 0.905],
+    [0.577, 0.577, 0.577],
+];
 
 /// A vector of one lane-block of points: x, y, z.
 pub type LaneVec = [Lanes; 3];
@@ -58,15 +67,62 @@ pub fn axis_time(d: Lanes, v0: Lanes, v1: Lanes, up: Lanes, down: Lanes) -> Lane
     t_up.min(t_down)
 }
 
-/// The point mass's time from `p0` at `v0` to `p1` at `v1`: the slowest axis's.
+/// The point mass's time from `p0` at `v0` to `p1` at `v1`: in the frame of the segment (along
+/// it, across it horizontally, and the third axis), each axis a double integrator bounded by its
+/// share of the thrust with gravity's component added, the slowest axis's time; the least over
+/// the [`SHARES`].
 #[inline(always)]
 #[must_use]
 pub fn time_to_state(p0: &LaneVec, v0: &LaneVec, p1: &LaneVec, v1: &LaneVec, a: Accel) -> Lanes {
-    let h = Lanes::splat(a.horizontal as f32);
-    let t = |i: usize, up: Lanes, down: Lanes| axis_time(p1[i] - p0[i], v0[i], v1[i], up, down);
-    t(0, h, h)
-        .max(t(1, h, h))
-        .max(t(2, Lanes::splat(a.up as f32), Lanes::splat(a.down as f32)))
+    let (zero, one) = (Lanes::splat(0.0), Lanes::splat(1.0));
+    let d: LaneVec = std::array::from_fn(|i| p1[i] - p0[i]);
+    let length = dot(&d, &d).sqrt();
+    // Along the segment (along x where there is none).
+    let short = length.lt(Lanes::splat(1e-4));
+    let inv = one / length.max(Lanes::splat(1e-4));
+    let e1: LaneVec = [
+        Lanes::select(short, one, d[0] * inv),
+        Lanes::select(short, zero, d[1] * inv),
+        Lanes::select(short, zero, d[2] * inv),
+    ];
+    // Across it horizontally (along y for a vertical segment), and the third axis.
+    let across = (e1[0] * e1[0] + e1[1] * e1[1]).sqrt();
+    let vertical = across.lt(Lanes::splat(1e-4));
+    let inv = one / across.max(Lanes::splat(1e-4));
+    let e2: LaneVec = [
+        Lanes::select(vertical, zero, -e1[1] * inv),
+        Lanes::select(vertical, one, e1[0] * inv),
+        zero,
+    ];
+    let e3: LaneVec = [
+        e1[1] * e2[2] - e1[2] * e2[1],
+        e1[2] * e2[0] - e1[0] * e2[2],
+        e1[0] * e2[1] - e1[1] * e2[0],
+    ];
+    let axes = [e1, e2, e3];
+    let dist = [length, zero, zero];
+    let (thrust, g) = (a.thrust as f32, Lanes::splat(a.gravity as f32));
+    let least = Lanes::splat(0.5);
+    let mut best = Lanes::splat(f32::MAX);
+    for share in SHARES {
+        let mut slowest = zero;
+        for (i, e) in axes.iter().enumerate() {
+            let bound = Lanes::splat(share[i] * thrust);
+            // Gravity pulls along −z: the axis's reach is its share of thrust, shifted by it.
+            let up = (bound - g * e[2]).max(least);
+            let down = (bound + g * e[2]).max(least);
+            let t = axis_time(dist[i], dot(v0, e), dot(v1, e), up, down);
+            slowest = slowest.max(t);
+        }
+        best = best.min(slowest);
+    }
+    best
+}
+
+/// The dot product of two lane vectors.
+#[inline(always)]
+fn dot(a: &LaneVec, b: &LaneVec) -> Lanes {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 
 /// The same for one state, in `f64` at the caller (computed in lanes: one code for both).
@@ -74,6 +130,29 @@ pub fn time_to_state(p0: &LaneVec, v0: &LaneVec, p1: &LaneVec, v1: &LaneVec, a: 
 pub fn time_between(p0: [f64; 3], v0: [f64; 3], p1: [f64; 3], v1: [f64; 3], a: Accel) -> f64 {
     let splat = |v: [f64; 3]| v.map(|x| Lanes::splat(x as f32));
     f64::from(time_to_state(&splat(p0), &splat(v0), &splat(p1), &splat(v1), a).lane(0))
+}
+
+/// The velocities a pattern search tries from `v` with step `step`, m/s: along each axis either
+/// way, faster and slower, and turned left and right about the vertical by `step / |v|` rad.
+fn moves(v: [f64; 3], step: f64) -> Vec<[f64; 3]> {
+    let mut out = Vec::with_capacity(10);
+    for axis in 0..3 {
+        for sign in [-1.0, 1.0] {
+            let mut m = v;
+            m[axis] += sign * step;
+            out.push(m);
+        }
+    }
+    let speed = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    if speed > 1e-6 {
+        for sign in [-1.0, 1.0] {
+            let k = 1.0 + sign * step / speed;
+            out.push(v.map(|c| c * k));
+            let (s, c) = (sign * step / speed).sin_cos();
+            out.push([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]]);
+        }
+    }
+    out
 }
 
 /// The velocities at which a lap's gates are crossed and the time from each gate to the next:
@@ -93,23 +172,30 @@ pub struct GatePlan {
 impl GatePlan {
     /// The racing line through the gates at `positions` (in race order, a closed lap) with unit
     /// normals `normals` (the direction of flight through each): every gate crossed along its
-    /// normal at `speed_guess` to start, then the velocities refined ([`GatePlan::optimise`]).
+    /// normal at each of `speed_guesses` to start, the velocities refined
+    /// ([`GatePlan::optimise`]), and the quickest lap kept (the search finds a local optimum).
     #[must_use]
     pub fn new(
-        positions: Vec<[f64; 3]>,
+        positions: &[[f64; 3]],
         normals: &[[f64; 3]],
-        speed_guess: f64,
+        speed_guesses: &[f64],
         accel: Accel,
     ) -> Self {
-        let velocities = normals.iter().map(|n| n.map(|c| c * speed_guess)).collect();
-        let mut plan = Self {
-            segment_s: vec![0.0; positions.len()],
-            positions,
-            velocities,
-            accel,
+        let from = |speed: f64| {
+            let mut plan = Self {
+                segment_s: vec![0.0; positions.len()],
+                positions: positions.to_vec(),
+                velocities: normals.iter().map(|n| n.map(|c| c * speed)).collect(),
+                accel,
+            };
+            plan.optimise(400);
+            plan
         };
-        plan.optimise(400);
-        plan
+        speed_guesses
+            .iter()
+            .map(|&s| from(s))
+            .min_by(|a, b| a.lap_s().total_cmp(&b.lap_s()))
+            .expect("at least one guess")
     }
 
     /// The time of gate `i`'s segment with gate `i`'s velocity `vi` and the next gate's `vj`.
@@ -133,53 +219,52 @@ impl GatePlan {
     }
 
     /// Refines the gate velocities to shorten the lap: `rounds` sweeps of a pattern search over
-    /// each gate's velocity components (the two segments meeting at a gate are all its velocity
-    /// changes), each step halved when no move helps. The lap time is a max of per-axis
-    /// bang-bang times: piecewise smooth, with kinks a gradient would stall on.
+    /// each gate's velocity (the two segments meeting at a gate are all its velocity changes).
+    /// The moves are along each axis, faster or slower, and turned left or right, each step
+    /// halved when no move helps: the lap time is a max of per-axis bang-bang times, piecewise
+    /// smooth with kinks where two axes bind, on which moves along one axis alone stall.
     pub fn optimise(&mut self, rounds: usize) {
         let n = self.positions.len();
-        let mut step = vec![[4.0f64; 3]; n];
+        let mut step = vec![4.0f64; n];
         self.update_segments();
         for _ in 0..rounds {
-            let mut moved = false;
             for i in 0..n {
                 let before = (i + n - 1) % n;
-                for axis in 0..3 {
-                    let around = |v: [f64; 3]| {
-                        self.segment(before, self.velocities[before], v)
-                            + self.segment(i, v, self.velocities[(i + 1) % n])
-                    };
-                    let now = around(self.velocities[i]);
-                    let mut best: Option<(f64, [f64; 3])> = None;
-                    for sign in [-1.0, 1.0] {
-                        let mut v = self.velocities[i];
-                        v[axis] += sign * step[i][axis];
-                        let t = around(v);
-                        if t < best.map_or(now, |b| b.0) - 1e-9 {
-                            best = Some((t, v));
-                        }
-                    }
-                    match best {
-                        Some((_, v)) => {
-                            self.velocities[i] = v;
-                            moved = true;
-                        }
-                        None => step[i][axis] *= 0.5,
+                let around = |v: [f64; 3]| {
+                    self.segment(before, self.velocities[before], v)
+                        + self.segment(i, v, self.velocities[(i + 1) % n])
+                };
+                let mut best = (around(self.velocities[i]), None);
+                for v in moves(self.velocities[i], step[i]) {
+                    let t = around(v);
+                    if t < best.0 - 1e-9 {
+                        best = (t, Some(v));
                     }
                 }
+                match best.1 {
+                    Some(v) => self.velocities[i] = v,
+                    None => step[i] *= 0.5,
+                }
             }
-            if !moved && step.iter().flatten().all(|&s| s < 1e-3) {
+            if step.iter().all(|&s| s < 1e-3) {
                 break;
             }
         }
         self.update_segments();
     }
 
-    /// The time from gate `from` (at its velocity) on through `count` more segments, s.
+    /// The time from gate `from` to gate `to` (indices counted on through the laps, `to` may lie
+    /// before `from`: then it is negative), each at its velocity, s: what a rollout that has
+    /// reached `from` still has to fly to reach `to`, whichever gates it passed on the way.
     #[must_use]
-    pub fn tail_s(&self, from: usize, count: usize) -> f64 {
+    pub fn tail_s(&self, from: usize, to: usize) -> f64 {
         let n = self.positions.len();
-        (0..count).map(|k| self.segment_s[(from + k) % n]).sum()
+        let span = |a: usize, b: usize| (a..b).map(|k| self.segment_s[k % n]).sum::<f64>();
+        if to >= from {
+            span(from, to)
+        } else {
+            -span(to, from)
+        }
     }
 }
 
@@ -188,9 +273,8 @@ mod tests {
     use super::*;
 
     const A: Accel = Accel {
-        horizontal: 20.0,
-        up: 20.0,
-        down: 9.81,
+        thrust: 20.0,
+        gravity: 0.0,
     };
 
     fn t(p0: [f64; 3], v0: [f64; 3], p1: [f64; 3], v1: [f64; 3]) -> f64 {
@@ -270,7 +354,7 @@ mod tests {
             accel: A,
         };
         guessed.update_segments();
-        let plan = GatePlan::new(positions, &normals, 5.0, A);
+        let plan = GatePlan::new(&positions, &normals, &[5.0], A);
         assert!(
             plan.lap_s() < guessed.lap_s() - 0.1,
             "{} vs {}",
