@@ -115,17 +115,58 @@ fn random_feasible<const NX: usize, const NU: usize>(seed: u64, horizon: usize) 
     qp
 }
 
+/// Where clarabel's stacked variables `(u_0, x_1, u_1, …, x_N)` put each stage's: `u_k` at
+/// `k (NX + NU)`, `x_{k+1}` after it.
+#[derive(Clone, Copy)]
+struct Stacking {
+    stage: usize,
+    nu: usize,
+}
+
+impl Stacking {
+    fn of<const NX: usize, const NU: usize>() -> Self {
+        Self {
+            stage: NX + NU,
+            nu: NU,
+        }
+    }
+    fn u(self, k: usize) -> usize {
+        k * self.stage
+    }
+    fn x(self, k: usize) -> usize {
+        (k - 1) * self.stage + self.nu
+    }
+}
+
 /// What clarabel finds for `qp`: its status, objective and the stacked `(u_0, x_1, u_1, …, x_N)`.
-#[expect(
-    clippy::too_many_lines,
-    reason = "one QP assembled in clarabel's form, read top to bottom"
-)]
 fn clarabel<const NX: usize, const NU: usize>(qp: &OcpQp<NX, NU>) -> (SolverStatus, f64, Vec<f64>) {
+    let (p, lin, constant) = clarabel_cost(qp);
+    let (a, b, dynamics_rows) = clarabel_constraints(qp);
+    let cones: [SupportedConeT<f64>; 2] = [
+        ZeroConeT(dynamics_rows),
+        NonnegativeConeT(b.len() - dynamics_rows),
+    ];
+    let settings = DefaultSettingsBuilder::default()
+        .verbose(false)
+        .tol_gap_abs(1e-12)
+        .tol_gap_rel(1e-12)
+        .tol_feas(1e-12)
+        .build()
+        .unwrap();
+    let mut solver = DefaultSolver::new(&p, &lin, &a, &b, &cones, settings).unwrap();
+    solver.solve();
+    let s = &solver.solution;
+    (s.status, s.obj_val + constant, s.x.clone())
+}
+
+/// The objective in clarabel's form: the upper triangle of `P`, the linear term and the constant
+/// (`x_0` is given, so its own terms are constant and its cross term with `u_0` linear).
+fn clarabel_cost<const NX: usize, const NU: usize>(
+    qp: &OcpQp<NX, NU>,
+) -> (CscMatrix<f64>, Vec<f64>, f64) {
     let n = qp.stages.len();
     let nv = n * (NX + NU);
-    // Variable offsets: u_k at k (NX+NU), x_{k+1} after it.
-    let u_at = |k: usize| k * (NX + NU);
-    let x_at = |k: usize| (k - 1) * (NX + NU) + NU;
+    let at = Stacking::of::<NX, NU>();
     let (mut pi, mut pj, mut pv) = (Vec::new(), Vec::new(), Vec::new());
     let mut lin = vec![0.0; nv];
     let mut constant = 0.0;
@@ -142,33 +183,41 @@ fn clarabel<const NX: usize, const NU: usize>(qp: &OcpQp<NX, NU>) -> (SolverStat
         }
     };
     for (k, s) in qp.stages.iter().enumerate() {
-        push_block(NU, NU, &|i, j| s.r_uu[i][j], u_at(k), u_at(k));
+        push_block(NU, NU, &|i, j| s.r_uu[i][j], at.u(k), at.u(k));
         for i in 0..NU {
-            lin[u_at(k) + i] += s.r[i];
+            lin[at.u(k) + i] += s.r[i];
         }
         if k == 0 {
-            // x_0 is given: its cross term with u_0 is linear, its own terms constant.
             let sx = mat_vec(&s.s_ux, &qp.x0);
             for i in 0..NU {
-                lin[u_at(0) + i] += sx[i];
+                lin[at.u(0) + i] += sx[i];
             }
             constant += 0.5 * quad_form(&s.q_xx, &qp.x0) + dot(&s.q, &qp.x0);
         } else {
-            push_block(NX, NX, &|i, j| s.q_xx[i][j], x_at(k), x_at(k));
+            push_block(NX, NX, &|i, j| s.q_xx[i][j], at.x(k), at.x(k));
             // S couples u_k (rows) and x_k (columns); x_k comes before u_k in the stacking.
-            push_block(NX, NU, &|i, j| s.s_ux[j][i], x_at(k), u_at(k));
+            push_block(NX, NU, &|i, j| s.s_ux[j][i], at.x(k), at.u(k));
             for i in 0..NX {
-                lin[x_at(k) + i] += s.q[i];
+                lin[at.x(k) + i] += s.q[i];
             }
         }
     }
-    push_block(NX, NX, &|i, j| qp.terminal.q_xx[i][j], x_at(n), x_at(n));
+    push_block(NX, NX, &|i, j| qp.terminal.q_xx[i][j], at.x(n), at.x(n));
     for i in 0..NX {
-        lin[x_at(n) + i] += qp.terminal.q[i];
+        lin[at.x(n) + i] += qp.terminal.q[i];
     }
     let p = CscMatrix::new_from_triplets(nv, nv, pi, pj, pv);
+    (p, lin, constant)
+}
 
-    // Rows: dynamics (zero cone), then bounds (nonnegative cone).
+/// The constraints in clarabel's form `A z + s = b`: the dynamics (the zero cone's rows, their
+/// count returned too), then the finite bounds (the nonnegative cone's).
+fn clarabel_constraints<const NX: usize, const NU: usize>(
+    qp: &OcpQp<NX, NU>,
+) -> (CscMatrix<f64>, Vec<f64>, usize) {
+    let n = qp.stages.len();
+    let nv = n * (NX + NU);
+    let at = Stacking::of::<NX, NU>();
     let (mut ai, mut aj, mut av, mut b) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for (k, s) in qp.stages.iter().enumerate() {
         // x_{k+1} − A x_k − B u_k = c  ⇔  A x_k + B u_k − x_{k+1} + s = −c, s = 0.
@@ -178,17 +227,17 @@ fn clarabel<const NX: usize, const NU: usize>(qp: &OcpQp<NX, NU>) -> (SolverStat
             for j in 0..NX {
                 if k > 0 && s.a[i][j] != 0.0 {
                     ai.push(row);
-                    aj.push(x_at(k) + j);
+                    aj.push(at.x(k) + j);
                     av.push(s.a[i][j]);
                 }
             }
             for j in 0..NU {
                 ai.push(row);
-                aj.push(u_at(k) + j);
+                aj.push(at.u(k) + j);
                 av.push(s.b[i][j]);
             }
             ai.push(row);
-            aj.push(x_at(k + 1) + i);
+            aj.push(at.x(k + 1) + i);
             av.push(-1.0);
             b.push(-s.c[i] - if k == 0 { ax0[i] } else { 0.0 });
         }
@@ -210,33 +259,19 @@ fn clarabel<const NX: usize, const NU: usize>(qp: &OcpQp<NX, NU>) -> (SolverStat
     };
     for (k, s) in qp.stages.iter().enumerate() {
         for i in 0..NU {
-            bound(u_at(k) + i, s.u_lo[i], s.u_hi[i]);
+            bound(at.u(k) + i, s.u_lo[i], s.u_hi[i]);
         }
         if k > 0 {
             for i in 0..NX {
-                bound(x_at(k) + i, s.x_lo[i], s.x_hi[i]);
+                bound(at.x(k) + i, s.x_lo[i], s.x_hi[i]);
             }
         }
     }
     for i in 0..NX {
-        bound(x_at(n) + i, qp.terminal.x_lo[i], qp.terminal.x_hi[i]);
+        bound(at.x(n) + i, qp.terminal.x_lo[i], qp.terminal.x_hi[i]);
     }
     let a = CscMatrix::new_from_triplets(b.len(), nv, ai, aj, av);
-    let cones: [SupportedConeT<f64>; 2] = [
-        ZeroConeT(dynamics_rows),
-        NonnegativeConeT(b.len() - dynamics_rows),
-    ];
-    let settings = DefaultSettingsBuilder::default()
-        .verbose(false)
-        .tol_gap_abs(1e-12)
-        .tol_gap_rel(1e-12)
-        .tol_feas(1e-12)
-        .build()
-        .unwrap();
-    let mut solver = DefaultSolver::new(&p, &lin, &a, &b, &cones, settings).unwrap();
-    solver.solve();
-    let s = &solver.solution;
-    (s.status, s.obj_val + constant, s.x.clone())
+    (a, b, dynamics_rows)
 }
 
 /// Our solution stacked like clarabel's variables.
