@@ -1,21 +1,24 @@
 // WGSL twin of src/objective/contouring.rs: the contouring objective (MPCC, paper eq. 10) with
 // its progress state θ, v_θ driven by the auxiliary input Δv_θ. Implements the objective
-// interface of shaders/README.md; parameters are written by `Contouring::gpu_params`: a header
-// of CT_* words, then the reachable window of the arc-length table, 6 words per point
-// (position, unit tangent) every ARC_STEP metres from the window's start.
+// interface of shaders/README.md; parameters are written by `Contouring::gpu_params`: the block
+// `it.objective`, and in the words the reachable window of the arc-length table, 6 words per
+// point (position, unit tangent) every ARC_STEP metres from the window's start.
 
-const CT_THETA0: u32 = 0u;       // progress of the measured state, from the window's start
-const CT_SPEED0: u32 = 1u;
-const CT_DT: u32 = 2u;
-const CT_POINTS_LEN: u32 = 3u;
-const CT_LAG: u32 = 4u;
-const CT_CONTOUR: u32 = 5u;
-const CT_BODY_RATE: u32 = 6u;
-const CT_PROGRESS_ACCEL: u32 = 7u;
-const CT_THRUST_RATE: u32 = 8u;
-const CT_PROGRESS: u32 = 9u;
-const CT_SPEED_MAX: u32 = 10u;
-const CT_POINTS: u32 = 12u;
+// `ContouringBlock` of src/objective/contouring.rs, field for field.
+struct ObjectiveParams {
+    theta0: f32, // progress of the measured state, from the window's start
+    speed0: f32,
+    dt: f32,
+    points: u32, // points of the window
+    lag: f32,
+    contour: f32,
+    body_rate: f32,
+    progress_accel: f32,
+    thrust_rate: f32,
+    progress: f32,
+    speed_max: f32,
+    _pad0: u32,
+}
 // `ARC_STEP_M` of src/reference/path.rs.
 const ARC_STEP: f32 = 0.02;
 
@@ -39,28 +42,28 @@ struct ObjectiveCarry {
 }
 
 fn ct_point(i: u32) -> vec3f {
-    let b = CT_POINTS + 6u * i;
+    let b = 6u * i;
     return vec3f(objective_param(b), objective_param(b + 1u), objective_param(b + 2u));
 }
 
 fn ct_tangent(i: u32) -> vec3f {
-    let b = CT_POINTS + 6u * i + 3u;
+    let b = 6u * i + 3u;
     return vec3f(objective_param(b), objective_param(b + 1u), objective_param(b + 2u));
 }
 
 fn objective_start(x0: State) -> ObjectiveCarry {
     let p = CtParams(
-        objective_param(CT_DT),
-        u32(objective_param(CT_POINTS_LEN)),
-        objective_param(CT_LAG),
-        objective_param(CT_CONTOUR),
-        objective_param(CT_BODY_RATE),
-        objective_param(CT_PROGRESS_ACCEL),
-        objective_param(CT_THRUST_RATE),
-        objective_param(CT_PROGRESS),
-        objective_param(CT_SPEED_MAX),
+        it.objective.dt,
+        it.objective.points,
+        it.objective.lag,
+        it.objective.contour,
+        it.objective.body_rate,
+        it.objective.progress_accel,
+        it.objective.thrust_rate,
+        it.objective.progress,
+        it.objective.speed_max,
     );
-    return ObjectiveCarry(p, objective_param(CT_THETA0), objective_param(CT_SPEED0), 0.0);
+    return ObjectiveCarry(p, it.objective.theta0, it.objective.speed0, 0.0);
 }
 
 fn objective_step(c: ptr<function, ObjectiveCarry>, k: u32, x: State, u: vec4f, aux: f32) {

@@ -1,15 +1,20 @@
 // WGSL twin of src/objective/feasibility.rs: costs every objective shares (body rates beyond the
 // limit, the ground, crashes into the frames of the gates this iteration's rollouts can reach).
-// Parameters written by `Feasibility::gpu_params`; the scalars are loaded once per sample into
-// the carry, so the step loop touches no buffer (on lavapipe every load is a bounds-checked gather).
+// Parameters written by `Feasibility::gpu_params`: the block `it.feasibility`, whose scalars are
+// loaded once per sample into the carry, so the step loop touches no buffer (on lavapipe every
+// load is a bounds-checked gather), and the nearby frames in the words.
 
-const FE_RATE_MAX: u32 = 0u;
-const FE_RATE_WEIGHT: u32 = 1u;
-const FE_GROUND_MARGIN: u32 = 2u;
-const FE_GROUND_WEIGHT: u32 = 3u;
-const FE_CRASH_PENALTY: u32 = 4u;
-const FE_NEARBY: u32 = 5u;
-const FE_FRAMES: u32 = 8u;
+// `FeasibilityBlock` of src/objective/feasibility.rs, field for field.
+struct FeasibilityParams {
+    rate_max: f32,
+    rate_weight: f32,
+    ground_margin: f32,
+    ground_weight: f32,
+    crash_penalty: f32,
+    nearby: u32, // frames in the words
+    _pad0: u32,
+    _pad1: u32,
+}
 
 struct FeasibilityCarry {
     cost: f32,
@@ -27,10 +32,10 @@ fn feasibility_start(x0: State) -> FeasibilityCarry {
     return FeasibilityCarry(
         0.0,
         false,
-        feasibility_param(FE_RATE_MAX),
-        feasibility_param(FE_RATE_WEIGHT),
-        feasibility_param(FE_GROUND_MARGIN),
-        feasibility_param(FE_GROUND_WEIGHT),
+        it.feasibility.rate_max,
+        it.feasibility.rate_weight,
+        it.feasibility.ground_margin,
+        it.feasibility.ground_weight,
         x0.p,
         x0.p,
     );
@@ -52,9 +57,9 @@ fn feasibility_step(c: ptr<function, FeasibilityCarry>, x: State) {
 // path's box, as the CPU does.
 fn feasibility_cost(c: FeasibilityCarry, steps: u32) -> f32 {
     var crashed = c.crashed;
-    let nearby = u32(feasibility_param(FE_NEARBY));
+    let nearby = it.feasibility.nearby;
     for (var g = 0u; g < nearby; g++) {
-        let f = load_feasibility_frame(FE_FRAMES + g * FRAME_WORDS);
+        let f = load_feasibility_frame(g * FRAME_WORDS);
         let outer_w = f.half_w + f.border;
         let outer_h = f.half_h + f.border;
         let to_box = clamp(f.center, c.lo, c.hi) - f.center;
@@ -73,5 +78,5 @@ fn feasibility_cost(c: FeasibilityCarry, steps: u32) -> f32 {
             sa = sb;
         }
     }
-    return select(c.cost, c.cost + feasibility_param(FE_CRASH_PENALTY), crashed);
+    return select(c.cost, c.cost + it.feasibility.crash_penalty, crashed);
 }

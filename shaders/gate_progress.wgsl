@@ -6,24 +6,31 @@
 //   fn objective_start(x0: State) -> ObjectiveCarry
 //   fn objective_step(c: ptr<function, ObjectiveCarry>, k: u32, x: State, u: vec4f, aux: f32)
 //   fn objective_cost(c: ObjectiveCarry, steps: u32) -> f32
-// and reads its parameters with `objective_param(i)` (written by `GateProgress::gpu_params`);
-// `objective_cost` may replay the sample from its positions `path_position(k)`, k ≤ steps.
+//   struct ObjectiveParams                  its parameter block, read as `it.objective`
+// and reads its words with `objective_param(i)` (both written by `GateProgress::gpu_params`: the
+// frames, one word per gate of handovers padded to a multiple of four, the previous nominal's
+// positions); `objective_cost` may replay the sample from its positions `path_position(k)`,
+// k ≤ steps.
 
-const GP_GATES: u32 = 0u;
-const GP_PASSED: u32 = 1u;
-const GP_PREVIOUS: u32 = 2u;
-const GP_LINEAR_WEIGHT: u32 = 3u;
-const GP_Q_NEAR: u32 = 4u;
-const GP_NEAR_RADIUS: u32 = 5u;
-const GP_CENTER_WEIGHT: u32 = 6u;
-const GP_MISS_PENALTY: u32 = 7u;
-const GP_MISS_RADIUS: u32 = 8u;
-const GP_CLEARANCE: u32 = 9u;
-const GP_FREE_RADIUS: u32 = 10u;
-const GP_TIME_WEIGHT: u32 = 11u;
-const GP_TIME_ACCEL: u32 = 12u;
-const GP_TIME_AIM: u32 = 13u;
-const GP_FRAMES: u32 = 16u;
+// `GateProgressBlock` of src/objective/gate_progress/mod.rs, field for field.
+struct ObjectiveParams {
+    gates: u32,
+    passed: u32,   // the quadrotor's target gate
+    previous: u32, // the previous nominal's positions in the words (0: no temporal rule)
+    linear_weight: f32,
+    q_near: f32,
+    near_radius: f32,
+    center_weight: f32,
+    miss_penalty: f32,
+    miss_radius: f32,
+    clearance: f32,
+    free_radius: f32,
+    time_weight: f32,
+    time_accel: f32,
+    time_aim: f32,
+    _pad0: u32,
+    _pad1: u32,
+}
 
 // The modes, as pipeline constants (`GateProgress::gpu_constants`): lavapipe runs both sides of
 // every branch, so a run-time switch would cost every step the arithmetic of the mode not chosen.
@@ -54,19 +61,19 @@ struct GpParams {
 
 fn gp_params() -> GpParams {
     return GpParams(
-        u32(objective_param(GP_GATES)),
-        u32(objective_param(GP_PREVIOUS)),
-        objective_param(GP_LINEAR_WEIGHT),
-        objective_param(GP_Q_NEAR),
-        objective_param(GP_NEAR_RADIUS),
-        objective_param(GP_CENTER_WEIGHT),
-        objective_param(GP_MISS_PENALTY),
-        objective_param(GP_MISS_RADIUS),
-        objective_param(GP_CLEARANCE),
-        objective_param(GP_FREE_RADIUS),
-        objective_param(GP_TIME_WEIGHT),
-        objective_param(GP_TIME_ACCEL),
-        objective_param(GP_TIME_AIM),
+        it.objective.gates,
+        it.objective.previous,
+        it.objective.linear_weight,
+        it.objective.q_near,
+        it.objective.near_radius,
+        it.objective.center_weight,
+        it.objective.miss_penalty,
+        it.objective.miss_radius,
+        it.objective.clearance,
+        it.objective.free_radius,
+        it.objective.time_weight,
+        it.objective.time_accel,
+        it.objective.time_aim,
     );
 }
 
@@ -96,12 +103,12 @@ struct Progress {
 }
 
 fn gp_frame(gp: GpParams, passes: u32) -> Frame {
-    return load_objective_frame(GP_FRAMES + (passes % gp.gates) * FRAME_WORDS);
+    return load_objective_frame((passes % gp.gates) * FRAME_WORDS);
 }
 
 // The handovers follow the frames, one word per gate, padded to a multiple of four.
 fn gp_handover(gp: GpParams, passes: u32) -> f32 {
-    return objective_param(GP_FRAMES + gp.gates * FRAME_WORDS + passes % gp.gates);
+    return objective_param(gp.gates * FRAME_WORDS + passes % gp.gates);
 }
 
 fn gp_potential(gp: GpParams, f: Frame, p: vec3f) -> f32 {
@@ -145,7 +152,7 @@ fn gp_registers(gp: GpParams, f: Frame, k: u32) -> bool {
         return true;
     }
     let handovers = (gp.gates + 3u) & ~3u;
-    let base = GP_FRAMES + gp.gates * FRAME_WORDS + handovers + min(k, n - 1u) * 4u;
+    let base = gp.gates * FRAME_WORDS + handovers + min(k, n - 1u) * 4u;
     let previous = vec3f(objective_param(base), objective_param(base + 1u), objective_param(base + 2u));
     return signed_distance(f, previous) < 0.0;
 }
@@ -250,7 +257,7 @@ fn gp_time_to_go(gp: GpParams, f: Frame, p: vec3f, v: vec3f) -> f32 {
 }
 
 fn objective_start(x0: State) -> ObjectiveCarry {
-    return ObjectiveCarry(u32(objective_param(GP_PASSED)), x0.v);
+    return ObjectiveCarry(it.objective.passed, x0.v);
 }
 
 fn objective_step(c: ptr<function, ObjectiveCarry>, k: u32, x: State, u: vec4f, aux: f32) {

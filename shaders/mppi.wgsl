@@ -12,13 +12,13 @@
 //   they never run;
 // - each rollout keeps its positions in a private array, which lavapipe indexes as one vector
 //   per step, and writes them to `paths` only for a renderer (or a horizon too long for it);
-// - the iteration block is a storage buffer whose values each thread reads once into registers,
-//   because lavapipe inlines uniforms that sit at a constant offset and feed a branch or a loop,
-//   and recompiles the shader whenever they change (every `params` load has a run-time offset,
-//   so it has none to inline);
+// - the iteration block, with the feasibility cost's and the objective's parameter blocks, is a
+//   storage buffer whose values each thread reads once into registers, because lavapipe inlines
+//   uniforms that sit at a constant offset and feed a branch or a loop, and recompiles the shader
+//   whenever they change (every `params` load has a run-time offset, so it has none to inline);
 // - no sample's inputs are stored: the weighted sums replay the few that carry weight;
 // - the weighted sums use no barriers.
-// Assembled by src/mppi/gpu.rs from the `params` declaration and the `OWN_PATH_CAPACITY` const
+// Assembled by src/mppi/gpu/kernels.rs from the `params` declaration and the `OWN_PATH_CAPACITY` const
 // it writes, this file, model.wgsl, noise.wgsl, gate_geometry.wgsl, feasibility.wgsl and the
 // objective's twin.
 
@@ -39,6 +39,8 @@ struct Iteration {
     inv_lambda: f32,
     dt: f32,
     aux: vec4f, // the objective's auxiliary input: σ, min, max, -
+    feasibility: FeasibilityParams, // shaders/feasibility.wgsl's block
+    objective: ObjectiveParams,     // the objective twin's block
 }
 
 // Whether the objective samples an auxiliary input (Δv_θ of contouring).
@@ -46,7 +48,7 @@ override HAS_AUX: bool;
 // Whether a renderer draws the fan from `paths` (else nothing reads them outside the rollout).
 override STORE_PATHS: bool;
 // Whether each rollout keeps its positions in a private array (horizons below
-// OWN_PATH_CAPACITY, a const src/mppi/gpu.rs writes before this file): reading them back from
+// OWN_PATH_CAPACITY, a const src/mppi/gpu/kernels.rs writes before this file): reading them back from
 // `paths` costs lavapipe a per-lane loop per load, and storing them there a sixth of the rollout.
 override OWN_PATH: bool;
 // `WEIGHT_CUTOFF` of src/mppi/mod.rs: samples costing more than the best by this many λ weigh
@@ -54,9 +56,13 @@ override OWN_PATH: bool;
 override WEIGHT_CUTOFF: f32;
 
 @group(0) @binding(0) var<storage, read> it: Iteration;
+// The iteration block is `IterationBlock` of src/mppi/gpu/blocks.rs field for field, followed by
+// `FeasibilityBlock` and the objective's block (the structs `FeasibilityParams` and
+// `ObjectiveParams` its twin declares), each a `#[repr(C)]` struct on the host; a test there
+// compares their layouts with these structs'.
 // Binding 1, `params` (array<vec4f>, uniform where it fits, else storage): the nominal input
 // sequence (K rotor-rate vectors, then the auxiliary input's K values in `.x`), the feasibility
-// parameters from word 8K, then the objective's from word `it.objective_offset`.
+// words (the nearby frames) from word 8K, then the objective's from word `it.objective_offset`.
 // Per-sample total cost [m].
 @group(0) @binding(2) var<storage, read_write> costs: array<f32>;
 // Inputs that acted, sample-major: [m * K + k]; written by `store_inputs` only, on request.
@@ -72,7 +78,7 @@ override WEIGHT_CUTOFF: f32;
 @group(0) @binding(6) var<storage, read_write> result: array<vec4f>;
 
 // Offsets in `params` of the auxiliary nominal (in vec4s), the feasibility and the objective
-// parameters (in words), read from the iteration block once per thread rather than at every
+// words (in words), read from the iteration block once per thread rather than at every
 // parameter load: every entry point that reads them calls `load_offsets` first.
 var<private> aux_base: u32;
 var<private> feasibility_base: u32;
@@ -129,10 +135,6 @@ const REDUCE_CHUNK: u32 = 64u;
 const MIX_ROLL = vec4f(1.0, 1.0, -1.0, -1.0);
 const MIX_PITCH = vec4f(-1.0, 1.0, 1.0, -1.0);
 const MIX_YAW = vec4f(1.0, -1.0, 1.0, -1.0);
-
-fn feasibility_param(i: u32) -> f32 {
-    return param(feasibility_base + i);
-}
 
 fn objective_param(i: u32) -> f32 {
     return param(objective_base + i);

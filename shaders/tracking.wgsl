@@ -1,16 +1,21 @@
 // WGSL twin of src/objective/tracking.rs: the trajectory-tracking objective (paper eq. 9).
 // Implements the objective interface of shaders/README.md; parameters are written by
-// `Tracking::gpu_params`: a header of TR_* words, then K + 1 reference points of 16 words
-// (p, v, q, ω, padding) at the rollout's step times.
+// `Tracking::gpu_params`: the block `it.objective`, and in the words K + 1 reference points of
+// 16 words (p, v, q, ω, padding) at the rollout's step times.
 
-const TR_HORIZON: u32 = 0u;
-const TR_POSITION: u32 = 1u;
-const TR_VELOCITY: u32 = 2u;
-const TR_ATTITUDE: u32 = 3u;
-const TR_BODY_RATE: u32 = 4u;
-const TR_INPUT: u32 = 5u;
-const TR_TERMINAL: u32 = 6u;
-const TR_POINTS: u32 = 8u;
+// `TrackingBlock` of src/objective/tracking.rs, field for field.
+struct ObjectiveParams {
+    horizon: u32,
+    position: f32,
+    velocity: f32,
+    attitude: f32,
+    body_rate: f32,
+    input: f32,
+    terminal: f32,
+    _pad0: u32,
+}
+
+// Words per reference point (`GPU_REF_WORDS` of src/objective/tracking.rs).
 const TR_POINT_WORDS: u32 = 16u;
 
 struct TrWeights {
@@ -29,7 +34,7 @@ struct ObjectiveCarry {
 }
 
 fn tr_state_cost(w: TrWeights, k: u32, x: State, scale: f32) -> f32 {
-    let base = TR_POINTS + k * TR_POINT_WORDS;
+    let base = k * TR_POINT_WORDS;
     let rp = vec3f(objective_param(base), objective_param(base + 1u), objective_param(base + 2u));
     let rv = vec3f(objective_param(base + 3u), objective_param(base + 4u), objective_param(base + 5u));
     let rq = vec4f(
@@ -47,13 +52,13 @@ fn tr_state_cost(w: TrWeights, k: u32, x: State, scale: f32) -> f32 {
 
 fn objective_start(x0: State) -> ObjectiveCarry {
     let w = TrWeights(
-        u32(objective_param(TR_HORIZON)),
-        objective_param(TR_POSITION),
-        objective_param(TR_VELOCITY),
-        objective_param(TR_ATTITUDE),
-        objective_param(TR_BODY_RATE),
-        objective_param(TR_INPUT),
-        objective_param(TR_TERMINAL),
+        it.objective.horizon,
+        it.objective.position,
+        it.objective.velocity,
+        it.objective.attitude,
+        it.objective.body_rate,
+        it.objective.input,
+        it.objective.terminal,
     );
     return ObjectiveCarry(w, tr_state_cost(w, 0u, x0, 1.0));
 }

@@ -572,7 +572,7 @@ fn plan(args: &PlanArgs) -> Result<(), CliError> {
     let flies = match &track {
         Some(track) => {
             let name = args.output.as_deref().unwrap_or(Path::new("<plan>"));
-            planned.trajectory.check_flies(track, laps, name).map(drop)
+            sim::check_flies(&planned.trajectory, track, laps, name).map(drop)
         }
         None => Ok(()),
     };
@@ -815,7 +815,7 @@ fn load_reference(
     let bad = |e: reference::ReferenceError| CliError::BadInput(e.to_string());
     if let Some(path) = file {
         let trajectory = Trajectory::load(path).map_err(bad)?;
-        let passes = trajectory.race(track, laps, path).map_err(bad)?;
+        let passes = sim::race(&trajectory, track, laps, path).map_err(bad)?;
         return Ok(Some((Arc::new(trajectory), passes)));
     }
     // The shipped reference belongs to the shipped track: an edited one of the same name (a local
@@ -827,7 +827,7 @@ fn load_reference(
     );
     let shipped = Trajectory::builtin(&track.name).map(|t| {
         let path = PathBuf::from(format!("tracks/{}_ref.csv", track.name));
-        t.race(track, laps, &path).map(|passes| (t, passes))
+        sim::race(&t, track, laps, &path).map(|passes| (t, passes))
     });
     match shipped {
         Some(Ok((trajectory, passes))) => Ok(Some((Arc::new(trajectory), passes))),

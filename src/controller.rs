@@ -92,7 +92,7 @@ pub trait Controller: Send {
     /// The last step's sampled trajectories on the GPU, for drawing them without a copy; `None`
     /// when they are not kept there for a renderer (the CPU backend, or a GPU backend built
     /// without one).
-    fn fan(&self) -> Option<crate::render::FanSource<'_>> {
+    fn fan(&self) -> Option<crate::gpu::FanSource<'_>> {
         None
     }
 

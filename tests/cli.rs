@@ -390,7 +390,7 @@ fn a_flown_trajectory_is_a_reference_of_its_own_race() {
     // the last one at the run's flight time (the file ends where the race did).
     let flown = Trajectory::load(&path).unwrap();
     let track = Track::resolve("circle").unwrap();
-    let race_time = flown.check_flies(&track, 1, &path).unwrap();
+    let race_time = mppi_racing::sim::check_flies(&flown, &track, 1, &path).unwrap();
     let flight_time = report["flight_time_s"].as_f64().unwrap();
     assert!(
         (race_time - flight_time).abs() < 2e-3,
@@ -478,7 +478,8 @@ fn ocp_tracks_and_contours_three_laps_of_every_track() {
             // comes after the line, where a race has ended).
             assert!(r["tracking_rmse_m"].as_f64().unwrap() <= 0.02, "{what}");
             let shipped = Track::resolve(track).unwrap();
-            let referee = Trajectory::builtin(track).unwrap().judged(&shipped, 3);
+            let referee =
+                mppi_racing::sim::judge(&Trajectory::builtin(track).unwrap(), &shipped, 3);
             let passes = r["passes"].as_array().unwrap();
             assert_eq!(passes.len(), referee.passes().len(), "{what}");
             // The report carries where the reference passes each gate, leg by leg.

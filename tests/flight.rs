@@ -116,9 +116,8 @@ fn fly_with_reference(
 ) -> RunReport {
     let track = Track::resolve(track).unwrap();
     let reference = mppi_racing::reference::Trajectory::builtin(&track.name).unwrap();
-    let reference_passes = reference
-        .race(&track, laps, std::path::Path::new("ref"))
-        .unwrap();
+    let reference_passes =
+        mppi_racing::sim::race(&reference, &track, laps, std::path::Path::new("ref")).unwrap();
     let reference = std::sync::Arc::new(reference);
     let quad = QuadParams::default();
     let objective = make(std::sync::Arc::clone(&reference));

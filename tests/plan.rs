@@ -6,6 +6,7 @@ use mppi_racing::model::{QuadParams, T};
 use mppi_racing::reference::{
     PlanError, PlanProblem, PlanSettings, ReferenceError, Trajectory, plan, plan_from,
 };
+use mppi_racing::sim;
 use mppi_racing::track::Track;
 
 #[test]
@@ -50,10 +51,7 @@ fn a_planned_lap_satisfies_the_model_limits_and_gates() {
     assert!(planned.max_limit_violation < 1e-6);
     // A lap of a 4 m circle at racing speed: well under the 4.5 s of a 6 m/s cruise.
     assert!(planned.total_time_s < 3.5, "{} s", planned.total_time_s);
-    let race_time = planned
-        .trajectory
-        .check_flies(&track, 1, Path::new("<plan>"))
-        .unwrap();
+    let race_time = sim::check_flies(&planned.trajectory, &track, 1, Path::new("<plan>")).unwrap();
     assert!(race_time < planned.total_time_s);
 }
 
@@ -62,16 +60,14 @@ fn shipped_references_fly_three_laps_of_their_tracks() {
     for name in ["circle", "figure8", "split_s"] {
         let track = Track::resolve(name).unwrap();
         let reference = Trajectory::builtin(name).unwrap();
-        let time = reference
-            .check_flies(&track, 3, Path::new(name))
+        let time = sim::check_flies(&reference, &track, 3, Path::new(name))
             .unwrap_or_else(|e| panic!("{e}"));
         assert!(time > 1.0, "{name}: {time} s");
         // The same track planned for the paper's 10 N rotors (`plan --thrust-max 10`): it flies
         // the track too, sooner, and uses thrust the 6.879 N rotors do not have.
         let path = format!("tracks/10n/{name}_ref.csv");
         let strong = Trajectory::load(Path::new(&path)).unwrap();
-        let strong_time = strong
-            .check_flies(&track, 3, Path::new(&path))
+        let strong_time = sim::check_flies(&strong, &track, 3, Path::new(&path))
             .unwrap_or_else(|e| panic!("{e}"));
         assert!(strong_time < 0.9 * time, "{path}: {strong_time} s");
         let most = (0..=1000)
@@ -86,9 +82,7 @@ fn shipped_references_fly_three_laps_of_their_tracks() {
 fn a_reference_for_another_track_is_refused() {
     let track = Track::resolve("figure8").unwrap();
     let circle = Trajectory::builtin("circle").unwrap();
-    let err = circle
-        .check_flies(&track, 3, Path::new("circle_ref.csv"))
-        .unwrap_err();
+    let err = sim::check_flies(&circle, &track, 3, Path::new("circle_ref.csv")).unwrap_err();
     assert!(matches!(err, ReferenceError::WrongTrack { .. }));
     let text = err.to_string();
     assert!(

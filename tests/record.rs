@@ -186,9 +186,8 @@ fn the_windows_record_toggle_logs_one_pose_per_step_it_flies() {
     // The window hands over its report compared with the reference: the gaps are recorded.
     let mut report = sim.report(&mppi, false);
     let reference = mppi_racing::reference::Trajectory::builtin("circle").unwrap();
-    let planned = reference
-        .race(&track, 1, std::path::Path::new("ref"))
-        .unwrap();
+    let planned =
+        mppi_racing::sim::race(&reference, &track, 1, std::path::Path::new("ref")).unwrap();
     report.compare_with_reference(&reference, &planned, false);
     assert!(!report.passes.is_empty(), "a gate passed in 1 s");
     recording.stop(&report).unwrap();

@@ -178,11 +178,9 @@ fn the_lap_timer_shows_how_far_behind_the_reference_the_race_is() {
         harness.run_steps(5);
     }
     let app = harness.state();
-    let planned = app
-        .reference()
-        .expect("the circle's shipped reference")
-        .race(&track, track.laps, std::path::Path::new("ref"))
-        .unwrap();
+    let reference = app.reference().expect("the circle's shipped reference");
+    let planned =
+        mppi_racing::sim::race(reference, &track, track.laps, std::path::Path::new("ref")).unwrap();
     let flown = app.passes();
     assert!(flown.len() > gates, "{} gates passed", flown.len());
     for last in [gates - 1, flown.len() - 1] {

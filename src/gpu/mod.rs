@@ -1,10 +1,15 @@
-//! The process's one wgpu device: created once, shared by the MPPI kernels and (later) the
-//! renderer, which receives it through eframe's `WgpuSetup::Existing`.
+//! The process's one wgpu device: created once, shared by the MPPI kernels and the renderer,
+//! which receives it through eframe's `WgpuSetup::Existing`; and the [`FanSource`] through which
+//! the renderer draws the kernels' sampled paths.
 //!
 //! Adapter choice honours `WGPU_BACKEND` (which APIs to try; Vulkan, Metal and DX12 otherwise) and `WGPU_ADAPTER_NAME` (a
 //! case-insensitive substring of the adapter's name). Device loss and errors nobody captured are
 //! remembered and turned into a [`GpuError`] at the next [`GpuContext::check`], and every wait on
 //! the GPU is bounded, so a failing GPU ends a run with a message instead of a panic or a hang.
+
+mod fan;
+
+pub use fan::FanSource;
 
 use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 use std::time::Duration;

@@ -6,9 +6,11 @@
 //! the simulator, the MPPI rollouts and the OCP Jacobians use this one definition.
 
 mod dual;
+mod lanes;
 mod real;
 
 pub use dual::{Dual, Value, hessian_of_weighted, jacobian};
+pub use lanes::{LanePoint, dot, lane_point, lane_position, splat_point};
 pub(crate) use real::simd;
 pub use real::{LANES, LaneMask, Lanes, Real};
 

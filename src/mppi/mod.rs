@@ -24,12 +24,11 @@ use std::time::Instant;
 use glam::DVec3;
 
 use crate::controller::{ControlError, Controller, Diagnostics};
-use crate::gpu::{GpuContext, GpuError};
+use crate::gpu::{FanSource, GpuContext, GpuError};
 use crate::model::{
     Constants, INPUT_DIM, Input, QuadParams, STATE_DIM, State, V, position_of, rk4_step,
 };
 use crate::objective::{AuxInput, Feasibility, FeasibilityParams, Objective, Rollout, StepContext};
-use crate::render::FanSource;
 use crate::track::Track;
 
 /// Rotor signs of the roll, pitch and yaw noise directions (the torque map of paper eq. 2), so

@@ -11,13 +11,13 @@
 
 use std::sync::Arc;
 
+use bytemuck::{Pod, Zeroable};
 use glam::DVec3;
 use serde::{Deserialize, Serialize};
 
 use super::{AuxInput, LaneRollouts, Objective, PackedRollouts, Rollout, StepContext};
-use crate::model::{Input, LANES, Lanes, Real, W, position_of};
+use crate::model::{Input, LANES, LanePoint, Lanes, Real, W, dot, lane_position, position_of};
 use crate::reference::{ArcPath, Trajectory};
-use crate::track::{LanePoint, dot, lane_position};
 
 /// Weights and limits of the contouring cost.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -111,8 +111,36 @@ pub struct Contouring {
     reference_lead_s: f64,
 }
 
-/// Words before the path window in the WGSL twin's parameters.
-const CT_HEADER_WORDS: usize = 12;
+/// The parameters of the WGSL twin, `ObjectiveParams` of `shaders/contouring.wgsl` field for
+/// field (`mppi::gpu`'s layout test compares the two); the path window follows in the words.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+pub(crate) struct ContouringBlock {
+    /// Progress of the measured state from the window's first point, m.
+    pub(crate) theta0: f32,
+    /// Progress speed of the measured state, m/s.
+    pub(crate) speed0: f32,
+    /// Prediction step, s.
+    pub(crate) dt: f32,
+    /// Points of the path window in the words.
+    pub(crate) points: u32,
+    /// [`ContouringParams::lag`].
+    pub(crate) lag: f32,
+    /// [`ContouringParams::contour`].
+    pub(crate) contour: f32,
+    /// [`ContouringParams::body_rate`].
+    pub(crate) body_rate: f32,
+    /// [`ContouringParams::progress_accel`].
+    pub(crate) progress_accel: f32,
+    /// [`ContouringParams::thrust_rate`].
+    pub(crate) thrust_rate: f32,
+    /// [`ContouringParams::progress`].
+    pub(crate) progress: f32,
+    /// [`ContouringParams::progress_speed_max`].
+    pub(crate) speed_max: f32,
+    /// Padding to a multiple of 16 bytes.
+    pub(crate) _pad0: u32,
+}
 
 impl Contouring {
     /// Contouring along the path of `reference`.
@@ -203,33 +231,28 @@ impl Objective for Contouring {
         Some(include_str!("../../shaders/contouring.wgsl"))
     }
 
-    fn gpu_params(&self, out: &mut Vec<f32>) {
-        // The header of shaders/contouring.wgsl (CT_* offsets), then the path window a rollout
-        // can reach: progress at most v_θ,max over the horizon, plus a metre either side.
+    fn gpu_params(&self, block: &mut Vec<u8>, words: &mut Vec<f32>) {
+        // The path window a rollout can reach (progress at most v_θ,max over the horizon, plus
+        // a metre either side) in the words, then the twin's block, which says where it starts.
         let p = &self.params;
         let reach = p.progress_speed_max * self.dt * self.horizon as f64;
-        let start = out.len();
-        out.extend([0.0f32; CT_HEADER_WORDS]);
         let (base, count) =
             self.path
-                .push_gpu_window(self.theta0 - 1.0, self.theta0 + reach + 1.0, out);
-        let header = [
-            self.theta0 - base,
-            self.speed0,
-            self.dt,
-            count as f64,
-            p.lag,
-            p.contour,
-            p.body_rate,
-            p.progress_accel,
-            p.thrust_rate,
-            p.progress,
-            p.progress_speed_max,
-            0.0,
-        ];
-        for (slot, v) in out[start..start + CT_HEADER_WORDS].iter_mut().zip(header) {
-            *slot = v as f32;
-        }
+                .push_gpu_window(self.theta0 - 1.0, self.theta0 + reach + 1.0, words);
+        block.extend_from_slice(bytemuck::bytes_of(&ContouringBlock {
+            theta0: (self.theta0 - base) as f32,
+            speed0: self.speed0 as f32,
+            dt: self.dt as f32,
+            points: count as u32,
+            lag: p.lag as f32,
+            contour: p.contour as f32,
+            body_rate: p.body_rate as f32,
+            progress_accel: p.progress_accel as f32,
+            thrust_rate: p.thrust_rate as f32,
+            progress: p.progress as f32,
+            speed_max: p.progress_speed_max as f32,
+            _pad0: 0,
+        }));
     }
 
     fn aux_input(&self) -> Option<AuxInput> {

@@ -4,11 +4,35 @@
 //! solid frame. Thrust and thrust-rate limits need no cost: the model saturates them and MPPI
 //! averages the inputs that acted.
 
+use bytemuck::{Pod, Zeroable};
 use glam::DVec3;
 use serde::{Deserialize, Serialize};
 
-use crate::model::{LANES, Lanes, QuadParams, Real, State, W};
-use crate::track::{Crossing, GateFrame, LaneFrame, dot, lane_point, lane_position};
+use crate::model::{LANES, Lanes, QuadParams, Real, State, W, dot, lane_point, lane_position};
+use crate::track::{Crossing, GateFrame, LaneFrame};
+
+/// The parameters of the WGSL twin, `FeasibilityParams` of `shaders/feasibility.wgsl` field for
+/// field (`mppi::gpu`'s layout test compares the two); the nearby frames follow in the words.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+pub(crate) struct FeasibilityBlock {
+    /// Body-rate limit, rad/s.
+    pub(crate) rate_max: f32,
+    /// [`FeasibilityParams::body_rate_weight`].
+    pub(crate) rate_weight: f32,
+    /// [`FeasibilityParams::ground_margin_m`].
+    pub(crate) ground_margin: f32,
+    /// [`FeasibilityParams::ground_weight`].
+    pub(crate) ground_weight: f32,
+    /// [`FeasibilityParams::crash_penalty`].
+    pub(crate) crash_penalty: f32,
+    /// Frames in the words.
+    pub(crate) nearby: u32,
+    /// Padding to a multiple of 16 bytes.
+    pub(crate) _pad0: u32,
+    /// Padding.
+    pub(crate) _pad1: u32,
+}
 
 /// Weights of the feasibility costs (in the objective's cost units).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -70,24 +94,22 @@ impl Feasibility {
         }
     }
 
-    /// Appends this iteration's parameters of the WGSL twin (`shaders/feasibility.wgsl`).
-    pub fn gpu_params(&self, out: &mut Vec<f32>) {
+    /// Appends this iteration's parameters of the WGSL twin (`shaders/feasibility.wgsl`): its
+    /// [`FeasibilityBlock`] to `block`, the nearby gates' frames to `words`.
+    pub fn gpu_params(&self, block: &mut Vec<u8>, words: &mut Vec<f32>) {
         let p = &self.params;
-        out.extend(
-            [
-                self.body_rate_max,
-                p.body_rate_weight,
-                p.ground_margin_m,
-                p.ground_weight,
-                p.crash_penalty,
-                self.nearby.len() as f64,
-                0.0,
-                0.0,
-            ]
-            .map(|v| v as f32),
-        );
+        block.extend_from_slice(bytemuck::bytes_of(&FeasibilityBlock {
+            rate_max: self.body_rate_max as f32,
+            rate_weight: p.body_rate_weight as f32,
+            ground_margin: p.ground_margin_m as f32,
+            ground_weight: p.ground_weight as f32,
+            crash_penalty: p.crash_penalty as f32,
+            nearby: self.nearby.len() as u32,
+            _pad0: 0,
+            _pad1: 0,
+        }));
         for &g in &self.nearby {
-            self.frames[g].push_gpu_words(out);
+            self.frames[g].push_gpu_words(words);
         }
     }
 

@@ -16,6 +16,11 @@ pub use gate_progress::{
 
 pub use contouring::{Contouring, ContouringParams};
 pub use tracking::{Tracking, TrackingParams};
+#[cfg(test)]
+pub(crate) use {
+    contouring::ContouringBlock, feasibility::FeasibilityBlock, gate_progress::GateProgressBlock,
+    tracking::TrackingBlock,
+};
 
 use std::sync::Arc;
 
@@ -246,8 +251,11 @@ pub trait Objective: Send + Sync {
     }
 
     /// Appends this step's parameters of the WGSL twin (called after `begin_step`, before each
-    /// of the step's iterations).
-    fn gpu_params(&self, _out: &mut Vec<f32>) {}
+    /// of the step's iterations): to `block` the bytes of its parameter block, a `#[repr(C)]`
+    /// Pod struct that the twin declares field for field as `ObjectiveParams` (the kernels read
+    /// it as `it.objective`; a layout test in `mppi::gpu` compares the two), and to `words` the
+    /// data the twin reads with `objective_param(i)` (frames, points) from word 0.
+    fn gpu_params(&self, _block: &mut Vec<u8>, _words: &mut Vec<f32>) {}
 
     /// The auxiliary input this objective needs sampled, if any.
     fn aux_input(&self) -> Option<AuxInput> {

@@ -7,6 +7,7 @@
 
 use std::sync::Arc;
 
+use bytemuck::{Pod, Zeroable};
 use serde::{Deserialize, Serialize};
 
 use super::{LaneRollouts, Objective, Rollout, StepContext};
@@ -51,6 +52,29 @@ type RefPoint = [f32; 13];
 
 /// Words per reference point on the GPU (13 used, padded to a multiple of 4).
 const GPU_REF_WORDS: usize = 16;
+
+/// The parameters of the WGSL twin, `ObjectiveParams` of `shaders/tracking.wgsl` field for field
+/// (`mppi::gpu`'s layout test compares the two); the reference points follow in the words.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+pub(crate) struct TrackingBlock {
+    /// Horizon steps K (the reference has K + 1 points).
+    pub(crate) horizon: u32,
+    /// [`TrackingParams::position`].
+    pub(crate) position: f32,
+    /// [`TrackingParams::velocity`].
+    pub(crate) velocity: f32,
+    /// [`TrackingParams::attitude`].
+    pub(crate) attitude: f32,
+    /// [`TrackingParams::body_rate`].
+    pub(crate) body_rate: f32,
+    /// [`TrackingParams::input`].
+    pub(crate) input: f32,
+    /// [`TrackingParams::terminal`].
+    pub(crate) terminal: f32,
+    /// Padding to a multiple of 16 bytes.
+    pub(crate) _pad0: u32,
+}
 
 /// The tracking objective over a shared reference.
 #[derive(Clone, Debug)]
@@ -141,23 +165,22 @@ impl Objective for Tracking {
         Some(include_str!("../../shaders/tracking.wgsl"))
     }
 
-    fn gpu_params(&self, out: &mut Vec<f32>) {
-        // The header of shaders/tracking.wgsl (TR_* offsets), then the reference points.
+    fn gpu_params(&self, block: &mut Vec<u8>, words: &mut Vec<f32>) {
+        // The twin's block, then the reference points.
         let p = &self.params;
-        let header = [
-            (self.at_steps.len() - 1) as f64,
-            p.position,
-            p.velocity,
-            p.attitude,
-            p.body_rate,
-            p.input,
-            p.terminal,
-            0.0,
-        ];
-        out.extend(header.map(|v| v as f32));
+        block.extend_from_slice(bytemuck::bytes_of(&TrackingBlock {
+            horizon: (self.at_steps.len() - 1) as u32,
+            position: p.position as f32,
+            velocity: p.velocity as f32,
+            attitude: p.attitude as f32,
+            body_rate: p.body_rate as f32,
+            input: p.input as f32,
+            terminal: p.terminal as f32,
+            _pad0: 0,
+        }));
         for r in &self.at_steps {
-            out.extend(r);
-            out.extend([0.0; GPU_REF_WORDS - 13]);
+            words.extend(r);
+            words.extend([0.0; GPU_REF_WORDS - 13]);
         }
     }
 

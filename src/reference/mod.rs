@@ -20,8 +20,6 @@ use glam::DVec3;
 
 use crate::fsutil;
 use crate::model::{INPUT_DIM, Input, Q, STATE_DIM, State, T, V, position_of};
-use crate::sim::{GatePass, Referee};
-use crate::track::Track;
 
 /// The CSV header: time, the 17 state components, the 4 inputs.
 pub const CSV_HEADER: &str = "t,px,py,pz,vx,vy,vz,qw,qx,qy,qz,wx,wy,wz,T1,T2,T3,T4,dT1,dT2,dT3,dT4";
@@ -350,76 +348,6 @@ impl Trajectory {
                 Self::from_csv(text, Path::new(&format!("tracks/{name}_ref.csv")))
                     .expect("shipped references parse (tested)")
             })
-    }
-
-    /// The referee of a `laps`-lap race on `track` after watching this trajectory at 1 ms steps:
-    /// its gate passes are where a drone on the trajectory passes them.
-    ///
-    /// # Panics
-    /// If the trajectory has no samples (a loaded or planned one always has).
-    #[must_use]
-    pub fn judged(&self, track: &Track, laps: u32) -> Referee {
-        let mut referee = Referee::new(track.frames(), laps);
-        let steps = (self.duration_s() / 1e-3).ceil() as usize;
-        let t0 = self.samples[0].t;
-        let mut a = position_of(&self.samples[0].x);
-        let mut t_a = t0;
-        for i in 1..=steps {
-            let t = t0 + self.duration_s() * i as f64 / steps as f64;
-            let b = position_of(&self.state_at(t));
-            referee.observe(t_a, a, t, b);
-            (a, t_a) = (b, t);
-        }
-        referee
-    }
-
-    /// Checks that this trajectory flies `laps` laps of `track`: the referee, fed the sampled
-    /// positions, must see every gate passed in order and no crash. Returns the time of the last
-    /// gate pass, the reference's race time. `path` names it in errors.
-    ///
-    /// # Errors
-    /// [`ReferenceError::WrongTrack`] saying which gate was not passed.
-    pub fn check_flies(
-        &self,
-        track: &Track,
-        laps: u32,
-        path: &Path,
-    ) -> Result<f64, ReferenceError> {
-        self.race(track, laps, path)
-            .map(|passes| passes.last().map_or(0.0, |p| p.time_s))
-    }
-
-    /// The gate passes of the `laps`-lap race this trajectory flies on `track`, in race order,
-    /// once the referee has seen it pass every gate without a crash: a run compares its own
-    /// passes with these leg by leg. `path` names it in errors.
-    ///
-    /// # Errors
-    /// [`ReferenceError::WrongTrack`] saying which gate was not passed.
-    pub fn race(
-        &self,
-        track: &Track,
-        laps: u32,
-        path: &Path,
-    ) -> Result<Vec<GatePass>, ReferenceError> {
-        let referee = self.judged(track, laps);
-        if referee.finished() && referee.crash().is_none() {
-            return Ok(referee.passes().to_vec());
-        }
-        let message = match referee.crash() {
-            Some(crash) => format!("the trajectory crashes: {crash}"),
-            None => format!(
-                "it passes {} of the {} gates in order; gate {} is never passed",
-                referee.passes().len(),
-                track.gates.len() * laps as usize,
-                referee.target()
-            ),
-        };
-        Err(ReferenceError::WrongTrack {
-            path: path.to_path_buf(),
-            track: track.name.clone(),
-            laps,
-            message,
-        })
     }
 }
 

@@ -8,8 +8,7 @@
 
 use glam::DVec3;
 
-use crate::model::{LANES, Lanes, Real};
-use crate::track::{LanePoint, dot};
+use crate::model::{LANES, LanePoint, Lanes, Real, dot};
 
 use super::Trajectory;
 

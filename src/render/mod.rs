@@ -17,7 +17,7 @@ use bytemuck::{Pod, Zeroable};
 use glam::{Mat4, Vec2, Vec3};
 use wgpu::util::DeviceExt;
 
-use crate::gpu::{GpuContext, GpuError};
+use crate::gpu::{FanSource, GpuContext, GpuError};
 use crate::track::Track;
 
 /// Colour format of offscreen targets (PNG-ready bytes).
@@ -120,23 +120,6 @@ impl Camera {
         let far = inverse.project_point3(ndc.extend(1.0));
         (near, (far - near).normalize_or_zero())
     }
-}
-
-/// Where the fan of sampled trajectories lives on the GPU (the GPU backend's buffers).
-#[derive(Clone, Copy, Debug)]
-pub struct FanSource<'a> {
-    /// Sampled positions, `[m · (K + 1) + k]` as `vec4<f32>`.
-    pub paths: &'a wgpu::Buffer,
-    /// Per-sample costs.
-    pub costs: &'a wgpu::Buffer,
-    /// A buffer whose first `f32` is the iteration's minimum cost.
-    pub min_cost: &'a wgpu::Buffer,
-    /// Number of samples M.
-    pub samples: u32,
-    /// Horizon K.
-    pub horizon: u32,
-    /// Softmax temperature λ, for the weights the colours show.
-    pub lambda: f32,
 }
 
 #[repr(C)]

@@ -152,7 +152,7 @@ pub struct RunReport {
 
 impl RunReport {
     /// Adds the comparison with a reference that passes the gates as `reference_passes` (its
-    /// race, [`Trajectory::race`]): its race time, the time ratio, its time at each of the run's
+    /// race, [`race`](super::race)): its race time, the time ratio, its time at each of the run's
     /// passes; with `tracking`, also the position error to it at equal times over the flight.
     pub fn compare_with_reference(
         &mut self,

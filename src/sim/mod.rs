@@ -2,9 +2,11 @@
 //! referee, and the metrics of the run.
 
 mod metrics;
+mod race;
 mod referee;
 
 pub use metrics::{RunReport, Series, StepLog, percentile};
+pub use race::{check_flies, judge, race};
 pub use referee::{CrashReason, Event, GatePass, Referee};
 
 use std::ops::ControlFlow;

@@ -6,7 +6,7 @@
 
 use glam::DVec3;
 
-use crate::model::{Lanes, P, Real, State};
+use crate::model::{LanePoint, Lanes, Real, dot, splat_point};
 
 use super::Gate;
 
@@ -168,9 +168,6 @@ impl GateFrame {
     }
 }
 
-/// A point for each of `LANES` samples, one register per coordinate.
-pub type LanePoint = [Lanes; 3];
-
 /// A gate's geometry in [`Lanes`], for costing `LANES` rollouts at once (the CPU backend's
 /// objectives; `f32`, like their WGSL twins).
 #[derive(Clone, Copy, Debug)]
@@ -256,36 +253,6 @@ impl LaneFrame {
         let behind_distance = Lanes::select(Lanes::splat(1.0).le(scale), beside, around);
         Lanes::select(behind.le(zero), straight, behind_distance)
     }
-}
-
-/// `p` in every lane.
-#[must_use]
-pub fn splat_point(p: DVec3) -> LanePoint {
-    p.to_array().map(|c| Lanes::splat(c as f32))
-}
-
-/// The position of lane `l` of `p`, in `f64` for the exact crossing tests.
-#[must_use]
-pub fn lane_point(p: &LanePoint, l: usize) -> DVec3 {
-    DVec3::new(
-        f64::from(p[0].lane(l)),
-        f64::from(p[1].lane(l)),
-        f64::from(p[2].lane(l)),
-    )
-}
-
-/// The position of every lane of a state.
-#[inline(always)]
-#[must_use]
-pub fn lane_position(s: &State<Lanes>) -> LanePoint {
-    [s[P], s[P + 1], s[P + 2]]
-}
-
-/// The dot product of two lane points, lane by lane.
-#[inline(always)]
-#[must_use]
-pub fn dot(a: &LanePoint, b: &LanePoint) -> Lanes {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 
 /// `√(a² + b²)`; `f64::hypot` guards against overflow at a cost the hot loops do not need.

@@ -6,10 +6,7 @@
 
 mod geometry;
 
-pub use geometry::{
-    Crossing, GateFrame, LaneFrame, LanePoint, MISS_RADIUS_M, dot, lane_point, lane_position,
-    splat_point,
-};
+pub use geometry::{Crossing, GateFrame, LaneFrame, MISS_RADIUS_M};
 
 use std::path::{Path, PathBuf};
 

@@ -1138,9 +1138,8 @@ impl RaceApp {
 
 /// Where `reference` passes the gates of a race on `track`, or `None` if it does not fly it.
 fn reference_race(reference: &Trajectory, track: &Track) -> Option<Vec<sim::GatePass>> {
-    reference
-        .race(track, track.laps, std::path::Path::new("reference"))
-        .ok()
+    let path = std::path::Path::new("reference");
+    sim::race(reference, track, track.laps, path).ok()
 }
 
 /// Whether no edit is under way: no pointer button held (a drag is one undo step) and no field

@@ -9,30 +9,29 @@
 //! Only the new nominal (K × 4) and three diagnostics come back; for a renderer on the same
 //! device ([`SampledPaths::Drawn`]) the sampled paths stay on the GPU in a `STORAGE | VERTEX`
 //! buffer that it draws directly.
+//!
+//! This file holds the backend and its iteration; `kernels` the WGSL source, its pipeline
+//! constants and the compiled pipelines; `buffers` the device buffers and their bind group;
+//! `blocks` the iteration block the kernels read as `Iteration`.
+
+mod blocks;
+mod buffers;
+mod kernels;
+#[cfg(test)]
+mod tests;
 
 use std::sync::Arc;
 
-use bytemuck::{Pod, Zeroable};
-use wgpu::util::DeviceExt;
-
 use super::{Backend, Job, KernelTimes, Samples, Stats};
-use crate::gpu::{GpuContext, GpuError};
+use crate::gpu::{FanSource, GpuContext, GpuError};
 use crate::model::{Input, P, Q, QuadParams, T, V, W};
 use crate::mppi::MppiParams;
 use crate::objective::Objective;
-use crate::render::FanSource;
-
-/// Threads per workgroup of the kernels with a thread per sample, the rollout and the input
-/// replay (`@workgroup_size` in `shaders/mppi.wgsl`).
-const ROLLOUT_WG: u32 = 64;
-/// Samples per partial sum (`REDUCE_CHUNK` in `shaders/mppi.wgsl`), one thread each.
-const REDUCE_CHUNK: u32 = 64;
-/// Threads per workgroup of the partial sums, a thread per chunk.
-const REDUCE_PARTIAL_WG: u32 = 64;
-
-/// The positions a rollout can keep to itself (`OWN_PATH_CAPACITY`, declared in the kernels'
-/// source from this value).
-const OWN_PATH_CAPACITY: u32 = 64;
+use blocks::{IterationBlock, ModelBlock};
+use buffers::{Buffers, Timing, bind};
+use kernels::{
+    KernelConfig, Kernels, ParamsBinding, REDUCE_CHUNK, REDUCE_PARTIAL_WG, ROLLOUT_WG, begin_pass,
+};
 
 /// Who reads the sampled positions besides the rollout that computes them.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -49,298 +48,24 @@ pub enum SampledPaths {
 /// `COST_INFINITE` of `shaders/mppi.wgsl`: costs at or above it have weight zero.
 const COST_INFINITE: f32 = 1e30;
 
-/// The kernels that are the same for every objective; the objective's twin is appended.
-const KERNEL_SOURCES: [&str; 5] = [
-    include_str!("../../shaders/mppi.wgsl"),
-    include_str!("../../shaders/model.wgsl"),
-    include_str!("../../shaders/noise.wgsl"),
-    include_str!("../../shaders/gate_geometry.wgsl"),
-    include_str!("../../shaders/feasibility.wgsl"),
-];
-
-/// `Iteration` of `shaders/mppi.wgsl`, field for field.
-#[repr(C)]
-#[derive(Clone, Copy, Pod, Zeroable)]
-struct IterationBlock {
-    /// Start state: p, v, q (w, x, y, z), ω, T, each padded to four words.
-    x0: [[f32; 4]; 5],
-    sigma: [f32; 4],
-    /// `Model` of `shaders/model.wgsl`.
-    model: [[f32; 4]; 5],
-    samples: u32,
-    horizon: u32,
-    seed: u32,
-    iteration: u32,
-    hold_steps: u32,
-    objective_offset: u32,
-    inv_lambda: f32,
-    dt: f32,
-    /// The objective's auxiliary input: σ, min, max, -.
-    aux: [f32; 4],
-}
-
-/// The model constants as `Model` in `shaders/model.wgsl`, converted like the CPU's.
-fn model_words(quad: &QuadParams) -> [[f32; 4]; 5] {
-    let c = quad.constants::<f32>();
-    let drag = c.drag.unwrap_or([0.0; 3]);
-    [
-        [c.torque_gain[0], c.torque_gain[1], c.torque_gain[2], 0.0],
-        [c.gyro_gain[0], c.gyro_gain[1], c.gyro_gain[2], 0.0],
-        [drag[0], drag[1], drag[2], 0.0],
-        [c.inv_mass, c.two_inv_mass, 0.0, c.gravity],
-        [c.thrust_min, c.thrust_max, c.rate_max, 0.0],
-    ]
-}
-
-/// How the kernels bind the parameter block (`params` in `shaders/mppi.wgsl`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum ParamsBinding {
-    /// A uniform array of this many `vec4f`: a load is a vector gather there, or one scalar load
-    /// when every thread reads the same word.
-    Uniform { vec4s: u32 },
-    /// A storage array, for a block larger than the device's uniform binding (long horizons).
-    Storage,
-}
-
-impl ParamsBinding {
-    /// The WGSL declaration of `params`, prepended to the kernel source.
-    fn declaration(self) -> String {
-        match self {
-            Self::Uniform { vec4s } => {
-                format!("@group(0) @binding(1) var<uniform> params: array<vec4f, {vec4s}>;\n")
-            }
-            Self::Storage => {
-                "@group(0) @binding(1) var<storage, read> params: array<vec4f>;\n".into()
-            }
-        }
-    }
-
-    fn binding_type(self) -> wgpu::BufferBindingType {
-        match self {
-            Self::Uniform { .. } => wgpu::BufferBindingType::Uniform,
-            Self::Storage => wgpu::BufferBindingType::Storage { read_only: true },
-        }
-    }
-
-    /// Whether a block of `words` fits.
-    fn holds(self, words: usize) -> bool {
-        match self {
-            Self::Uniform { vec4s } => words <= 4 * vec4s as usize,
-            Self::Storage => true,
-        }
-    }
-}
-
-/// What the kernels are compiled for, as pipeline constants of `shaders/mppi.wgsl`, so that they
-/// carry no code for what they never run (lavapipe executes both sides of every branch).
-#[derive(Clone, Debug, PartialEq)]
-struct KernelConfig {
-    /// The objective samples an auxiliary input (`HAS_AUX`).
-    has_aux: bool,
-    /// The objective twin's own pipeline constants ([`Objective::gpu_constants`]).
-    objective_constants: Vec<(&'static str, f64)>,
-    /// The model has drag (`HAS_DRAG`).
-    has_drag: bool,
-    /// Whether a renderer reads the sampled positions (`STORE_PATHS`).
-    paths: SampledPaths,
-    /// Each rollout keeps its positions in a private array (`OWN_PATH`).
-    own_path: bool,
-}
-
-impl KernelConfig {
-    /// This configuration for a horizon of `horizon` steps.
-    fn for_horizon(self, horizon: u32) -> Self {
-        Self {
-            own_path: horizon < OWN_PATH_CAPACITY,
-            ..self
-        }
-    }
-
-    /// Whether the `paths` buffer must hold every sample's positions.
-    fn writes_paths(&self) -> bool {
-        self.paths == SampledPaths::Drawn || !self.own_path
-    }
-}
-
-/// The compiled kernels and their layout (for the parameter binding of [`Buffers::binding`]).
-struct Kernels {
-    layout: wgpu::BindGroupLayout,
-    /// Rollout, minimum, partial sums, final average.
-    pipelines: [wgpu::ComputePipeline; 4],
-    /// Every sample's acted inputs into `inputs`, on request.
-    store_inputs: wgpu::ComputePipeline,
-    config: KernelConfig,
-}
-
-impl Kernels {
-    /// Compiles the kernels with the objective's `twin` for `config`.
-    fn build(
-        ctx: &GpuContext,
-        objective: &str,
-        twin: &str,
-        params: ParamsBinding,
-        config: KernelConfig,
-    ) -> Result<Self, GpuError> {
-        let device = &ctx.device;
-        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some("mppi"),
-            entries: &(0..BINDINGS)
-                .map(|binding| wgpu::BindGroupLayoutEntry {
-                    binding,
-                    visibility: wgpu::ShaderStages::COMPUTE,
-                    ty: wgpu::BindingType::Buffer {
-                        ty: match binding {
-                            0 => wgpu::BufferBindingType::Storage { read_only: true },
-                            1 => params.binding_type(),
-                            _ => wgpu::BufferBindingType::Storage { read_only: false },
-                        },
-                        has_dynamic_offset: false,
-                        min_binding_size: None,
-                    },
-                    count: None,
-                })
-                .collect::<Vec<_>>(),
-        });
-        let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some("mppi"),
-            bind_group_layouts: &[Some(&layout)],
-            immediate_size: 0,
-        });
-        let capacity = format!("const OWN_PATH_CAPACITY: u32 = {OWN_PATH_CAPACITY}u;\n");
-        let source = [params.declaration().as_str(), capacity.as_str()]
-            .into_iter()
-            .chain(KERNEL_SOURCES)
-            .chain(std::iter::once(twin))
-            .collect::<Vec<_>>()
-            .join("\n");
-        let flag = |on: bool| f64::from(u8::from(on));
-        let constants: Vec<(&str, f64)> = [
-            ("HAS_AUX", flag(config.has_aux)),
-            ("HAS_DRAG", flag(config.has_drag)),
-            ("STORE_PATHS", flag(config.paths == SampledPaths::Drawn)),
-            ("OWN_PATH", flag(config.own_path)),
-            ("WEIGHT_CUTOFF", super::WEIGHT_CUTOFF),
-        ]
-        .into_iter()
-        .chain(config.objective_constants.iter().copied())
-        .collect();
-        let label = format!("mppi kernels with the {objective} objective");
-        let [
-            rollout,
-            reduce_min,
-            reduce_partial,
-            reduce_final,
-            store_inputs,
-        ] = ctx.compile(&label, &source, |module| {
-            [
-                "rollout",
-                "reduce_min",
-                "reduce_partial",
-                "reduce_final",
-                "store_inputs",
-            ]
-            .map(|entry| {
-                device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                    label: Some(entry),
-                    layout: Some(&pipeline_layout),
-                    module,
-                    entry_point: Some(entry),
-                    compilation_options: wgpu::PipelineCompilationOptions {
-                        constants: &constants,
-                        ..Default::default()
-                    },
-                    cache: None,
-                })
-            })
-        })?;
-        Ok(Self {
-            layout,
-            pipelines: [rollout, reduce_min, reduce_partial, reduce_final],
-            store_inputs,
-            config,
-        })
-    }
-}
-
-/// Bindings of the kernels: iteration, params, costs, inputs, paths, scratch, result.
-const BINDINGS: u32 = 7;
-
-/// Device buffers sized for `M` samples and `K` steps.
-struct Buffers {
-    iteration: wgpu::Buffer,
-    /// The nominal sequence, then the cost parameters (`params` in `shaders/mppi.wgsl`).
-    params: wgpu::Buffer,
-    /// How `params` is bound, which the kernels were compiled for.
-    binding: ParamsBinding,
-    /// Capacity of `params` in words.
-    params_words: usize,
-    costs: wgpu::Buffer,
-    inputs: wgpu::Buffer,
-    paths: wgpu::Buffer,
-    scratch: wgpu::Buffer,
-    result: wgpu::Buffer,
-    readback: wgpu::Buffer,
-}
-
 /// MPPI sampling, rollouts and update in WGSL compute kernels.
 pub struct GpuBackend {
     ctx: Arc<GpuContext>,
     objective: &'static str,
     twin: &'static str,
-    model: [[f32; 4]; 5],
+    model: ModelBlock,
     samples: u32,
     horizon: u32,
     kernels: Kernels,
     buffers: Buffers,
     bind_group: wgpu::BindGroup,
-    /// Reused for the parameter block of each iteration.
+    /// Reused for the parameter words of each iteration (`params` in `shaders/mppi.wgsl`).
     words: Vec<f32>,
+    /// Reused for the iteration buffer's contents: the iteration block, then the feasibility
+    /// cost's and the objective's blocks.
+    blocks: Vec<u8>,
     /// Timestamp queries around each kernel, while they are timed.
     timing: Option<Timing>,
-}
-
-/// Timestamps at the start and end of each of the four kernels' passes, resolved and read back
-/// with the result.
-struct Timing {
-    queries: wgpu::QuerySet,
-    resolved: wgpu::Buffer,
-    readback: wgpu::Buffer,
-}
-
-impl Timing {
-    const QUERIES: u32 = 8;
-
-    fn new(device: &wgpu::Device) -> Self {
-        let size = u64::from(Self::QUERIES) * 8;
-        Self {
-            queries: device.create_query_set(&wgpu::QuerySetDescriptor {
-                label: Some("mppi kernel timestamps"),
-                ty: wgpu::QueryType::Timestamp,
-                count: Self::QUERIES,
-            }),
-            resolved: device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("mppi kernel timestamps"),
-                size,
-                usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
-                mapped_at_creation: false,
-            }),
-            readback: device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("mppi kernel timestamps readback"),
-                size,
-                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-                mapped_at_creation: false,
-            }),
-        }
-    }
-
-    /// The pass of kernel `i`, bracketed by its two timestamps.
-    fn pass_writes(&self, i: u32) -> wgpu::ComputePassTimestampWrites<'_> {
-        wgpu::ComputePassTimestampWrites {
-            query_set: &self.queries,
-            beginning_of_pass_write_index: Some(2 * i),
-            end_of_pass_write_index: Some(2 * i + 1),
-        }
-    }
 }
 
 impl GpuBackend {
@@ -379,13 +104,14 @@ impl GpuBackend {
         Ok(Self {
             objective: objective.name(),
             twin,
-            model: model_words(quad),
+            model: ModelBlock::new(quad),
             samples,
             horizon,
             kernels,
             buffers,
             bind_group,
             words: Vec::new(),
+            blocks: Vec::new(),
             timing: None,
             ctx,
         })
@@ -396,13 +122,11 @@ impl GpuBackend {
         let pad3 = |i: usize| [x[i], x[i + 1], x[i + 2], 0.0];
         let p = job.params;
         IterationBlock {
-            x0: [
-                pad3(P),
-                pad3(V),
-                [x[Q], x[Q + 1], x[Q + 2], x[Q + 3]],
-                pad3(W),
-                [x[T], x[T + 1], x[T + 2], x[T + 3]],
-            ],
+            x0_p: pad3(P),
+            x0_v: pad3(V),
+            x0_q: [x[Q], x[Q + 1], x[Q + 2], x[Q + 3]],
+            x0_w: pad3(W),
+            x0_t: [x[T], x[T + 1], x[T + 2], x[T + 3]],
             sigma: p.sigma.as_array(),
             model: self.model,
             samples: self.samples,
@@ -417,13 +141,15 @@ impl GpuBackend {
         }
     }
 
-    /// Makes the kernels and buffers ready for a parameter block of `words` and an objective
-    /// with (`has_aux`) or without an auxiliary input and with `objective_constants`: rare
-    /// rebuilds, e.g. a storage block once a long horizon outgrows the uniform binding (kept from
-    /// then on, so it never alternates), or a retuned mode of the objective.
+    /// Makes the kernels and buffers ready for `words` parameter words, an iteration buffer of
+    /// `iteration_bytes` and an objective with (`has_aux`) or without an auxiliary input and with
+    /// `objective_constants`: rare rebuilds, e.g. a storage block once a long horizon outgrows the
+    /// uniform binding (kept from then on, so it never alternates), or a retuned mode of the
+    /// objective.
     fn prepare(
         &mut self,
         words: usize,
+        iteration_bytes: usize,
         has_aux: bool,
         objective_constants: Vec<(&'static str, f64)>,
     ) -> Result<(), GpuError> {
@@ -439,13 +165,17 @@ impl GpuBackend {
         };
         let rebuild = binding != self.buffers.binding || config != self.kernels.config;
         let regrow = binding != self.buffers.binding || words > self.buffers.params_words;
+        let regrow_iteration = iteration_bytes > self.buffers.iteration_bytes;
         if rebuild {
             self.kernels = Kernels::build(&self.ctx, self.objective, self.twin, binding, config)?;
         }
         if regrow {
             self.buffers.replace_params(&self.ctx, binding, words);
         }
-        if rebuild || regrow {
+        if regrow_iteration {
+            self.buffers.replace_iteration(&self.ctx, iteration_bytes);
+        }
+        if rebuild || regrow || regrow_iteration {
             self.bind_group = bind(&self.ctx, &self.kernels.layout, &self.buffers);
         }
         Ok(())
@@ -507,146 +237,6 @@ fn problem_size(ctx: &GpuContext, params: &MppiParams) -> Result<(u32, u32), Gpu
     Ok((samples, params.horizon as u32))
 }
 
-impl Buffers {
-    /// Buffers for `samples` × `horizon` and kernels built for `config`, the parameter block
-    /// bound as `binding` with room for at least `params_words` (a storage block grows in powers
-    /// of two).
-    fn new(
-        ctx: &GpuContext,
-        samples: u32,
-        horizon: u32,
-        binding: ParamsBinding,
-        params_words: usize,
-        config: &KernelConfig,
-        limits: &wgpu::Limits,
-    ) -> Result<Self, GpuError> {
-        use wgpu::BufferUsages as U;
-        let (m, k) = (u64::from(samples), u64::from(horizon));
-        let vec4 = 16u64;
-        let chunks = u64::from(samples.div_ceil(REDUCE_CHUNK));
-        let paths_bytes = m * (k + 1) * vec4;
-        let (largest, what) = if config.writes_paths() {
-            (paths_bytes, "sampled paths")
-        } else {
-            (m * k * vec4, "sampled inputs")
-        };
-        if largest
-            > limits
-                .max_storage_buffer_binding_size
-                .min(limits.max_buffer_size)
-        {
-            return Err(GpuError::Limits(format!(
-                "the {what} need {largest} bytes, more than the device's {} per buffer",
-                limits.max_storage_buffer_binding_size
-            )));
-        }
-        let device = &ctx.device;
-        let (params, params_words) = params_buffer(ctx, binding, params_words);
-        let storage = |label: &str, size: u64, extra: wgpu::BufferUsages| {
-            device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some(label),
-                size,
-                usage: wgpu::BufferUsages::STORAGE | extra,
-                mapped_at_creation: false,
-            })
-        };
-        Ok(Self {
-            iteration: device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some("mppi iteration"),
-                contents: bytemuck::bytes_of(&IterationBlock::zeroed()),
-                usage: U::STORAGE | U::COPY_DST,
-            }),
-            params,
-            binding,
-            params_words,
-            costs: storage("mppi costs", m * 4, U::COPY_SRC),
-            // Written only when the host asks for the samples.
-            inputs: storage("mppi sampled inputs", m * k * vec4, U::COPY_SRC),
-            // Unread without a renderer while the rollouts keep their paths to themselves.
-            paths: storage(
-                "mppi sampled paths",
-                if config.writes_paths() {
-                    paths_bytes
-                } else {
-                    vec4
-                },
-                U::VERTEX | U::COPY_SRC,
-            ),
-            scratch: storage("mppi reduction", (1 + chunks * (2 + 5 * k)) * 4, U::empty()),
-            // The nominal, the diagnostics, the auxiliary nominal.
-            result: storage("mppi result", (2 * k + 1) * vec4, U::COPY_SRC),
-            readback: device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("mppi result readback"),
-                size: (2 * k + 1) * vec4,
-                usage: U::MAP_READ | U::COPY_DST,
-                mapped_at_creation: false,
-            }),
-        })
-    }
-
-    /// A new parameter block bound as `binding` with room for `words`; the other buffers stay.
-    fn replace_params(&mut self, ctx: &GpuContext, binding: ParamsBinding, words: usize) {
-        (self.params, self.params_words) = params_buffer(ctx, binding, words);
-        self.binding = binding;
-    }
-}
-
-/// The parameter block for `binding` with room for at least `words`, and its capacity in words:
-/// the whole declared array for a uniform binding, a power of two for a storage one.
-fn params_buffer(ctx: &GpuContext, binding: ParamsBinding, words: usize) -> (wgpu::Buffer, usize) {
-    use wgpu::BufferUsages as U;
-    let (capacity, usage) = match binding {
-        ParamsBinding::Uniform { vec4s } => (4 * vec4s as usize, U::UNIFORM),
-        ParamsBinding::Storage => (words.max(1024).next_power_of_two(), U::STORAGE),
-    };
-    let buffer = ctx.device.create_buffer(&wgpu::BufferDescriptor {
-        label: Some("mppi nominal and cost parameters"),
-        size: capacity as u64 * 4,
-        usage: usage | U::COPY_DST,
-        mapped_at_creation: false,
-    });
-    (buffer, capacity)
-}
-
-/// A compute pass labelled `label` with the kernels' bind group set.
-fn begin_pass<'e>(
-    encoder: &'e mut wgpu::CommandEncoder,
-    label: &str,
-    bind_group: &wgpu::BindGroup,
-    timestamp_writes: Option<wgpu::ComputePassTimestampWrites<'_>>,
-) -> wgpu::ComputePass<'e> {
-    let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
-        label: Some(label),
-        timestamp_writes,
-    });
-    pass.set_bind_group(0, bind_group, &[]);
-    pass
-}
-
-fn bind(ctx: &GpuContext, layout: &wgpu::BindGroupLayout, b: &Buffers) -> wgpu::BindGroup {
-    let buffers = [
-        &b.iteration,
-        &b.params,
-        &b.costs,
-        &b.inputs,
-        &b.paths,
-        &b.scratch,
-        &b.result,
-    ];
-    ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
-        label: Some("mppi"),
-        layout,
-        entries: &buffers
-            .iter()
-            .enumerate()
-            .map(|(i, buffer)| wgpu::BindGroupEntry {
-                binding: i as u32,
-                resource: buffer.as_entire_binding(),
-            })
-            .collect::<Vec<_>>(),
-    })
-}
-
 impl Backend for GpuBackend {
     fn name(&self) -> &'static str {
         "gpu"
@@ -663,31 +253,34 @@ impl Backend for GpuBackend {
         aux: &mut [f32],
     ) -> Result<Stats, GpuError> {
         self.ctx.check()?;
-        // The parameter block: nominal rotor inputs (K vec4), the auxiliary nominal one per vec4
-        // (zero without one), the feasibility parameters from word 8K, the objective's from a
-        // multiple of four words (its frames are loaded as vec4s).
+        // The parameter words: nominal rotor inputs (K vec4), the auxiliary nominal one per vec4
+        // (zero without one), the feasibility words (its frames) from word 8K, the objective's
+        // from a multiple of four words (its frames are loaded as vec4s). The iteration buffer:
+        // the iteration block, then the feasibility cost's block and the objective's.
         let k = self.horizon as usize;
         self.words.clear();
         self.words.extend(nominal.iter().flatten());
         self.words
             .extend(aux.iter().flat_map(|&e| [e, 0.0, 0.0, 0.0]));
         self.words.resize(8 * k, 0.0);
-        job.feasibility.gpu_params(&mut self.words);
+        self.blocks.clear();
+        self.blocks.resize(size_of::<IterationBlock>(), 0);
+        job.feasibility
+            .gpu_params(&mut self.blocks, &mut self.words);
         self.words.resize(self.words.len().next_multiple_of(4), 0.0);
         let objective_offset = self.words.len();
-        job.objective.gpu_params(&mut self.words);
+        job.objective.gpu_params(&mut self.blocks, &mut self.words);
+        let block = self.iteration_block(job, objective_offset);
+        self.blocks[..size_of::<IterationBlock>()].copy_from_slice(bytemuck::bytes_of(&block));
         self.prepare(
             self.words.len(),
+            self.blocks.len(),
             job.aux.is_some(),
             job.objective.gpu_constants(),
         )?;
         let queue = &self.ctx.queue;
         let b = &self.buffers;
-        queue.write_buffer(
-            &b.iteration,
-            0,
-            bytemuck::bytes_of(&self.iteration_block(job, objective_offset)),
-        );
+        queue.write_buffer(&b.iteration, 0, &self.blocks);
         queue.write_buffer(&b.params, 0, bytemuck::cast_slice(&self.words));
 
         let mut encoder = self

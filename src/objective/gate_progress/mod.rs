@@ -16,14 +16,22 @@
 //! entering the near zone or passing the gate is never more expensive than waiting in front of it;
 //! and the horizon's last state can be charged its time-to-go to its target (off by default).
 
+//!
+//! This file holds the objective and its CPU costs; `time_to_go` the time-to-go term; `tests` its
+//! tests. Its WGSL twin is `shaders/gate_progress.wgsl`, fed [`GateProgressBlock`].
+
+mod time_to_go;
+
+use bytemuck::{Pod, Zeroable};
 use glam::DVec3;
 use serde::{Deserialize, Serialize};
 
 use super::{LaneRollouts, Objective, PackedRollouts, Rollout, StepContext};
-use crate::model::{LANES, LaneMask, Lanes, Real, State, V, position_of};
-use crate::track::{
-    Crossing, GateFrame, LaneFrame, LanePoint, dot, lane_point, lane_position, splat_point,
+use crate::model::{
+    LANES, LaneMask, LanePoint, Lanes, Real, State, V, dot, lane_point, lane_position, position_of,
+    splat_point,
 };
+use crate::track::{Crossing, GateFrame, LaneFrame};
 
 /// How the `Q_near` term measures nearness to the current gate.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -67,7 +75,7 @@ pub struct GateProgressParams {
     pub progress: ProgressMeasure,
     /// Cost per metre of progress with [`ProgressMeasure::Linear`]. 16 against the pass reward's
     /// 80 per m² (`center_weight`): at 10 the drone traded speed for centred passes (seeds 1–5,
-    /// session 15: time ratios 1.084 / 1.144 / 1.270 on circle / figure-8 / Split-S against
+    /// c060b50: time ratios 1.084 / 1.144 / 1.270 on circle / figure-8 / Split-S against
     /// 1.068 / 1.121 / 1.220 at 16, passing 0.28–0.30 m from the centres instead of 0.32–0.33 m).
     pub linear_progress_weight: f64,
     /// Weight of the near-gate term `Q_near`.
@@ -101,7 +109,7 @@ pub struct GateProgressParams {
     /// horizon's last state (its position and velocity) reaches its target gate (0: off, the
     /// default). The progress term sees only the horizon; this one prices where its last state is
     /// heading, so a rollout that leaves a gate fast in the wrong direction for the next one pays
-    /// for the turn it has not flown yet. At 25 (seeds 1–5, session 17) Split-S, where the drone
+    /// for the turn it has not flown yet. At 25 (seeds 1–5, 7cfc61c) Split-S, where the drone
     /// leaves gates[2] at 20 m/s and swings wide of gates[3], flew 1.146 instead of 1.220 (median
     /// time ratios), but the circle 1.118 instead of 1.068 and figure-8 1.135 instead of 1.121:
     /// every terminal term tried cost the circle its pace, so it is a knob, not a default.
@@ -117,19 +125,6 @@ pub struct GateProgressParams {
     /// gate is what a switch to it takes off (the time-to-go's share of the handover), m/s.
     pub time_handover_speed_m_s: f64,
 }
-
-/// How many times [`GateProgress::reach`] tries, `0.0125 (j + 1)²` s for `j < TIME_STEPS` (up to
-/// 4.05 s; closer together at the short times that tell rollouts apart).
-const TIME_STEPS: u32 = 18;
-
-/// How many times [`GateProgress::reach`] halves the interval its root lies in.
-const TIME_BISECTIONS: u32 = 8;
-
-/// Newton steps of [`GateProgress::reach`] toward the first minimum of its reach function.
-const TIME_NEWTON_STEPS: u32 = 4;
-
-/// Every lane, as mask bits.
-const ALL_LANES: u32 = (1 << LANES) - 1;
 
 /// How far outside a gate's frame the detour of [`GateProgressParams::detour_behind`] goes, m.
 const DETOUR_CLEARANCE_M: f64 = 0.3;
@@ -198,7 +193,7 @@ impl GateProgress {
     /// gate `i` to the next: the step's cost is `P_next(b) − P_i(a) + handover(i)`, with
     /// `handover(i) = P_i(c⁺) − P_next(c)` at gate `i`'s centre `c` (`c⁺` just behind it), the
     /// per-step accounting of a pass through the very centre. Measured at the step's end
-    /// behind the gate instead (until session 12), the handover rewarded passing off-centre (by
+    /// behind the gate instead (until 00a06b9), the handover rewarded passing off-centre (by
     /// the progress weight per metre: behind the gate `P_i` leads around the frame) and far from
     /// the next gate, whatever the line to it; as a constant it leaves where a pass goes through
     /// the opening to the pass reward and to the progress beyond, and each step needs one
@@ -223,126 +218,6 @@ impl GateProgress {
         let through = splat_point(frame.normal * self.params.time_handover_speed_m_s);
         let time = f64::from(self.time_to_go(next, &centre, &through).lane(0));
         progress - self.params.time_weight * time
-    }
-
-    /// Whether the time-to-go term is on (a positive weight and acceleration).
-    fn times_to_go(&self) -> bool {
-        self.params.time_weight > 0.0 && self.params.time_accel_m_s2 > 0.0
-    }
-
-    /// The time-to-go from `p` at `v` to the gate (zero with the term off): a point mass
-    /// accelerating at up to `time_accel_m_s2` in any direction flies first to the point on the
-    /// gate's axis `time_aim_m` in front of the centre (or, closer in, at its own distance in
-    /// front; so the aim point meets the centre at the plane, and behind the gate is the centre),
-    /// then on to the centre with the velocity it arrives at: coming at a gate from its side pays
-    /// for the turn into it.
-    #[inline(always)]
-    fn time_to_go(&self, frame: &LaneFrame, p: &LanePoint, v: &LanePoint) -> Lanes {
-        if !self.times_to_go() {
-            return Lanes::splat(0.0);
-        }
-        let d = frame.offset(p);
-        let aim_m = (-frame.axial(&d))
-            .max(Lanes::splat(0.0))
-            .min(Lanes::splat(self.params.time_aim_m as f32));
-        let aim: LanePoint = frame.normal_lanes().map(|n| -aim_m * n);
-        let (to_aim, arrival) = self.reach(&std::array::from_fn(|i| d[i] - aim[i]), v);
-        to_aim + self.reach(&aim, &arrival).0
-    }
-
-    /// The least time in which a point mass offset `d` from a target and moving at `v`,
-    /// accelerating at up to `a = time_accel_m_s2`, reaches it — the first root `t` of
-    /// `f(t) = |d + v t|² − (a t² / 2)²`, at most [`TIME_STEPS`]'s last trial time — and the
-    /// velocity it arrives with, `v − a t (d + v t) / |d + v t|`.
-    ///
-    /// The trial times bracket the root: the first with `f ≤ 0` and the one before. They could
-    /// step over a root where `f` dips below zero and comes back (a fast path past the target or
-    /// straight at it): `f` falls up to its first minimum (the unaccelerated path's closest
-    /// approach, or past it, where `f′ = 2|v|²(t − t_c) − a²t³` turns up; [`TIME_NEWTON_STEPS`]
-    /// Newton steps), so if it is at or below zero there, the trial times stop at that minimum,
-    /// and the root is the one below it. The bracket is then bisected [`TIME_BISECTIONS`] times
-    /// and interpolated.
-    #[inline(always)]
-    fn reach(&self, d: &LanePoint, v: &LanePoint) -> (Lanes, LanePoint) {
-        let accel = self.params.time_accel_m_s2 as f32;
-        let (zero, half_a) = (Lanes::splat(0.0), Lanes::splat(0.5 * accel));
-        let f = |t: Lanes| {
-            let e: LanePoint = std::array::from_fn(|i| d[i] + v[i] * t);
-            let r = half_a * t * t;
-            dot(&e, &e) - r * r
-        };
-        let f0 = dot(d, d);
-        let (vv, dv) = (dot(v, v), dot(d, v));
-        let approaching = dv.lt(zero);
-        // The closest approach, and f's first minimum at or after it.
-        let closest = Lanes::select(approaching, -dv / vv.max(Lanes::splat(1e-12)), zero);
-        let slope = |t: Lanes| {
-            Lanes::splat(2.0) * vv * (t - closest) - Lanes::splat(accel * accel) * t * t * t
-        };
-        let top = (Lanes::splat(2.0 / 3.0) * vv).sqrt() / Lanes::splat(accel);
-        let turns = LaneMask::from_bits(
-            closest.lt(top).bits() & zero.lt(slope(top)).bits() & approaching.bits(),
-        );
-        // Up to `top`, f′ rises and is concave: Newton from `closest` climbs to its zero from
-        // below without passing it, so f falls all the way to `minimum`.
-        let mut minimum = closest;
-        for _ in 0..TIME_NEWTON_STEPS {
-            let curvature =
-                Lanes::splat(2.0) * vv - Lanes::splat(3.0 * accel * accel) * minimum * minimum;
-            let step = slope(minimum) / curvature.max(Lanes::splat(1e-12));
-            minimum = Lanes::select(turns, minimum - step, closest);
-        }
-        let dips = f(minimum).le(zero).bits() & approaching.bits();
-        let limit = Lanes::select(LaneMask::from_bits(dips), minimum, Lanes::splat(f32::MAX));
-        // Already there: no time at all.
-        let there = f0.le(zero).bits();
-        let mut found = there;
-        let (mut t_prev, mut f_prev) = (zero, f0);
-        let (mut f_lo, mut f_hi) = (f0, f0);
-        let (mut lo, mut hi) = (zero, zero);
-        for j in 0..TIME_STEPS {
-            if found == ALL_LANES {
-                break;
-            }
-            let t = Lanes::splat(0.0125 * ((j + 1) * (j + 1)) as f32).min(limit);
-            let ft = f(t);
-            // At the minimum the root is below, whatever the rounding of f there.
-            let first = LaneMask::from_bits((ft.le(zero).bits() | limit.le(t).bits()) & !found);
-            lo = Lanes::select(first, t_prev, lo);
-            hi = Lanes::select(first, t, hi);
-            f_lo = Lanes::select(first, f_prev, f_lo);
-            f_hi = Lanes::select(first, ft, f_hi);
-            found |= first.bits();
-            (t_prev, f_prev) = (t, ft);
-        }
-        for _ in 0..TIME_BISECTIONS {
-            let mid = Lanes::splat(0.5) * (lo + hi);
-            let f_mid = f(mid);
-            let below = f_mid.le(zero);
-            hi = Lanes::select(below, mid, hi);
-            f_hi = Lanes::select(below, f_mid, f_hi);
-            lo = Lanes::select(below, lo, mid);
-            f_lo = Lanes::select(below, f_lo, f_mid);
-        }
-        let span = f_lo - f_hi;
-        let span = Lanes::select(span.le(zero), Lanes::splat(1.0), span);
-        let root = lo + (hi - lo) * f_lo / span;
-        let cap = Lanes::splat(0.0125 * (TIME_STEPS * TIME_STEPS) as f32);
-        let time = Lanes::select(
-            LaneMask::from_bits(there),
-            zero,
-            Lanes::select(LaneMask::from_bits(found), root, cap),
-        );
-        // The acceleration that reaches the target at `time`, toward where the unaccelerated
-        // path would be (none if that is the target).
-        let e: LanePoint = std::array::from_fn(|i| d[i] + v[i] * time);
-        let miss = dot(&e, &e);
-        let pull = Lanes::select(
-            miss.lt(Lanes::splat(1e-12)),
-            zero,
-            Lanes::splat(accel) * time / miss.max(Lanes::splat(1e-12)).sqrt(),
-        );
-        (time, std::array::from_fn(|i| v[i] - pull * e[i]))
     }
 
     /// The same objective for a race that has already passed `passed` gates.
@@ -584,7 +459,7 @@ impl Objective for GateProgress {
     }
 
     fn wgsl(&self) -> Option<&'static str> {
-        Some(include_str!("../../shaders/gate_progress.wgsl"))
+        Some(include_str!("../../../shaders/gate_progress.wgsl"))
     }
 
     fn gpu_constants(&self) -> Vec<(&'static str, f64)> {
@@ -598,417 +473,83 @@ impl Objective for GateProgress {
         ]
     }
 
-    fn gpu_params(&self, out: &mut Vec<f32>) {
+    fn gpu_params(&self, block: &mut Vec<u8>, words: &mut Vec<f32>) {
         let p = &self.params;
-        // The header of shaders/gate_progress.wgsl (GP_* offsets), the frames, their handovers
-        // (padded to four words), then the previous nominal's positions (none: the temporal
-        // rule does not apply).
+        // The twin's block, then its words: the frames, their handovers (padded to four words),
+        // then the previous nominal's positions (none: the temporal rule does not apply).
         let previous = if p.temporal_rule == TemporalRule::Off {
             0
         } else {
             self.previous_at_steps.len()
         };
-        let header = [
-            self.frames.len() as f64,
-            (self.passed % self.frames.len()) as f64,
-            previous as f64,
-            p.linear_progress_weight,
-            p.q_near,
-            p.near_threshold_m,
-            p.center_weight,
-            p.miss_penalty,
-            p.miss_radius_m,
-            DETOUR_CLEARANCE_M,
-            p.center_free_radius_m,
-            p.time_weight,
-            p.time_accel_m_s2,
-            p.time_aim_m,
-            0.0,
-            0.0,
-        ];
-        out.extend(header.map(|v| v as f32));
+        block.extend_from_slice(bytemuck::bytes_of(&GateProgressBlock {
+            gates: self.frames.len() as u32,
+            passed: (self.passed % self.frames.len()) as u32,
+            previous: previous as u32,
+            linear_weight: p.linear_progress_weight as f32,
+            q_near: p.q_near as f32,
+            near_radius: p.near_threshold_m as f32,
+            center_weight: p.center_weight as f32,
+            miss_penalty: p.miss_penalty as f32,
+            miss_radius: p.miss_radius_m as f32,
+            clearance: DETOUR_CLEARANCE_M as f32,
+            free_radius: p.center_free_radius_m as f32,
+            time_weight: p.time_weight as f32,
+            time_accel: p.time_accel_m_s2 as f32,
+            time_aim: p.time_aim_m as f32,
+            _pad0: 0,
+            _pad1: 0,
+        }));
         for frame in &self.frames {
-            frame.push_gpu_words(out);
+            frame.push_gpu_words(words);
         }
-        out.extend(self.handovers.iter().map(|&h| h as f32));
-        out.resize(out.len().next_multiple_of(4), 0.0);
+        words.extend(self.handovers.iter().map(|&h| h as f32));
+        words.resize(words.len().next_multiple_of(4), 0.0);
         for q in &self.previous_at_steps[..previous] {
-            out.extend([q.x as f32, q.y as f32, q.z as f32, 0.0]);
+            words.extend([q.x as f32, q.y as f32, q.z as f32, 0.0]);
         }
     }
+}
+
+/// The parameters of the WGSL twin, `ObjectiveParams` of `shaders/gate_progress.wgsl` field for
+/// field (`mppi::gpu`'s layout test compares the two); its frames, handovers and the previous
+/// nominal follow in the parameter words.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+pub(crate) struct GateProgressBlock {
+    /// Gates of the track.
+    pub(crate) gates: u32,
+    /// The quadrotor's target gate (gates passed, modulo the gates).
+    pub(crate) passed: u32,
+    /// The previous nominal's positions in the words (0: no temporal rule).
+    pub(crate) previous: u32,
+    /// [`GateProgressParams::linear_progress_weight`].
+    pub(crate) linear_weight: f32,
+    /// [`GateProgressParams::q_near`].
+    pub(crate) q_near: f32,
+    /// [`GateProgressParams::near_threshold_m`].
+    pub(crate) near_radius: f32,
+    /// [`GateProgressParams::center_weight`].
+    pub(crate) center_weight: f32,
+    /// [`GateProgressParams::miss_penalty`].
+    pub(crate) miss_penalty: f32,
+    /// [`GateProgressParams::miss_radius_m`].
+    pub(crate) miss_radius: f32,
+    /// How far outside the frame the detour goes (`DETOUR_CLEARANCE_M`).
+    pub(crate) clearance: f32,
+    /// [`GateProgressParams::center_free_radius_m`].
+    pub(crate) free_radius: f32,
+    /// [`GateProgressParams::time_weight`].
+    pub(crate) time_weight: f32,
+    /// [`GateProgressParams::time_accel_m_s2`].
+    pub(crate) time_accel: f32,
+    /// [`GateProgressParams::time_aim_m`].
+    pub(crate) time_aim: f32,
+    /// Padding to a multiple of 16 bytes.
+    pub(crate) _pad0: u32,
+    /// Padding.
+    pub(crate) _pad1: u32,
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::model::{P, STATE_DIM};
-    use crate::track::Gate;
-
-    /// Two gates facing +x at x = 0 and x = 4.
-    fn objective(params: GateProgressParams) -> GateProgress {
-        let gates = [
-            Gate::new([0.0, 0.0, 2.0], 1.5),
-            Gate::new([4.0, 0.0, 2.0], 1.5),
-        ];
-        GateProgress::new(params, gates.iter().map(GateFrame::new).collect())
-    }
-
-    /// States at the (x, y) `points`, z = 2.
-    fn states_at(points: &[(f64, f64)]) -> Vec<State<f32>> {
-        points
-            .iter()
-            .map(|&(x, y)| {
-                let mut s = [0f32; STATE_DIM];
-                s[P..P + 3].copy_from_slice(&[x as f32, y as f32, 2.0]);
-                s
-            })
-            .collect()
-    }
-
-    /// Cost and passes of a rollout through the (x, y) `points`.
-    fn evaluate_at(o: &GateProgress, points: &[(f64, f64)]) -> (f64, usize) {
-        let states = states_at(points);
-        o.evaluate(&Rollout {
-            states: &states,
-            inputs: &[],
-            aux: &[],
-        })
-    }
-
-    /// Cost and passes of a rollout moving along +x through `xs` at y = `y`.
-    fn evaluate(o: &GateProgress, xs: &[f64], y: f64) -> (f64, usize) {
-        evaluate_at(o, &xs.iter().map(|&x| (x, y)).collect::<Vec<_>>())
-    }
-
-    /// An objective whose previous iteration planned the path along +x through `plan_xs`
-    /// (steps of 0.1 s from t = 0), at the start of the next iteration on the same time grid.
-    fn after_plan(params: GateProgressParams, plan_xs: &[f64]) -> GateProgress {
-        let mut o = objective(params);
-        let x0 = [0f64; STATE_DIM];
-        o.begin_step(&context(&x0, 0.0));
-        let plan = states_at(&plan_xs.iter().map(|&x| (x, 0.0)).collect::<Vec<_>>());
-        o.end_step(
-            &context(&x0, 0.0),
-            &Rollout {
-                states: &plan,
-                inputs: &[],
-                aux: &[],
-            },
-        );
-        o.begin_step(&context(&x0, 0.0));
-        o
-    }
-
-    fn context(state: &State<f64>, time_s: f64) -> StepContext<'_> {
-        StepContext {
-            time_s,
-            state,
-            dt_s: 0.1,
-            horizon: 4,
-        }
-    }
-
-    #[test]
-    fn passing_switches_the_target_to_the_next_gate() {
-        let o = objective(GateProgressParams::default());
-        let (through, passes) = evaluate(&o, &[-1.0, -0.5, 0.5, 1.5, 2.5], 0.0);
-        assert_eq!(passes, 1);
-        // Without the switch, moving away from gate 0 after the pass would be charged; with it,
-        // the rollout keeps gaining toward gate 1, so it beats stopping short of gate 0.
-        let (stopped, _) = evaluate(&o, &[-1.0, -0.5, -0.2, -0.1, -0.05], 0.0);
-        assert!(through < stopped, "{through} vs {stopped}");
-    }
-
-    #[test]
-    fn passes_beside_or_backwards_do_not_switch_and_cost_a_miss() {
-        let o = objective(GateProgressParams::default());
-        let (beside, passes) = evaluate(&o, &[-1.0, -0.5, 0.5, 1.5], 1.5);
-        assert_eq!(passes, 0);
-        let (through, _) = evaluate(&o, &[-1.0, -0.5, 0.5, 1.5], 0.0);
-        assert!(beside > through + 500.0);
-        let (_, passes) = evaluate(&o, &[1.0, 0.5, -0.5, -1.0], 0.0);
-        assert_eq!(passes, 0, "wrong way");
-    }
-
-    #[test]
-    fn central_passes_are_cheaper_than_passes_near_the_frame() {
-        let o = objective(GateProgressParams::default());
-        let (center, _) = evaluate(&o, &[-1.0, 0.5, 1.0], 0.0);
-        let (edge, _) = evaluate(&o, &[-1.0, 0.5, 1.0], 0.7);
-        assert!(center < edge);
-    }
-
-    #[test]
-    fn where_a_pass_crosses_the_opening_counts_only_through_the_pass_reward() {
-        // Two rollouts from the same start to the same end, one through the centre and one
-        // 0.2 m off it (inside the free radius): the handover is charged as if both went through
-        // the centre, so they cost the same. Measured at the step's end, the one off-centre
-        // was cheaper by about the progress weight times the offset.
-        let o = objective(GateProgressParams::default());
-        let (central, passes) = evaluate_at(&o, &[(-1.0, 0.0), (0.4, 0.0), (1.5, 0.0)]);
-        assert_eq!(passes, 1);
-        let (off_centre, passes) = evaluate_at(&o, &[(-1.0, 0.0), (0.4, 0.28), (1.5, 0.0)]);
-        assert_eq!(passes, 1);
-        assert!(
-            (central - off_centre).abs() < 1e-3,
-            "{central} vs {off_centre}"
-        );
-    }
-
-    fn with_time_to_go() -> GateProgressParams {
-        GateProgressParams {
-            time_weight: 25.0,
-            ..GateProgressParams::default()
-        }
-    }
-
-    fn lanes(v: [f64; 3]) -> LanePoint {
-        splat_point(DVec3::from_array(v))
-    }
-
-    #[test]
-    fn a_point_mass_reaches_its_target_in_the_least_time() {
-        let o = objective(with_time_to_go());
-        let a = o.params.time_accel_m_s2;
-        let reach = |d: [f64; 3], v: [f64; 3]| f64::from(o.reach(&lanes(d), &lanes(v)).0.lane(0));
-        // 10 m out on a line, at speed s toward the target or away from it: accelerating
-        // straight at it, |L ∓ s t| = a t² / 2. Slow approaches too, whose unaccelerated
-        // closest approach lies far beyond the root.
-        for s in [0.0, 0.01, 0.1, 0.3, 1.0, 10.0, 30.0] {
-            let toward = (-s + (s * s + 2.0 * a * 10.0).sqrt()) / a;
-            let away = (s + (s * s + 2.0 * a * 10.0).sqrt()) / a;
-            let got = reach([-10.0, 0.0, 0.0], [s, 0.0, 0.0]);
-            assert!(
-                (got / toward - 1.0).abs() < 1e-3,
-                "toward at {s}: {got} against {toward}"
-            );
-            let got = reach([-10.0, 0.0, 0.0], [-s, 0.0, 0.0]);
-            assert!(
-                (got / away - 1.0).abs() < 1e-3,
-                "away at {s}: {got} against {away}"
-            );
-        }
-        // Fast and close, straight at it: the root before the path overshoots, not after.
-        for (l, s) in [(1.0, 30.0), (0.5, 25.0), (0.25, 15.0)] {
-            let expected = (-s + (s * s + 2.0 * a * l).sqrt()) / a;
-            let got = reach([-l, 0.0, 0.0], [s, 0.0, 0.0]);
-            assert!(
-                (got / expected - 1.0).abs() < 1e-3,
-                "{l} m at {s}: {got} against {expected}"
-            );
-        }
-        // Already there; and a fast path past the target, whose reachable window opens after
-        // the closest approach, changes smoothly with its miss distance.
-        assert!(reach([0.0; 3], [5.0, 0.0, 0.0]).abs() < 1e-9);
-        let past = |m| reach([-10.0, m, 0.0], [40.0, 0.0, 0.0]);
-        assert!(
-            (past(1.87) - past(1.88)).abs() < 0.01,
-            "{} {}",
-            past(1.87),
-            past(1.88)
-        );
-        // Too far for the trial times: their last, 4.05 s, toward or not.
-        let slow = objective(GateProgressParams {
-            time_accel_m_s2: 1.0,
-            ..with_time_to_go()
-        });
-        for v in [[0.0; 3], [1.0, 0.0, 0.0]] {
-            let t = f64::from(slow.reach(&lanes([-20.0, 0.0, 0.0]), &lanes(v)).0.lane(0));
-            assert!((t - 4.05).abs() < 1e-6, "{t}");
-        }
-    }
-
-    #[test]
-    fn the_time_to_go_is_a_point_mass_accelerating_at_the_gate() {
-        let o = objective(with_time_to_go());
-        let a = o.params.time_accel_m_s2;
-        let time = |p: [f64; 3], v: [f64; 3]| {
-            f64::from(
-                o.time_to_go(&o.lane_frames[1], &lanes(p), &lanes(v))
-                    .lane(0),
-            )
-        };
-        // From rest on the axis, 3 m in front (first to the aim point 1 m in front, then on):
-        // one constant acceleration, √(2d/a); from 0.5 m, the same.
-        let from_rest = time([1.0, 0.0, 2.0], [0.0; 3]);
-        assert!(
-            (from_rest / (2.0 * 3.0 / a).sqrt() - 1.0).abs() < 1e-3,
-            "{from_rest}"
-        );
-        let near = time([3.5, 0.0, 2.0], [0.0; 3]);
-        assert!((near / (2.0 * 0.5 / a).sqrt() - 1.0).abs() < 1e-3, "{near}");
-        // Moving toward the gate is sooner than at rest, moving away or across later, and
-        // coming in from the side later than from the front at the same distance.
-        let toward = time([1.0, 0.0, 2.0], [10.0, 0.0, 0.0]);
-        let away = time([1.0, 0.0, 2.0], [-10.0, 0.0, 0.0]);
-        let across = time([1.0, 0.0, 2.0], [0.0, 10.0, 0.0]);
-        assert!(
-            toward < from_rest && from_rest < across.min(away),
-            "{toward} {from_rest} {across} {away}"
-        );
-        let side = time([1.88, 2.12, 2.0], [0.0; 3]);
-        assert!(side > from_rest, "{side} {from_rest}");
-        // No step where the aim point stops at the state's own distance in front.
-        let outside = time([2.999, 2.0, 2.0], [0.0; 3]);
-        let inside = time([3.001, 2.0, 2.0], [0.0; 3]);
-        assert!((outside - inside).abs() < 0.01, "{outside} {inside}");
-    }
-
-    #[test]
-    fn the_time_to_go_charges_a_rollout_for_leaving_a_gate_the_wrong_way() {
-        // Through gate 0 and on to x = 1: heading on to gate 1 (at x = 4), or sideways.
-        let ending = |o: &GateProgress, velocity: [f32; 3]| {
-            let mut states = states_at(&[(-1.0, 0.0), (0.0, 0.0), (1.0, 0.0)]);
-            states[2][V..V + 3].copy_from_slice(&velocity);
-            o.evaluate(&Rollout {
-                states: &states,
-                inputs: &[],
-                aux: &[],
-            })
-        };
-        let off = objective(GateProgressParams::default());
-        assert_eq!(
-            ending(&off, [10.0, 0.0, 0.0]),
-            ending(&off, [0.0, 10.0, 0.0])
-        );
-        let on = objective(with_time_to_go());
-        let (on_course, passes) = ending(&on, [10.0, 0.0, 0.0]);
-        let (sideways, _) = ending(&on, [0.0, 10.0, 0.0]);
-        assert_eq!(passes, 1);
-        assert!(sideways > on_course + 1.0, "{sideways} {on_course}");
-        // The switch costs what it did without the term, less the next gate's time-to-go from
-        // a pass through the centre at the handover speed.
-        let centre = lanes(on.frames[0].center.to_array());
-        let through = lanes((on.frames[0].normal * on.params.time_handover_speed_m_s).to_array());
-        let time = on.time_to_go(&on.lane_frames[1], &centre, &through).lane(0);
-        let share = -on.params.time_weight * f64::from(time);
-        assert!(share < -1.0, "{share}");
-        assert!((on.handovers[0] - off.handovers[0] - share).abs() < 1e-9);
-    }
-
-    #[test]
-    fn the_handover_is_the_way_around_the_frame_from_just_behind_the_centre() {
-        for detour_behind in [true, false] {
-            let o = objective(GateProgressParams {
-                detour_behind,
-                ..GateProgressParams::default()
-            });
-            let (gate, next) = (&o.frames[0], &o.lane_frames[1]);
-            let behind = splat_point(gate.center + gate.normal * 1e-4);
-            let expected = f64::from(o.potential(&o.lane_frames[0], &behind).lane(0))
-                - f64::from(o.potential(next, &splat_point(gate.center)).lane(0));
-            // 0.1 mm behind is worth 1e-3 of straight progress (the weight is 10 per metre).
-            assert!(
-                (o.handovers[0] - expected).abs() < 2e-3,
-                "detour {detour_behind}: {} vs {expected}",
-                o.handovers[0]
-            );
-        }
-    }
-
-    #[test]
-    fn passes_within_the_free_radius_earn_the_same_reward() {
-        let free = GateProgressParams::default();
-        let (r, w) = (free.center_free_radius_m, free.center_weight);
-        let quadratic = objective(GateProgressParams {
-            center_free_radius_m: 0.0,
-            ..free.clone()
-        });
-        let free = objective(free);
-        // The same paths, costed with and without the free radius: within it a pass is charged
-        // as if it were at the radius; beyond it nothing changes.
-        for y in [0.0, 0.1, 0.25, 0.4, 0.6] {
-            let path = [-1.0, 0.5, 1.0];
-            let difference = evaluate(&free, &path, y).0 - evaluate(&quadratic, &path, y).0;
-            let expected = w * (y.max(r).powi(2) - y * y);
-            assert!(
-                (difference - expected).abs() < 1e-4 * w,
-                "offset {y}: {difference} vs {expected}"
-            );
-        }
-    }
-
-    #[test]
-    fn temporal_rule_registers_only_passes_the_previous_plan_had_not_made() {
-        let rule_off = GateProgressParams {
-            temporal_rule: TemporalRule::Off,
-            ..Default::default()
-        };
-        // The previous plan crossed gate 0 by its step 1; a rollout crossing only at step 3 is
-        // later than the plan, when the plan was already behind the gate: not registered.
-        let crossed_early = [-0.5, 0.5, 1.0, 1.5, 2.0];
-        let late = [-2.0, -1.5, -1.0, 0.5, 1.0];
-        let o = after_plan(GateProgressParams::default(), &crossed_early);
-        assert_eq!(evaluate(&o, &late, 0.0).1, 0);
-        // Against a plan that crosses only at step 4, a rollout arriving behind the gate at
-        // step 2 (the plan still in front then) registers.
-        let o = after_plan(
-            GateProgressParams::default(),
-            &[-2.0, -1.5, -1.0, -0.5, 0.5],
-        );
-        assert_eq!(evaluate(&o, &[-0.8, -0.2, 0.5, 1.0, 1.5], 0.0).1, 1);
-        // Without the rule every geometric pass registers.
-        assert_eq!(
-            evaluate(&after_plan(rule_off, &crossed_early), &late, 0.0).1,
-            1
-        );
-    }
-
-    #[test]
-    fn the_real_pass_advances_the_target() {
-        let mut o = objective(GateProgressParams::default());
-        let mut x = [0f64; STATE_DIM];
-        x[P..P + 3].copy_from_slice(&[-0.1, 0.0, 2.0]);
-        o.begin_step(&context(&x, 0.0));
-        assert_eq!(o.target_gate(), Some(0));
-        x[P] = 0.1;
-        o.begin_step(&context(&x, 0.02));
-        assert_eq!(o.target_gate(), Some(1));
-    }
-
-    #[test]
-    fn lanes_are_costed_independently_of_each_other() {
-        // Eight different rollouts side by side (repeated across wider lanes): through gate 0
-        // at different steps (so the lanes fly to different targets), beside it, backwards,
-        // short of it, behind it.
-        let o = objective(GateProgressParams::default());
-        let paths: [Vec<(f64, f64)>; LANES] = std::array::from_fn(|l| {
-            let y = [0.0, 0.2, 1.5, 0.0, -0.4, 0.0, 0.3, 2.5][l % 8];
-            let step = [0.5, 0.9, 0.5, -0.5, 0.3, 0.05, 1.2, 0.7][l % 8];
-            let x0 = [-1.0, -2.5, -1.0, 1.0, -0.8, -0.3, 0.3, -1.2][l % 8];
-            (0..6).map(|k| (x0 + step * f64::from(k), y)).collect()
-        });
-        let states: Vec<Vec<State<f32>>> = paths.iter().map(|p| states_at(p)).collect();
-        let packed = PackedRollouts::pack(&std::array::from_fn(|l| Rollout {
-            states: &states[l],
-            inputs: &[],
-            aux: &[],
-        }));
-        let (costs, passes) = o.evaluate_lanes(packed.view().states);
-        let mut targets = std::collections::BTreeSet::new();
-        for l in 0..LANES {
-            let (cost, passed) = evaluate_at(&o, &paths[l]);
-            assert_eq!(passes[l], passed, "lane {l}");
-            assert!(
-                (costs[l] - cost).abs() <= 1e-9 * cost.abs().max(1.0),
-                "lane {l}: {} vs {cost}",
-                costs[l]
-            );
-            targets.insert(passed);
-        }
-        assert!(targets.len() > 1, "the lanes fly to different targets");
-    }
-
-    #[test]
-    fn behind_the_gate_progress_leads_around_the_frame() {
-        let o = objective(GateProgressParams::default());
-        // Just behind gate 0 (x = 0.3): moving further behind toward its centre line is not
-        // progress; moving out sideways beyond the frame is.
-        let (toward_center, _) = evaluate(&o, &[0.3, 0.2], 0.3);
-        let (sideways, _) = evaluate_at(&o, &[(0.3, 0.3), (0.3, 0.9)]);
-        assert!(
-            sideways < 0.0 && sideways < toward_center,
-            "{sideways} {toward_center}"
-        );
-    }
-}
+mod tests;
