@@ -509,12 +509,12 @@ fn mppi_tracks_and_contours_three_laps_of_every_track_close_to_the_reference() {
     for (_, objective, r, what) in reference_flights("mppi") {
         let ratio = r["time_ratio"].as_f64().unwrap();
         if objective == "tracking" {
-            // Issue 4's tracking target, at the reference's own pace.
+            // The tracking target (0.15 m), at the reference's own pace.
             assert!(r["tracking_rmse_m"].as_f64().unwrap() <= 0.15, "{what}");
             assert!((ratio - 1.0).abs() <= 0.005, "{what}");
         } else {
             // Within 5 % of the reference time (seeds 1-5: 0.4-3.6 %), through the gates about
-            // as close as the reference (issue 4: 0.40 m).
+            // as close as the reference (0.40 m).
             assert!(ratio <= 1.05, "{what}");
             assert!(
                 r["waypoint_dist_mean_m"].as_f64().unwrap() <= 0.40,

@@ -140,7 +140,7 @@ fn tracking_follows_the_reference_through_a_lap_of_the_circle() {
         Box::new(Tracking::new(TrackingParams::default(), reference))
     });
     assert!(r.finished && r.gates_missed == 0, "{}", r.summary());
-    // On the reference (issue 4's 0.15 m), and at its time: sampled around the reference's own
+    // On the reference (the tracking target, 0.15 m), and at its time: sampled around the reference's own
     // inputs, MPPI neither falls behind nor brakes at the finish.
     assert!(r.tracking_rmse_m.unwrap() < 0.15, "{:?}", r.tracking_rmse_m);
     assert!(r.time_ratio.unwrap() < 1.01, "{:?}", r.time_ratio);

@@ -95,9 +95,9 @@ fn approaching(track: &Track, gate: usize, before_m: f64, speed: f64) -> State<f
 }
 
 /// Relative difference, measured against at least ten cost units. A gate-progress cost is a
-/// telescoping sum of potentials of 10–100 units (10 per metre to the gate) that the GPU adds in
-/// `f32`, so its rounding scales with those terms, not with the net cost, which passes through
-/// zero.
+/// telescoping sum of potentials of 10–100 units (16 per metre to the gate, the default
+/// `linear_progress_weight`) that the GPU adds in `f32`, so its rounding scales with those terms,
+/// not with the net cost, which passes through zero.
 fn relative(a: f64, b: f64) -> f64 {
     (a - b).abs() / a.abs().max(b.abs()).max(10.0)
 }

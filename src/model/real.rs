@@ -1,8 +1,9 @@
 //! The scalar abstraction the dynamics are written over.
 //!
 //! One definition of the quadrotor model serves three users: the simulator (`f64`), the CPU MPPI
-//! backend ([`Lanes`], several samples at once in SIMD registers) and, later, the OCP's
-//! Jacobians (dual numbers). Each of them implements [`Real`].
+//! backend ([`Lanes`], several samples at once in SIMD registers, with the lane points of
+//! `model::lanes`) and the Jacobians and Hessians of the OCP and the planner (dual numbers).
+//! Each of them implements [`Real`].
 
 use std::ops::{Add, Div, Mul, Neg, Sub};
 
