@@ -1,7 +1,7 @@
 // WGSL twin of src/objective/contouring.rs: the contouring objective (MPCC, paper eq. 10) with
 // its progress state θ, v_θ driven by the auxiliary input Δv_θ. Implements the objective
 // interface of shaders/README.md; parameters are written by `Contouring::gpu_params`: the block
-// `it.objective`, and in the words the reachable window of the arc-length table, 6 words per
+// `objective_block()`, and in the words the reachable window of the arc-length table, 6 words per
 // point (position, unit tangent) every ARC_STEP metres from the window's start.
 
 // `ContouringBlock` of src/objective/contouring.rs, field for field.
@@ -52,18 +52,19 @@ fn ct_tangent(i: u32) -> vec3f {
 }
 
 fn objective_start(x0: State) -> ObjectiveCarry {
+    let o = objective_block();
     let p = CtParams(
-        it.objective.dt,
-        it.objective.points,
-        it.objective.lag,
-        it.objective.contour,
-        it.objective.body_rate,
-        it.objective.progress_accel,
-        it.objective.thrust_rate,
-        it.objective.progress,
-        it.objective.speed_max,
+        o.dt,
+        o.points,
+        o.lag,
+        o.contour,
+        o.body_rate,
+        o.progress_accel,
+        o.thrust_rate,
+        o.progress,
+        o.speed_max,
     );
-    return ObjectiveCarry(p, it.objective.theta0, it.objective.speed0, 0.0);
+    return ObjectiveCarry(p, o.theta0, o.speed0, 0.0);
 }
 
 fn objective_step(c: ptr<function, ObjectiveCarry>, k: u32, x: State, u: vec4f, aux: f32) {

@@ -1,8 +1,8 @@
 // WGSL twin of src/objective/feasibility.rs: costs every objective shares (body rates beyond the
 // limit, the ground, crashes into the frames of the gates this iteration's rollouts can reach).
-// Parameters written by `Feasibility::gpu_params`: the block `it.feasibility`, whose scalars are
-// loaded once per sample into the carry, so the step loop touches no buffer (on lavapipe every
-// load is a bounds-checked gather), and the nearby frames in the words.
+// Parameters written by `Feasibility::gpu_params`: the block `feasibility_block()`, whose
+// scalars are loaded once per sample into the carry, so the step loop touches no buffer (on
+// lavapipe every load is a bounds-checked gather), and the nearby frames in the words.
 
 // `FeasibilityBlock` of src/objective/feasibility.rs, field for field.
 struct FeasibilityParams {
@@ -29,13 +29,14 @@ struct FeasibilityCarry {
 }
 
 fn feasibility_start(x0: State) -> FeasibilityCarry {
+    let f = feasibility_block();
     return FeasibilityCarry(
         0.0,
         false,
-        it.feasibility.rate_max,
-        it.feasibility.rate_weight,
-        it.feasibility.ground_margin,
-        it.feasibility.ground_weight,
+        f.rate_max,
+        f.rate_weight,
+        f.ground_margin,
+        f.ground_weight,
         x0.p,
         x0.p,
     );
@@ -57,7 +58,7 @@ fn feasibility_step(c: ptr<function, FeasibilityCarry>, x: State) {
 // path's box, as the CPU does.
 fn feasibility_cost(c: FeasibilityCarry, steps: u32) -> f32 {
     var crashed = c.crashed;
-    let nearby = it.feasibility.nearby;
+    let nearby = feasibility_block().nearby;
     for (var g = 0u; g < nearby; g++) {
         let f = load_feasibility_frame(g * FRAME_WORDS);
         let outer_w = f.half_w + f.border;
@@ -78,5 +79,5 @@ fn feasibility_cost(c: FeasibilityCarry, steps: u32) -> f32 {
             sa = sb;
         }
     }
-    return select(c.cost, c.cost + it.feasibility.crash_penalty, crashed);
+    return select(c.cost, c.cost + feasibility_block().crash_penalty, crashed);
 }

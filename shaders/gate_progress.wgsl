@@ -6,7 +6,7 @@
 //   fn objective_start(x0: State) -> ObjectiveCarry
 //   fn objective_step(c: ptr<function, ObjectiveCarry>, k: u32, x: State, u: vec4f, aux: f32)
 //   fn objective_cost(c: ObjectiveCarry, steps: u32) -> f32
-//   struct ObjectiveParams                  its parameter block, read as `it.objective`
+//   struct ObjectiveParams                  its parameter block, read as `objective_block()`
 // and reads its words with `objective_param(i)` (both written by `GateProgress::gpu_params`: the
 // frames, one word per gate of handovers padded to a multiple of four, the previous nominal's
 // positions); `objective_cost` may replay the sample from its positions `path_position(k)`,
@@ -60,20 +60,21 @@ struct GpParams {
 }
 
 fn gp_params() -> GpParams {
+    let o = objective_block();
     return GpParams(
-        it.objective.gates,
-        it.objective.previous,
-        it.objective.linear_weight,
-        it.objective.q_near,
-        it.objective.near_radius,
-        it.objective.center_weight,
-        it.objective.miss_penalty,
-        it.objective.miss_radius,
-        it.objective.clearance,
-        it.objective.free_radius,
-        it.objective.time_weight,
-        it.objective.time_accel,
-        it.objective.time_aim,
+        o.gates,
+        o.previous,
+        o.linear_weight,
+        o.q_near,
+        o.near_radius,
+        o.center_weight,
+        o.miss_penalty,
+        o.miss_radius,
+        o.clearance,
+        o.free_radius,
+        o.time_weight,
+        o.time_accel,
+        o.time_aim,
     );
 }
 
@@ -257,7 +258,7 @@ fn gp_time_to_go(gp: GpParams, f: Frame, p: vec3f, v: vec3f) -> f32 {
 }
 
 fn objective_start(x0: State) -> ObjectiveCarry {
-    return ObjectiveCarry(it.objective.passed, x0.v);
+    return ObjectiveCarry(objective_block().passed, x0.v);
 }
 
 fn objective_step(c: ptr<function, ObjectiveCarry>, k: u32, x: State, u: vec4f, aux: f32) {

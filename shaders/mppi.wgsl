@@ -12,10 +12,10 @@
 //   they never run;
 // - each rollout keeps its positions in a private array, which lavapipe indexes as one vector
 //   per step, and writes them to `paths` only for a renderer (or a horizon too long for it);
-// - the iteration block, with the feasibility cost's and the objective's parameter blocks, is a
-//   storage buffer whose values each thread reads once into registers, because lavapipe inlines
-//   uniforms that sit at a constant offset and feed a branch or a loop, and recompiles the shader
-//   whenever they change (every `params` load has a run-time offset, so it has none to inline);
+// - the iteration block is a storage buffer whose values each thread reads once into registers,
+//   because lavapipe inlines uniforms that sit at a constant offset and feed a branch or a loop,
+//   and recompiles the shader whenever they change (every `params` load has a run-time offset,
+//   so it has none to inline: the blocks too are read through a run-time index, `it.blocks`);
 // - no sample's inputs are stored: the weighted sums replay the few that carry weight;
 // - the weighted sums use no barriers.
 // Assembled by src/mppi/gpu/kernels.rs from the `params` declaration and the `OWN_PATH_CAPACITY` const
@@ -38,9 +38,19 @@ struct Iteration {
     objective_offset: u32,
     inv_lambda: f32,
     dt: f32,
+    blocks: u32, // which element of `params.blocks` to read: 0, at run time (see `load_offsets`)
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
     aux: vec4f, // the objective's auxiliary input: σ, min, max, -
-    feasibility: FeasibilityParams, // shaders/feasibility.wgsl's block
-    objective: ObjectiveParams,     // the objective twin's block
+}
+
+// The parameter blocks at the head of `params`: `FeasibilityBlock` of
+// src/objective/feasibility.rs and the objective's (the struct `ObjectiveParams` its twin
+// declares), each a `#[repr(C)]` struct on the host that these mirror field for field.
+struct Blocks {
+    feasibility: FeasibilityParams,
+    objective: ObjectiveParams,
 }
 
 // Whether the objective samples an auxiliary input (Δv_θ of contouring).
@@ -56,13 +66,13 @@ override OWN_PATH: bool;
 override WEIGHT_CUTOFF: f32;
 
 @group(0) @binding(0) var<storage, read> it: Iteration;
-// The iteration block is `IterationBlock` of src/mppi/gpu/blocks.rs field for field, followed by
-// `FeasibilityBlock` and the objective's block (the structs `FeasibilityParams` and
-// `ObjectiveParams` its twin declares), each a `#[repr(C)]` struct on the host; a test there
-// compares their layouts with these structs'.
-// Binding 1, `params` (array<vec4f>, uniform where it fits, else storage): the nominal input
-// sequence (K rotor-rate vectors, then the auxiliary input's K values in `.x`), the feasibility
-// words (the nearby frames) from word 8K, then the objective's from word `it.objective_offset`.
+// The iteration block is `IterationBlock` of src/mppi/gpu/blocks.rs field for field (a test there
+// compares the layouts of every block with its WGSL struct's).
+// Binding 1, `params` (uniform where it fits, else storage; declared by src/mppi/gpu/kernels.rs
+// as `struct Params { blocks: array<Blocks, 1>, words: array<vec4f, …> }`): the blocks, then the
+// words: the nominal input sequence (K rotor-rate vectors, then the auxiliary input's K values in
+// `.x`), the feasibility words (the nearby frames) from word 8K, then the objective's from word
+// `it.objective_offset`.
 // Per-sample total cost [m].
 @group(0) @binding(2) var<storage, read_write> costs: array<f32>;
 // Inputs that acted, sample-major: [m * K + k]; written by `store_inputs` only, on request.
@@ -83,23 +93,35 @@ override WEIGHT_CUTOFF: f32;
 var<private> aux_base: u32;
 var<private> feasibility_base: u32;
 var<private> objective_base: u32;
+var<private> blocks_index: u32;
 
 fn load_offsets() {
     aux_base = it.horizon;
     feasibility_base = 8u * it.horizon;
     objective_base = it.objective_offset;
+    blocks_index = it.blocks;
+}
+
+// The feasibility cost's parameter block (after `load_offsets`).
+fn feasibility_block() -> FeasibilityParams {
+    return params.blocks[blocks_index].feasibility;
+}
+
+// The objective's parameter block (after `load_offsets`).
+fn objective_block() -> ObjectiveParams {
+    return params.blocks[blocks_index].objective;
 }
 
 fn param(i: u32) -> f32 {
-    return params[i >> 2u][i & 3u];
+    return params.words[i >> 2u][i & 3u];
 }
 
 fn nominal_input(k: u32) -> vec4f {
-    return params[k];
+    return params.words[k];
 }
 
 fn nominal_aux(k: u32) -> f32 {
-    return params[aux_base + k].x;
+    return params.words[aux_base + k].x;
 }
 
 // This sample's positions, k = 0..=K: a private copy (OWN_PATH) and / or its row of `paths`.
@@ -143,10 +165,10 @@ fn objective_param(i: u32) -> f32 {
 // A frame of `FRAME_WORDS` words from word `base` (a multiple of four) of `params`.
 fn load_frame(base: u32) -> Frame {
     let v = base >> 2u;
-    let a = params[v];
-    let b = params[v + 1u];
-    let c = params[v + 2u];
-    let d = params[v + 3u];
+    let a = params.words[v];
+    let b = params.words[v + 1u];
+    let c = params.words[v + 2u];
+    let d = params.words[v + 3u];
     return Frame(a.xyz, vec3f(a.w, b.xy), vec3f(b.zw, c.x), c.yzw, d.x, d.y, d.z);
 }
 

@@ -1,7 +1,7 @@
 // WGSL twin of src/objective/tracking.rs: the trajectory-tracking objective (paper eq. 9).
 // Implements the objective interface of shaders/README.md; parameters are written by
-// `Tracking::gpu_params`: the block `it.objective`, and in the words K + 1 reference points of
-// 16 words (p, v, q, ω, padding) at the rollout's step times.
+// `Tracking::gpu_params`: the block `objective_block()`, and in the words K + 1 reference
+// points of 16 words (p, v, q, ω, padding) at the rollout's step times.
 
 // `TrackingBlock` of src/objective/tracking.rs, field for field.
 struct ObjectiveParams {
@@ -51,14 +51,15 @@ fn tr_state_cost(w: TrWeights, k: u32, x: State, scale: f32) -> f32 {
 }
 
 fn objective_start(x0: State) -> ObjectiveCarry {
+    let o = objective_block();
     let w = TrWeights(
-        it.objective.horizon,
-        it.objective.position,
-        it.objective.velocity,
-        it.objective.attitude,
-        it.objective.body_rate,
-        it.objective.input,
-        it.objective.terminal,
+        o.horizon,
+        o.position,
+        o.velocity,
+        o.attitude,
+        o.body_rate,
+        o.input,
+        o.terminal,
     );
     return ObjectiveCarry(w, tr_state_cost(w, 0u, x0, 1.0));
 }

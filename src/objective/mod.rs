@@ -253,7 +253,7 @@ pub trait Objective: Send + Sync {
     /// Appends this step's parameters of the WGSL twin (called after `begin_step`, before each
     /// of the step's iterations): to `block` the bytes of its parameter block, a `#[repr(C)]`
     /// Pod struct that the twin declares field for field as `ObjectiveParams` (the kernels read
-    /// it as `it.objective`; a layout test in `mppi::gpu` compares the two), and to `words` the
+    /// it as `objective_block()`; a layout test in `mppi::gpu` compares the two), and to `words` the
     /// data the twin reads with `objective_param(i)` (frames, points) from word 0.
     fn gpu_params(&self, _block: &mut Vec<u8>, _words: &mut Vec<f32>) {}
 

@@ -1,16 +1,13 @@
-//! The parameter blocks the kernels read from the iteration buffer once per thread: the iteration
-//! block (`Iteration` of `shaders/mppi.wgsl`) with the model constants (`Model` of
-//! `shaders/model.wgsl`), each field for field. The feasibility cost's block and the objective's
-//! follow it in the same buffer (`Iteration::feasibility`, `Iteration::objective`); the layout
-//! test (`tests.rs`) compares every one with its WGSL struct.
+//! The iteration block the kernels read once per thread from the iteration buffer (`Iteration` of
+//! `shaders/mppi.wgsl`), with the model constants (`Model` of `shaders/model.wgsl`), each field
+//! for field. The feasibility cost's block and the objective's lead the parameter buffer
+//! (`Blocks`); the layout test (`tests.rs`) compares every one with its WGSL struct.
 
 use bytemuck::{Pod, Zeroable};
 
 use crate::model::QuadParams;
 
-/// `Iteration` of `shaders/mppi.wgsl`, field for field, up to its `feasibility` member: the
-/// feasibility cost's block (`objective::FeasibilityBlock`) and the objective's follow it in the
-/// buffer.
+/// `Iteration` of `shaders/mppi.wgsl`, field for field.
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
 pub(super) struct IterationBlock {
@@ -44,6 +41,16 @@ pub(super) struct IterationBlock {
     pub(super) inv_lambda: f32,
     /// Prediction step, s.
     pub(super) dt: f32,
+    /// Which element of `params.blocks` holds this iteration's blocks: always 0, but read at run
+    /// time, so that no uniform load of a block has a constant offset (lavapipe would inline
+    /// those that feed a branch or a loop and recompile the kernels whenever they change).
+    pub(super) blocks: u32,
+    /// Padding to the next vec4.
+    pub(super) _pad0: u32,
+    /// Padding.
+    pub(super) _pad1: u32,
+    /// Padding.
+    pub(super) _pad2: u32,
     /// The objective's auxiliary input: σ, min, max, -.
     pub(super) aux: [f32; 4],
 }

@@ -1,17 +1,19 @@
 //! The device buffers of one problem size (`M` samples, `K` steps), the parameter block's
 //! binding, the timestamp queries, and the bind group that hands them to the kernels.
 
+use bytemuck::Zeroable;
+use wgpu::util::DeviceExt;
+
+use super::blocks::IterationBlock;
 use super::kernels::{KernelConfig, ParamsBinding, REDUCE_CHUNK};
 use crate::gpu::{GpuContext, GpuError};
 
 /// Device buffers sized for `M` samples and `K` steps.
 pub(super) struct Buffers {
-    /// The iteration block, then the feasibility cost's and the objective's blocks (`it` in
-    /// `shaders/mppi.wgsl`).
+    /// The iteration block (`it` in `shaders/mppi.wgsl`).
     pub(super) iteration: wgpu::Buffer,
-    /// Capacity of `iteration` in bytes.
-    pub(super) iteration_bytes: usize,
-    /// The nominal sequence, then the cost parameters (`params` in `shaders/mppi.wgsl`).
+    /// The parameter blocks, then the words: the nominal sequence and the costs' data (`params`
+    /// in `shaders/mppi.wgsl`).
     pub(super) params: wgpu::Buffer,
     /// How `params` is bound, which the kernels were compiled for.
     pub(super) binding: ParamsBinding,
@@ -113,8 +115,11 @@ impl Buffers {
             })
         };
         Ok(Self {
-            iteration: iteration_buffer(ctx, ITERATION_BYTES),
-            iteration_bytes: ITERATION_BYTES,
+            iteration: device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("mppi iteration"),
+                contents: bytemuck::bytes_of(&IterationBlock::zeroed()),
+                usage: U::STORAGE | U::COPY_DST,
+            }),
             params,
             binding,
             params_words,
@@ -143,12 +148,6 @@ impl Buffers {
         })
     }
 
-    /// A new iteration buffer with room for `bytes`; the other buffers stay.
-    pub(super) fn replace_iteration(&mut self, ctx: &GpuContext, bytes: usize) {
-        self.iteration_bytes = bytes.next_power_of_two();
-        self.iteration = iteration_buffer(ctx, self.iteration_bytes);
-    }
-
     /// A new parameter block bound as `binding` with room for `words`; the other buffers stay.
     pub(super) fn replace_params(
         &mut self,
@@ -159,20 +158,6 @@ impl Buffers {
         (self.params, self.params_words) = params_buffer(ctx, binding, words);
         self.binding = binding;
     }
-}
-
-/// Bytes of the iteration buffer to begin with: the iteration block (224) and the largest
-/// feasibility and objective blocks (32 + 64) fit, so the kernels can run before the first
-/// iteration grows it.
-const ITERATION_BYTES: usize = 512;
-
-fn iteration_buffer(ctx: &GpuContext, bytes: usize) -> wgpu::Buffer {
-    ctx.device.create_buffer(&wgpu::BufferDescriptor {
-        label: Some("mppi iteration"),
-        size: bytes as u64,
-        usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
-        mapped_at_creation: false,
-    })
 }
 
 /// The parameter block for `binding` with room for at least `words`, and its capacity in words:

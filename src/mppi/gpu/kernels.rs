@@ -34,17 +34,25 @@ pub(super) enum ParamsBinding {
     Storage,
 }
 
+/// Words the parameter buffer keeps for the blocks before its words (`Blocks` in
+/// `shaders/mppi.wgsl`: the feasibility cost's and the objective's, 48 words at most now).
+pub(super) const BLOCK_WORDS_MAX: usize = 64;
+
 impl ParamsBinding {
-    /// The WGSL declaration of `params`, prepended to the kernel source.
+    /// The WGSL declaration of `params`, prepended to the kernel source: the blocks, then the
+    /// words (a uniform binding declares as many as fit beside the largest blocks).
     fn declaration(self) -> String {
-        match self {
-            Self::Uniform { vec4s } => {
-                format!("@group(0) @binding(1) var<uniform> params: array<vec4f, {vec4s}>;\n")
-            }
-            Self::Storage => {
-                "@group(0) @binding(1) var<storage, read> params: array<vec4f>;\n".into()
-            }
-        }
+        let (space, words) = match self {
+            Self::Uniform { vec4s } => (
+                "uniform",
+                format!("array<vec4f, {}>", vec4s as usize - BLOCK_WORDS_MAX / 4),
+            ),
+            Self::Storage => ("storage, read", "array<vec4f>".to_owned()),
+        };
+        format!(
+            "struct Params {{ blocks: array<Blocks, 1>, words: {words} }}\n\
+             @group(0) @binding(1) var<{space}> params: Params;\n"
+        )
     }
 
     fn binding_type(self) -> wgpu::BufferBindingType {
@@ -54,7 +62,7 @@ impl ParamsBinding {
         }
     }
 
-    /// Whether a block of `words` fits.
+    /// Whether a block of `words` fits (room for the largest blocks included).
     pub(super) fn holds(self, words: usize) -> bool {
         match self {
             Self::Uniform { vec4s } => words <= 4 * vec4s as usize,

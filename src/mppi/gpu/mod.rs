@@ -13,6 +13,10 @@
 //! This file holds the backend and its iteration; `kernels` the WGSL source, its pipeline
 //! constants and the compiled pipelines; `buffers` the device buffers and their bind group;
 //! `blocks` the iteration block the kernels read as `Iteration`.
+//!
+//! The parameter buffer (`params`) begins with the feasibility cost's and the objective's
+//! parameter blocks (`#[repr(C)]` structs that the kernels read as `Blocks`, field for field),
+//! followed by the words: the nominal, then the feasibility cost's and the objective's data.
 
 mod blocks;
 mod buffers;
@@ -30,7 +34,8 @@ use crate::objective::Objective;
 use blocks::{IterationBlock, ModelBlock};
 use buffers::{Buffers, Timing, bind};
 use kernels::{
-    KernelConfig, Kernels, ParamsBinding, REDUCE_CHUNK, REDUCE_PARTIAL_WG, ROLLOUT_WG, begin_pass,
+    BLOCK_WORDS_MAX, KernelConfig, Kernels, ParamsBinding, REDUCE_CHUNK, REDUCE_PARTIAL_WG,
+    ROLLOUT_WG, begin_pass,
 };
 
 /// Who reads the sampled positions besides the rollout that computes them.
@@ -59,11 +64,13 @@ pub struct GpuBackend {
     kernels: Kernels,
     buffers: Buffers,
     bind_group: wgpu::BindGroup,
-    /// Reused for the parameter words of each iteration (`params` in `shaders/mppi.wgsl`).
-    words: Vec<f32>,
-    /// Reused for the iteration buffer's contents: the iteration block, then the feasibility
-    /// cost's and the objective's blocks.
+    /// Reused for the contents of the parameter buffer of each iteration (`params` in
+    /// `shaders/mppi.wgsl`): the blocks, then the words.
+    params: Vec<f32>,
+    /// Reused for the feasibility cost's and the objective's parameter blocks.
     blocks: Vec<u8>,
+    /// Reused for the words (`params.words`).
+    words: Vec<f32>,
     /// Timestamp queries around each kernel, while they are timed.
     timing: Option<Timing>,
 }
@@ -110,8 +117,9 @@ impl GpuBackend {
             kernels,
             buffers,
             bind_group,
-            words: Vec::new(),
+            params: Vec::new(),
             blocks: Vec::new(),
+            words: Vec::new(),
             timing: None,
             ctx,
         })
@@ -135,21 +143,24 @@ impl GpuBackend {
             iteration: job.iteration,
             hold_steps: p.noise_hold_steps as u32,
             objective_offset: objective_offset as u32,
+            blocks: 0,
+            _pad0: 0,
+            _pad1: 0,
+            _pad2: 0,
             inv_lambda: (1.0 / p.lambda) as f32,
             dt: p.dt_s as f32,
             aux: job.aux.map_or([0.0; 4], |a| [a.sigma, a.min, a.max, 0.0]),
         }
     }
 
-    /// Makes the kernels and buffers ready for `words` parameter words, an iteration buffer of
-    /// `iteration_bytes` and an objective with (`has_aux`) or without an auxiliary input and with
-    /// `objective_constants`: rare rebuilds, e.g. a storage block once a long horizon outgrows the
-    /// uniform binding (kept from then on, so it never alternates), or a retuned mode of the
-    /// objective.
+    /// Makes the kernels and buffers ready for a parameter buffer of `words` (the words, and
+    /// room for the largest blocks) and an objective with (`has_aux`) or without an auxiliary
+    /// input and with `objective_constants`: rare rebuilds, e.g. a storage block once a long
+    /// horizon outgrows the uniform binding (kept from then on, so it never alternates), or a
+    /// retuned mode of the objective.
     fn prepare(
         &mut self,
         words: usize,
-        iteration_bytes: usize,
         has_aux: bool,
         objective_constants: Vec<(&'static str, f64)>,
     ) -> Result<(), GpuError> {
@@ -165,17 +176,13 @@ impl GpuBackend {
         };
         let rebuild = binding != self.buffers.binding || config != self.kernels.config;
         let regrow = binding != self.buffers.binding || words > self.buffers.params_words;
-        let regrow_iteration = iteration_bytes > self.buffers.iteration_bytes;
         if rebuild {
             self.kernels = Kernels::build(&self.ctx, self.objective, self.twin, binding, config)?;
         }
         if regrow {
             self.buffers.replace_params(&self.ctx, binding, words);
         }
-        if regrow_iteration {
-            self.buffers.replace_iteration(&self.ctx, iteration_bytes);
-        }
-        if rebuild || regrow || regrow_iteration {
+        if rebuild || regrow {
             self.bind_group = bind(&self.ctx, &self.kernels.layout, &self.buffers);
         }
         Ok(())
@@ -253,10 +260,10 @@ impl Backend for GpuBackend {
         aux: &mut [f32],
     ) -> Result<Stats, GpuError> {
         self.ctx.check()?;
-        // The parameter words: nominal rotor inputs (K vec4), the auxiliary nominal one per vec4
-        // (zero without one), the feasibility words (its frames) from word 8K, the objective's
-        // from a multiple of four words (its frames are loaded as vec4s). The iteration buffer:
-        // the iteration block, then the feasibility cost's block and the objective's.
+        // The words: nominal rotor inputs (K vec4), the auxiliary nominal one per vec4 (zero
+        // without one), the feasibility words (its frames) from word 8K, the objective's from a
+        // multiple of four words (its frames are loaded as vec4s). Before them in the parameter
+        // buffer: the feasibility cost's block and the objective's.
         let k = self.horizon as usize;
         self.words.clear();
         self.words.extend(nominal.iter().flatten());
@@ -264,24 +271,39 @@ impl Backend for GpuBackend {
             .extend(aux.iter().flat_map(|&e| [e, 0.0, 0.0, 0.0]));
         self.words.resize(8 * k, 0.0);
         self.blocks.clear();
-        self.blocks.resize(size_of::<IterationBlock>(), 0);
         job.feasibility
             .gpu_params(&mut self.blocks, &mut self.words);
         self.words.resize(self.words.len().next_multiple_of(4), 0.0);
         let objective_offset = self.words.len();
         job.objective.gpu_params(&mut self.blocks, &mut self.words);
-        let block = self.iteration_block(job, objective_offset);
-        self.blocks[..size_of::<IterationBlock>()].copy_from_slice(bytemuck::bytes_of(&block));
+        if self.blocks.len() > 4 * BLOCK_WORDS_MAX || !self.blocks.len().is_multiple_of(16) {
+            return Err(GpuError::Limits(format!(
+                "the {} objective's parameter blocks take {} bytes: at most {} in whole vec4s",
+                self.objective,
+                self.blocks.len(),
+                4 * BLOCK_WORDS_MAX
+            )));
+        }
+        self.params.clear();
+        self.params.extend(
+            self.blocks
+                .chunks_exact(4)
+                .map(|b| f32::from_ne_bytes([b[0], b[1], b[2], b[3]])),
+        );
+        self.params.extend_from_slice(&self.words);
         self.prepare(
-            self.words.len(),
-            self.blocks.len(),
+            BLOCK_WORDS_MAX + self.words.len(),
             job.aux.is_some(),
             job.objective.gpu_constants(),
         )?;
         let queue = &self.ctx.queue;
         let b = &self.buffers;
-        queue.write_buffer(&b.iteration, 0, &self.blocks);
-        queue.write_buffer(&b.params, 0, bytemuck::cast_slice(&self.words));
+        queue.write_buffer(
+            &b.iteration,
+            0,
+            bytemuck::bytes_of(&self.iteration_block(job, objective_offset)),
+        );
+        queue.write_buffer(&b.params, 0, bytemuck::cast_slice(&self.params));
 
         let mut encoder = self
             .ctx

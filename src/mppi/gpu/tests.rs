@@ -1,14 +1,14 @@
 //! The parameter blocks against the WGSL structs the kernels read them as: the kernels of each
 //! objective are assembled as the backend compiles them and parsed with naga, whose layout of
 //! every block struct (its members' names and offsets, its size) must be the `#[repr(C)]` Rust
-//! struct's, field for field.
+//! struct's, field for field; and the parameter buffer's words must start where the blocks end.
 
 use std::mem::{offset_of, size_of};
 
 use naga::{Module, TypeInner};
 
 use super::blocks::{IterationBlock, ModelBlock};
-use super::kernels::{ParamsBinding, kernel_source};
+use super::kernels::{BLOCK_WORDS_MAX, ParamsBinding, kernel_source};
 use crate::objective::{ContouringBlock, FeasibilityBlock, GateProgressBlock, TrackingBlock};
 
 /// A struct's size and its members' names and byte offsets, in declaration order.
@@ -72,10 +72,8 @@ fn feasibility_layout() -> Layout {
     })
 }
 
-/// `Iteration`: the iteration block's fields, then the feasibility cost's block and the
-/// objective's (of `objective_size` bytes) as its last two members, one after the other.
-fn iteration_layout(objective_size: usize) -> Layout {
-    let (size, mut fields) = rust_layout!(IterationBlock {
+fn iteration_layout() -> Layout {
+    rust_layout!(IterationBlock {
         x0_p,
         x0_v,
         x0_q,
@@ -91,12 +89,36 @@ fn iteration_layout(objective_size: usize) -> Layout {
         objective_offset,
         inv_lambda,
         dt,
+        blocks,
+        _pad0,
+        _pad1,
+        _pad2,
         aux,
-    });
+    })
+}
+
+/// `Blocks`, the feasibility cost's block and the objective's (of `objective_size` bytes) one
+/// after the other, and `Params`, the buffer they lead: the words start where they end.
+fn blocks_and_params(objective_size: usize) -> [(&'static str, Layout); 2] {
     let feasibility = size_of::<FeasibilityBlock>();
-    fields.push(("feasibility".into(), size));
-    fields.push(("objective".into(), size + feasibility));
-    (size + feasibility + objective_size, fields)
+    let blocks = feasibility + objective_size;
+    let member = |name: &str, offset: usize| (name.to_owned(), offset);
+    [
+        (
+            "Blocks",
+            (
+                blocks,
+                vec![member("feasibility", 0), member("objective", feasibility)],
+            ),
+        ),
+        (
+            "Params",
+            (
+                blocks + 16 * (4096 - BLOCK_WORDS_MAX / 4),
+                vec![member("blocks", 0), member("words", blocks)],
+            ),
+        ),
+    ]
 }
 
 #[test]
@@ -165,12 +187,16 @@ fn every_parameter_block_is_laid_out_as_its_wgsl_struct() {
         let module = kernels(twin);
         // Blocks of whole vec4s: the next block starts where this one ends in either language.
         assert_eq!(objective.0 % 16, 0, "{objective:?}");
+        assert!(objective.0 + size_of::<FeasibilityBlock>() <= 4 * BLOCK_WORDS_MAX);
         let problems: Vec<String> = [
             ("ObjectiveParams", objective.clone()),
             ("FeasibilityParams", feasibility_layout()),
             ("Model", model.clone()),
-            ("Iteration", iteration_layout(objective.0)),
+            ("Iteration", iteration_layout()),
         ]
+        .into_iter()
+        .chain(blocks_and_params(objective.0))
+        .collect::<Vec<_>>()
         .iter()
         .filter_map(|(name, rust)| mismatch(&module, name, rust))
         .collect();
