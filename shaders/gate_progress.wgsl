@@ -6,24 +6,35 @@
 //   fn objective_start(x0: State) -> ObjectiveCarry
 //   fn objective_step(c: ptr<function, ObjectiveCarry>, k: u32, x: State, u: vec4f, aux: f32)
 //   fn objective_cost(c: ObjectiveCarry, steps: u32) -> f32
-// and reads its parameters with `objective_param(i)` (written by `GateProgress::gpu_params`);
-// `objective_cost` may replay the sample from its positions `path_position(k)`, k ≤ steps.
+//   struct ObjectiveParams                  its parameter block, read as `objective_block()`
+// and reads its words with `objective_param(i)` (both written by `GateProgress::gpu_params`: the
+// frames, one word per gate of handovers padded to a multiple of four, the previous nominal's
+// positions); `objective_cost` may replay the sample from its positions `path_position(k)`,
+// k ≤ steps.
 
-const GP_GATES: u32 = 0u;
-const GP_PASSED: u32 = 1u;
-const GP_PREVIOUS: u32 = 2u;
-const GP_LINEAR_WEIGHT: u32 = 3u;
-const GP_Q_NEAR: u32 = 4u;
-const GP_NEAR_RADIUS: u32 = 5u;
-const GP_CENTER_WEIGHT: u32 = 6u;
-const GP_MISS_PENALTY: u32 = 7u;
-const GP_MISS_RADIUS: u32 = 8u;
-const GP_CLEARANCE: u32 = 9u;
-const GP_FREE_RADIUS: u32 = 10u;
-const GP_TIME_WEIGHT: u32 = 11u;
-const GP_TIME_ACCEL: u32 = 12u;
-const GP_TIME_AIM: u32 = 13u;
-const GP_FRAMES: u32 = 16u;
+// `GateProgressBlock` of src/objective/gate_progress/mod.rs, field for field.
+struct ObjectiveParams {
+    gates: u32,
+    passed: u32,   // the quadrotor's target gate
+    previous: u32, // the previous nominal's positions in the words (0: no temporal rule)
+    linear_weight: f32,
+    q_near: f32,
+    near_radius: f32,
+    center_weight: f32,
+    miss_penalty: f32,
+    miss_radius: f32,
+    clearance: f32,
+    free_radius: f32,
+    time_weight: f32,
+    time_accel: f32,
+    time_aim: f32,
+    ctg_weight: f32,
+    ctg_accel: f32,
+    ctg_gravity: f32,
+    ctg_rows: u32, // the cost-to-go's table in the words, after the previous nominal (0: off)
+    _pad0: u32,
+    _pad1: u32,
+}
 
 // The modes, as pipeline constants (`GateProgress::gpu_constants`): lavapipe runs both sides of
 // every branch, so a run-time switch would cost every step the arithmetic of the mode not chosen.
@@ -34,6 +45,8 @@ override GP_LINEAR: bool;
 override GP_LATERAL: bool;
 override GP_DETOUR: bool;
 override GP_TIME: bool;
+// The point-mass cost-to-go of the horizon's last state (src/objective/gate_progress/cost_to_go.rs).
+override GP_CTG: bool;
 
 // The scalar parameters, loaded once per sample (buffer loads are slow on lavapipe).
 struct GpParams {
@@ -53,20 +66,21 @@ struct GpParams {
 }
 
 fn gp_params() -> GpParams {
+    let o = objective_block();
     return GpParams(
-        u32(objective_param(GP_GATES)),
-        u32(objective_param(GP_PREVIOUS)),
-        objective_param(GP_LINEAR_WEIGHT),
-        objective_param(GP_Q_NEAR),
-        objective_param(GP_NEAR_RADIUS),
-        objective_param(GP_CENTER_WEIGHT),
-        objective_param(GP_MISS_PENALTY),
-        objective_param(GP_MISS_RADIUS),
-        objective_param(GP_CLEARANCE),
-        objective_param(GP_FREE_RADIUS),
-        objective_param(GP_TIME_WEIGHT),
-        objective_param(GP_TIME_ACCEL),
-        objective_param(GP_TIME_AIM),
+        o.gates,
+        o.previous,
+        o.linear_weight,
+        o.q_near,
+        o.near_radius,
+        o.center_weight,
+        o.miss_penalty,
+        o.miss_radius,
+        o.clearance,
+        o.free_radius,
+        o.time_weight,
+        o.time_accel,
+        o.time_aim,
     );
 }
 
@@ -96,12 +110,12 @@ struct Progress {
 }
 
 fn gp_frame(gp: GpParams, passes: u32) -> Frame {
-    return load_objective_frame(GP_FRAMES + (passes % gp.gates) * FRAME_WORDS);
+    return load_objective_frame((passes % gp.gates) * FRAME_WORDS);
 }
 
 // The handovers follow the frames, one word per gate, padded to a multiple of four.
 fn gp_handover(gp: GpParams, passes: u32) -> f32 {
-    return objective_param(GP_FRAMES + gp.gates * FRAME_WORDS + passes % gp.gates);
+    return objective_param(gp.gates * FRAME_WORDS + passes % gp.gates);
 }
 
 fn gp_potential(gp: GpParams, f: Frame, p: vec3f) -> f32 {
@@ -145,7 +159,7 @@ fn gp_registers(gp: GpParams, f: Frame, k: u32) -> bool {
         return true;
     }
     let handovers = (gp.gates + 3u) & ~3u;
-    let base = GP_FRAMES + gp.gates * FRAME_WORDS + handovers + min(k, n - 1u) * 4u;
+    let base = gp.gates * FRAME_WORDS + handovers + min(k, n - 1u) * 4u;
     let previous = vec3f(objective_param(base), objective_param(base + 1u), objective_param(base + 2u));
     return signed_distance(f, previous) < 0.0;
 }
@@ -249,12 +263,86 @@ fn gp_time_to_go(gp: GpParams, f: Frame, p: vec3f, v: vec3f) -> f32 {
     return first.time + gp_reach(gp, aim, first.arrival).time;
 }
 
+// `point_mass::axis_time`: a double integrator `d` short of its target at `v0`, to arrive at `v1`
+// with its acceleration in [-down, up], bang-bang in the quicker valid order.
+fn pm_axis_time(d: f32, v0: f32, v1: f32, up: f32, down: f32) -> f32 {
+    let tol = 1e-3 * (1.0 + abs(v0) + abs(v1));
+    let k = 0.5 / up + 0.5 / down;
+    let r_up = (d + 0.5 * (v0 * v0) / up + 0.5 * (v1 * v1) / down) / k;
+    let s_up = sqrt(max(r_up, 0.0));
+    let floor = max(v0, v1) - tol;
+    let vm_up = select(s_up, -s_up, floor <= -s_up);
+    let t_up = select(3.40282347e38, max(vm_up - v0, 0.0) / up + max(vm_up - v1, 0.0) / down,
+        0.0 <= r_up && floor <= vm_up);
+    let r_down = (-d + 0.5 * (v0 * v0) / down + 0.5 * (v1 * v1) / up) / k;
+    let s_down = sqrt(max(r_down, 0.0));
+    let ceiling = min(v0, v1) + tol;
+    let vm_down = select(-s_down, s_down, s_down <= ceiling);
+    let t_down = select(3.40282347e38, max(v0 - vm_down, 0.0) / down + max(v1 - vm_down, 0.0) / up,
+        0.0 <= r_down && vm_down <= ceiling);
+    return min(t_up, t_down);
+}
+
+fn pm_dot(a: vec3f, b: vec3f) -> f32 {
+    return a.x * b.x + a.y * b.y + a.z * b.z;
+}
+
+// `point_mass::SHARES`: the thrust's share along the segment and across it.
+const PM_SHARES = array<vec3f, 4>(
+    vec3f(0.905, 0.302, 0.302),
+    vec3f(0.302, 0.905, 0.302),
+    vec3f(0.302, 0.302, 0.905),
+    vec3f(0.577, 0.577, 0.577),
+);
+
+// `point_mass::time_to_state`: from p0 at v0 to p1 at v1, in the segment's frame, the least over
+// the shares of the slowest axis.
+fn pm_time_to_state(p0: vec3f, v0: vec3f, p1: vec3f, v1: vec3f, thrust: f32, g: f32) -> f32 {
+    let d = p1 - p0;
+    let length = sqrt(pm_dot(d, d));
+    let inv = 1.0 / max(length, 1e-4);
+    let e1 = select(d * inv, vec3f(1.0, 0.0, 0.0), length < 1e-4);
+    let across = sqrt(e1.x * e1.x + e1.y * e1.y);
+    let inv2 = 1.0 / max(across, 1e-4);
+    let e2 = select(vec3f(-e1.y * inv2, e1.x * inv2, 0.0), vec3f(0.0, 1.0, 0.0), across < 1e-4);
+    let e3 = vec3f(e1.y * e2.z - e1.z * e2.y, e1.z * e2.x - e1.x * e2.z, e1.x * e2.y - e1.y * e2.x);
+    let axes = array<vec3f, 3>(e1, e2, e3);
+    let dist = vec3f(length, 0.0, 0.0);
+    var best = 3.40282347e38;
+    for (var s = 0u; s < 4u; s++) {
+        let share = PM_SHARES[s];
+        var slowest = 0.0;
+        for (var i = 0u; i < 3u; i++) {
+            let e = axes[i];
+            let bound = share[i] * thrust;
+            let up = max(bound - g * e.z, 0.5);
+            let down = max(bound + g * e.z, 0.5);
+            slowest = max(slowest, pm_axis_time(dist[i], pm_dot(v0, e), pm_dot(v1, e), up, down));
+        }
+        best = min(best, slowest);
+    }
+    return best;
+}
+
+// `GateProgress::cost_to_go`: the sample's target `passes - start` gates past the race's, its
+// row of the table (velocity through the gate, time from it on) after the previous nominal.
+fn gp_cost_to_go(gp: GpParams, start: u32, passes: u32, p: vec3f, v: vec3f) -> f32 {
+    let o = objective_block();
+    let j = min(passes - start, o.ctg_rows - 1u);
+    let handovers = (gp.gates + 3u) & ~3u;
+    let base = gp.gates * FRAME_WORDS + handovers + gp.previous * 4u + j * 4u;
+    let through = vec3f(objective_param(base), objective_param(base + 1u), objective_param(base + 2u));
+    let gate = gp_frame(gp, start + j).center;
+    let time = pm_time_to_state(p, v, gate, through, o.ctg_accel, o.ctg_gravity);
+    return o.ctg_weight * (time + objective_param(base + 3u));
+}
+
 fn objective_start(x0: State) -> ObjectiveCarry {
-    return ObjectiveCarry(u32(objective_param(GP_PASSED)), x0.v);
+    return ObjectiveCarry(objective_block().passed, x0.v);
 }
 
 fn objective_step(c: ptr<function, ObjectiveCarry>, k: u32, x: State, u: vec4f, aux: f32) {
-    if GP_TIME {
+    if GP_TIME || GP_CTG {
         (*c).velocity = x.v;
     }
 }
@@ -343,6 +431,9 @@ fn objective_cost(c: ObjectiveCarry, steps: u32) -> f32 {
     }
     if GP_TIME {
         r.cost += gp.time_weight * gp_time_to_go(gp, r.frame, r.a, c.velocity);
+    }
+    if GP_CTG {
+        r.cost += gp_cost_to_go(gp, c.start, r.passes, r.a, c.velocity);
     }
     return r.cost;
 }

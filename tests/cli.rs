@@ -392,7 +392,7 @@ fn a_flown_trajectory_is_a_reference_of_its_own_race() {
     // the last one at the run's flight time (the file ends where the race did).
     let flown = Trajectory::load(&path).unwrap();
     let track = Track::resolve("circle").unwrap();
-    let race_time = flown.check_flies(&track, 1, &path).unwrap();
+    let race_time = mppi_racing::sim::check_flies(&flown, &track, 1, &path).unwrap();
     let flight_time = report["flight_time_s"].as_f64().unwrap();
     assert!(
         (race_time - flight_time).abs() < 2e-3,
@@ -480,7 +480,8 @@ fn ocp_tracks_and_contours_three_laps_of_every_track() {
             // comes after the line, where a race has ended).
             assert!(r["tracking_rmse_m"].as_f64().unwrap() <= 0.02, "{what}");
             let shipped = Track::resolve(track).unwrap();
-            let referee = Trajectory::builtin(track).unwrap().judged(&shipped, 3);
+            let referee =
+                mppi_racing::sim::judge(&Trajectory::builtin(track).unwrap(), &shipped, 3);
             let passes = r["passes"].as_array().unwrap();
             assert_eq!(passes.len(), referee.passes().len(), "{what}");
             // The report carries where the reference passes each gate, leg by leg.
@@ -510,12 +511,12 @@ fn mppi_tracks_and_contours_three_laps_of_every_track_close_to_the_reference() {
     for (_, objective, r, what) in reference_flights("mppi") {
         let ratio = r["time_ratio"].as_f64().unwrap();
         if objective == "tracking" {
-            // The tracking target (RMSE ≤ 0.15 m), at the reference's own pace.
+            // The tracking target (0.15 m), at the reference's own pace.
             assert!(r["tracking_rmse_m"].as_f64().unwrap() <= 0.15, "{what}");
             assert!((ratio - 1.0).abs() <= 0.005, "{what}");
         } else {
             // Within 5 % of the reference time (seeds 1-5: 0.4-3.6 %), through the gates about
-            // as close as the reference (the target: 0.40 m).
+            // as close as the reference (0.40 m).
             assert!(ratio <= 1.05, "{what}");
             assert!(
                 r["waypoint_dist_mean_m"].as_f64().unwrap() <= 0.40,

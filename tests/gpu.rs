@@ -95,9 +95,9 @@ fn approaching(track: &Track, gate: usize, before_m: f64, speed: f64) -> State<f
 }
 
 /// Relative difference, measured against at least ten cost units. A gate-progress cost is a
-/// telescoping sum of potentials of 10–100 units (10 per metre to the gate) that the GPU adds in
-/// `f32`, so its rounding scales with those terms, not with the net cost, which passes through
-/// zero.
+/// telescoping sum of potentials of 10–100 units (16 per metre to the gate, the default
+/// `linear_progress_weight`) that the GPU adds in `f32`, so its rounding scales with those terms,
+/// not with the net cost, which passes through zero.
 fn relative(a: f64, b: f64) -> f64 {
     (a - b).abs() / a.abs().max(b.abs()).max(10.0)
 }
@@ -291,6 +291,27 @@ fn costs_and_update_agree_with_the_cpu_with_the_time_to_go() {
         Box::new(GateProgress::new(params, track.frames()).with_passed(2))
     };
     assert_parity(&track, &approaching(&track, 2, 4.0, 15.0), timed);
+}
+
+#[test]
+fn costs_and_update_agree_with_the_cpu_with_the_cost_to_go() {
+    // Into Split-S's gates[2] at 15 m/s: the horizon's last states are charged the point mass's
+    // time through gates[2] and on to gates[5] (the table of planned velocities and times is the
+    // CPU's, uploaded). On the circle, whose gates are close, samples pass one or two gates in a
+    // horizon and take other rows of the table.
+    let planned = |track: &Track| -> Box<dyn Objective> {
+        let params = GateProgressParams {
+            lookahead_gates: 3,
+            cost_to_go_weight: 25.0,
+            temporal_rule: mppi_racing::objective::TemporalRule::Off,
+            ..GateProgressParams::default()
+        };
+        Box::new(GateProgress::new(params, track.frames()).with_passed(2))
+    };
+    let split_s = Track::resolve("split_s").unwrap();
+    assert_parity(&split_s, &approaching(&split_s, 2, 4.0, 15.0), planned);
+    let circle = Track::resolve("circle").unwrap();
+    assert_parity(&circle, &approaching(&circle, 2, 1.5, 12.0), planned);
 }
 
 #[test]

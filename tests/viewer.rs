@@ -179,11 +179,9 @@ fn the_lap_timer_shows_how_far_behind_the_reference_the_race_is() {
         harness.run_steps(5);
     }
     let app = harness.state();
-    let planned = app
-        .reference()
-        .expect("the circle's shipped reference")
-        .race(&track, track.laps, std::path::Path::new("ref"))
-        .unwrap();
+    let reference = app.reference().expect("the circle's shipped reference");
+    let planned =
+        mppi_racing::sim::race(reference, &track, track.laps, std::path::Path::new("ref")).unwrap();
     let flown = app.passes();
     assert!(flown.len() > gates, "{} gates passed", flown.len());
     for last in [gates - 1, flown.len() - 1] {
@@ -241,12 +239,13 @@ fn the_window_flies_with_the_fan_and_its_panels() {
         }
     }
     // Against the reference picture: the timing labels and the solve-time plot change from run
-    // to run, and another CPU under lavapipe may round a translucent fan line differently, so up
-    // to 3 % of the pixels may differ (a missing viewport or panel differs by far more; the fan
-    // and the target gate are counted above).
+    // to run. Four runs against a fresh reference on 2026-12-22 (lavapipe, Mesa 22.3, 2-core AMD
+    // EPYC) differed in 1,923–4,008 of its 921,600 pixels; twice the most, 0.9 %, is allowed (a
+    // missing viewport or panel differs by far more; the fan and the target gate are counted
+    // above). Regenerate with `UPDATE_SNAPSHOTS=1` when the default flight changes.
     harness.snapshot_options(
         "window_split_s_flying",
-        &egui_kittest::SnapshotOptions::new().max_failed_pixels(28_000),
+        &egui_kittest::SnapshotOptions::new().max_failed_pixels(8_000),
     );
 }
 

@@ -146,7 +146,8 @@ pub(super) struct GateFlags {
     /// for the time-to-go, m/s.
     #[arg(long, default_value_t = GateProgressParams::default().time_handover_speed_m_s, value_parser = non_negative_f64, allow_negative_numbers = true)]
     pub time_handover_speed: f64,
-    /// The temporal condition on predicted gate passes.
+    /// The temporal condition on predicted gate passes (`same-step`: the paper's; off by default,
+    /// where the cost-to-go makes the time continuous through a gate).
     #[arg(long, value_enum, default_value_t = GateProgressParams::default().temporal_rule)]
     pub temporal_rule: TemporalRule,
     /// Gate progress: gates the point-mass cost-to-go looks ahead from the target (0: off).
@@ -155,12 +156,10 @@ pub(super) struct GateFlags {
     /// Gate progress: cost per second of the cost-to-go.
     #[arg(long, default_value_t = GateProgressParams::default().cost_to_go_weight, value_parser = non_negative_f64, allow_negative_numbers = true)]
     pub cost_to_go_weight: f64,
-    /// Gate progress: the cost-to-go's horizontal acceleration bound per axis, m/s².
-    #[arg(long, default_value_t = GateProgressParams::default().pm_accel_horizontal_m_s2, value_parser = positive_f64, allow_negative_numbers = true)]
-    pub pm_accel_horizontal: f64,
-    /// Gate progress: the cost-to-go's upward acceleration bound, m/s².
-    #[arg(long, default_value_t = GateProgressParams::default().pm_accel_up_m_s2, value_parser = positive_f64, allow_negative_numbers = true)]
-    pub pm_accel_up: f64,
+    /// Gate progress: the cost-to-go's point-mass acceleration, m/s² [default: the
+    /// quadrotor's thrust over its mass, 32.4 with the default rotors].
+    #[arg(long, value_parser = positive_f64, allow_negative_numbers = true)]
+    pub point_mass_accel: Option<f64>,
 }
 
 impl GateFlags {
@@ -180,8 +179,6 @@ impl GateFlags {
             time_aim_m: self.time_aim,
             lookahead_gates: self.lookahead_gates,
             cost_to_go_weight: self.cost_to_go_weight,
-            pm_accel_horizontal_m_s2: self.pm_accel_horizontal,
-            pm_accel_up_m_s2: self.pm_accel_up,
             ..GateProgressParams::default()
         }
     }
@@ -315,11 +312,17 @@ impl FlyArgs {
         };
         sim.validate()
             .map_err(|e| CliError::BadInput(format!("--period-ms: {e}")))?;
+        let quad = self.rotors.quad()?;
+        let mut gate = self.gate.params();
+        gate.point_mass_accel_m_s2 = self
+            .gate
+            .point_mass_accel
+            .unwrap_or_else(|| quad.thrust_accel_m_s2());
         Ok(RaceSettings {
             solver: self.solver,
             objective: self.objective,
             objective_params: ObjectiveParams {
-                gate: self.gate.params(),
+                gate,
                 tracking: TrackingParams {
                     position: self.tracking.q_position,
                     velocity: self.tracking.q_velocity,
@@ -345,7 +348,7 @@ impl FlyArgs {
                 noise_hold_steps: self.mppi.noise_hold,
                 iterations: self.mppi.iterations,
             },
-            quad: self.rotors.quad()?,
+            quad,
             sim,
         })
     }

@@ -104,7 +104,7 @@ pub(super) fn plan(args: &PlanArgs) -> Result<(), CliError> {
     let flies = match &track {
         Some(track) => {
             let name = args.output.as_deref().unwrap_or(Path::new("<plan>"));
-            planned.trajectory.check_flies(track, laps, name).map(drop)
+            crate::sim::check_flies(&planned.trajectory, track, laps, name).map(drop)
         }
         None => Ok(()),
     };

@@ -6,9 +6,11 @@
 //! the simulator, the MPPI rollouts and the OCP Jacobians use this one definition.
 
 mod dual;
+mod lanes;
 mod real;
 
 pub use dual::{Dual, Value, hessian_of_weighted, jacobian};
+pub use lanes::{LanePoint, dot, lane_point, lane_position, splat_point};
 pub(crate) use real::simd;
 pub use real::{LANES, LaneMask, Lanes, Real};
 
@@ -88,6 +90,12 @@ impl Default for QuadParams {
 }
 
 impl QuadParams {
+    /// The largest acceleration the four rotors' thrust gives the quadrotor, m/s².
+    #[must_use]
+    pub fn thrust_accel_m_s2(&self) -> f64 {
+        4.0 * self.thrust_max_n / self.mass_kg
+    }
+
     /// Rotor thrust that holds the quadrotor in hover, N.
     #[must_use]
     pub fn hover_thrust_n(&self) -> f64 {

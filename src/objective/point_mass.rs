@@ -174,6 +174,9 @@ impl GatePlan {
     /// normals `normals` (the direction of flight through each): every gate crossed along its
     /// normal at each of `speed_guesses` to start, the velocities refined
     /// ([`GatePlan::optimise`]), and the quickest lap kept (the search finds a local optimum).
+    ///
+    /// # Panics
+    /// Without any speed guess.
     #[must_use]
     pub fn new(
         positions: &[[f64; 3]],
@@ -277,56 +280,78 @@ mod tests {
         gravity: 0.0,
     };
 
+    /// The acceleration along a segment with the share that favours it.
+    const ALONG: f64 = 0.905 * 20.0;
+
     fn t(p0: [f64; 3], v0: [f64; 3], p1: [f64; 3], v1: [f64; 3]) -> f64 {
         time_between(p0, v0, p1, v1, A)
     }
 
     #[test]
-    fn an_axis_from_rest_to_rest_accelerates_half_way_and_brakes_the_rest() {
-        // 10 m at 20 m/s², rest to rest: 2 √(d/a).
+    fn from_rest_to_rest_the_point_mass_accelerates_half_way_and_brakes_the_rest() {
+        // 10 m, rest to rest: 2 √(d/a), a the thrust's share along the segment.
         let got = t([0.0; 3], [0.0; 3], [10.0, 0.0, 0.0], [0.0; 3]);
-        assert!((got - 2.0 * (10.0f64 / 20.0).sqrt()).abs() < 1e-4, "{got}");
-        // Backwards the same.
+        assert!((got - 2.0 * (10.0 / ALONG).sqrt()).abs() < 1e-4, "{got}");
+        // Backwards, and along any direction, the same: the frame turns with the segment.
         let back = t([10.0, 0.0, 0.0], [0.0; 3], [0.0; 3], [0.0; 3]);
+        let diagonal = t([0.0; 3], [0.0; 3], [6.0, 8.0, 0.0], [0.0; 3]);
         assert!((back - got).abs() < 1e-4, "{back}");
+        assert!((diagonal - got).abs() < 1e-4, "{diagonal}");
     }
 
     #[test]
     fn arriving_at_the_speed_of_a_flat_out_run_takes_the_run_s_time() {
-        // From rest, 10 m flat out at 20 m/s²: √(2d/a) = 1 s, arriving at 20 m/s.
-        let got = t([0.0; 3], [0.0; 3], [10.0, 0.0, 0.0], [20.0, 0.0, 0.0]);
-        assert!((got - 1.0).abs() < 1e-4, "{got}");
+        // From rest, 10 m flat out: √(2d/a), arriving at a √(2d/a).
+        let run = (20.0 / ALONG).sqrt();
+        let got = t(
+            [0.0; 3],
+            [0.0; 3],
+            [10.0, 0.0, 0.0],
+            [ALONG * run, 0.0, 0.0],
+        );
+        assert!((got - run).abs() < 1e-3, "{got} vs {run}");
         // At 10 m/s, 10 m to go at 10 m/s: not d / v = 1 s, but speeding up to
-        // vm = √(a d + v²) = √300 and back, 2 (vm − v) / a.
+        // vm = √(a d + v²) and back, 2 (vm − v) / a.
         let cruise = t(
             [0.0; 3],
             [10.0, 0.0, 0.0],
             [10.0, 0.0, 0.0],
             [10.0, 0.0, 0.0],
         );
-        let vm = 300.0f64.sqrt();
-        assert!((cruise - 2.0 * (vm - 10.0) / 20.0).abs() < 1e-4, "{cruise}");
-    }
-
-    #[test]
-    fn the_slowest_axis_sets_the_time_and_gravity_slows_a_climb() {
-        let x = t([0.0; 3], [0.0; 3], [10.0, 0.0, 0.0], [0.0; 3]);
-        let xy = t([0.0; 3], [0.0; 3], [10.0, 2.0, 0.0], [0.0; 3]);
-        assert!((xy - x).abs() < 1e-4, "the shorter axis waits: {xy} vs {x}");
-        let climb = t([0.0; 3], [0.0; 3], [0.0, 0.0, 10.0], [0.0; 3]);
-        let dive = t([0.0, 0.0, 10.0], [0.0; 3], [0.0; 3], [0.0; 3]);
-        // Up at 20 m/s², braking at 9.81: d = vm²/2 (1/20 + 1/9.81).
-        let vm = (10.0 / (0.5 / 20.0 + 0.5 / 9.81)).sqrt();
-        assert!((climb - (vm / 20.0 + vm / 9.81)).abs() < 1e-3, "{climb}");
+        let vm = (ALONG * 10.0 + 100.0f64).sqrt();
         assert!(
-            (dive - climb).abs() < 1e-3,
-            "braking a dive is the climb's mirror"
+            (cruise - 2.0 * (vm - 10.0) / ALONG).abs() < 1e-4,
+            "{cruise}"
         );
     }
 
     #[test]
+    fn turning_costs_the_velocity_across_and_gravity_slows_a_climb() {
+        // Arriving across the segment takes the time to build that velocity on the slower axis.
+        let straight = t([0.0; 3], [0.0; 3], [10.0, 0.0, 0.0], [0.0; 3]);
+        let across = t([0.0; 3], [0.0; 3], [10.0, 0.0, 0.0], [0.0, 15.0, 0.0]);
+        assert!(across > straight, "{across} vs {straight}");
+        let g = Accel {
+            thrust: 20.0,
+            gravity: 9.81,
+        };
+        let climb = time_between([0.0; 3], [0.0; 3], [0.0, 0.0, 10.0], [0.0; 3], g);
+        let dive = time_between([0.0, 0.0, 10.0], [0.0; 3], [0.0; 3], [0.0; 3], g);
+        let level = time_between([0.0; 3], [0.0; 3], [10.0, 0.0, 0.0], [0.0; 3], g);
+        // Up at a − g, braking at a + g: d = vm²/2 (1/(a − g) + 1/(a + g)).
+        let (up, down) = (ALONG - 9.81, ALONG + 9.81);
+        let vm = (10.0 / (0.5 / up + 0.5 / down)).sqrt();
+        assert!((climb - (vm / up + vm / down)).abs() < 1e-3, "{climb}");
+        assert!(
+            (dive - climb).abs() < 1e-3,
+            "braking a dive is the climb's mirror"
+        );
+        assert!(climb > level + 0.1, "{climb} vs {level}");
+    }
+
+    #[test]
     fn overshooting_costs_the_turn_back() {
-        // Moving away at 10 m/s from a target 5 m behind: brake (0.5 s), then come back.
+        // Moving away at 10 m/s from a target 5 m behind: brake, then come back.
         let away = t([0.0; 3], [10.0, 0.0, 0.0], [-5.0, 0.0, 0.0], [0.0; 3]);
         let toward = t([0.0; 3], [-10.0, 0.0, 0.0], [-5.0, 0.0, 0.0], [0.0; 3]);
         assert!(away > toward + 0.9, "{away} vs {toward}");
@@ -366,10 +391,14 @@ mod tests {
             let along: f64 = v.iter().zip(n).map(|(a, b)| a * b).sum();
             assert!(along > 3.0, "{v:?} through a gate facing {n:?}");
         }
-        assert!((plan.tail_s(1, 2) - plan.segment_s[1] - plan.segment_s[2]).abs() < 1e-12);
+        assert!((plan.tail_s(1, 3) - plan.segment_s[1] - plan.segment_s[2]).abs() < 1e-12);
         assert!(
-            (plan.tail_s(3, 4) - plan.lap_s()).abs() < 1e-9,
+            (plan.tail_s(3, 7) - plan.lap_s()).abs() < 1e-9,
             "wraps around"
+        );
+        assert!(
+            (plan.tail_s(3, 1) + plan.tail_s(1, 3)).abs() < 1e-12,
+            "backwards"
         );
     }
 }

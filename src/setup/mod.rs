@@ -208,7 +208,7 @@ pub fn load_reference(
     let bad = |e: ReferenceError| SetupError::Input(e.to_string());
     if let Some(path) = file {
         let trajectory = Trajectory::load(path).map_err(bad)?;
-        let passes = trajectory.race(track, laps, path).map_err(bad)?;
+        let passes = crate::sim::race(&trajectory, track, laps, path).map_err(bad)?;
         return Ok(Some((Arc::new(trajectory), passes)));
     }
     // The shipped reference belongs to the shipped track: an edited one of the same name (a local
@@ -220,7 +220,7 @@ pub fn load_reference(
     );
     let shipped = Trajectory::builtin(&track.name).map(|t| {
         let path = PathBuf::from(format!("tracks/{}_ref.csv", track.name));
-        t.race(track, laps, &path).map(|passes| (t, passes))
+        crate::sim::race(&t, track, laps, &path).map(|passes| (t, passes))
     });
     match shipped {
         Some(Ok((trajectory, passes))) => Ok(Some((Arc::new(trajectory), passes))),

@@ -286,7 +286,7 @@ fn draw_frame(
     target: &Offscreen,
     camera: &Camera,
     lines: &SceneLines,
-    fan: Option<(crate::render::FanSource<'_>, u32)>,
+    fan: Option<(crate::gpu::FanSource<'_>, u32)>,
     read: bool,
 ) -> Result<Option<Vec<u8>>, GpuError> {
     let mut encoder = ctx

@@ -167,7 +167,8 @@ impl RaceApp {
             objective: kind,
             fan_stride,
         } = setup;
-        let objective_params = ObjectiveParams::default();
+        let mut objective_params = ObjectiveParams::default();
+        objective_params.gate.point_mass_accel_m_s2 = quad.thrust_accel_m_s2();
         let objective = objective::build(
             kind,
             &objective_params,

@@ -258,7 +258,11 @@ impl RaceApp {
 
 /// Where `reference` passes the gates of a race on `track`, or `None` if it does not fly it.
 pub(super) fn reference_race(reference: &Trajectory, track: &Track) -> Option<Vec<sim::GatePass>> {
-    reference
-        .race(track, track.laps, std::path::Path::new("reference"))
-        .ok()
+    sim::race(
+        reference,
+        track,
+        track.laps,
+        std::path::Path::new("reference"),
+    )
+    .ok()
 }
