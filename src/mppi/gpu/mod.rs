@@ -21,6 +21,7 @@
 mod blocks;
 mod buffers;
 mod kernels;
+
 #[cfg(test)]
 mod tests;
 
@@ -260,88 +261,11 @@ impl Backend for GpuBackend {
         aux: &mut [f32],
     ) -> Result<Stats, GpuError> {
         self.ctx.check()?;
-        // The words: nominal rotor inputs (K vec4), the auxiliary nominal one per vec4 (zero
-        // without one), the feasibility words (its frames) from word 8K, the objective's from a
-        // multiple of four words (its frames are loaded as vec4s). Before them in the parameter
-        // buffer: the feasibility cost's block and the objective's.
         let k = self.horizon as usize;
-        self.words.clear();
-        self.words.extend(nominal.iter().flatten());
-        self.words
-            .extend(aux.iter().flat_map(|&e| [e, 0.0, 0.0, 0.0]));
-        self.words.resize(8 * k, 0.0);
-        self.blocks.clear();
-        job.feasibility
-            .gpu_params(&mut self.blocks, &mut self.words);
-        self.words.resize(self.words.len().next_multiple_of(4), 0.0);
-        let objective_offset = self.words.len();
-        job.objective.gpu_params(&mut self.blocks, &mut self.words);
-        if self.blocks.len() > 4 * BLOCK_WORDS_MAX || !self.blocks.len().is_multiple_of(16) {
-            return Err(GpuError::Limits(format!(
-                "the {} objective's parameter blocks take {} bytes: at most {} in whole vec4s",
-                self.objective,
-                self.blocks.len(),
-                4 * BLOCK_WORDS_MAX
-            )));
-        }
-        self.params.clear();
-        self.params.extend(
-            self.blocks
-                .chunks_exact(4)
-                .map(|b| f32::from_ne_bytes([b[0], b[1], b[2], b[3]])),
-        );
-        self.params.extend_from_slice(&self.words);
-        self.prepare(
-            BLOCK_WORDS_MAX + self.words.len(),
-            job.aux.is_some(),
-            job.objective.gpu_constants(),
-        )?;
+        self.upload(job, nominal, aux)?;
+        let mut encoder = self.encode();
         let queue = &self.ctx.queue;
         let b = &self.buffers;
-        queue.write_buffer(
-            &b.iteration,
-            0,
-            bytemuck::bytes_of(&self.iteration_block(job, objective_offset)),
-        );
-        queue.write_buffer(&b.params, 0, bytemuck::cast_slice(&self.params));
-
-        let mut encoder = self
-            .ctx
-            .device
-            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                label: Some("mppi iteration"),
-            });
-        let groups = [
-            self.samples.div_ceil(ROLLOUT_WG),
-            1,
-            self.samples
-                .div_ceil(REDUCE_CHUNK)
-                .div_ceil(REDUCE_PARTIAL_WG),
-            1,
-        ];
-        let dispatches = self.kernels.pipelines.iter().zip(groups);
-        if let Some(t) = &self.timing {
-            // A pass per kernel, each bracketed by its two timestamps.
-            for (i, (pipeline, groups)) in (0..).zip(dispatches) {
-                let mut pass = begin_pass(
-                    &mut encoder,
-                    "mppi iteration",
-                    &self.bind_group,
-                    Some(t.pass_writes(i)),
-                );
-                pass.set_pipeline(pipeline);
-                pass.dispatch_workgroups(groups, 1, 1);
-            }
-            encoder.resolve_query_set(&t.queries, 0..Timing::QUERIES, &t.resolved, 0);
-            encoder.copy_buffer_to_buffer(&t.resolved, 0, &t.readback, 0, t.resolved.size());
-        } else {
-            // One pass: a pass per kernel costs lavapipe about 0.07 ms more per iteration.
-            let mut pass = begin_pass(&mut encoder, "mppi iteration", &self.bind_group, None);
-            for (pipeline, groups) in dispatches {
-                pass.set_pipeline(pipeline);
-                pass.dispatch_workgroups(groups, 1, 1);
-            }
-        }
         encoder.copy_buffer_to_buffer(&b.result, 0, &b.readback, 0, b.result.size());
         let submission = queue.submit([encoder.finish()]);
         let bytes = self.ctx.read(&b.readback, submission.clone())?;
@@ -432,5 +356,104 @@ impl Backend for GpuBackend {
                 .collect(),
             inputs: inputs[..samples * horizon].to_vec(),
         })
+    }
+}
+
+impl GpuBackend {
+    /// Writes one iteration's inputs: the iteration block, then the parameter buffer (the
+    /// feasibility cost's and the objective's blocks, then the words).
+    fn upload(
+        &mut self,
+        job: &Job<'_>,
+        nominal: &[Input<f32>],
+        aux: &[f32],
+    ) -> Result<(), GpuError> {
+        let k = self.horizon as usize;
+        // The words: nominal rotor inputs (K vec4), the auxiliary nominal one per vec4 (zero
+        // without one), the feasibility words (its frames) from word 8K, the objective's from a
+        // multiple of four words (its frames are loaded as vec4s). Before them in the parameter
+        // buffer: the feasibility cost's block and the objective's.
+        self.words.clear();
+        self.words.extend(nominal.iter().flatten());
+        self.words
+            .extend(aux.iter().flat_map(|&e| [e, 0.0, 0.0, 0.0]));
+        self.words.resize(8 * k, 0.0);
+        self.blocks.clear();
+        job.feasibility
+            .gpu_params(&mut self.blocks, &mut self.words);
+        self.words.resize(self.words.len().next_multiple_of(4), 0.0);
+        let objective_offset = self.words.len();
+        job.objective.gpu_params(&mut self.blocks, &mut self.words);
+        if self.blocks.len() > 4 * BLOCK_WORDS_MAX || !self.blocks.len().is_multiple_of(16) {
+            return Err(GpuError::Limits(format!(
+                "the {} objective's parameter blocks take {} bytes: at most {} in whole vec4s",
+                self.objective,
+                self.blocks.len(),
+                4 * BLOCK_WORDS_MAX
+            )));
+        }
+        self.params.clear();
+        self.params.extend(
+            self.blocks
+                .chunks_exact(4)
+                .map(|b| f32::from_ne_bytes([b[0], b[1], b[2], b[3]])),
+        );
+        self.params.extend_from_slice(&self.words);
+        self.prepare(
+            BLOCK_WORDS_MAX + self.words.len(),
+            job.aux.is_some(),
+            job.objective.gpu_constants(),
+        )?;
+        let queue = &self.ctx.queue;
+        let b = &self.buffers;
+        queue.write_buffer(
+            &b.iteration,
+            0,
+            bytemuck::bytes_of(&self.iteration_block(job, objective_offset)),
+        );
+        queue.write_buffer(&b.params, 0, bytemuck::cast_slice(&self.params));
+        Ok(())
+    }
+
+    /// The iteration's kernels, one pass (or, timed, one pass each), and the result's copy out.
+    fn encode(&self) -> wgpu::CommandEncoder {
+        let mut encoder = self
+            .ctx
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("mppi iteration"),
+            });
+        let groups = [
+            self.samples.div_ceil(ROLLOUT_WG),
+            1,
+            self.samples
+                .div_ceil(REDUCE_CHUNK)
+                .div_ceil(REDUCE_PARTIAL_WG),
+            1,
+        ];
+        let dispatches = self.kernels.pipelines.iter().zip(groups);
+        if let Some(t) = &self.timing {
+            // A pass per kernel, each bracketed by its two timestamps.
+            for (i, (pipeline, groups)) in (0..).zip(dispatches) {
+                let mut pass = begin_pass(
+                    &mut encoder,
+                    "mppi iteration",
+                    &self.bind_group,
+                    Some(t.pass_writes(i)),
+                );
+                pass.set_pipeline(pipeline);
+                pass.dispatch_workgroups(groups, 1, 1);
+            }
+            encoder.resolve_query_set(&t.queries, 0..Timing::QUERIES, &t.resolved, 0);
+            encoder.copy_buffer_to_buffer(&t.resolved, 0, &t.readback, 0, t.resolved.size());
+        } else {
+            // One pass: a pass per kernel costs lavapipe about 0.07 ms more per iteration.
+            let mut pass = begin_pass(&mut encoder, "mppi iteration", &self.bind_group, None);
+            for (pipeline, groups) in dispatches {
+                pass.set_pipeline(pipeline);
+                pass.dispatch_workgroups(groups, 1, 1);
+            }
+        }
+        encoder
     }
 }
