@@ -293,7 +293,9 @@ impl FlyArgs {
     /// The race settings these flags describe: the flags, and the objective's and the solver's
     /// own defaults where a flag is left out (σ, the contour weight).
     pub fn settings(&self) -> Result<RaceSettings, CliError> {
-        let defaults = RaceSettings::for_objective(self.solver, self.objective);
+        let quad = self.rotors.quad()?;
+        let defaults =
+            RaceSettings::for_objective(self.solver, self.objective).with_quad(quad.clone());
         let sigma = NoiseSigma::new(
             self.mppi
                 .sigma_collective
@@ -312,12 +314,11 @@ impl FlyArgs {
         };
         sim.validate()
             .map_err(|e| CliError::BadInput(format!("--period-ms: {e}")))?;
-        let quad = self.rotors.quad()?;
         let mut gate = self.gate.params();
         gate.point_mass_accel_m_s2 = self
             .gate
             .point_mass_accel
-            .unwrap_or_else(|| quad.thrust_accel_m_s2());
+            .unwrap_or(defaults.objective_params.gate.point_mass_accel_m_s2);
         Ok(RaceSettings {
             solver: self.solver,
             objective: self.objective,

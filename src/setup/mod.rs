@@ -61,6 +61,14 @@ impl RaceSettings {
             sim: SimConfig::default(),
         }
     }
+
+    /// The same flown by `quad`: the cost-to-go's point mass takes its thrust.
+    #[must_use]
+    pub fn with_quad(mut self, quad: QuadParams) -> Self {
+        self.objective_params.gate.point_mass_accel_m_s2 = quad.thrust_accel_m_s2();
+        self.quad = quad;
+        self
+    }
 }
 
 /// The sampling noise `objective` declares for itself ([`ObjectiveKind::noise_sigma_n_per_s`]).

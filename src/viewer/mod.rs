@@ -206,8 +206,7 @@ pub fn screenshot(
     let reference_points = reference_path(reference.as_deref(), objective);
     let settings = RaceSettings {
         mppi: request.params.clone(),
-        quad: quad.clone(),
-        ..RaceSettings::for_objective(SolverKind::Mppi, objective)
+        ..RaceSettings::for_objective(SolverKind::Mppi, objective).with_quad(quad.clone())
     };
     let mut mppi = setup::controller(&settings, track, reference, Device::Shared(&ctx), 0)?;
     let mut renderer = SceneRenderer::new(Arc::clone(&ctx), crate::render::OFFSCREEN_FORMAT)?;

@@ -41,7 +41,7 @@ use crate::mppi::{Mppi, MppiParams};
 use crate::objective::{self, ObjectiveKind, ObjectiveParams};
 use crate::reference::Trajectory;
 use crate::render::{Camera, OFFSCREEN_FORMAT, Offscreen, SceneRenderer};
-use crate::setup::{self, Device};
+use crate::setup::{self, Device, RaceSettings};
 use crate::sim::{self, RunReport, SimConfig, Simulation};
 use crate::track::{Gate, GateFrame, Track};
 
@@ -167,8 +167,9 @@ impl RaceApp {
             objective: kind,
             fan_stride,
         } = setup;
-        let mut objective_params = ObjectiveParams::default();
-        objective_params.gate.point_mass_accel_m_s2 = quad.thrust_accel_m_s2();
+        let objective_params = RaceSettings::for_objective(SolverKind::Mppi, kind)
+            .with_quad(quad.clone())
+            .objective_params;
         let objective = objective::build(
             kind,
             &objective_params,
