@@ -808,6 +808,15 @@ fn flags_a_command_would_ignore_are_refused() {
         "tracking",
     ]);
     assert_bad_input(&out, &["--lambda", "--solver ocp"]);
+    // The cost-to-go's look-ahead is bounded, and its point mass must accelerate.
+    assert_bad_input(
+        &mppi(&["fly", "--lookahead-gates", "65"]),
+        &["--lookahead-gates", "from 0 to 64, got 65"],
+    );
+    assert_bad_input(
+        &mppi(&["fly", "--point-mass-accel", "0"]),
+        &["--point-mass-accel", "positive"],
+    );
     // A prediction step long enough to skip the attitude dynamics is refused, saying why.
     assert_bad_input(
         &mppi(&["fly", "--dt", "1e9"]),

@@ -126,6 +126,15 @@ pub(super) fn non_negative_f32(s: &str) -> Result<f32, String> {
     non_negative_f64(s).map(|v| v as f32)
 }
 
+/// Gates a cost-to-go looks ahead: a whole number from 0 (off) to 64 (far more than a horizon
+/// ever reaches; each costs a segment of the per-step table).
+pub(super) fn gates_ahead(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(v) if v <= 64 => Ok(v),
+        _ => Err(format!("must be a whole number from 0 to 64, got {s}")),
+    }
+}
+
 /// A prediction step Δt, s: positive and at most [`MAX_DT_S`].
 pub(super) fn prediction_step(s: &str) -> Result<f64, String> {
     let v = positive_f64(s).map_err(|_| format!("{DT_RULE}, got {s}"))?;

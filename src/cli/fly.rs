@@ -9,7 +9,7 @@ use clap::Args;
 use indicatif::ProgressBar;
 
 use super::args::{
-    RotorArgs, SamplesArg, TrackArg, check_output, non_negative_f32, non_negative_f64,
+    RotorArgs, SamplesArg, TrackArg, check_output, gates_ahead, non_negative_f32, non_negative_f64,
     positive_f64, positive_usize, prediction_step,
 };
 use super::output::{print_result, progress_bar};
@@ -151,7 +151,7 @@ pub(super) struct GateFlags {
     #[arg(long, value_enum, default_value_t = GateProgressParams::default().temporal_rule)]
     pub temporal_rule: TemporalRule,
     /// Gate progress: gates the point-mass cost-to-go looks ahead from the target (0: off).
-    #[arg(long, default_value_t = GateProgressParams::default().lookahead_gates)]
+    #[arg(long, default_value_t = GateProgressParams::default().lookahead_gates, value_parser = gates_ahead, allow_negative_numbers = true)]
     pub lookahead_gates: usize,
     /// Gate progress: cost per second of the cost-to-go.
     #[arg(long, default_value_t = GateProgressParams::default().cost_to_go_weight, value_parser = non_negative_f64, allow_negative_numbers = true)]

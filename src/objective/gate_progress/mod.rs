@@ -1,11 +1,12 @@
 //! The reference-free gate-progress objective (paper eqs. 7–8).
 //!
 //! Each step of a rollout is charged the change of its distance to its target gate (squared, as
-//! in the paper, or linear and scaled — the default), so moving toward the gate is negative cost. A predicted state that flies through its target gate
-//! switches that rollout's target to the next gate — but only if the previous control step's
-//! nominal trajectory was still in front of the gate at the corresponding step (the paper's
-//! temporal rule, which keeps the predicted crossing time from chattering between steps; every
-//! MPPI iteration of a step checks against that same plan).
+//! in the paper, or linear and scaled — the default), so moving toward the gate is negative cost.
+//! A predicted state that flies through its target gate switches that rollout's target to the
+//! next gate — with the paper's temporal rule (off by default since 2026-12-22), only if the
+//! previous control step's nominal trajectory was still in front of the gate at the
+//! corresponding step, which keeps the predicted crossing time from chattering between steps;
+//! every MPPI iteration of a step checks against that same plan.
 //!
 //! Beyond the paper, and each switchable: a pass through the opening is rewarded, fully within
 //! the free radius the references are planned with and less the further out beyond it (this is
@@ -14,11 +15,12 @@
 //! states behind the target gate is measured around its frame; and `Q_near` can act on the
 //! lateral offset from the gate's axis with a weight fading to zero at the threshold, so that
 //! entering the near zone or passing the gate is never more expensive than waiting in front of it;
-//! and the horizon's last state can be charged its time-to-go to its target (off by default).
-
+//! and the horizon's last state is charged its point-mass cost-to-go through the next gates (on
+//! by default), or, the older form, its time-to-go to its target alone (off by default).
 //!
-//! This file holds the objective and its CPU costs; `time_to_go` the time-to-go term; `tests` its
-//! tests. Its WGSL twin is `shaders/gate_progress.wgsl`, fed [`GateProgressBlock`].
+//! This file holds the objective and its CPU costs; `cost_to_go` the cost-to-go through the next
+//! gates; `time_to_go` the one-gate time-to-go; `tests` its tests. Its WGSL twin is
+//! `shaders/gate_progress.wgsl`, fed [`GateProgressBlock`].
 
 mod cost_to_go;
 mod time_to_go;
@@ -117,7 +119,9 @@ pub struct GateProgressParams {
     /// for the turn it has not flown yet. At 25 (seeds 1–5, 7cfc61c) Split-S, where the drone
     /// leaves gates[2] at 20 m/s and swings wide of gates[3], flew 1.146 instead of 1.220 (median
     /// time ratios), but the circle 1.118 instead of 1.068 and figure-8 1.135 instead of 1.121:
-    /// every terminal term tried cost the circle its pace, so it is a knob, not a default.
+    /// every terminal term tried until then cost the circle its pace, so it is a knob, not a
+    /// default; the cost-to-go through the next gates ([`GateProgressParams::lookahead_gates`])
+    /// replaced it as the default's terminal term on 2026-12-22.
     pub time_weight: f64,
     /// The point mass's acceleration, in any direction and without gravity, m/s². A shaping
     /// constant, not the drone's (32 m/s² with gravity flew every track slower: circle 1.12,
