@@ -7,6 +7,7 @@ use crate::model::{Input, State};
 
 /// The optimisers to choose from (`fly --solver`, `bench`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
 pub enum SolverKind {
     /// Model Predictive Path Integral control (sampling).
     Mppi,

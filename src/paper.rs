@@ -15,6 +15,8 @@ use crate::stats::{self, mean};
 pub struct BenchRun {
     /// `mppi-racing fly …` with every flag that differs from the defaults.
     pub command: String,
+    /// Every knob it flew, as a settings file holds them (`setup::knobs::Knobs`).
+    pub settings: serde_json::Value,
     /// What it measured.
     pub report: RunReport,
 }

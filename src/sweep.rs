@@ -99,6 +99,9 @@ pub struct SweepRun {
     pub setting: String,
     /// `mppi-racing fly …`, the command that reproduces the run.
     pub command: String,
+    /// Every knob it flew, as a settings file holds them (`setup::knobs::Knobs`): `fly --config`
+    /// reads them back from this file.
+    pub settings: serde_json::Value,
     /// What it measured.
     pub report: RunReport,
 }

@@ -8,7 +8,8 @@ use clap::{Args, ValueEnum};
 use super::CliError;
 use crate::fsutil;
 use crate::model::QuadParams;
-use crate::mppi::{BackendChoice, DT_RULE, MAX_DT_S};
+use crate::mppi::BackendChoice;
+pub(super) use crate::setup::rules::{fraction, non_negative_f64, positive_f64, positive_usize};
 
 /// `--track`, of `fly`, `plan` and `gui`.
 #[derive(Args, Debug, Clone)]
@@ -89,58 +90,4 @@ pub(super) fn cpu_name() -> String {
                 .map(|(_, name)| name.trim().to_owned())
         })
         .unwrap_or_else(|| "cpu".to_owned())
-}
-
-pub(super) fn positive_usize(s: &str) -> Result<usize, String> {
-    match s.parse::<usize>() {
-        Ok(v) if v > 0 => Ok(v),
-        Ok(_) => Err("must be at least 1".into()),
-        Err(_) => Err(format!("must be a whole number of at least 1, got {s}")),
-    }
-}
-
-fn parse_f64(s: &str, ok: impl Fn(f64) -> bool, what: &str) -> Result<f64, String> {
-    let v: f64 = s
-        .parse()
-        .map_err(|e: std::num::ParseFloatError| e.to_string())?;
-    if v.is_finite() && ok(v) {
-        Ok(v)
-    } else {
-        Err(format!("must be {what}, got {s}"))
-    }
-}
-
-pub(super) fn positive_f64(s: &str) -> Result<f64, String> {
-    parse_f64(s, |v| v > 0.0, "a positive number")
-}
-
-pub(super) fn fraction(s: &str) -> Result<f64, String> {
-    parse_f64(s, |v| v > 0.0 && v <= 1.0, "a number in (0, 1]")
-}
-
-pub(super) fn non_negative_f64(s: &str) -> Result<f64, String> {
-    parse_f64(s, |v| v >= 0.0, "a number ≥ 0")
-}
-
-pub(super) fn non_negative_f32(s: &str) -> Result<f32, String> {
-    non_negative_f64(s).map(|v| v as f32)
-}
-
-/// Gates a cost-to-go looks ahead: a whole number from 0 (off) to 64 (far more than a horizon
-/// ever reaches; each costs a segment of the per-step table).
-pub(super) fn gates_ahead(s: &str) -> Result<usize, String> {
-    match s.parse::<usize>() {
-        Ok(v) if v <= 64 => Ok(v),
-        _ => Err(format!("must be a whole number from 0 to 64, got {s}")),
-    }
-}
-
-/// A prediction step Δt, s: positive and at most [`MAX_DT_S`].
-pub(super) fn prediction_step(s: &str) -> Result<f64, String> {
-    let v = positive_f64(s).map_err(|_| format!("{DT_RULE}, got {s}"))?;
-    if v <= MAX_DT_S {
-        Ok(v)
-    } else {
-        Err(format!("{DT_RULE}, got {s}"))
-    }
 }

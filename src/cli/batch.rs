@@ -12,6 +12,8 @@ use super::output::progress_bar;
 use super::{CliError, Command, interrupt_flag};
 use crate::controller::SolverKind;
 use crate::mppi::BackendChoice;
+use crate::setup::knobs::Knobs;
+use crate::setup::shell_words;
 use crate::sim::RunReport;
 use crate::sweep;
 use crate::track::Track;
@@ -34,27 +36,18 @@ pub(super) fn shell_command(argv: &[String]) -> String {
     format!("mppi-racing {}", shell_words(argv))
 }
 
-/// The words `argv` joined into one line a POSIX shell splits back into them: a word with
-/// anything but letters, digits and `-_.,/=:+@%` is single-quoted (a path with a space stays one
-/// argument).
-pub(super) fn shell_words(argv: &[String]) -> String {
-    let word = |a: &String| {
-        let plain = !a.is_empty()
-            && a.chars()
-                .all(|c| c.is_ascii_alphanumeric() || "-_.,/=:+@%".contains(c));
-        if plain {
-            a.clone()
-        } else {
-            format!("'{}'", a.replace('\'', "'\\''"))
-        }
-    };
-    argv.iter().map(word).collect::<Vec<_>>().join(" ")
+/// One run a batch flew: the command that reproduces it, the knobs it flew (every one, as
+/// `fly --config` reads them) and its report.
+pub(super) struct FlownRun {
+    pub command: String,
+    pub settings: serde_json::Value,
+    pub report: RunReport,
 }
 
 /// The runs `fly_all` flew, and how it ended: `Ok` when every run flew or Ctrl-C stopped it, the
 /// error of the run that could not fly otherwise.
 pub(super) struct Flown {
-    pub runs: Vec<(String, RunReport)>,
+    pub runs: Vec<FlownRun>,
     pub ended: Result<(), CliError>,
 }
 
@@ -74,8 +67,11 @@ pub(super) fn fly_all(commands: &[FlyCommand], quiet: bool) -> Result<Flown, Cli
     let mut ended = Ok(());
     for (command, fly_args) in commands {
         bar.set_message(command.clone());
-        let report = match fly_report(fly_args, &ProgressBar::hidden()) {
-            Ok(report) => report,
+        let flown = fly_args
+            .settings()
+            .and_then(|settings| Ok((settings, fly_report(fly_args, &ProgressBar::hidden())?)));
+        let (settings, report) = match flown {
+            Ok(flown) => flown,
             Err(e) => {
                 ended = Err(e);
                 break;
@@ -87,7 +83,12 @@ pub(super) fn fly_all(commands: &[FlyCommand], quiet: bool) -> Result<Flown, Cli
         if let Some(e) = &report.error {
             bar.suspend(|| eprintln!("warning: {command}: the controller failed: {e}"));
         }
-        runs.push((command.clone(), report));
+        runs.push(FlownRun {
+            command: command.clone(),
+            settings: serde_json::to_value(Knobs::from_settings(&settings))
+                .map_err(CliError::failed)?,
+            report,
+        });
         bar.inc(1);
     }
     bar.finish_and_clear();
@@ -124,7 +125,7 @@ pub(super) fn batch_fly(
             "--record, --spawn-viewer and --trajectory record one flight; fly it on its own",
         ));
     }
-    if fly_args.backend == BackendChoice::Auto && fly_args.solver == SolverKind::Mppi {
+    if fly_args.backend == BackendChoice::Auto && fly_args.settings()?.solver == SolverKind::Mppi {
         let backend = *settled.get_or_insert_with(settle_auto);
         set_backend(&mut argv, backend);
     }

@@ -9,13 +9,14 @@ use clap::Args;
 use super::CliError;
 use super::args::{BatchAxes, backend_flag, cpu_name};
 use super::batch::{
-    batch_fly, batch_tracks, flag_names, fly_all, for_track, refuse_own_flags, shell_words,
+    batch_fly, batch_tracks, flag_names, fly_all, for_track, refuse_own_flags,
     without_flags,
 };
 use super::fly::MPPI_ONLY;
 use super::output::write_output;
 use crate::mppi::BackendChoice;
 use crate::paper;
+use crate::setup::shell_words;
 use crate::reference::Trajectory;
 
 #[derive(Args, Debug)]
@@ -87,12 +88,16 @@ pub(super) fn bench(args: &BenchArgs) -> Result<(), CliError> {
         .map_err(|e| CliError::BadInput(format!("--out {}: {e}", args.out.display())))?;
     // Only the shared flags set the thrust limit, so the first run's is every run's (the
     // tracks and seeds are not empty, so there is a first run).
-    let thrust_max_n = commands[0].1.rotors.thrust_max;
+    let thrust_max_n = commands[0].1.settings()?.quad.thrust_max_n;
     let flown = fly_all(&commands, args.quiet)?;
     let runs: Vec<paper::BenchRun> = flown
         .runs
         .into_iter()
-        .map(|(command, report)| paper::BenchRun { command, report })
+        .map(|run| paper::BenchRun {
+            command: run.command,
+            settings: run.settings,
+            report: run.report,
+        })
         .collect();
     if !runs.is_empty() {
         write_bench_outputs(args, &names, &runs, thrust_max_n)?;

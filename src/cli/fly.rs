@@ -8,37 +8,30 @@ use std::sync::atomic::Ordering;
 use clap::Args;
 use indicatif::ProgressBar;
 
-use super::args::{
-    RotorArgs, SamplesArg, TrackArg, check_output, gates_ahead, non_negative_f32, non_negative_f64,
-    positive_f64, positive_usize, prediction_step,
-};
+use super::args::{TrackArg, check_output};
 use super::output::{print_result, progress_bar};
 use super::{CliError, interrupt_flag};
 use crate::controller::{Controller, SolverKind};
-use crate::mppi::{BackendChoice, MppiParams, NoiseSigma};
-use crate::objective::{
-    ContouringParams, GateProgressParams, ObjectiveKind, ObjectiveParams, ProgressMeasure,
-    QNearMode, TemporalRule, TrackingParams,
-};
+use crate::mppi::BackendChoice;
+use crate::objective::ObjectiveKind;
 use crate::record::{self, Recorder, Sink};
 use crate::reference::Trajectory;
+use crate::setup::knobs::Knobs;
 use crate::setup::{self, Device, RaceReference, RaceSettings};
-use crate::sim::{self, RunReport, SimConfig};
+use crate::sim::{self, RunReport};
 use crate::track::Track;
 
 #[derive(Args, Debug, Clone)]
 pub(super) struct FlyArgs {
     #[command(flatten)]
     pub track: TrackArg,
-    /// Control objective.
-    #[arg(long, value_enum, default_value_t = ObjectiveKind::Gate)]
-    pub objective: ObjectiveKind,
-    /// Optimiser: sampling MPPI, or the gradient-based OCP (SQP-RTI; tracking and contouring).
-    #[arg(long, value_enum, default_value_t = SolverKind::Mppi)]
-    pub solver: SolverKind,
     /// Where MPPI runs (`auto`: a hardware GPU if there is one, otherwise the CPU).
     #[arg(long, value_enum, default_value_t = BackendChoice::Auto)]
     pub backend: BackendChoice,
+    /// A settings file (RON, as the window saves it, or a report's JSON) whose knobs this race
+    /// flies; a knob's flag on the command line overrides the file.
+    #[arg(long, value_name = "FILE.ron")]
+    pub config: Option<PathBuf>,
     /// Reference trajectory CSV (from `mppi-racing plan`); default: the one shipped for a
     /// built-in track. Every objective is compared with it (`time_ratio`).
     #[arg(long, value_name = "FILE.csv")]
@@ -46,24 +39,8 @@ pub(super) struct FlyArgs {
     /// Laps to fly (default: the track's own).
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
     pub laps: Option<u32>,
-    /// Seed of the sampling noise.
-    #[arg(long, default_value_t = 1)]
-    pub seed: u64,
     #[command(flatten)]
-    pub samples: SamplesArg,
-    #[command(flatten)]
-    pub mppi: MppiFlags,
-    #[command(flatten)]
-    pub gate: GateFlags,
-    #[command(flatten)]
-    pub tracking: TrackingFlags,
-    #[command(flatten)]
-    pub contouring: ContouringFlags,
-    #[command(flatten)]
-    pub rotors: RotorArgs,
-    /// Controller period, ms.
-    #[arg(long, default_value_t = SimConfig::default().control_period_s * 1e3, value_parser = positive_f64, allow_negative_numbers = true)]
-    pub period_ms: f64,
+    pub knobs: Knobs,
     #[command(flatten)]
     pub record: RecordFlags,
     /// Write the flown trajectory to this CSV file (atomically): the state at every control step
@@ -77,148 +54,6 @@ pub(super) struct FlyArgs {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
-}
-
-/// The optimiser's horizon and step (both solvers), and the sampling flags (MPPI only).
-#[derive(Args, Debug, Clone)]
-pub(super) struct MppiFlags {
-    /// Horizon K in steps.
-    #[arg(long, default_value_t = 20, value_parser = positive_usize, allow_negative_numbers = true)]
-    pub horizon: usize,
-    /// Prediction step Δt, s (at most 0.1: one RK4 step must resolve the attitude dynamics).
-    #[arg(long, default_value_t = 0.03, value_parser = prediction_step, allow_negative_numbers = true)]
-    pub dt: f64,
-    /// Softmax temperature λ (in cost units, m²).
-    #[arg(long, default_value_t = MppiParams::default().lambda, value_parser = positive_f64, allow_negative_numbers = true)]
-    pub lambda: f64,
-    /// Noise σ of the collective thrust rate, N/s [default: 20 for gate progress; 0.5 for
-    /// tracking and 1 for contouring, which sample around their reference's inputs].
-    #[arg(long, value_parser = non_negative_f32, allow_negative_numbers = true)]
-    pub sigma_collective: Option<f32>,
-    /// Noise σ of the roll / pitch / yaw differential thrust rates, N/s [default: 3 for gate
-    /// progress, 0.25 for tracking, 0.5 for contouring].
-    #[arg(long, value_parser = non_negative_f32, allow_negative_numbers = true)]
-    pub sigma_differential: Option<f32>,
-    /// Steps each noise draw is held for (1: white noise).
-    #[arg(long, default_value_t = MppiParams::default().noise_hold_steps, value_parser = positive_usize, allow_negative_numbers = true)]
-    pub noise_hold: usize,
-    /// MPPI iterations per control step (1–64), each sampling around the previous one's result
-    /// (1: the paper's single update).
-    #[arg(long, default_value_t = MppiParams::default().iterations, value_parser = positive_usize, allow_negative_numbers = true)]
-    pub iterations: usize,
-}
-
-/// The gate-progress objective's weights.
-#[derive(Args, Debug, Clone)]
-pub(super) struct GateFlags {
-    /// How progress toward the target gate is measured (`squared`: the paper's eq. 7).
-    #[arg(long, value_enum, default_value_t = GateProgressParams::default().progress)]
-    pub progress: ProgressMeasure,
-    /// Cost per metre of progress with `--progress linear`.
-    #[arg(long, default_value_t = GateProgressParams::default().linear_progress_weight, value_parser = non_negative_f64, allow_negative_numbers = true)]
-    pub progress_weight: f64,
-    /// Weight `Q_near` of the near-gate term.
-    #[arg(long, default_value_t = GateProgressParams::default().q_near, value_parser = non_negative_f64, allow_negative_numbers = true)]
-    pub q_near: f64,
-    /// Distance from the gate within which `Q_near` acts, m.
-    #[arg(long, default_value_t = GateProgressParams::default().near_threshold_m, value_parser = positive_f64, allow_negative_numbers = true)]
-    pub q_near_threshold: f64,
-    /// Form of the near-gate term.
-    #[arg(long, value_enum, default_value_t = GateProgressParams::default().q_near_mode)]
-    pub q_near_mode: QNearMode,
-    /// Weight of the crossing offset from the gate centre, per m².
-    #[arg(long, default_value_t = GateProgressParams::default().center_weight, value_parser = non_negative_f64, allow_negative_numbers = true)]
-    pub center_weight: f64,
-    /// Passes this close to the gate centre earn the full centre reward, m.
-    #[arg(long, default_value_t = GateProgressParams::default().center_free_radius_m, value_parser = non_negative_f64, allow_negative_numbers = true)]
-    pub center_free_radius: f64,
-    /// Gate progress: cost per second of the point-mass time-to-go from the horizon's last state
-    /// to its target gate (0: off; 25 flew Split-S 6 % faster and the circle 5 % slower).
-    #[arg(long, default_value_t = GateProgressParams::default().time_weight, value_parser = non_negative_f64, allow_negative_numbers = true)]
-    pub time_weight: f64,
-    /// Gate progress: the time-to-go's point-mass acceleration, m/s².
-    #[arg(long, default_value_t = GateProgressParams::default().time_accel_m_s2, value_parser = positive_f64, allow_negative_numbers = true)]
-    pub time_accel: f64,
-    /// Gate progress: how far in front of a gate the time-to-go aims first, m.
-    #[arg(long, default_value_t = GateProgressParams::default().time_aim_m, value_parser = non_negative_f64, allow_negative_numbers = true)]
-    pub time_aim: f64,
-    /// Gate progress: speed through a gate's centre at which switching to the next is neutral
-    /// for the time-to-go, m/s.
-    #[arg(long, default_value_t = GateProgressParams::default().time_handover_speed_m_s, value_parser = non_negative_f64, allow_negative_numbers = true)]
-    pub time_handover_speed: f64,
-    /// The temporal condition on predicted gate passes (`same-step`: the paper's; off by default,
-    /// where the cost-to-go makes the time continuous through a gate).
-    #[arg(long, value_enum, default_value_t = GateProgressParams::default().temporal_rule)]
-    pub temporal_rule: TemporalRule,
-    /// Gate progress: gates the point-mass cost-to-go looks ahead from the target (0: off).
-    #[arg(long, default_value_t = GateProgressParams::default().lookahead_gates, value_parser = gates_ahead, allow_negative_numbers = true)]
-    pub lookahead_gates: usize,
-    /// Gate progress: cost per second of the cost-to-go.
-    #[arg(long, default_value_t = GateProgressParams::default().cost_to_go_weight, value_parser = non_negative_f64, allow_negative_numbers = true)]
-    pub cost_to_go_weight: f64,
-    /// Gate progress: the cost-to-go's point-mass acceleration, m/s² [default: the
-    /// quadrotor's thrust over its mass, 32.4 with the default rotors].
-    #[arg(long, value_parser = positive_f64, allow_negative_numbers = true)]
-    pub point_mass_accel: Option<f64>,
-}
-
-impl GateFlags {
-    fn params(&self) -> GateProgressParams {
-        GateProgressParams {
-            progress: self.progress,
-            linear_progress_weight: self.progress_weight,
-            q_near: self.q_near,
-            near_threshold_m: self.q_near_threshold,
-            q_near_mode: self.q_near_mode,
-            temporal_rule: self.temporal_rule,
-            center_weight: self.center_weight,
-            center_free_radius_m: self.center_free_radius,
-            time_weight: self.time_weight,
-            time_accel_m_s2: self.time_accel,
-            time_handover_speed_m_s: self.time_handover_speed,
-            time_aim_m: self.time_aim,
-            lookahead_gates: self.lookahead_gates,
-            cost_to_go_weight: self.cost_to_go_weight,
-            ..GateProgressParams::default()
-        }
-    }
-}
-
-/// The tracking objective's weights.
-#[derive(Args, Debug, Clone)]
-pub(super) struct TrackingFlags {
-    /// Tracking: weight of the position error, per m².
-    #[arg(long, default_value_t = TrackingParams::default().position, value_parser = non_negative_f64, allow_negative_numbers = true)]
-    pub q_position: f64,
-    /// Tracking: weight of the velocity error, per (m/s)².
-    #[arg(long, default_value_t = TrackingParams::default().velocity, value_parser = non_negative_f64, allow_negative_numbers = true)]
-    pub q_velocity: f64,
-    /// Tracking: weight of the attitude error `1 − (q·q_ref)²`.
-    #[arg(long, default_value_t = TrackingParams::default().attitude, value_parser = non_negative_f64, allow_negative_numbers = true)]
-    pub q_attitude: f64,
-    /// Tracking: weight of the body-rate error, per (rad/s)².
-    #[arg(long, default_value_t = TrackingParams::default().body_rate, value_parser = non_negative_f64, allow_negative_numbers = true)]
-    pub q_body_rate: f64,
-    /// Tracking: input weight R, per (N/s)² of rotor-thrust rate.
-    #[arg(long, default_value_t = TrackingParams::default().input, value_parser = non_negative_f64, allow_negative_numbers = true)]
-    pub r_input: f64,
-    /// Tracking: terminal weight `Q_K = q_terminal · Q`.
-    #[arg(long, default_value_t = TrackingParams::default().terminal, value_parser = non_negative_f64, allow_negative_numbers = true)]
-    pub q_terminal: f64,
-}
-
-/// The contouring objective's weights.
-#[derive(Args, Debug, Clone)]
-pub(super) struct ContouringFlags {
-    /// Contouring: reward μ per m/s of progress speed.
-    #[arg(long, default_value_t = ContouringParams::default().progress, value_parser = non_negative_f64, allow_negative_numbers = true)]
-    pub mu: f64,
-    /// Contouring: weight of the lag error, per m².
-    #[arg(long, default_value_t = ContouringParams::default().lag, value_parser = non_negative_f64, allow_negative_numbers = true)]
-    pub q_lag: f64,
-    /// Contouring: weight of the contour error, per m² (default: 200 for MPPI, 400 for the OCP).
-    #[arg(long, value_parser = non_negative_f64, allow_negative_numbers = true)]
-    pub q_contour: Option<f64>,
 }
 
 /// Recording the run for Rerun.
@@ -254,11 +89,14 @@ impl RecordFlags {
 }
 
 /// The flags only MPPI reads (clap's ids), refused with `--solver ocp`.
-pub(super) const MPPI_ONLY: [&str; 7] = [
+pub(super) const MPPI_ONLY: [&str; 10] = [
     "samples",
     "lambda",
     "sigma_collective",
     "sigma_differential",
+    "sigma_roll",
+    "sigma_pitch",
+    "sigma_yaw",
     "noise_hold",
     "iterations",
     "record_samples",
@@ -290,67 +128,19 @@ pub(super) fn refuse_ignored_flags(matches: &clap::ArgMatches) -> Result<(), Str
 }
 
 impl FlyArgs {
-    /// The race settings these flags describe: the flags, and the objective's and the solver's
-    /// own defaults where a flag is left out (σ, the contour weight).
+    /// The knobs this race flies: the settings file's, under the flags given.
+    pub fn knobs(&self) -> Result<Knobs, CliError> {
+        match &self.config {
+            Some(path) => Ok(Knobs::load(path).map_err(CliError::bad)?.overlaid(&self.knobs)),
+            None => Ok(self.knobs.clone()),
+        }
+    }
+
+    /// The race settings these flags describe: the knobs, and the objective's and the solver's
+    /// own defaults where one is left out (σ, the contour weight).
     pub fn settings(&self) -> Result<RaceSettings, CliError> {
-        let quad = self.rotors.quad()?;
-        let defaults =
-            RaceSettings::for_objective(self.solver, self.objective).with_quad(quad.clone());
-        let sigma = NoiseSigma::new(
-            self.mppi
-                .sigma_collective
-                .unwrap_or(defaults.mppi.sigma.collective),
-            self.mppi
-                .sigma_differential
-                .unwrap_or(defaults.mppi.sigma.roll),
-        );
-        let contour = self
-            .contouring
-            .q_contour
-            .unwrap_or(defaults.objective_params.contouring.contour);
-        let sim = SimConfig {
-            control_period_s: self.period_ms * 1e-3,
-            ..SimConfig::default()
-        };
-        sim.validate()
-            .map_err(|e| CliError::BadInput(format!("--period-ms: {e}")))?;
-        let mut gate = self.gate.params();
-        gate.point_mass_accel_m_s2 = self
-            .gate
-            .point_mass_accel
-            .unwrap_or(defaults.objective_params.gate.point_mass_accel_m_s2);
-        Ok(RaceSettings {
-            solver: self.solver,
-            objective: self.objective,
-            objective_params: ObjectiveParams {
-                gate,
-                tracking: TrackingParams {
-                    position: self.tracking.q_position,
-                    velocity: self.tracking.q_velocity,
-                    attitude: self.tracking.q_attitude,
-                    body_rate: self.tracking.q_body_rate,
-                    input: self.tracking.r_input,
-                    terminal: self.tracking.q_terminal,
-                },
-                contouring: ContouringParams {
-                    progress: self.contouring.mu,
-                    lag: self.contouring.q_lag,
-                    contour,
-                    ..ContouringParams::default()
-                },
-            },
-            mppi: MppiParams {
-                samples: self.samples.samples,
-                horizon: self.mppi.horizon,
-                dt_s: self.mppi.dt,
-                lambda: self.mppi.lambda,
-                sigma,
-                seed: self.seed,
-                noise_hold_steps: self.mppi.noise_hold,
-                iterations: self.mppi.iterations,
-            },
-            quad,
-            sim,
+        self.knobs()?.settings().map_err(|e| {
+            CliError::BadInput(format!("--{}: {}", e.key.replace('_', "-"), e.message))
         })
     }
 }
@@ -361,15 +151,28 @@ pub(super) fn fly(args: &FlyArgs) -> Result<(), CliError> {
         0,
         "{spinner} {msg} [{bar:30}] {pos}/{len} gates ({elapsed})",
     )?;
+    let settings = Knobs::from_settings(&args.settings()?);
     let report = fly_report(args, &bar)?;
     bar.finish_and_clear();
-    print_result(args.json, &report, || format!("{}\n", report.summary()))?;
+    let json = Reported {
+        report: &report,
+        settings,
+    };
+    print_result(args.json, &json, || format!("{}\n", report.summary()))?;
     match report.error {
         Some(e) => Err(CliError::Failed(anyhow::anyhow!(
             "the controller failed: {e}"
         ))),
         None => Ok(()),
     }
+}
+
+/// `fly --json`: the report, and every knob the race flew (`fly --config` reads them back).
+#[derive(serde::Serialize)]
+struct Reported<'a> {
+    #[serde(flatten)]
+    report: &'a RunReport,
+    settings: Knobs,
 }
 
 /// What a flight needs, built and checked from the `fly` arguments.
@@ -391,7 +194,7 @@ pub(super) fn prepare_flight(args: &FlyArgs, backend: BackendChoice) -> Result<F
     let settings = args.settings()?;
     let reference = setup::load_reference(
         args.reference.as_deref(),
-        args.objective,
+        settings.objective,
         &track,
         &args.track.track,
         laps,
@@ -468,9 +271,10 @@ pub(super) fn fly_report(args: &FlyArgs, bar: &ProgressBar) -> Result<RunReport,
             }
         },
     );
-    report.seed = args.seed;
+    report.seed = settings.mppi.seed;
     if let Some((reference, passes)) = &reference {
-        report.compare_with_reference(reference, passes, args.objective == ObjectiveKind::Tracking);
+        let tracking = settings.objective == ObjectiveKind::Tracking;
+        report.compare_with_reference(reference, passes, tracking);
     }
     if let Some(r) = recorder {
         r.finish(&report).map_err(CliError::failed)?;

@@ -6,10 +6,8 @@ use std::path::PathBuf;
 use clap::Parser;
 
 use super::CliError;
-use super::args::{RotorArgs, SamplesArg, TrackArg, check_output, positive_usize};
-use crate::mppi::MppiParams;
-use crate::objective::ObjectiveKind;
-use crate::setup;
+use super::args::{TrackArg, check_output, positive_usize};
+use crate::setup::{self, knobs::Knobs};
 use crate::track::Track;
 use crate::viewer;
 
@@ -29,23 +27,20 @@ pub(super) struct GuiArgs {
     /// With --screenshot: image height, pixels.
     #[arg(long, default_value_t = 720, value_parser = clap::value_parser!(u32).range(16..=8192), requires = "screenshot")]
     pub height: u32,
-    #[command(flatten)]
-    pub samples: SamplesArg,
     /// Draw every N-th sampled trajectory (1: all M).
     #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u32).range(1..))]
     pub fan_stride: u32,
-    /// Seed of the sampling noise.
-    #[arg(long, default_value_t = 1)]
-    pub seed: u64,
-    /// Objective flown from the start (the window's menu switches it).
-    #[arg(long, value_enum, default_value_t = ObjectiveKind::Gate)]
-    pub objective: ObjectiveKind,
+    /// A settings file (RON, as the window's Save settings… writes it, or a report's JSON) to
+    /// start the race with; a knob's flag on the command line overrides the file.
+    #[arg(long, value_name = "FILE.ron")]
+    pub config: Option<PathBuf>,
     /// Reference trajectory (CSV from `plan`) for tracking and contouring (default: the track's
     /// shipped one).
     #[arg(long, value_name = "FILE.csv")]
     pub reference: Option<PathBuf>,
+    /// The race's knobs, as `fly`'s (the window's panel retunes them).
     #[command(flatten)]
-    pub rotors: RotorArgs,
+    pub knobs: Knobs,
     /// With --screenshot: render the whole window headless (panel, plots, the viewport with the
     /// fan); without it, the 3D view alone.
     #[arg(long, requires = "screenshot")]
@@ -55,25 +50,24 @@ pub(super) struct GuiArgs {
 /// `gui`: the window, or with `--screenshot` fly, render offscreen, write the PNG, print a line.
 pub(super) fn gui(args: &GuiArgs) -> Result<(), CliError> {
     let track = Track::resolve(&args.track.track).map_err(CliError::bad)?;
-    let quad = args.rotors.quad()?;
-    let params = MppiParams {
-        samples: args.samples.samples,
-        seed: args.seed,
-        sigma: setup::default_sigma(args.objective),
-        ..MppiParams::default()
+    let knobs = match &args.config {
+        Some(path) => Knobs::load(path).map_err(CliError::bad)?.overlaid(&args.knobs),
+        None => args.knobs.clone(),
     };
-    params.validate().map_err(CliError::bad)?;
+    let settings = knobs.settings().map_err(|e| {
+        CliError::BadInput(format!("--{}: {}", e.key.replace('_', "-"), e.message))
+    })?;
     let reference = setup::load_reference(
         args.reference.as_deref(),
-        args.objective,
+        settings.objective,
         &track,
         &args.track.track,
         track.laps,
     )?;
     let setup = viewer::RaceSetup {
-        quad,
+        settings,
         reference: reference.map(|(r, _)| r),
-        objective: args.objective,
+        reference_file: args.reference.clone(),
         fan_stride: args.fan_stride,
     };
     let viewer_error = |e: viewer::ViewerError| match e {
@@ -81,14 +75,13 @@ pub(super) fn gui(args: &GuiArgs) -> Result<(), CliError> {
         other => CliError::failed(other),
     };
     let Some(screenshot) = &args.screenshot else {
-        return viewer::app::run(&track, setup, params).map_err(viewer_error);
+        return viewer::app::run(&track, setup).map_err(viewer_error);
     };
     check_output("--screenshot", screenshot)?;
     let line = if args.window {
         let frame_ms = viewer::app::window_screenshot(
             &track,
             setup,
-            params,
             args.frames,
             (args.width, args.height),
             screenshot,
@@ -104,7 +97,6 @@ pub(super) fn gui(args: &GuiArgs) -> Result<(), CliError> {
             frames: args.frames,
             width: args.width,
             height: args.height,
-            params,
             setup,
         };
         let report = viewer::screenshot(&track, &request, screenshot).map_err(viewer_error)?;

@@ -95,10 +95,11 @@ pub(super) fn sweep(args: &SweepArgs) -> Result<(), CliError> {
         .runs
         .into_iter()
         .zip(settings)
-        .map(|((command, report), setting)| SweepRun {
+        .map(|(run, setting)| SweepRun {
             setting,
-            command,
-            report,
+            command: run.command,
+            settings: run.settings,
+            report: run.report,
         })
         .collect();
     let rows = sweep::summarise(&runs);

@@ -34,6 +34,7 @@ use crate::track::GateFrame;
 
 /// The objectives to choose from (`fly --objective`, the viewer's menu).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
 pub enum ObjectiveKind {
     /// Reference-free gate progress (paper eqs. 7–8).
     Gate,

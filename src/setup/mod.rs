@@ -1,7 +1,11 @@
 //! One place that builds a race from its settings — the reference with its gate passes, the
 //! objective, and the controller (MPPI on its backend, or the OCP) — and writes the settings down
 //! for a recording. The command line, the window and the recorder all call it, so what `fly`
-//! flies and what the window flies cannot drift apart.
+//! flies and what the window flies cannot drift apart. Its knobs, as flags and as a settings
+//! file, are [`knobs`]; the rule each value obeys is in [`rules`].
+
+pub mod knobs;
+pub mod rules;
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -325,6 +329,24 @@ pub fn metadata_markdown(
     ];
     let table = rows.map(|(k, v)| format!("| {k} | {v} |\n")).join("");
     format!("# {title}\n\n| parameter | value |\n|---|---|\n{table}")
+}
+
+/// The words `argv` joined into one line a POSIX shell splits back into them: a word with
+/// anything but letters, digits and `-_.,/=:+@%` is single-quoted (a path with a space stays one
+/// argument).
+#[must_use]
+pub fn shell_words(argv: &[String]) -> String {
+    let word = |a: &String| {
+        let plain = !a.is_empty()
+            && a.chars()
+                .all(|c| c.is_ascii_alphanumeric() || "-_.,/=:+@%".contains(c));
+        if plain {
+            a.clone()
+        } else {
+            format!("'{}'", a.replace('\'', "'\\''"))
+        }
+    };
+    argv.iter().map(word).collect::<Vec<_>>().join(" ")
 }
 
 #[cfg(test)]

@@ -14,13 +14,12 @@ use glam::DVec3;
 use crate::controller::{Controller, Diagnostics, SolverKind};
 use crate::gpu::{GpuContext, GpuError};
 use crate::model::{QuadParams, State, position_of};
-use crate::mppi::MppiParams;
 use crate::objective::ObjectiveKind;
 use crate::record::{self, RecordError, Recorder, Sink};
 use crate::reference::Trajectory;
 use crate::render::{Camera, Offscreen, SceneLines, SceneRenderer, write_png};
 use crate::setup::{self, Device, RaceSettings, SetupError};
-use crate::sim::{self, RunReport, SimConfig, Simulation, StepView};
+use crate::sim::{self, RunReport, Simulation, StepView};
 use crate::track::{GateFrame, Track};
 
 /// Speed at which the trail turns fully red, m/s.
@@ -128,30 +127,37 @@ impl LiveRecording {
     }
 }
 
-/// The quadrotor a viewer race flies, the reference its tracking and contouring follow, the
-/// objective it starts with and how densely it draws the fan (`gui --thrust-max`,
-/// `--thrust-rate-max`, `--reference`, `--objective`, `--fan-stride`).
+/// What a viewer race flies — its settings (`gui`'s knobs or `--config`), the reference its
+/// tracking and contouring follow — and how densely it draws the fan (`--fan-stride`).
 #[derive(Clone, Debug)]
 pub struct RaceSetup {
-    /// The quadrotor, for the plant and the controllers.
-    pub quad: QuadParams,
+    /// The solver, the objective and its weights, MPPI's parameters, the quadrotor and the
+    /// control period the race starts with.
+    pub settings: RaceSettings,
     /// The time-optimal reference (the one given with `--reference`, else the track's shipped
     /// one), if there is one that flies the track.
     pub reference: Option<Arc<Trajectory>>,
-    /// The objective flown from the start (a reference-based one follows `reference`).
-    pub objective: ObjectiveKind,
+    /// The file `reference` was read from, when one was given (`gui --reference`), for the
+    /// window's Copy as command.
+    pub reference_file: Option<std::path::PathBuf>,
     /// Every `fan_stride`-th sampled trajectory is drawn (1: all M).
     pub fan_stride: u32,
 }
 
 impl RaceSetup {
-    /// The default quadrotor and `track`'s shipped reference, if it has one.
+    /// The default settings and `track`'s shipped reference, if it has one.
     #[must_use]
     pub fn shipped(track: &Track) -> Self {
+        Self::for_settings(track, RaceSettings::default())
+    }
+
+    /// `settings` on `track`, with the track's shipped reference, if it has one.
+    #[must_use]
+    pub fn for_settings(track: &Track, settings: RaceSettings) -> Self {
         Self {
-            quad: QuadParams::default(),
+            settings,
             reference: Trajectory::builtin(&track.name).map(Arc::new),
-            objective: ObjectiveKind::Gate,
+            reference_file: None,
             fan_stride: 4,
         }
     }
@@ -166,9 +172,8 @@ pub struct ScreenshotRequest {
     pub width: u32,
     /// Image height, pixels.
     pub height: u32,
-    /// The optimiser's parameters.
-    pub params: MppiParams,
-    /// The quadrotor, the reference, the objective flown and the fan's stride.
+    /// The settings flown (MPPI on the GPU: its solver is not read), the reference and the fan's
+    /// stride.
     pub setup: RaceSetup,
 }
 
@@ -197,17 +202,18 @@ pub fn screenshot(
 ) -> Result<ScreenshotReport, ViewerError> {
     let ctx = GpuContext::new()?;
     let RaceSetup {
-        quad,
+        settings,
         reference,
-        objective,
         fan_stride,
+        ..
     } = request.setup.clone();
-    let frames = track.frames();
-    let reference_points = reference_path(reference.as_deref(), objective);
     let settings = RaceSettings {
-        mppi: request.params.clone(),
-        ..RaceSettings::for_objective(SolverKind::Mppi, objective).with_quad(quad.clone())
+        solver: SolverKind::Mppi,
+        ..settings
     };
+    let quad = settings.quad.clone();
+    let frames = track.frames();
+    let reference_points = reference_path(reference.as_deref(), settings.objective);
     let mut mppi = setup::controller(&settings, track, reference, Device::Shared(&ctx), 0)?;
     let mut renderer = SceneRenderer::new(Arc::clone(&ctx), crate::render::OFFSCREEN_FORMAT)?;
     let target = Offscreen::new(&ctx, request.width, request.height);
@@ -222,7 +228,7 @@ pub fn screenshot(
         track.laps,
         &quad,
         &mut *mppi,
-        &SimConfig::default(),
+        &settings.sim,
         &mut |_| {},
         &mut |view| {
             trail.push(view.state);
@@ -272,7 +278,7 @@ pub fn screenshot(
     Ok(ScreenshotReport {
         adapter: ctx.adapter_name(),
         frames: trail.points.len(),
-        fan_paths: request.params.samples.div_ceil(fan_stride.max(1) as usize) as u32,
+        fan_paths: settings.mppi.samples.div_ceil(fan_stride.max(1) as usize) as u32,
         frame_ms_median: crate::stats::median(frame_ms).unwrap_or(0.0),
     })
 }

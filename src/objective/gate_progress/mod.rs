@@ -39,6 +39,7 @@ use crate::track::{Crossing, GateFrame, LaneFrame};
 
 /// How the `Q_near` term measures nearness to the current gate.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
 pub enum QNearMode {
     /// The paper's form: `Q_near ‖p − p_gate‖²` for states within the threshold.
     Distance,
@@ -49,6 +50,7 @@ pub enum QNearMode {
 
 /// When a predicted state that flew through its target gate may switch to the next gate.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
 pub enum TemporalRule {
     /// Every geometric pass switches.
     Off,
@@ -62,6 +64,7 @@ pub enum TemporalRule {
 
 /// How progress toward the target gate is measured.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
 pub enum ProgressMeasure {
     /// The paper's eq. 7: the change of the squared distance, m².
     Squared,

@@ -9,7 +9,6 @@ use eframe::egui_wgpu;
 
 use super::RaceApp;
 use crate::gpu::GpuContext;
-use crate::mppi::MppiParams;
 use crate::render::{OFFSCREEN_FORMAT, Offscreen};
 use crate::track::Track;
 use crate::viewer::{RaceSetup, ViewerError};
@@ -24,13 +23,12 @@ use crate::viewer::{RaceSetup, ViewerError};
 pub fn window_screenshot(
     track: &Track,
     setup: RaceSetup,
-    params: MppiParams,
     frames: usize,
     size: (u32, u32),
     path: &std::path::Path,
 ) -> Result<f64, ViewerError> {
     let ctx = GpuContext::new()?;
-    let mut app = RaceApp::new(Arc::clone(&ctx), track, setup, params)?;
+    let mut app = RaceApp::new(Arc::clone(&ctx), track, setup)?;
     // What eframe would hold: the egui renderer on our device, drawing into an offscreen target.
     let render_state = egui_wgpu::RenderState {
         adapter: ctx.adapter.clone(),

@@ -18,6 +18,7 @@ mod objective_panel;
 mod plots;
 mod race;
 mod run_panel;
+mod settings_panel;
 mod viewport;
 
 pub use headless::window_screenshot;
@@ -41,20 +42,21 @@ use crate::mppi::{Mppi, MppiParams};
 use crate::objective::{self, ObjectiveKind, ObjectiveParams};
 use crate::reference::Trajectory;
 use crate::render::{Camera, OFFSCREEN_FORMAT, Offscreen, SceneRenderer};
-use crate::setup::{self, Device, RaceSettings};
-use crate::sim::{self, RunReport, SimConfig, Simulation};
+use crate::setup::knobs::Knobs;
+use crate::setup::{self, Device};
+use crate::sim::{self, RunReport, Simulation};
 use crate::track::{Gate, GateFrame, Track};
 
 /// Opens the window on `track`; returns when it is closed.
 ///
 /// # Errors
 /// No display, no GPU adapter, or eframe failed to start.
-pub fn run(track: &Track, setup: RaceSetup, params: MppiParams) -> Result<(), ViewerError> {
+pub fn run(track: &Track, setup: RaceSetup) -> Result<(), ViewerError> {
     if std::env::var_os("DISPLAY").is_none() && std::env::var_os("WAYLAND_DISPLAY").is_none() {
         return Err(ViewerError::NoDisplay);
     }
     let ctx = GpuContext::new()?;
-    let state = RaceApp::new(Arc::clone(&ctx), track, setup, params)?;
+    let state = RaceApp::new(Arc::clone(&ctx), track, setup)?;
     let options = eframe::NativeOptions {
         viewport: egui::ViewportBuilder::default()
             .with_inner_size([1400.0, 820.0])
@@ -147,29 +149,38 @@ pub struct RaceApp {
     gate_drag: Option<MovingGate>,
     /// Where the viewport was in the last frame, points.
     viewport_rect: egui::Rect,
+    /// The settings file the panel saves to and loads from.
+    settings_path: String,
+    /// The knobs as last saved or loaded (or as the race started): the settings are unsaved
+    /// while the race's differ.
+    settings_saved: Knobs,
+    /// The last save's, load's or copy's outcome.
+    settings_message: Option<String>,
+    /// The reference file given on the command line, while the race follows it (a replan is
+    /// not on disk), for Copy as command.
+    reference_file: Option<std::path::PathBuf>,
 }
 
 impl RaceApp {
-    /// The window's state for a race on `track` by `setup`'s quadrotor, flown by MPPI with
-    /// `params` and `setup`'s objective on `ctx`, the device eframe must render with (the viewport's texture lives on it).
+    /// The window's state for a race on `track` flown as `setup`'s settings say (MPPI on `ctx`,
+    /// the device eframe must render with: the viewport's texture lives on it; or the OCP).
     ///
     /// # Errors
-    /// The GPU backend or the renderer could not be built on `ctx`.
-    pub fn new(
-        ctx: Arc<GpuContext>,
-        track: &Track,
-        setup: RaceSetup,
-        params: MppiParams,
-    ) -> Result<Self, ViewerError> {
+    /// The settings cannot fly the track, or the GPU backend or the renderer could not be built
+    /// on `ctx`.
+    pub fn new(ctx: Arc<GpuContext>, track: &Track, setup: RaceSetup) -> Result<Self, ViewerError> {
         let RaceSetup {
-            quad,
+            settings,
             reference,
-            objective: kind,
+            reference_file,
             fan_stride,
         } = setup;
-        let objective_params = RaceSettings::for_objective(SolverKind::Mppi, kind)
-            .with_quad(quad.clone())
-            .objective_params;
+        let (kind, quad, params) = (
+            settings.objective,
+            settings.quad.clone(),
+            settings.mppi.clone(),
+        );
+        let objective_params = settings.objective_params.clone();
         let objective = objective::build(
             kind,
             &objective_params,
@@ -185,6 +196,16 @@ impl RaceApp {
             objective,
             Device::Shared(&ctx),
         )?;
+        let ocp = match settings.solver {
+            SolverKind::Ocp => Some(setup::ocp(
+                kind,
+                &objective_params,
+                &quad,
+                reference.clone(),
+                &params,
+            )?),
+            SolverKind::Mppi => None,
+        };
         let reference_passes = reference
             .as_deref()
             .and_then(|r| reference_race(r, track))
@@ -192,7 +213,7 @@ impl RaceApp {
         Ok(Self {
             objective: kind,
             objective_params,
-            ocp: None,
+            ocp,
             on_cpu: false,
             pending_objective: None,
             objective_refused: None,
@@ -200,7 +221,7 @@ impl RaceApp {
             reference,
             reference_passes,
             renderer: SceneRenderer::new(Arc::clone(&ctx), OFFSCREEN_FORMAT)?,
-            sim: Simulation::new(track, track.laps, &quad, &SimConfig::default()),
+            sim: Simulation::new(track, track.laps, &quad, &settings.sim),
             frames: track.frames(),
             camera: Camera::framing(track),
             follow: false,
@@ -209,8 +230,8 @@ impl RaceApp {
             quad,
             mppi,
             trail: Trail::default(),
+            noise_tuned: params.sigma != setup::default_sigma(kind),
             edited: params,
-            noise_tuned: false,
             refused: None,
             playing: true,
             steps_per_frame: 1,
@@ -225,6 +246,10 @@ impl RaceApp {
             open_editor: false,
             gate_drag: None,
             viewport_rect: egui::Rect::NOTHING,
+            settings_path: String::from("settings.ron"),
+            settings_saved: Knobs::from_settings(&settings),
+            settings_message: None,
+            reference_file,
             ctx,
         })
     }

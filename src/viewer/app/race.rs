@@ -4,7 +4,7 @@
 use super::{Plots, RaceApp};
 use crate::controller::{Controller, SolverKind};
 use crate::model::T;
-use crate::mppi::{BackendChoice, Mppi};
+use crate::mppi::{BackendChoice, Mppi, MppiParams};
 use crate::objective::{self, ObjectiveKind, ObjectiveParams};
 use crate::record::{self, Sink};
 use crate::reference::Trajectory;
@@ -109,6 +109,21 @@ impl RaceApp {
         kind: ObjectiveKind,
         params: &ObjectiveParams,
     ) -> Result<Mppi, ViewerError> {
+        let mut mppi = self.mppi.params().clone();
+        if !self.noise_tuned {
+            mppi.sigma = setup::default_sigma(kind);
+        }
+        self.controller_with(kind, params, mppi)
+    }
+
+    /// MPPI for `kind` with `params` and `mppi`'s parameters, continuing the race where it is, on
+    /// the backend the panel chose.
+    fn controller_with(
+        &self,
+        kind: ObjectiveKind,
+        params: &ObjectiveParams,
+        mppi: MppiParams,
+    ) -> Result<Mppi, ViewerError> {
         let objective = objective::build(
             kind,
             params,
@@ -117,22 +132,12 @@ impl RaceApp {
             self.sim.progress().gates_passed,
         )
         .map_err(ViewerError::Input)?;
-        let mut params = self.mppi.params().clone();
-        if !self.noise_tuned {
-            params.sigma = setup::default_sigma(kind);
-        }
         let device = if self.on_cpu {
             Device::Choice(BackendChoice::Cpu)
         } else {
             Device::Shared(&self.ctx)
         };
-        Ok(setup::mppi(
-            &self.track,
-            &self.quad,
-            params,
-            objective,
-            device,
-        )?)
+        Ok(setup::mppi(&self.track, &self.quad, mppi, objective, device)?)
     }
 
     /// The controller flying: the OCP when chosen, otherwise MPPI.
@@ -205,7 +210,7 @@ impl RaceApp {
         let flies = race.is_some();
         self.reference_passes = race.unwrap_or_default();
         if !flies {
-            self.reference = None;
+            (self.reference, self.reference_file) = (None, None);
             if self.objective.needs_reference() {
                 (self.objective, self.ocp) = (ObjectiveKind::Gate, None);
             }
@@ -219,36 +224,71 @@ impl RaceApp {
 
     /// Starts the race again with the current parameters.
     pub(super) fn reset(&mut self) -> Result<(), ViewerError> {
-        if self.recording.is_some() {
-            self.toggle_recording(); // a recording holds one race
-        }
         // A new race keeps the control period the panel set.
-        let config = SimConfig {
-            control_period_s: self.sim.control_period_s(),
-            ..SimConfig::default()
+        let settings = RaceSettings {
+            sim: SimConfig {
+                control_period_s: self.sim.control_period_s(),
+                ..SimConfig::default()
+            },
+            ..self.settings()
         };
-        let race = Simulation::new(&self.track, self.track.laps, &self.quad, &config);
-        let old = std::mem::replace(&mut self.sim, race);
-        // The controllers for the new race; if one cannot be built, the old race goes on.
+        self.restart(&settings)
+    }
+
+    /// A new race from the start, flown as `settings` say (the window's Load settings…), on the
+    /// backend the panel chose.
+    ///
+    /// # Errors
+    /// The settings cannot fly this track (an objective that needs a reference there is none
+    /// for, the OCP on gate progress), or a controller cannot be built; the race goes on as it
+    /// was.
+    pub fn fly_settings(&mut self, settings: &RaceSettings) -> Result<(), ViewerError> {
+        self.restart(settings)?;
+        self.noise_tuned = settings.mppi.sigma != setup::default_sigma(settings.objective);
+        Ok(())
+    }
+
+    /// [`RaceApp::fly_settings`] without touching the noise rule (`reset` keeps it).
+    fn restart(&mut self, settings: &RaceSettings) -> Result<(), ViewerError> {
+        // The controllers are built for the new race (they count its gates passed); if one
+        // cannot be built, the old race and quadrotor go on.
+        let race = Simulation::new(&self.track, self.track.laps, &settings.quad, &settings.sim);
+        let old_sim = std::mem::replace(&mut self.sim, race);
+        let old_quad = std::mem::replace(&mut self.quad, settings.quad.clone());
         let built = self
-            .controller(self.objective, &self.objective_params)
+            .controller_with(
+                settings.objective,
+                &settings.objective_params,
+                settings.mppi.clone(),
+            )
             .and_then(|mppi| {
-                let ocp = match self.ocp {
-                    Some(_) => Some(self.ocp_controller(self.objective, &self.objective_params)?),
-                    None => None,
+                let ocp = match settings.solver {
+                    SolverKind::Ocp => Some(setup::ocp(
+                        settings.objective,
+                        &settings.objective_params,
+                        &settings.quad,
+                        self.reference.clone(),
+                        &settings.mppi,
+                    )?),
+                    SolverKind::Mppi => None,
                 };
                 Ok((mppi, ocp))
             });
-        match built {
-            Ok((mppi, ocp)) => {
-                self.edited.sigma = mppi.params().sigma;
-                (self.mppi, self.ocp) = (mppi, ocp);
-            }
+        let (mppi, ocp) = match built {
+            Ok(built) => built,
             Err(e) => {
-                self.sim = old;
+                (self.sim, self.quad) = (old_sim, old_quad);
                 return Err(e);
             }
+        };
+        if self.recording.is_some() {
+            self.toggle_recording(); // a recording holds one race
         }
+        self.edited = mppi.params().clone();
+        (self.mppi, self.ocp) = (mppi, ocp);
+        (self.objective, self.objective_params) =
+            (settings.objective, settings.objective_params.clone());
+        self.reference_points = reference_path(self.reference.as_deref(), self.objective);
         self.trail = Trail::default();
         self.plots = Plots::default();
         self.report = None;

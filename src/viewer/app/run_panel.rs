@@ -1,5 +1,5 @@
 //! The panel's top: the race's line, Play / Step / Reset, the control period, the Record toggle,
-//! then every section below in order, and what the flying controller reports.
+//! the settings file, then every section below in order, and what the flying controller reports.
 
 use std::sync::Arc;
 
@@ -62,6 +62,7 @@ impl RaceApp {
                     .hint_text("file.rrd, or empty: the Rerun viewer"),
             );
         });
+        self.settings_panel(ui);
         ui.separator();
         self.objective_panel(ui);
         ui.separator();
@@ -79,6 +80,7 @@ impl RaceApp {
                     EditorAction::Fly => self.fly_edited_track(),
                     EditorAction::Reference(trajectory) => {
                         self.reference = Some(Arc::new(*trajectory));
+                        self.reference_file = None; // the replan is not on disk
                         self.fly_edited_track();
                         if self.reference.is_none() {
                             self.editor.message = Some(
