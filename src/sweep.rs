@@ -364,6 +364,7 @@ mod tests {
         let run = |setting: &str, report| SweepRun {
             setting: setting.to_owned(),
             command: String::new(),
+            settings: serde_json::Value::Null,
             report,
         };
         let runs = [
@@ -431,6 +432,7 @@ mod tests {
             SweepRun {
                 setting: "s".into(),
                 command: String::new(),
+                settings: serde_json::Value::Null,
                 report: RunReport {
                     track: "t".into(),
                     finished: true,

@@ -7,7 +7,6 @@
 //! rewrites `tests/snapshots/`.
 
 use mppi_racing::gpu::GpuContext;
-use mppi_racing::mppi::MppiParams;
 use mppi_racing::render::Camera;
 use mppi_racing::track::Track;
 use mppi_racing::viewer::{RaceSetup, ScreenshotRequest, screenshot};
@@ -49,13 +48,9 @@ fn shoot(fan_stride: u32, name: &str) -> (u32, u32, Vec<u8>) {
         frames: 25,
         width: 480,
         height: 270,
-        params: MppiParams {
-            samples: 2048,
-            ..MppiParams::default()
-        },
         setup: RaceSetup {
             fan_stride,
-            ..RaceSetup::shipped(&track)
+            ..small(&track)
         },
     };
     let report = screenshot(&track, &request, &path).unwrap();
@@ -110,21 +105,25 @@ fn window(track: &str) -> egui_kittest::Harness<'static, mppi_racing::viewer::ap
     window_with(track, setup)
 }
 
-/// The whole window headless on `track` with `setup`'s quadrotor and reference.
+/// The shipped set-up of `track` with M = 2048 samples (a quarter of the default: lavapipe).
+fn small(track: &Track) -> RaceSetup {
+    let mut setup = RaceSetup::shipped(track);
+    setup.settings.mppi.samples = 2048;
+    setup
+}
+
+/// The whole window headless on `track` with `setup`'s settings and reference, at M = 2048.
 fn window_with(
     track: Track,
-    setup: RaceSetup,
+    mut setup: RaceSetup,
 ) -> egui_kittest::Harness<'static, mppi_racing::viewer::app::RaceApp> {
     use mppi_racing::viewer::app::{RaceApp, shared_device};
     let ctx = GpuContext::new().unwrap();
-    let params = MppiParams {
-        samples: 2048,
-        ..MppiParams::default()
-    };
+    setup.settings.mppi.samples = 2048;
     egui_kittest::Harness::builder()
         .with_size([1280.0, 720.0])
         .wgpu_setup(shared_device(&ctx))
-        .build_eframe(move |_| RaceApp::new(ctx, &track, setup, params).unwrap())
+        .build_eframe(move |_| RaceApp::new(ctx, &track, setup).unwrap())
 }
 
 /// Opens the combo box labelled `menu` and picks `item`, letting the window run a few frames for
@@ -431,15 +430,10 @@ fn gui_screenshot_window_renders_the_panel_and_the_fan_headless() {
         return;
     }
     let path = std::env::temp_dir().join(format!("mppi-window-{}.png", std::process::id()));
-    let params = MppiParams {
-        samples: 2048,
-        ..MppiParams::default()
-    };
     let track = Track::resolve("circle").unwrap();
     mppi_racing::viewer::app::window_screenshot(
         &track,
-        RaceSetup::shipped(&track),
-        params,
+        small(&track),
         12,
         (960, 540),
         &path,
@@ -543,10 +537,12 @@ fn the_given_rotors_and_reference_stay_through_objective_solver_and_reset() {
             .unwrap();
     let duration = strong.duration_s();
     let setup = RaceSetup {
-        quad: mppi_racing::model::QuadParams {
-            thrust_max_n: 10.0,
-            ..mppi_racing::model::QuadParams::default()
-        },
+        settings: mppi_racing::setup::RaceSettings::default().with_quad(
+            mppi_racing::model::QuadParams {
+                thrust_max_n: 10.0,
+                ..mppi_racing::model::QuadParams::default()
+            },
+        ),
         reference: Some(std::sync::Arc::new(strong)),
         ..RaceSetup::shipped(&track)
     };
@@ -596,4 +592,68 @@ fn the_sampling_noise_follows_the_objective_in_the_menu() {
         sigma(&harness),
         mppi_racing::setup::default_sigma(ObjectiveKind::Gate)
     );
+}
+
+#[test]
+fn settings_tuned_in_the_window_and_saved_fly_the_same_race_with_fly_config() {
+    use eframe::egui::accesskit::Role;
+    use egui_kittest::kittest::Queryable;
+    if !have_gpu() {
+        return;
+    }
+    let mut harness = window("circle");
+    harness.run_steps(2);
+    choose_in_menu(&mut harness, "MPPI backend", "CPU (lanes + rayon)");
+    assert!(harness.query_by_label("unsaved settings").is_none());
+    harness
+        .get_by_role_and_label(Role::Slider, "λ")
+        .set_value_accesskit(2.0);
+    harness.run_steps(2);
+    harness
+        .get_by_role_and_label(Role::Slider, "Q_near")
+        .set_value_accesskit(3.0);
+    harness.run_steps(2);
+    assert!(harness.query_by_label("unsaved settings").is_some());
+    let dir = std::env::temp_dir().join(format!("mppi-settings-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("tuned.ron");
+    harness.state_mut().save_settings(&path).unwrap();
+    harness.run_steps(1);
+    assert!(harness.query_by_label("unsaved settings").is_none());
+    // The race flown from its start with the tuned settings, ten control steps a frame.
+    harness.get_by_label("Reset").click();
+    harness
+        .get_by_role_and_label(Role::Slider, "control steps / frame")
+        .set_value_accesskit(10.0);
+    for _ in 0..400 {
+        if harness.state().race_over() {
+            break;
+        }
+        harness.run_steps(1);
+    }
+    assert!(harness.state().race_over(), "the window's race did not end");
+    let window_time = harness.state().passes().last().unwrap().time_s;
+    let fly = |args: &[&str]| {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_mppi-racing"))
+            .args(["fly", "--json", "--quiet"])
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
+    };
+    let config = path.to_str().unwrap();
+    let flown = fly(&["--config", config, "--track", "circle", "--backend", "cpu"]);
+    assert_eq!(flown["finished"], true);
+    assert_eq!(flown["flight_time_s"].as_f64(), Some(window_time));
+    assert_eq!(flown["settings"]["lambda"], 2.0);
+    assert_eq!(flown["settings"]["q_near"], 3.0);
+    assert_eq!(flown["settings"]["samples"], 2048);
+    // Copy as command names the same race: flown, it is the same run again.
+    let command = harness.state().fly_command();
+    let words: Vec<&str> = command.split_whitespace().skip(2).collect();
+    assert!(command.contains("--lambda 2.0") && command.contains("--backend cpu"), "{command}");
+    let again = fly(&words);
+    assert_eq!(again["flight_time_s"].as_f64(), Some(window_time), "{command}");
+    std::fs::remove_dir_all(&dir).ok();
 }

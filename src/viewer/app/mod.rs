@@ -272,6 +272,12 @@ impl RaceApp {
         self.sim.time_s()
     }
 
+    /// Whether the race has ended (finished, crashed, timed out or its controller failed).
+    #[must_use]
+    pub fn race_over(&self) -> bool {
+        self.sim.over()
+    }
+
     /// The gates passed so far in the race.
     #[must_use]
     pub fn passes(&self) -> &[sim::GatePass] {
