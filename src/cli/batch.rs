@@ -2,7 +2,8 @@
 //! parsed and built before any flies (a bad flag stops the batch at once, not half-way), flown in
 //! turn, and kept with the command that reproduces it.
 
-use std::sync::atomic::Ordering;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 use indicatif::ProgressBar;
 
@@ -36,62 +37,91 @@ pub(super) fn shell_command(argv: &[String]) -> String {
     format!("mppi-racing {}", shell_words(argv))
 }
 
-/// One run a batch flew: the command that reproduces it, the knobs it flew (every one, as
-/// `fly --config` reads them) and its report.
+/// One run a batch flew: its place in the batch, the command that reproduces it, the knobs it
+/// flew (every one, as `fly --config` reads them) and its report.
 pub(super) struct FlownRun {
+    pub index: usize,
     pub command: String,
     pub settings: serde_json::Value,
     pub report: RunReport,
 }
 
-/// The runs `fly_all` flew, and how it ended: `Ok` when every run flew or Ctrl-C stopped it, the
-/// error of the run that could not fly otherwise.
+/// The runs `fly_all` flew, in the batch's order, and how it ended: `Ok` when every run flew or
+/// Ctrl-C stopped it, the error of the first run that could not fly otherwise.
 pub(super) struct Flown {
     pub runs: Vec<FlownRun>,
     pub ended: Result<(), CliError>,
 }
 
-/// Flies each parsed command in turn, with a progress bar over the runs unless `quiet`, and
-/// returns each command with its report. A run that cannot fly ends the loop with its error, and
-/// Ctrl-C ends the run in flight, which is left out; either way the runs already flown are kept
-/// (and said on stderr), so the caller can still write them. A run whose controller failed is
-/// kept, and named on stderr.
-pub(super) fn fly_all(commands: &[FlyCommand], quiet: bool) -> Result<Flown, CliError> {
+/// Flies the parsed commands, `jobs` at a time, each job on its share of the cores (a rayon pool
+/// of `cores / jobs` threads: a run's samples split over its pool, and a seed fixes the run
+/// whatever the pool's size), with a progress bar over the runs unless `quiet`. A run that
+/// cannot fly stops the runs not yet started, and Ctrl-C ends the runs in flight, which are left
+/// out; either way the runs already flown are kept (and said on stderr), so the caller can
+/// still write them. A run whose controller failed is kept, and named on stderr.
+pub(super) fn fly_all(
+    commands: &[FlyCommand],
+    quiet: bool,
+    jobs: usize,
+) -> Result<Flown, CliError> {
     let bar = progress_bar(
         quiet,
         commands.len() as u64,
         "{msg}\n[{bar:30}] {pos}/{len} runs ({elapsed}, eta {eta})",
     )?;
     let stop = interrupt_flag();
+    let cores = std::thread::available_parallelism().map_or(1, usize::from);
+    let threads = (cores / jobs.max(1)).max(1);
+    let next = AtomicUsize::new(0);
+    let cannot_fly = AtomicBool::new(false);
+    let results: Mutex<Vec<Option<Result<FlownRun, CliError>>>> =
+        Mutex::new((0..commands.len()).map(|_| None).collect());
+    let worker = || -> Result<(), CliError> {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .map_err(CliError::failed)?;
+        while !stop.load(Ordering::Relaxed) && !cannot_fly.load(Ordering::Relaxed) {
+            let index = next.fetch_add(1, Ordering::Relaxed);
+            let Some((command, fly_args)) = commands.get(index) else {
+                break;
+            };
+            bar.set_message(command.clone());
+            let flown = pool.install(|| fly_one(index, command, fly_args));
+            if stop.load(Ordering::Relaxed) {
+                break; // interrupted mid-run: left out
+            }
+            match &flown {
+                Ok(run) => {
+                    if let Some(e) = &run.report.error {
+                        bar.suspend(|| eprintln!("warning: {command}: the controller failed: {e}"));
+                    }
+                    bar.inc(1);
+                }
+                Err(_) => cannot_fly.store(true, Ordering::Relaxed),
+            }
+            results.lock().expect("no worker panics")[index] = Some(flown);
+        }
+        Ok(())
+    };
+    std::thread::scope(|scope| {
+        let workers: Vec<_> = (0..jobs.clamp(1, commands.len().max(1)))
+            .map(|_| scope.spawn(worker))
+            .collect();
+        workers
+            .into_iter()
+            .try_for_each(|w| w.join().expect("a batch worker panicked"))
+    })?;
+    bar.finish_and_clear();
     let mut runs = Vec::new();
     let mut ended = Ok(());
-    for (command, fly_args) in commands {
-        bar.set_message(command.clone());
-        let flown = fly_args
-            .settings()
-            .and_then(|settings| Ok((settings, fly_report(fly_args, &ProgressBar::hidden())?)));
-        let (settings, report) = match flown {
-            Ok(flown) => flown,
-            Err(e) => {
-                ended = Err(e);
-                break;
-            }
-        };
-        if stop.load(Ordering::Relaxed) {
-            break;
+    for result in results.into_inner().expect("no worker panics").into_iter().flatten() {
+        match result {
+            Ok(run) => runs.push(run),
+            Err(e) if ended.is_ok() => ended = Err(e),
+            Err(_) => {}
         }
-        if let Some(e) = &report.error {
-            bar.suspend(|| eprintln!("warning: {command}: the controller failed: {e}"));
-        }
-        runs.push(FlownRun {
-            command: command.clone(),
-            settings: serde_json::to_value(Knobs::from_settings(&settings))
-                .map_err(CliError::failed)?,
-            report,
-        });
-        bar.inc(1);
     }
-    bar.finish_and_clear();
     if runs.len() < commands.len() {
         eprintln!(
             "note: stopped after {} of {} runs; the results cover those",
@@ -100,6 +130,19 @@ pub(super) fn fly_all(commands: &[FlyCommand], quiet: bool) -> Result<Flown, Cli
         );
     }
     Ok(Flown { runs, ended })
+}
+
+/// Flies run `index` of a batch, `command` parsed as `fly_args`.
+fn fly_one(index: usize, command: &str, fly_args: &FlyArgs) -> Result<FlownRun, CliError> {
+    let settings = fly_args.settings()?;
+    let report = fly_report(fly_args, &ProgressBar::hidden())?;
+    Ok(FlownRun {
+        index,
+        command: command.to_owned(),
+        settings: serde_json::to_value(Knobs::from_settings(&settings))
+            .map_err(CliError::failed)?,
+        report,
+    })
 }
 
 /// The `fly` command line `argv` of a batch (bench or sweep) made ready before anything flies:

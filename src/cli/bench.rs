@@ -16,6 +16,7 @@ use super::fly::MPPI_ONLY;
 use super::output::write_output;
 use crate::mppi::BackendChoice;
 use crate::paper;
+use crate::setup::knobs::Knobs;
 use crate::setup::shell_words;
 use crate::reference::Trajectory;
 
@@ -29,6 +30,11 @@ pub(super) struct BenchArgs {
     /// Where MPPI runs (`auto`: a hardware GPU if there is one, otherwise the CPU).
     #[arg(long, value_enum, default_value_t = BackendChoice::Auto)]
     pub backend: BackendChoice,
+    /// A settings file (`fly --config`) for the runs of the controller it tunes: those of its
+    /// `objective` and `solver` keys, or every run when it names neither; the bench's own
+    /// solver, objective, track and seed win over the file.
+    #[arg(long, value_name = "FILE.ron")]
+    pub config: Option<PathBuf>,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -79,8 +85,12 @@ pub(super) fn bench(args: &BenchArgs) -> Result<(), CliError> {
          solver × objective) and writes its own output; choose the tracks, seeds and backend \
          with its --tracks, --seeds and --backend, and --quiet for no progress bar",
     )?;
+    let tuned = match &args.config {
+        Some(path) => Some((path, Knobs::load(path).map_err(CliError::bad)?)),
+        None => None,
+    };
     let mut settled = None;
-    let commands = bench_commands(args, &names)
+    let commands = bench_commands(args, &names, tuned.as_ref())
         .into_iter()
         .map(|argv| batch_fly("bench", argv, &mut settled))
         .collect::<Result<Vec<_>, _>>()?;
@@ -89,7 +99,8 @@ pub(super) fn bench(args: &BenchArgs) -> Result<(), CliError> {
     // Only the shared flags set the thrust limit, so the first run's is every run's (the
     // tracks and seeds are not empty, so there is a first run).
     let thrust_max_n = commands[0].1.settings()?.quad.thrust_max_n;
-    let flown = fly_all(&commands, args.quiet)?;
+    // One run at a time: Table III times the controllers' steps.
+    let flown = fly_all(&commands, args.quiet, 1)?;
     let runs: Vec<paper::BenchRun> = flown
         .runs
         .into_iter()
@@ -105,8 +116,13 @@ pub(super) fn bench(args: &BenchArgs) -> Result<(), CliError> {
     flown.ended
 }
 
-/// The `fly` command lines of a bench: every track × (solver, objective) × seed.
-pub(super) fn bench_commands(args: &BenchArgs, names: &[String]) -> Vec<Vec<String>> {
+/// The `fly` command lines of a bench: every track × (solver, objective) × seed, those of the
+/// controller that `tuned` (a settings file and its knobs) tunes flying it.
+pub(super) fn bench_commands(
+    args: &BenchArgs,
+    names: &[String],
+    tuned: Option<&(&PathBuf, Knobs)>,
+) -> Vec<Vec<String>> {
     let backend = backend_flag(args.backend);
     let mut commands: Vec<Vec<String>> = Vec::new();
     for (track, name) in args.axes.tracks.iter().zip(names) {
@@ -125,6 +141,11 @@ pub(super) fn bench_commands(args: &BenchArgs, names: &[String]) -> Vec<Vec<Stri
                     argv.extend(["--backend", &backend]);
                 }
                 let mut argv: Vec<String> = argv.into_iter().map(str::to_owned).collect();
+                if let Some((path, knobs)) = tuned
+                    && knobs.tunes(solver, objective)
+                {
+                    argv.extend(["--config".to_owned(), path.display().to_string()]);
+                }
                 if solver == "mppi" {
                     argv.extend(for_track(&args.fly, name));
                 } else {

@@ -390,6 +390,14 @@ impl Knobs {
             .expect("knobs read back from their own values")
     }
 
+    /// Whether these knobs tune the controller `solver` flying `objective` (named as their flags
+    /// take them): they name neither, or these.
+    #[must_use]
+    pub fn tunes(&self, solver: &str, objective: &str) -> bool {
+        self.solver.is_none_or(|s| s.name() == solver)
+            && self.objective.is_none_or(|o| o.name() == objective)
+    }
+
     /// The knobs as a command of their own (the flags alone, for their order and their parsers).
     #[must_use]
     pub fn flags() -> clap::Command {

@@ -2,7 +2,7 @@
 
 use std::collections::BTreeMap;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::{GatePass, Referee, speed, total_thrust};
 use crate::controller::{Controller, Diagnostics};
@@ -13,7 +13,7 @@ use crate::track::Track;
 use glam::DVec3;
 
 /// Time series sampled at every control step.
-#[derive(Clone, Debug, Default, Serialize)]
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct Series {
     /// Time, s.
     pub time_s: Vec<f64>,
@@ -73,8 +73,8 @@ impl StepLog {
     }
 }
 
-/// Everything a run reports; `--json` prints it as one object.
-#[derive(Clone, Debug, Serialize)]
+/// Everything a run reports; `--json` prints it as one object (and `sweep merge` reads it back).
+#[derive(Clone, Debug, Serialize, Deserialize)]
 #[cfg_attr(test, derive(Default))]
 pub struct RunReport {
     /// Track name.
@@ -101,7 +101,7 @@ pub struct RunReport {
     pub crash_reason: Option<String>,
     /// How the run ended: `finished`, `crashed`, `timeout`, `interrupted` or
     /// `controller_failed`.
-    pub end: &'static str,
+    pub end: String,
     /// Why the controller failed, when it did.
     pub error: Option<String>,
     /// Gates flown through.
@@ -121,10 +121,10 @@ pub struct RunReport {
     /// 99th-percentile controller step time, ms.
     pub solve_ms_p99: f64,
     /// Steps per solver status (the OCP's QP: `solved`, `max_iterations`, …); empty for MPPI.
-    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
-    pub solver_status: BTreeMap<&'static str, usize>,
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub solver_status: BTreeMap<String, usize>,
     /// Median inner-solver iterations per step (the OCP's interior-point iterations).
-    #[serde(skip_serializing_if = "Option::is_none")]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub solver_iterations_median: Option<f64>,
     /// Wall time of the whole simulation, s.
     pub sim_wall_s: f64,
@@ -136,7 +136,7 @@ pub struct RunReport {
     pub time_ratio: Option<f64>,
     /// When the reference passes each gate the run passed (the same order as `passes`), s;
     /// present when a reference is.
-    #[serde(skip_serializing_if = "Option::is_none")]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub reference_pass_times_s: Option<Vec<f64>>,
     /// Root mean square of the position error to the reference at equal times, m (tracking).
     pub tracking_rmse_m: Option<f64>,
@@ -145,10 +145,15 @@ pub struct RunReport {
     /// Each gate pass.
     pub passes: Vec<GatePass>,
     /// The simulated time and the plant's state when the run ended (not in the JSON).
-    #[serde(skip)]
+    #[serde(skip, default = "no_final_state")]
     pub final_state: (f64, State<f64>),
     /// Per-control-step series (thrust over time, speed, optimiser diagnostics).
     pub series: Series,
+}
+
+/// A report read back from JSON carries no final state (it is not written).
+fn no_final_state() -> (f64, State<f64>) {
+    (0.0, [0.0; crate::model::STATE_DIM])
 }
 
 impl RunReport {
@@ -238,7 +243,8 @@ impl RunReport {
                 "crashed"
             } else {
                 "timeout"
-            },
+            }
+            .to_owned(),
             error: None,
             gates_passed: passes.len(),
             gates_missed: referee.misses(),
@@ -252,7 +258,11 @@ impl RunReport {
             waypoint_dist_max_m: closest.iter().copied().reduce(f64::max),
             solve_ms_median: stats::median(series.solve_ms.iter().copied()).unwrap_or(0.0),
             solve_ms_p99: stats::percentile(series.solve_ms.iter().copied(), 0.99).unwrap_or(0.0),
-            solver_status: steps.statuses.clone(),
+            solver_status: steps
+                .statuses
+                .iter()
+                .map(|(&status, &n)| (status.to_owned(), n))
+                .collect(),
             solver_iterations_median: (!steps.statuses.is_empty())
                 .then(|| stats::median(iterations).unwrap_or(0.0)),
             sim_wall_s,

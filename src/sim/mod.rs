@@ -277,10 +277,10 @@ impl Simulation {
         );
         report.final_state = (self.time_s(), self.x);
         if interrupted {
-            report.end = "interrupted";
+            report.end = "interrupted".to_owned();
         }
         if self.failure.is_some() {
-            report.end = "controller_failed";
+            report.end = "controller_failed".to_owned();
             report.error.clone_from(&self.failure);
         }
         report

@@ -1,7 +1,7 @@
 //! The race referee: gate passes, misses, crashes and laps, judged on the plant's own path.
 
 use glam::DVec3;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::track::{Crossing, GateFrame, MISS_RADIUS_M};
 
@@ -31,7 +31,7 @@ impl std::fmt::Display for CrashReason {
 }
 
 /// One gate flown through.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct GatePass {
     /// Index of the gate on the track.
     pub gate: usize,

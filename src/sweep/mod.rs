@@ -1,12 +1,15 @@
 //! Parameter sweeps: the same flights at several values of `fly`'s flags, summarised per setting
 //! and track (`mppi-racing sweep`). Tuning a controller means comparing settings over seeds and
 //! tracks at once; a sweep flies every combination and reports each one's spread (finished runs,
-//! time ratio, waypoint distance, tracking RMSE, step time) in one table.
+//! time ratio, waypoint distance, tracking RMSE, step time) in one table. A sweep too large for
+//! one machine is flown in slices and joined again ([`shard`]).
+
+pub mod shard;
 
 use std::fmt::Write as _;
 use std::str::FromStr;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::sim::RunReport;
 use crate::stats::{Spread, mean};
@@ -93,8 +96,10 @@ pub fn flags(setting: &[(String, String)]) -> Vec<String> {
 }
 
 /// One flight of a sweep.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct SweepRun {
+    /// Its place in the sweep's run list (the plan: every setting × track × seed, in order).
+    pub index: usize,
     /// The setting's label ([`label`]).
     pub setting: String,
     /// `mppi-racing fly …`, the command that reproduces the run.
@@ -362,6 +367,7 @@ mod tests {
     #[test]
     fn a_row_spreads_over_the_finished_runs_of_one_setting_and_track() {
         let run = |setting: &str, report| SweepRun {
+            index: 0,
             setting: setting.to_owned(),
             command: String::new(),
             settings: serde_json::Value::Null,
@@ -430,6 +436,7 @@ mod tests {
                 })
                 .collect();
             SweepRun {
+                index: 0,
                 setting: "s".into(),
                 command: String::new(),
                 settings: serde_json::Value::Null,
