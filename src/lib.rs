@@ -32,6 +32,7 @@ pub mod paper;
 pub mod record;
 pub mod reference;
 pub mod render;
+pub mod robustness;
 pub mod setup;
 pub mod sim;
 pub mod stats;

@@ -17,6 +17,8 @@ pub struct BenchRun {
     pub command: String,
     /// Every knob it flew, as a settings file holds them (`setup::knobs::Knobs`).
     pub settings: serde_json::Value,
+    /// The plant it flew (`setup::knobs::PlantKnobs`).
+    pub plant: serde_json::Value,
     /// What it measured.
     pub report: RunReport,
 }
@@ -264,19 +266,27 @@ pub fn thrust_figure(
         limit_n,
         title,
     )?;
+    Ok((encode_png(&rgb, w, h)?, svg))
+}
+
+/// `rgb` (8-bit RGB, `w` × `h`) as PNG bytes.
+///
+/// # Errors
+/// The encoder's failure, as text.
+pub(crate) fn encode_png(rgb: &[u8], w: u32, h: u32) -> Result<Vec<u8>, String> {
     let mut png_bytes = Vec::new();
     {
         let mut encoder = png::Encoder::new(&mut png_bytes, w, h);
         encoder.set_color(png::ColorType::Rgb);
         encoder.set_depth(png::BitDepth::Eight);
         let mut writer = encoder.write_header().map_err(|e| e.to_string())?;
-        writer.write_image_data(&rgb).map_err(|e| e.to_string())?;
+        writer.write_image_data(rgb).map_err(|e| e.to_string())?;
     }
-    Ok((png_bytes, svg))
+    Ok(png_bytes)
 }
 
 /// Gives plotters' text renderer the font egui ships (plotters is built without system fonts).
-fn register_font() {
+pub(crate) fn register_font() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
         // The bytes are a valid TrueType font, embedded by egui's font crate.

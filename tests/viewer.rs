@@ -431,14 +431,8 @@ fn gui_screenshot_window_renders_the_panel_and_the_fan_headless() {
     }
     let path = std::env::temp_dir().join(format!("mppi-window-{}.png", std::process::id()));
     let track = Track::resolve("circle").unwrap();
-    mppi_racing::viewer::app::window_screenshot(
-        &track,
-        small(&track),
-        12,
-        (960, 540),
-        &path,
-    )
-    .unwrap();
+    mppi_racing::viewer::app::window_screenshot(&track, small(&track), 12, (960, 540), &path)
+        .unwrap();
     let (w, h, pixels) = decode(&path);
     assert_eq!((w, h), (960, 540));
     // The fan's blue in the viewport, and the panel's grey on the left.
@@ -639,7 +633,11 @@ fn settings_tuned_in_the_window_and_saved_fly_the_same_race_with_fly_config() {
             .args(args)
             .output()
             .unwrap();
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
     };
     let config = path.to_str().unwrap();
@@ -652,8 +650,15 @@ fn settings_tuned_in_the_window_and_saved_fly_the_same_race_with_fly_config() {
     // Copy as command names the same race: flown, it is the same run again.
     let command = harness.state().fly_command();
     let words: Vec<&str> = command.split_whitespace().skip(2).collect();
-    assert!(command.contains("--lambda 2.0") && command.contains("--backend cpu"), "{command}");
+    assert!(
+        command.contains("--lambda 2.0") && command.contains("--backend cpu"),
+        "{command}"
+    );
     let again = fly(&words);
-    assert_eq!(again["flight_time_s"].as_f64(), Some(window_time), "{command}");
+    assert_eq!(
+        again["flight_time_s"].as_f64(),
+        Some(window_time),
+        "{command}"
+    );
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -13,7 +13,7 @@ use super::output::progress_bar;
 use super::{CliError, Command, interrupt_flag};
 use crate::controller::SolverKind;
 use crate::mppi::BackendChoice;
-use crate::setup::knobs::Knobs;
+use crate::setup::knobs::{Knobs, PlantKnobs};
 use crate::setup::shell_words;
 use crate::sim::RunReport;
 use crate::sweep;
@@ -43,6 +43,7 @@ pub(super) struct FlownRun {
     pub index: usize,
     pub command: String,
     pub settings: serde_json::Value,
+    pub plant: serde_json::Value,
     pub report: RunReport,
 }
 
@@ -115,7 +116,12 @@ pub(super) fn fly_all(
     bar.finish_and_clear();
     let mut runs = Vec::new();
     let mut ended = Ok(());
-    for result in results.into_inner().expect("no worker panics").into_iter().flatten() {
+    for result in results
+        .into_inner()
+        .expect("no worker panics")
+        .into_iter()
+        .flatten()
+    {
         match result {
             Ok(run) => runs.push(run),
             Err(e) if ended.is_ok() => ended = Err(e),
@@ -140,6 +146,8 @@ fn fly_one(index: usize, command: &str, fly_args: &FlyArgs) -> Result<FlownRun, 
         index,
         command: command.to_owned(),
         settings: serde_json::to_value(Knobs::from_settings(&settings))
+            .map_err(CliError::failed)?,
+        plant: serde_json::to_value(PlantKnobs::from_plant(&settings.sim.plant))
             .map_err(CliError::failed)?,
         report,
     })

@@ -9,16 +9,15 @@ use clap::Args;
 use super::CliError;
 use super::args::{BatchAxes, backend_flag, cpu_name};
 use super::batch::{
-    batch_fly, batch_tracks, flag_names, fly_all, for_track, refuse_own_flags,
-    without_flags,
+    batch_fly, batch_tracks, flag_names, fly_all, for_track, refuse_own_flags, without_flags,
 };
 use super::fly::MPPI_ONLY;
 use super::output::write_output;
 use crate::mppi::BackendChoice;
 use crate::paper;
-use crate::setup::knobs::Knobs;
-use crate::setup::shell_words;
 use crate::reference::Trajectory;
+use crate::setup::knobs::{KnobFile, Knobs};
+use crate::setup::shell_words;
 
 #[derive(Args, Debug)]
 pub(super) struct BenchArgs {
@@ -107,6 +106,7 @@ pub(super) fn bench(args: &BenchArgs) -> Result<(), CliError> {
         .map(|run| paper::BenchRun {
             command: run.command,
             settings: run.settings,
+            plant: run.plant,
             report: run.report,
         })
         .collect();

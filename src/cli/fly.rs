@@ -16,7 +16,7 @@ use crate::mppi::BackendChoice;
 use crate::objective::ObjectiveKind;
 use crate::record::{self, Recorder, Sink};
 use crate::reference::Trajectory;
-use crate::setup::knobs::Knobs;
+use crate::setup::knobs::{KnobError, KnobFile, Knobs, PlantKnobs};
 use crate::setup::{self, Device, RaceReference, RaceSettings};
 use crate::sim::{self, RunReport};
 use crate::track::Track;
@@ -41,6 +41,13 @@ pub(super) struct FlyArgs {
     pub laps: Option<u32>,
     #[command(flatten)]
     pub knobs: Knobs,
+    /// A plant file (RON, or a report's JSON): how the simulated drone differs from the
+    /// controllers' model, what disturbs it and how late its state arrives; a plant flag on the
+    /// command line overrides the file.
+    #[arg(long, value_name = "FILE.ron")]
+    pub plant: Option<PathBuf>,
+    #[command(flatten)]
+    pub plant_knobs: PlantKnobs,
     #[command(flatten)]
     pub record: RecordFlags,
     /// Write the flown trajectory to this CSV file (atomically): the state at every control step
@@ -131,7 +138,9 @@ impl FlyArgs {
     /// The knobs this race flies: the settings file's, under the flags given.
     pub fn knobs(&self) -> Result<Knobs, CliError> {
         match &self.config {
-            Some(path) => Ok(Knobs::load(path).map_err(CliError::bad)?.overlaid(&self.knobs)),
+            Some(path) => Ok(Knobs::load(path)
+                .map_err(CliError::bad)?
+                .overlaid(&self.knobs)),
             None => Ok(self.knobs.clone()),
         }
     }
@@ -139,9 +148,19 @@ impl FlyArgs {
     /// The race settings these flags describe: the knobs, and the objective's and the solver's
     /// own defaults where one is left out (σ, the contour weight).
     pub fn settings(&self) -> Result<RaceSettings, CliError> {
-        self.knobs()?.settings().map_err(|e| {
+        let flag = |e: KnobError| {
             CliError::BadInput(format!("--{}: {}", e.key.replace('_', "-"), e.message))
-        })
+        };
+        let mut settings = self.knobs()?.settings().map_err(flag)?;
+        let plant = match &self.plant {
+            Some(path) => PlantKnobs::load(path)
+                .map_err(CliError::bad)?
+                .overlaid(&self.plant_knobs),
+            None => self.plant_knobs.clone(),
+        };
+        // The plant's gusts and noise are drawn from the race's seed.
+        settings.sim.plant = plant.plant(settings.mppi.seed).map_err(flag)?;
+        Ok(settings)
     }
 }
 
@@ -151,12 +170,13 @@ pub(super) fn fly(args: &FlyArgs) -> Result<(), CliError> {
         0,
         "{spinner} {msg} [{bar:30}] {pos}/{len} gates ({elapsed})",
     )?;
-    let settings = Knobs::from_settings(&args.settings()?);
+    let flown = args.settings()?;
     let report = fly_report(args, &bar)?;
     bar.finish_and_clear();
     let json = Reported {
         report: &report,
-        settings,
+        settings: Knobs::from_settings(&flown),
+        plant: PlantKnobs::from_plant(&flown.sim.plant),
     };
     print_result(args.json, &json, || format!("{}\n", report.summary()))?;
     match report.error {
@@ -167,12 +187,14 @@ pub(super) fn fly(args: &FlyArgs) -> Result<(), CliError> {
     }
 }
 
-/// `fly --json`: the report, and every knob the race flew (`fly --config` reads them back).
+/// `fly --json`: the report, every knob the race flew (`fly --config` reads them back) and the
+/// plant it flew (`fly --plant` reads it back).
 #[derive(serde::Serialize)]
 struct Reported<'a> {
     #[serde(flatten)]
     report: &'a RunReport,
     settings: Knobs,
+    plant: PlantKnobs,
 }
 
 /// What a flight needs, built and checked from the `fly` arguments.

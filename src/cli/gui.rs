@@ -7,7 +7,8 @@ use clap::Parser;
 
 use super::CliError;
 use super::args::{TrackArg, check_output, positive_usize};
-use crate::setup::{self, knobs::Knobs};
+use crate::setup;
+use crate::setup::knobs::{KnobFile, Knobs};
 use crate::track::Track;
 use crate::viewer;
 
@@ -51,12 +52,14 @@ pub(super) struct GuiArgs {
 pub(super) fn gui(args: &GuiArgs) -> Result<(), CliError> {
     let track = Track::resolve(&args.track.track).map_err(CliError::bad)?;
     let knobs = match &args.config {
-        Some(path) => Knobs::load(path).map_err(CliError::bad)?.overlaid(&args.knobs),
+        Some(path) => Knobs::load(path)
+            .map_err(CliError::bad)?
+            .overlaid(&args.knobs),
         None => args.knobs.clone(),
     };
-    let settings = knobs.settings().map_err(|e| {
-        CliError::BadInput(format!("--{}: {}", e.key.replace('_', "-"), e.message))
-    })?;
+    let settings = knobs
+        .settings()
+        .map_err(|e| CliError::BadInput(format!("--{}: {}", e.key.replace('_', "-"), e.message)))?;
     let reference = setup::load_reference(
         args.reference.as_deref(),
         settings.objective,

@@ -13,6 +13,7 @@ mod fly;
 mod gui;
 mod output;
 mod plan;
+mod robustness;
 mod sweep;
 
 use std::process::ExitCode;
@@ -55,7 +56,11 @@ enum Command {
     /// Watch MPPI fly and retune it live: the race on the GPU backend, drawn on the same device
     /// (drone, gates, trail, prediction, the fan of sampled trajectories), with a tuning panel.
     /// `--screenshot` renders offscreen instead and writes a PNG.
-    Gui(gui::GuiArgs),
+    Gui(Box<gui::GuiArgs>),
+    /// Fly every controller on a drone that differs from its model: each plant perturbation
+    /// (mass, thrust, a weak rotor, motor lag, drag, gusts, torque, latency, command delay,
+    /// noise) alone at each level, and a realistic plant; write `robustness.md`, `.csv`, `.png`.
+    Robustness(robustness::RobustnessArgs),
     /// Plan a time-optimal reference trajectory through a track's gates (the tracking and
     /// contouring objectives follow it), or solve CPC's Split-S problem to check the planner.
     Plan(plan::PlanArgs),
@@ -95,6 +100,7 @@ pub fn main() -> ExitCode {
         Some(Command::Sweep(args)) => sweep::sweep(&args),
         Some(Command::Gui(args)) => gui::gui(&args),
         Some(Command::Plan(args)) => plan::plan(&args),
+        Some(Command::Robustness(args)) => robustness::robustness(&args),
         None => gui::gui(&gui::GuiArgs::parse_from(["gui"])),
     };
     match result {

@@ -160,6 +160,7 @@ pub(super) fn sweep(args: &SweepArgs) -> Result<(), CliError> {
                 setting: plan.runs[index].setting.clone(),
                 command: run.command,
                 settings: run.settings,
+                plant: run.plant,
                 report: run.report,
             }
         })
@@ -179,8 +180,9 @@ fn merge_shards(args: &MergeArgs) -> Result<(), CliError> {
                 .map_err(|e| CliError::BadInput(format!("{}: {e}", path.display())))
                 .map(|bytes| (path, bytes))
         };
-        let parse_err =
-            |path: &Path, e: serde_json::Error| CliError::BadInput(format!("{}: {e}", path.display()));
+        let parse_err = |path: &Path, e: serde_json::Error| {
+            CliError::BadInput(format!("{}: {e}", path.display()))
+        };
         let (path, bytes) = read("plan.json")?;
         let plan: SweepPlan = serde_json::from_slice(&bytes).map_err(|e| parse_err(&path, e))?;
         let (path, bytes) = read("results.json")?;

@@ -273,7 +273,7 @@ pub fn derivative<S: Real>(c: &Constants<S>, x: &State<S>, u: &Input<S>) -> Stat
 /// MPPI averages these effective inputs (not the raw samples), so a nominal sequence cannot drift
 /// to the rate bound while the thrusts sit at their limit.
 #[inline(always)]
-fn saturate_input<S: Real>(
+pub fn saturate_input<S: Real>(
     c: &Constants<S>,
     x: &State<S>,
     u: &Input<S>,

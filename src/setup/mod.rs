@@ -328,7 +328,11 @@ pub fn metadata_markdown(
         ),
     ];
     let table = rows.map(|(k, v)| format!("| {k} | {v} |\n")).join("");
-    format!("# {title}\n\n| parameter | value |\n|---|---|\n{table}")
+    let file = knobs::KnobFile::to_ron(&knobs::Knobs::from_settings(settings));
+    format!(
+        "# {title}\n\n| parameter | value |\n|---|---|\n{table}\n## Settings\n\nEvery knob, as \
+         `fly --config FILE.ron` reads them (save this block as the file):\n\n```ron\n{file}```\n"
+    )
 }
 
 /// The words `argv` joined into one line a POSIX shell splits back into them: a word with
@@ -367,6 +371,17 @@ mod tests {
             md.contains("| σ collective, differential (MPPI) | 20, 3 N/s |"),
             "{md}"
         );
+        // The settings block reads back as the race's settings.
+        let block = md
+            .split("```ron\n")
+            .nth(1)
+            .unwrap()
+            .split("```")
+            .next()
+            .unwrap();
+        let knobs =
+            <knobs::Knobs as knobs::KnobFile>::parse(block, Path::new("metadata.ron")).unwrap();
+        assert_eq!(knobs.settings().unwrap(), mppi);
     }
 
     #[test]

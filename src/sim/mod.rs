@@ -1,13 +1,17 @@
-//! The closed loop: plant (the shared model, RK4 at a fine step), controller at its own period,
-//! referee, and the metrics of the run.
+//! The closed loop: plant (the shared model, RK4 at a fine step, or a drone that differs from it:
+//! [`plant`]), controller at its own period, referee, and the metrics of the run.
 
 mod metrics;
+pub mod plant;
 mod race;
 mod referee;
 
 pub use metrics::{RunReport, Series, StepLog};
+pub use plant::Plant;
 pub use race::{check_flies, judge, race};
 pub use referee::{CrashReason, Event, GatePass, Referee};
+
+use plant::Perturbed;
 
 use std::ops::ControlFlow;
 use std::time::Instant;
@@ -16,7 +20,7 @@ use glam::DVec3;
 use serde::{Deserialize, Serialize};
 
 use crate::controller::Controller;
-use crate::model::{Constants, Input, QuadParams, State, T, V, position_of, rk4_step};
+use crate::model::{Constants, Input, P, Q, QuadParams, State, T, V, W, position_of, rk4_step};
 use crate::track::Track;
 
 /// How the closed loop runs.
@@ -30,6 +34,8 @@ pub struct SimConfig {
     pub control_period_s: f64,
     /// Time after which an unfinished run is stopped, s per lap.
     pub time_limit_per_lap_s: f64,
+    /// How the plant differs from the controllers' model (default: not at all).
+    pub plant: Plant,
 }
 
 impl Default for SimConfig {
@@ -38,6 +44,7 @@ impl Default for SimConfig {
             plant_dt_s: 0.001,
             control_period_s: 0.02,
             time_limit_per_lap_s: 20.0,
+            plant: Plant::default(),
         }
     }
 }
@@ -66,7 +73,9 @@ impl SimConfig {
                 self.plant_dt_s * 1e3
             ));
         }
-        Ok(())
+        self.plant
+            .validate(self.plant_dt_s)
+            .map_err(|(field, message)| format!("plant {field}: {message}"))
     }
 }
 
@@ -115,6 +124,13 @@ pub struct Simulation {
     steps: StepLog,
     started: Instant,
     failure: Option<String>,
+    /// The plant where it differs from the model (none for the model itself).
+    perturbed: Option<Perturbed>,
+    /// The state the controller was given at the last control step (late or noisy on a
+    /// perturbed plant).
+    measured: State<f64>,
+    /// Why the plant's state stopped being a state (non-finite, or flying off), and when.
+    diverged: Option<String>,
 }
 
 impl Simulation {
@@ -129,18 +145,23 @@ impl Simulation {
         if let Err(e) = config.validate() {
             panic!("invalid simulation configuration: {e}");
         }
+        let x = quad.hover_state(track.start.position, track.start.yaw_deg.to_radians());
+        let time_limit_s = config.time_limit_per_lap_s * f64::from(laps);
         Self {
             track: track.clone(),
             laps,
             config: config.clone(),
             model: quad.constants::<f64>(),
             referee: Referee::new(track.frames(), laps),
-            x: quad.hover_state(track.start.position, track.start.yaw_deg.to_radians()),
+            perturbed: Perturbed::new(&config.plant, quad, &x, time_limit_s),
+            measured: x,
+            diverged: None,
+            x,
             u: [0.0; 4],
             step: 0,
             steps_per_control: steps_per_control(config),
             progress_every: ((0.1 / config.plant_dt_s).round() as u64).max(1),
-            time_limit_s: config.time_limit_per_lap_s * f64::from(laps),
+            time_limit_s,
             series: Series::default(),
             steps: StepLog::default(),
             started: Instant::now(),
@@ -216,13 +237,34 @@ impl Simulation {
             || self.referee.crash().is_some()
             || self.time_s() >= self.time_limit_s
             || self.failure.is_some()
+            || self.diverged.is_some()
+    }
+
+    /// The state the controller was given at the last control step: the true state, or on a
+    /// perturbed plant the late and noisy one it measured.
+    #[must_use]
+    pub fn measured(&self) -> &State<f64> {
+        &self.measured
     }
 
     /// Runs `controller` on the current state and records what it reports. A controller error
     /// ends the race (it is reported as `controller_failed`).
     pub fn control(&mut self, controller: &mut dyn Controller) {
-        match controller.step(self.time_s(), &self.x) {
-            Ok(u) => self.u = u,
+        let t = self.time_s();
+        self.measured = match &mut self.perturbed {
+            Some(plant) => {
+                plant.observe(t, &self.x);
+                plant.measure(&self.x)
+            }
+            None => self.x,
+        };
+        match controller.step(t, &self.measured) {
+            Ok(u) => {
+                self.u = u;
+                if let Some(plant) = &mut self.perturbed {
+                    plant.command(t, u);
+                }
+            }
             Err(e) => {
                 self.failure = Some(e.to_string());
                 return;
@@ -244,7 +286,18 @@ impl Simulation {
                 on_progress(self.progress());
             }
             let t = self.time_s();
-            let (next, _) = rk4_step(&self.model, &self.x, &self.u, self.config.plant_dt_s);
+            let dt = self.config.plant_dt_s;
+            let next = match &mut self.perturbed {
+                None => rk4_step(&self.model, &self.x, &self.u, dt).0,
+                Some(plant) => {
+                    plant.observe(t, &self.x);
+                    plant.step(t, &self.x, dt)
+                }
+            };
+            if let Some(what) = divergence(&next) {
+                self.diverged = Some(format!("the state diverged at t = {:.3} s: {what}", t + dt));
+                return;
+            }
             self.referee.observe(
                 t,
                 position_of(&self.x),
@@ -277,11 +330,15 @@ impl Simulation {
         );
         report.final_state = (self.time_s(), self.x);
         if interrupted {
-            report.end = "interrupted".to_owned();
+            "interrupted".clone_into(&mut report.end);
         }
         if self.failure.is_some() {
-            report.end = "controller_failed".to_owned();
+            "controller_failed".clone_into(&mut report.end);
             report.error.clone_from(&self.failure);
+        }
+        if self.diverged.is_some() {
+            "diverged".clone_into(&mut report.end);
+            report.error.clone_from(&self.diverged);
         }
         report
     }
@@ -326,6 +383,26 @@ pub fn run(
     }
     on_progress(sim.progress());
     sim.report(controller, interrupted)
+}
+
+/// What makes `x` no longer a state to fly on: a component that is not finite, or a speed or
+/// body rate far past anything a quadrotor reaches (the integration has blown up), named.
+fn divergence(x: &State<f64>) -> Option<String> {
+    let quantities = [
+        ("position", P, 3, 1e4, "m"),
+        ("velocity", V, 3, 1e3, "m/s"),
+        ("attitude", Q, 4, 2.0, ""),
+        ("body rate", W, 3, 1e3, "rad/s"),
+        ("rotor thrust", T, 4, 1e4, "N"),
+    ];
+    quantities
+        .into_iter()
+        .find_map(|(name, start, len, bound, unit)| {
+            let v = &x[start..start + len];
+            let size = v.iter().map(|c| c * c).sum::<f64>().sqrt();
+            (!size.is_finite() || size > bound)
+                .then(|| format!("{name} {v:?} {unit}").trim_end().to_owned())
+        })
 }
 
 /// Plant steps per control period.

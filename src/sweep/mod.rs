@@ -107,6 +107,9 @@ pub struct SweepRun {
     /// Every knob it flew, as a settings file holds them (`setup::knobs::Knobs`): `fly --config`
     /// reads them back from this file.
     pub settings: serde_json::Value,
+    /// The plant it flew (`setup::knobs::PlantKnobs`; `fly --plant` reads it back).
+    #[serde(default)]
+    pub plant: serde_json::Value,
     /// What it measured.
     pub report: RunReport,
 }
@@ -371,6 +374,7 @@ mod tests {
             setting: setting.to_owned(),
             command: String::new(),
             settings: serde_json::Value::Null,
+            plant: serde_json::Value::Null,
             report,
         };
         let runs = [
@@ -440,6 +444,7 @@ mod tests {
                 setting: "s".into(),
                 command: String::new(),
                 settings: serde_json::Value::Null,
+                plant: serde_json::Value::Null,
                 report: RunReport {
                     track: "t".into(),
                     finished: true,

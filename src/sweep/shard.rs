@@ -111,7 +111,11 @@ pub fn merge(parts: Vec<(String, SweepPlan, Vec<SweepRun>)>) -> Result<Vec<Sweep
         }
         for run in runs {
             let planned = plan.get(run.index).ok_or_else(|| {
-                format!("{name}: run {} is not in the plan's {} runs", run.index, plan.len())
+                format!(
+                    "{name}: run {} is not in the plan's {} runs",
+                    run.index,
+                    plan.len()
+                )
             })?;
             if planned.command != run.command || planned.setting != run.setting {
                 return Err(format!(
@@ -171,6 +175,7 @@ mod tests {
                 setting: plan.runs[i].setting.clone(),
                 command: plan.runs[i].command.clone(),
                 settings: serde_json::Value::Null,
+                plant: serde_json::Value::Null,
                 report: RunReport {
                     seed: i as u64,
                     ..RunReport::default()

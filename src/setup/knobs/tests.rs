@@ -1,4 +1,6 @@
+use super::file::flag_value;
 use super::*;
+use std::path::Path;
 
 fn every_default() -> Vec<RaceSettings> {
     let mut all = Vec::new();
@@ -69,7 +71,10 @@ fn the_flags_state_the_defaults_they_stand_for() {
             (Err(_), _) if stated.contains(' ') || stated.starts_with("--") => continue,
             _ => stated == as_flag,
         };
-        assert!(same, "--{key}: the help says {stated}, the default is {as_flag}");
+        assert!(
+            same,
+            "--{key}: the help says {stated}, the default is {as_flag}"
+        );
         checked += 1;
     }
     assert!(checked > 30, "{checked}");
@@ -77,7 +82,8 @@ fn the_flags_state_the_defaults_they_stand_for() {
 
 #[test]
 fn a_file_states_only_what_differs_and_the_command_line_wins() {
-    let text = "// tuned\n(\n    lambda: 2.0,\n    q_near: 3.0,\n    temporal_rule: same_step,\n)\n";
+    let text =
+        "// tuned\n(\n    lambda: 2.0,\n    q_near: 3.0,\n    temporal_rule: same_step,\n)\n";
     let file = Knobs::parse(text, Path::new("tuned.ron")).unwrap();
     assert_eq!(file.lambda, Some(2.0));
     assert_eq!(file.temporal_rule, Some(TemporalRule::SameStep));
@@ -89,7 +95,14 @@ fn a_file_states_only_what_differs_and_the_command_line_wins() {
     assert_eq!((merged.lambda, merged.q_near), (Some(4.0), Some(3.0)));
     assert_eq!(
         merged.args(),
-        ["--lambda", "4.0", "--q-near", "3.0", "--temporal-rule", "same-step"]
+        [
+            "--lambda",
+            "4.0",
+            "--q-near",
+            "3.0",
+            "--temporal-rule",
+            "same-step"
+        ]
     );
 }
 

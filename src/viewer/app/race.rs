@@ -137,7 +137,13 @@ impl RaceApp {
         } else {
             Device::Shared(&self.ctx)
         };
-        Ok(setup::mppi(&self.track, &self.quad, mppi, objective, device)?)
+        Ok(setup::mppi(
+            &self.track,
+            &self.quad,
+            mppi,
+            objective,
+            device,
+        )?)
     }
 
     /// The controller flying: the OCP when chosen, otherwise MPPI.

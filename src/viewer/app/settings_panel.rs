@@ -7,7 +7,7 @@ use std::path::Path;
 use eframe::egui;
 
 use super::RaceApp;
-use crate::setup::knobs::Knobs;
+use crate::setup::knobs::{KnobFile, Knobs};
 use crate::setup::shell_words;
 use crate::track::Track;
 use crate::viewer::ViewerError;

@@ -1,0 +1,143 @@
+//! `robustness`: every controller on a drone that differs from its model — each perturbation of
+//! the grid alone at each level, then the realistic plant — written as `robustness.md` / `.csv`,
+//! `robustness.png` and every run (`results.json`).
+
+use std::path::PathBuf;
+
+use clap::Args;
+
+use super::CliError;
+use super::args::{backend_flag, positive_usize};
+use super::batch::{batch_fly, batch_tracks, fly_all, for_track};
+use super::output::{print_result, write_output};
+use crate::mppi::BackendChoice;
+use crate::robustness::{self, RobustnessRun};
+
+#[derive(Args, Debug)]
+pub(super) struct RobustnessArgs {
+    /// Tracks to fly, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "circle,figure8,split_s")]
+    pub tracks: Vec<String>,
+    /// Seeds, comma-separated: each cell flies every track once per seed (the seed also draws
+    /// the gusts and the sensor noise).
+    #[arg(long, value_delimiter = ',', default_value = "1")]
+    pub seeds: Vec<u64>,
+    /// Laps of each run.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
+    pub laps: u32,
+    /// Only these perturbations, comma-separated (`mass`, `thrust`, `weak rotor`, `motor lag`,
+    /// `drag`, `gusts`, `torque`, `latency`, `command delay`, `noise`, `realistic`; the
+    /// unperturbed plant is always flown).
+    #[arg(long, value_delimiter = ',')]
+    pub only: Vec<String>,
+    /// Runs flown at once, each on its share of the cores [default: the cores].
+    #[arg(long, value_parser = positive_usize, allow_negative_numbers = true)]
+    pub jobs: Option<usize>,
+    /// Where MPPI runs (`auto`: a hardware GPU if there is one, otherwise the CPU).
+    #[arg(long, value_enum, default_value_t = BackendChoice::Auto)]
+    pub backend: BackendChoice,
+    /// Directory for the table, the CSV, the figure and `results.json` (created if missing).
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// Print the rows as one JSON object instead of the Markdown table.
+    #[arg(long)]
+    pub json: bool,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+    /// `fly` flags every run shares, after `--` (the OCP's without the flags only MPPI reads).
+    #[arg(last = true, value_name = "FLY FLAGS")]
+    pub fly: Vec<String>,
+}
+
+/// Flies the grid and writes its report.
+pub(super) fn robustness(args: &RobustnessArgs) -> Result<(), CliError> {
+    let tracks = batch_tracks(&args.tracks, &args.seeds)?;
+    let grid: Vec<_> = robustness::default_grid()
+        .into_iter()
+        .filter(|l| {
+            args.only.is_empty()
+                || l.perturbation == "none"
+                || args.only.iter().any(|o| o == l.perturbation)
+        })
+        .collect();
+    if let Some(unknown) = args
+        .only
+        .iter()
+        .find(|o| !grid.iter().any(|l| l.perturbation == o.as_str()))
+    {
+        return Err(CliError::BadInput(format!(
+            "--only: no perturbation '{unknown}'"
+        )));
+    }
+    let backend = backend_flag(args.backend);
+    let mut settled = None;
+    let mut cells = Vec::new();
+    let mut commands = Vec::new();
+    for level in &grid {
+        for (solver, objective) in robustness::CONTROLLERS {
+            for (entry, track) in args.tracks.iter().zip(&tracks) {
+                for seed in &args.seeds {
+                    let seed = seed.to_string();
+                    let laps = args.laps.to_string();
+                    let mut argv: Vec<String> = [
+                        "fly",
+                        "--track",
+                        entry,
+                        "--solver",
+                        solver,
+                        "--objective",
+                        objective,
+                        "--seed",
+                        &seed,
+                        "--laps",
+                        &laps,
+                    ]
+                    .map(str::to_owned)
+                    .into();
+                    if solver == "mppi" {
+                        argv.extend(["--backend".to_owned(), backend.clone()]);
+                    }
+                    argv.extend(level.flags.iter().cloned());
+                    let shared = if solver == "mppi" {
+                        args.fly.clone()
+                    } else {
+                        super::batch::without_flags(&args.fly, &super::fly::MPPI_ONLY)
+                    };
+                    argv.extend(for_track(&shared, &track.name));
+                    commands.push(batch_fly("robustness", argv, &mut settled)?);
+                    cells.push(level.clone());
+                }
+            }
+        }
+    }
+    std::fs::create_dir_all(&args.out)
+        .map_err(|e| CliError::BadInput(format!("--out {}: {e}", args.out.display())))?;
+    let cores = std::thread::available_parallelism().map_or(1, usize::from);
+    let flown = fly_all(&commands, args.quiet, args.jobs.unwrap_or(cores))?;
+    let runs: Vec<RobustnessRun> = flown
+        .runs
+        .into_iter()
+        .map(|run| RobustnessRun {
+            level: cells[run.index].clone(),
+            command: run.command,
+            report: run.report,
+        })
+        .collect();
+    let rows = robustness::summarise(&runs);
+    let table = robustness::markdown(&rows);
+    print_result(args.json, &serde_json::json!({ "rows": rows }), || {
+        table.clone()
+    })?;
+    write_output(&args.out, "robustness.md", table.as_bytes())?;
+    write_output(
+        &args.out,
+        "robustness.csv",
+        robustness::csv(&rows).as_bytes(),
+    )?;
+    let results = serde_json::to_vec(&runs).map_err(CliError::failed)?;
+    write_output(&args.out, "results.json", &results)?;
+    let png = robustness::figure(&rows).map_err(|e| CliError::failed(anyhow::anyhow!(e)))?;
+    write_output(&args.out, "robustness.png", &png)?;
+    flown.ended
+}
