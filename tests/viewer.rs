@@ -115,13 +115,23 @@ fn small(track: &Track) -> RaceSetup {
 /// The whole window headless on `track` with `setup`'s settings and reference, at M = 2048.
 fn window_with(
     track: Track,
+    setup: RaceSetup,
+) -> egui_kittest::Harness<'static, mppi_racing::viewer::app::RaceApp> {
+    window_sized(track, setup, [1280.0, 720.0])
+}
+
+/// [`window_with`] `size` points large (a tall one shows the whole panel: a widget scrolled out
+/// of sight takes no clicks).
+fn window_sized(
+    track: Track,
     mut setup: RaceSetup,
+    size: [f32; 2],
 ) -> egui_kittest::Harness<'static, mppi_racing::viewer::app::RaceApp> {
     use mppi_racing::viewer::app::{RaceApp, shared_device};
     let ctx = GpuContext::new().unwrap();
     setup.settings.mppi.samples = 2048;
     egui_kittest::Harness::builder()
-        .with_size([1280.0, 720.0])
+        .with_size(size)
         .wgpu_setup(shared_device(&ctx))
         .build_eframe(move |_| RaceApp::new(ctx, &track, setup).unwrap())
 }
@@ -661,4 +671,55 @@ fn settings_tuned_in_the_window_and_saved_fly_the_same_race_with_fly_config() {
         "{command}"
     );
     std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn the_disturbances_panel_perturbs_the_plant_and_a_push_moves_the_drone() {
+    use eframe::egui::accesskit::Role;
+    use egui_kittest::kittest::Queryable;
+    if !have_gpu() {
+        return;
+    }
+    let track = Track::resolve("circle").unwrap();
+    let setup = RaceSetup::shipped(&track);
+    let mut harness = window_sized(track, setup, [1280.0, 1900.0]);
+    harness.run_steps(3);
+    harness.get_by_label("Disturbances").click();
+    harness.run_steps(2);
+    harness
+        .get_by_role_and_label(Role::Slider, "mass ×")
+        .set_value_accesskit(1.2);
+    harness.run_steps(2);
+    harness
+        .get_by_role_and_label(Role::Slider, "latency (ms)")
+        .set_value_accesskit(20.0);
+    harness.run_steps(2);
+    let plant = harness.state().plant().clone();
+    assert!((plant.mass_scale - 1.2).abs() < 1e-9, "{plant:?}");
+    assert!((plant.latency_ms - 20.0).abs() < 1e-9, "{plant:?}");
+    // The controller is not told: its settings keep the model, the race's plant is perturbed.
+    assert!((harness.state().quad().mass_kg - 0.85).abs() < 1e-12);
+    assert_eq!(harness.state().settings().sim.plant, plant);
+    let speed = |h: &egui_kittest::Harness<'_, mppi_racing::viewer::app::RaceApp>| {
+        let x = h.state().drone_state();
+        glam::DVec3::new(x[3], x[4], x[5])
+    };
+    // Paused, so that only the push changes the velocity: by the slider's 3 m/s, sideways.
+    harness.get_by_label("Pause").click();
+    harness.run_steps(2);
+    let before = speed(&harness);
+    harness.get_by_label("Push").click();
+    harness.run_steps(2);
+    let kick = speed(&harness) - before;
+    assert!(
+        (kick.length() - 3.0).abs() < 1e-9,
+        "the push changed the velocity by {kick}"
+    );
+    assert!(kick.z.abs() < 1e-12);
+    harness.get_by_label("Play").click();
+    assert_still_flying(&mut harness, 5, "after the push");
+    // A reset keeps the plant the panel set.
+    harness.get_by_label("Reset").click();
+    harness.run_steps(2);
+    assert_eq!(harness.state().plant().mass_scale, plant.mass_scale);
 }

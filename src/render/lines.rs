@@ -37,6 +37,8 @@ const PREDICTED: [f32; 4] = [0.3, 1.0, 0.3, 1.0];
 const REFERENCE: [f32; 4] = [0.55, 0.62, 0.75, 0.6];
 /// The drone is drawn this many times its size, so it reads at track scale.
 const DRONE_SCALE: f64 = 2.0;
+/// The external force's arrow (wind and gusts): orange.
+const WIND: [f32; 4] = [1.0, 0.6, 0.1, 1.0];
 
 /// Line segments of a scene (pairs of vertices).
 #[derive(Clone, Debug, Default)]
@@ -75,6 +77,19 @@ impl SceneLines {
         for (i, pair) in points.windows(2).enumerate() {
             self.segment(pair[0], pair[1], color(i));
         }
+    }
+
+    /// An arrow from `from` to `to` with a head of two short strokes (the wind on the drone).
+    pub fn wind_arrow(&mut self, from: DVec3, to: DVec3) {
+        let along = to - from;
+        if along.length() < 1e-9 {
+            return;
+        }
+        self.segment(from, to, WIND);
+        let back = -0.25 * along;
+        let side = along.cross(DVec3::Z).normalize_or(DVec3::X) * 0.12 * along.length();
+        self.segment(to, to + back + side, WIND);
+        self.segment(to, to + back - side, WIND);
     }
 
     /// The floor grid (z = 0), 1 m spacing, over `lo..hi` in x and y.

@@ -126,6 +126,8 @@ pub struct Simulation {
     failure: Option<String>,
     /// The plant where it differs from the model (none for the model itself).
     perturbed: Option<Perturbed>,
+    /// The controllers' model, which the plant perturbs.
+    quad: QuadParams,
     /// The state the controller was given at the last control step (late or noisy on a
     /// perturbed plant).
     measured: State<f64>,
@@ -154,6 +156,7 @@ impl Simulation {
             model: quad.constants::<f64>(),
             referee: Referee::new(track.frames(), laps),
             perturbed: Perturbed::new(&config.plant, quad, &x, time_limit_s),
+            quad: quad.clone(),
             measured: x,
             diverged: None,
             x,
@@ -238,6 +241,41 @@ impl Simulation {
             || self.time_s() >= self.time_limit_s
             || self.failure.is_some()
             || self.diverged.is_some()
+    }
+
+    /// The plant flying (how it differs from the model).
+    #[must_use]
+    pub fn plant(&self) -> &Plant {
+        &self.config.plant
+    }
+
+    /// Flies `plant` from now on (the window's Disturbances panel): the produced thrusts start
+    /// at the commanded ones, the gusts are drawn anew from its seed.
+    ///
+    /// # Errors
+    /// A field out of range ([`Plant::validate`]), named; the old plant stays.
+    pub fn set_plant(&mut self, plant: Plant) -> Result<(), String> {
+        plant
+            .validate(self.config.plant_dt_s)
+            .map_err(|(field, message)| format!("{field}: {message}"))?;
+        self.perturbed = Perturbed::new(&plant, &self.quad, &self.x, self.time_limit_s);
+        self.config.plant = plant;
+        Ok(())
+    }
+
+    /// A push: the velocity changes by `dv` at once (an impulse of `m · dv`).
+    pub fn push(&mut self, dv: DVec3) {
+        for i in 0..3 {
+            self.x[V + i] += dv[i];
+        }
+    }
+
+    /// The external force on the drone now (wind and gusts), N.
+    #[must_use]
+    pub fn external_force(&self) -> DVec3 {
+        self.perturbed
+            .as_ref()
+            .map_or(DVec3::ZERO, |p| p.force(self.time_s()))
     }
 
     /// The state the controller was given at the last control step: the true state, or on a

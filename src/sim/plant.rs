@@ -247,7 +247,7 @@ impl Perturbed {
     }
 
     /// The external force at time `t`, N (wind and the gusts blowing).
-    fn force(&self, t: f64) -> DVec3 {
+    pub(super) fn force(&self, t: f64) -> DVec3 {
         let weight = self.mass_kg / self.plant.mass_scale * GRAVITY;
         let wind = DVec3::from(self.plant.wind_g) * weight;
         self.gusts

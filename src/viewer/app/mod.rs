@@ -10,6 +10,7 @@
 //! One file per thing a person sees: the race and its controllers ([`race`]), each section of
 //! the panel, the plots, the viewport and its camera, dragging gates, and the headless window.
 
+mod disturbances;
 mod drag;
 mod headless;
 mod lap_timer;
@@ -159,6 +160,10 @@ pub struct RaceApp {
     /// The reference file given on the command line, while the race follows it (a replan is
     /// not on disk), for Copy as command.
     reference_file: Option<std::path::PathBuf>,
+    /// The Push button's change of velocity, m/s.
+    push_m_s: f64,
+    /// Pushes so far (each turns the next one's direction).
+    pushes: u32,
 }
 
 impl RaceApp {
@@ -250,6 +255,8 @@ impl RaceApp {
             settings_saved: Knobs::from_settings(&settings),
             settings_message: None,
             reference_file,
+            push_m_s: 3.0,
+            pushes: 0,
             ctx,
         })
     }
@@ -270,6 +277,18 @@ impl RaceApp {
     #[must_use]
     pub fn race_time_s(&self) -> f64 {
         self.sim.time_s()
+    }
+
+    /// The drone's true state (the plant's, not what the controller measured).
+    #[must_use]
+    pub fn drone_state(&self) -> &crate::model::State<f64> {
+        self.sim.state()
+    }
+
+    /// The plant flying (the Disturbances panel's perturbations).
+    #[must_use]
+    pub fn plant(&self) -> &sim::Plant {
+        self.sim.plant()
     }
 
     /// Whether the race has ended (finished, crashed, timed out or its controller failed).

@@ -53,8 +53,12 @@ impl RaceApp {
     pub(super) fn plots_ui(&self, ui: &mut egui::Ui) {
         ui.columns(4, |columns| {
             let height = 150.0;
-            self.plots
-                .show(&mut columns[0], "speed", &["speed (m/s)"], height);
+            self.plots.show(
+                &mut columns[0],
+                "speed",
+                &["speed (m/s)", "measured speed (m/s)"],
+                height,
+            );
             self.plots.show(
                 &mut columns[1],
                 "thrust",

@@ -34,6 +34,12 @@ impl RaceApp {
             controller.diagnostics(),
         );
         self.plots.push("speed (m/s)", t, sim::speed(x));
+        let plant = self.sim.plant();
+        if plant.latency_ms > 0.0 || plant.noise_velocity_m_s > 0.0 || plant.noise_position_m > 0.0
+        {
+            self.plots
+                .push("measured speed (m/s)", t, sim::speed(self.sim.measured()));
+        }
         self.plots.push("total thrust (N)", t, sim::total_thrust(x));
         for (r, name) in ["T1", "T2", "T3", "T4"].into_iter().enumerate() {
             self.plots.push(name, t, x[T + r]);
@@ -48,6 +54,7 @@ impl RaceApp {
     /// The race's report so far, compared with the reference when the race has one.
     pub(super) fn race_report(&self) -> RunReport {
         let mut report = self.sim.report(self.active(), false);
+        report.seed = self.mppi.params().seed;
         if let Some(reference) = self
             .reference
             .as_deref()
@@ -96,6 +103,7 @@ impl RaceApp {
             quad: self.quad.clone(),
             sim: SimConfig {
                 control_period_s: self.sim.control_period_s(),
+                plant: self.sim.plant().clone(),
                 ..SimConfig::default()
             },
         }
@@ -230,15 +238,8 @@ impl RaceApp {
 
     /// Starts the race again with the current parameters.
     pub(super) fn reset(&mut self) -> Result<(), ViewerError> {
-        // A new race keeps the control period the panel set.
-        let settings = RaceSettings {
-            sim: SimConfig {
-                control_period_s: self.sim.control_period_s(),
-                ..SimConfig::default()
-            },
-            ..self.settings()
-        };
-        self.restart(&settings)
+        // A new race keeps the control period and the plant the panel set.
+        self.restart(&self.settings())
     }
 
     /// A new race from the start, flown as `settings` say (the window's Load settings…), on the

@@ -72,6 +72,8 @@ impl RaceApp {
         ui.separator();
         self.status(ui);
         ui.separator();
+        egui::CollapsingHeader::new("Disturbances").show(ui, |ui| self.disturbances_panel(ui));
+        ui.separator();
         egui::CollapsingHeader::new("Track editor")
             .open(std::mem::take(&mut self.open_editor).then_some(true))
             .show(ui, |ui| {

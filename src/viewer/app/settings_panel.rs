@@ -16,8 +16,9 @@ impl RaceApp {
     /// Save settings… / Load settings… on the file named in the field, and Copy as command.
     pub(super) fn settings_panel(&mut self, ui: &mut egui::Ui) {
         ui.horizontal(|ui| {
-            ui.label("settings");
-            ui.text_edit_singleline(&mut self.settings_path);
+            let label = ui.label("settings file");
+            ui.text_edit_singleline(&mut self.settings_path)
+                .labelled_by(label.id);
         });
         ui.horizontal(|ui| {
             let path = std::path::PathBuf::from(self.settings_path.trim());

@@ -98,7 +98,7 @@ impl RaceApp {
         } else {
             &self.frames
         };
-        let lines = scene_lines(
+        let mut lines = scene_lines(
             frames,
             &self.quad,
             self.sim.state(),
@@ -106,6 +106,13 @@ impl RaceApp {
             &self.trail,
             &self.reference_points,
         );
+        // The wind and gusts on the drone: an arrow of 1 m per 0.5 g of force.
+        let force = self.sim.external_force();
+        if force.length() > 1e-9 {
+            let at = crate::model::position_of(self.sim.state());
+            let weight = self.quad.mass_kg * crate::model::GRAVITY;
+            lines.wind_arrow(at, at + force / weight * 2.0);
+        }
         // The fan is MPPI's sampled trajectories; the OCP samples none.
         let fan = if self.ocp.is_some() {
             None
