@@ -327,8 +327,21 @@ pub fn figure(rows: &[RobustnessRow]) -> Result<Vec<u8>, String> {
         root.fill(&WHITE).map_err(err)?;
         let panels = root.split_evenly((kinds.len().max(1), 2));
         for (k, kind) in kinds.iter().enumerate() {
-            let of_kind: Vec<&RobustnessRow> =
-                rows.iter().filter(|r| r.perturbation == *kind).collect();
+            // The unperturbed plant is every perturbation's level 0.
+            let nominal = rows
+                .iter()
+                .filter(|r| r.perturbation == "none")
+                .map(|r| RobustnessRow {
+                    value: 0.0,
+                    ..r.clone()
+                });
+            let mut of_kind: Vec<RobustnessRow> = rows
+                .iter()
+                .filter(|r| r.perturbation == *kind)
+                .cloned()
+                .chain(nominal)
+                .collect();
+            of_kind.sort_by(|a, b| a.value.total_cmp(&b.value));
             let x_min = of_kind
                 .iter()
                 .map(|r| r.value)
