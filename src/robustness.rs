@@ -51,82 +51,100 @@ fn level(perturbation: &'static str, label: String, value: f64, flags: &[String]
 /// mass, −10 % thrust, 30 ms motor lag, drag ×1, 20 ms latency and small noise.
 #[must_use]
 pub fn default_grid() -> Vec<Level> {
-    let f = |name: &str, v: f64| vec![format!("--{name}"), format!("{v}")];
-    let mut grid = vec![level("none", "–".into(), 0.0, &[])];
-    for pct in [-30.0, -20.0, -10.0, 10.0, 20.0, 30.0] {
-        let scale = 1.0 + pct / 100.0;
-        grid.push(level(
+    let percent = |v: f64| format!("{v:+} %");
+    let ms = |v: f64| format!("{v} ms");
+    let times = |v: f64| format!("×{v}");
+    // (perturbation, its flag, its levels, the label of a level, the flag's value at a level)
+    let one_knob: [(
+        &'static str,
+        &str,
+        &[f64],
+        &dyn Fn(f64) -> String,
+        &dyn Fn(f64) -> String,
+    ); 10] = [
+        (
             "mass",
-            format!("{pct:+} %"),
-            pct,
-            &f("mass-scale", scale),
-        ));
-    }
-    for pct in [-30.0, -20.0, -10.0, 10.0, 20.0, 30.0] {
-        let scale = 1.0 + pct / 100.0;
-        grid.push(level(
+            "mass-scale",
+            &[-30.0, -20.0, -10.0, 10.0, 20.0, 30.0],
+            &percent,
+            &|v| format!("{}", 1.0 + v / 100.0),
+        ),
+        (
             "thrust",
-            format!("{pct:+} %"),
-            pct,
-            &f("thrust-scale", scale),
-        ));
-    }
-    for weak in [0.9, 0.8, 0.7] {
-        let flags = ["--rotor-scale".to_owned(), format!("1,1,{weak},1")];
-        let pct = (weak - 1.0) * 100.0;
-        grid.push(level("weak rotor", format!("{pct:+.0} %"), pct, &flags));
-    }
-    for ms in [10.0, 30.0, 50.0] {
-        grid.push(level(
+            "thrust-scale",
+            &[-30.0, -20.0, -10.0, 10.0, 20.0, 30.0],
+            &percent,
+            &|v| format!("{}", 1.0 + v / 100.0),
+        ),
+        (
+            "weak rotor",
+            "rotor-scale",
+            &[-10.0, -20.0, -30.0],
+            &percent,
+            &|v| format!("1,1,{},1", 1.0 + v / 100.0),
+        ),
+        (
             "motor lag",
-            format!("{ms} ms"),
-            ms,
-            &f("motor-lag-ms", ms),
-        ));
-    }
-    for scale in [1.0, 1.5, 2.0] {
-        grid.push(level(
-            "drag",
-            format!("×{scale}"),
-            scale,
-            &f("drag-scale", scale),
-        ));
-    }
-    for g in [0.2, 0.4, 0.6] {
-        grid.push(level("gusts", format!("{g} g"), g, &f("gust-g", g)));
-    }
-    for nm in [0.01, 0.02, 0.03] {
-        let flags = ["--torque-nm".to_owned(), format!("{nm},0,0")];
-        grid.push(level("torque", format!("{nm} N·m"), nm, &flags));
-    }
-    for ms in [10.0, 30.0, 50.0] {
-        grid.push(level(
-            "latency",
-            format!("{ms} ms"),
-            ms,
-            &f("latency-ms", ms),
-        ));
-    }
-    for ms in [20.0, 40.0] {
-        grid.push(level(
+            "motor-lag-ms",
+            &[10.0, 30.0, 50.0],
+            &ms,
+            &|v| format!("{v}"),
+        ),
+        ("drag", "drag-scale", &[1.0, 1.5, 2.0], &times, &|v| {
+            format!("{v}")
+        }),
+        (
+            "gusts",
+            "gust-g",
+            &[0.2, 0.4, 0.6],
+            &|v| format!("{v} g"),
+            &|v| format!("{v}"),
+        ),
+        (
+            "torque",
+            "torque-nm",
+            &[0.01, 0.02, 0.03],
+            &|v| format!("{v} N·m"),
+            &|v| format!("{v},0,0"),
+        ),
+        ("latency", "latency-ms", &[10.0, 30.0, 50.0], &ms, &|v| {
+            format!("{v}")
+        }),
+        (
             "command delay",
-            format!("{ms} ms"),
-            ms,
-            &f("command-delay-ms", ms),
-        ));
-    }
-    for k in [1.0, 2.0] {
-        let flags = [
-            f("noise-position-m", 0.02 * k),
-            f("noise-velocity-m-s", 0.05 * k),
-            f("noise-attitude-rad", 0.01 * k),
-            f("noise-body-rate-rad-s", 0.05 * k),
-        ]
-        .concat();
-        grid.push(level("noise", format!("×{k}"), k, &flags));
+            "command-delay-ms",
+            &[20.0, 40.0],
+            &ms,
+            &|v| format!("{v}"),
+        ),
+        ("noise", "", &[1.0, 2.0], &times, &|v| format!("{v}")),
+    ];
+    let mut grid = vec![level("none", "–".into(), 0.0, &[])];
+    for (perturbation, flag, levels, label, value) in one_knob {
+        for &v in levels {
+            let flags = if perturbation == "noise" {
+                noise(v)
+            } else {
+                vec![format!("--{flag}"), value(v)]
+            };
+            grid.push(level(perturbation, label(v), v, &flags));
+        }
     }
     grid.push(level("realistic", "combined".into(), 1.0, &realistic()));
     grid
+}
+
+/// The sensor noise at `k` times (0.02 m, 0.05 m/s, 0.01 rad, 0.05 rad/s).
+fn noise(k: f64) -> Vec<String> {
+    [
+        ("noise-position-m", 0.02),
+        ("noise-velocity-m-s", 0.05),
+        ("noise-attitude-rad", 0.01),
+        ("noise-body-rate-rad-s", 0.05),
+    ]
+    .iter()
+    .flat_map(|(flag, sigma)| [format!("--{flag}"), format!("{}", sigma * k)])
+    .collect()
 }
 
 /// The realistic plant's flags: +10 % mass, −10 % thrust, 30 ms motor lag, drag ×1, 20 ms
