@@ -51,88 +51,127 @@ fn level(perturbation: &'static str, label: String, value: f64, flags: &[String]
 /// mass, −10 % thrust, 30 ms motor lag, drag ×1, 20 ms latency and small noise.
 #[must_use]
 pub fn default_grid() -> Vec<Level> {
-    let percent = |v: f64| format!("{v:+} %");
-    let ms = |v: f64| format!("{v} ms");
-    let times = |v: f64| format!("×{v}");
-    // (perturbation, its flag, its levels, the label of a level, the flag's value at a level)
-    let one_knob: [(
-        &'static str,
-        &str,
-        &[f64],
-        &dyn Fn(f64) -> String,
-        &dyn Fn(f64) -> String,
-    ); 10] = [
-        (
-            "mass",
-            "mass-scale",
-            &[-30.0, -20.0, -10.0, 10.0, 20.0, 30.0],
-            &percent,
-            &|v| format!("{}", 1.0 + v / 100.0),
-        ),
-        (
-            "thrust",
-            "thrust-scale",
-            &[-30.0, -20.0, -10.0, 10.0, 20.0, 30.0],
-            &percent,
-            &|v| format!("{}", 1.0 + v / 100.0),
-        ),
-        (
-            "weak rotor",
-            "rotor-scale",
-            &[-10.0, -20.0, -30.0],
-            &percent,
-            &|v| format!("1,1,{},1", 1.0 + v / 100.0),
-        ),
-        (
-            "motor lag",
-            "motor-lag-ms",
-            &[10.0, 30.0, 50.0],
-            &ms,
-            &|v| format!("{v}"),
-        ),
-        ("drag", "drag-scale", &[1.0, 1.5, 2.0], &times, &|v| {
-            format!("{v}")
-        }),
-        (
-            "gusts",
-            "gust-g",
-            &[0.2, 0.4, 0.6],
-            &|v| format!("{v} g"),
-            &|v| format!("{v}"),
-        ),
-        (
-            "torque",
-            "torque-nm",
-            &[0.01, 0.02, 0.03],
-            &|v| format!("{v} N·m"),
-            &|v| format!("{v},0,0"),
-        ),
-        ("latency", "latency-ms", &[10.0, 30.0, 50.0], &ms, &|v| {
-            format!("{v}")
-        }),
-        (
-            "command delay",
-            "command-delay-ms",
-            &[20.0, 40.0],
-            &ms,
-            &|v| format!("{v}"),
-        ),
-        ("noise", "", &[1.0, 2.0], &times, &|v| format!("{v}")),
-    ];
     let mut grid = vec![level("none", "–".into(), 0.0, &[])];
-    for (perturbation, flag, levels, label, value) in one_knob {
-        for &v in levels {
-            let flags = if perturbation == "noise" {
-                noise(v)
-            } else {
-                vec![format!("--{flag}"), value(v)]
+    for knob in ONE_KNOB {
+        for &v in knob.levels {
+            let flags = match knob.flag {
+                Some(flag) => vec![format!("--{flag}"), (knob.value)(v)],
+                None => noise(v),
             };
-            grid.push(level(perturbation, label(v), v, &flags));
+            grid.push(level(knob.perturbation, (knob.label)(v), v, &flags));
         }
     }
     grid.push(level("realistic", "combined".into(), 1.0, &realistic()));
     grid
 }
+
+/// A perturbation that one plant flag sets (the noise sets four).
+struct OneKnob {
+    perturbation: &'static str,
+    /// Its flag (none: the four noise flags).
+    flag: Option<&'static str>,
+    levels: &'static [f64],
+    /// A level as the table labels it.
+    label: fn(f64) -> String,
+    /// A level as the flag's value.
+    value: fn(f64) -> String,
+}
+
+fn percent(v: f64) -> String {
+    format!("{v:+} %")
+}
+
+fn ms(v: f64) -> String {
+    format!("{v} ms")
+}
+
+fn times(v: f64) -> String {
+    format!("×{v}")
+}
+
+fn plain(v: f64) -> String {
+    format!("{v}")
+}
+
+fn scale(v: f64) -> String {
+    format!("{}", 1.0 + v / 100.0)
+}
+
+const PERCENTS: &[f64] = &[-30.0, -20.0, -10.0, 10.0, 20.0, 30.0];
+
+/// The one-knob perturbations of the grid, in its order.
+const ONE_KNOB: [OneKnob; 10] = [
+    OneKnob {
+        perturbation: "mass",
+        flag: Some("mass-scale"),
+        levels: PERCENTS,
+        label: percent,
+        value: scale,
+    },
+    OneKnob {
+        perturbation: "thrust",
+        flag: Some("thrust-scale"),
+        levels: PERCENTS,
+        label: percent,
+        value: scale,
+    },
+    OneKnob {
+        perturbation: "weak rotor",
+        flag: Some("rotor-scale"),
+        levels: &[-10.0, -20.0, -30.0],
+        label: percent,
+        value: |v| format!("1,1,{},1", 1.0 + v / 100.0),
+    },
+    OneKnob {
+        perturbation: "motor lag",
+        flag: Some("motor-lag-ms"),
+        levels: &[10.0, 30.0, 50.0],
+        label: ms,
+        value: plain,
+    },
+    OneKnob {
+        perturbation: "drag",
+        flag: Some("drag-scale"),
+        levels: &[1.0, 1.5, 2.0],
+        label: times,
+        value: plain,
+    },
+    OneKnob {
+        perturbation: "gusts",
+        flag: Some("gust-g"),
+        levels: &[0.2, 0.4, 0.6],
+        label: |v| format!("{v} g"),
+        value: plain,
+    },
+    OneKnob {
+        perturbation: "torque",
+        flag: Some("torque-nm"),
+        levels: &[0.01, 0.02, 0.03],
+        label: |v| format!("{v} N·m"),
+        value: |v| format!("{v},0,0"),
+    },
+    OneKnob {
+        perturbation: "latency",
+        flag: Some("latency-ms"),
+        levels: &[10.0, 30.0, 50.0],
+        label: ms,
+        value: plain,
+    },
+    OneKnob {
+        perturbation: "command delay",
+        flag: Some("command-delay-ms"),
+        levels: &[20.0, 40.0],
+        label: ms,
+        value: plain,
+    },
+    OneKnob {
+        perturbation: "noise",
+        flag: None,
+        levels: &[1.0, 2.0],
+        label: times,
+        value: plain,
+    },
+];
 
 /// The sensor noise at `k` times (0.02 m, 0.05 m/s, 0.01 rad, 0.05 rad/s).
 fn noise(k: f64) -> Vec<String> {
@@ -341,103 +380,120 @@ pub fn figure(rows: &[RobustnessRow]) -> Result<Vec<u8>, String> {
     let mut rgb = vec![255u8; (w * h * 3) as usize];
     {
         let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
-        let err = |e: DrawingAreaErrorKind<_>| format!("{e}");
-        root.fill(&WHITE).map_err(err)?;
+        root.fill(&WHITE).map_err(|e| e.to_string())?;
         let panels = root.split_evenly((kinds.len().max(1), 2));
         for (k, kind) in kinds.iter().enumerate() {
-            // The unperturbed plant is every perturbation's level 0.
-            let nominal = rows
-                .iter()
-                .filter(|r| r.perturbation == "none")
-                .map(|r| RobustnessRow {
-                    value: 0.0,
-                    ..r.clone()
-                });
-            let mut of_kind: Vec<RobustnessRow> = rows
-                .iter()
-                .filter(|r| r.perturbation == *kind)
-                .cloned()
-                .chain(nominal)
-                .collect();
-            of_kind.sort_by(|a, b| a.value.total_cmp(&b.value));
-            let x_min = of_kind
-                .iter()
-                .map(|r| r.value)
-                .fold(f64::INFINITY, f64::min);
-            let x_max = of_kind
-                .iter()
-                .map(|r| r.value)
-                .fold(f64::NEG_INFINITY, f64::max);
-            let span = (x_max - x_min).max(1e-9);
-            let x_range = (x_min - 0.05 * span)..(x_max + 0.05 * span);
-            let ratio_max = of_kind
-                .iter()
-                .filter_map(|r| r.time_ratio.map(|s| s.median))
-                .fold(1.2_f64, f64::max);
-            for (col, (caption, y_range)) in [
-                (format!("{kind}: finish rate"), 0.0..1.05),
-                (format!("{kind}: median time ratio"), 0.9..ratio_max * 1.05),
-            ]
-            .into_iter()
-            .enumerate()
-            {
-                let mut chart = ChartBuilder::on(&panels[2 * k + col])
-                    .caption(caption, ("sans-serif", 16))
-                    .margin(8)
-                    .x_label_area_size(24)
-                    .y_label_area_size(40)
-                    .build_cartesian_2d(x_range.clone(), y_range)
-                    .map_err(err)?;
-                chart
-                    .configure_mesh()
-                    .label_style(("sans-serif", 12))
-                    .draw()
-                    .map_err(err)?;
-                for (c, (solver, objective)) in CONTROLLERS.iter().enumerate() {
-                    let name = format!("{solver} {objective}");
-                    let colour = Palette99::pick(c).to_rgba();
-                    let points: Vec<(f64, f64)> = of_kind
-                        .iter()
-                        .filter(|r| r.controller == name)
-                        .filter_map(|r| {
-                            let y = if col == 0 {
-                                Some(r.finished as f64 / r.runs.max(1) as f64)
-                            } else {
-                                r.time_ratio.map(|s| s.median)
-                            };
-                            y.map(|y| (r.value, y))
-                        })
-                        .collect();
-                    chart
-                        .draw_series(LineSeries::new(points.clone(), colour.stroke_width(2)))
-                        .map_err(err)?
-                        .label(name)
-                        .legend(move |(x, y)| {
-                            PathElement::new([(x, y), (x + 16, y)], colour.stroke_width(2))
-                        });
-                    chart
-                        .draw_series(
-                            points
-                                .into_iter()
-                                .map(|p| Circle::new(p, 3, colour.filled())),
-                        )
-                        .map_err(err)?;
-                }
-                if k == 0 && col == 0 {
-                    chart
-                        .configure_series_labels()
-                        .label_font(("sans-serif", 12))
-                        .background_style(WHITE.mix(0.8))
-                        .border_style(BLACK)
-                        .position(SeriesLabelPosition::LowerLeft)
-                        .draw()
-                        .map_err(err)?;
-                }
+            let of_kind = rows_of(rows, kind);
+            for column in [Column::FinishRate, Column::TimeRatio] {
+                let panel = &panels[2 * k + column as usize];
+                draw_panel(panel, kind, &of_kind, column, k == 0)?;
             }
         }
-        root.present().map_err(err)?;
+        root.present().map_err(|e| e.to_string())?;
     }
     crate::paper::encode_png(&rgb, w, h)
+}
+
+/// What a panel of the figure plots against the level.
+#[derive(Clone, Copy, PartialEq)]
+enum Column {
+    FinishRate = 0,
+    TimeRatio = 1,
+}
+
+/// The rows of perturbation `kind`, with the unperturbed plant as its level 0, by level.
+fn rows_of(rows: &[RobustnessRow], kind: &str) -> Vec<RobustnessRow> {
+    let nominal = rows
+        .iter()
+        .filter(|r| r.perturbation == "none")
+        .map(|r| RobustnessRow {
+            value: 0.0,
+            ..r.clone()
+        });
+    let mut of_kind: Vec<RobustnessRow> = rows
+        .iter()
+        .filter(|r| r.perturbation == kind)
+        .cloned()
+        .chain(nominal)
+        .collect();
+    of_kind.sort_by(|a, b| a.value.total_cmp(&b.value));
+    of_kind
+}
+
+/// One panel: `column` of `rows` (one perturbation) against the level, a line per controller,
+/// with the legend when `legend`.
+fn draw_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    kind: &str,
+    rows: &[RobustnessRow],
+    column: Column,
+    legend: bool,
+) -> Result<(), String> {
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+    let (x_min, x_max) = rows
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), r| {
+            (lo.min(r.value), hi.max(r.value))
+        });
+    let span = (x_max - x_min).max(1e-9);
+    let ratio_max = rows
+        .iter()
+        .filter_map(|r| r.time_ratio.map(|s| s.median))
+        .fold(1.2_f64, f64::max);
+    let (caption, y_range) = match column {
+        Column::FinishRate => (format!("{kind}: finish rate"), 0.0..1.05),
+        Column::TimeRatio => (format!("{kind}: median time ratio"), 0.9..ratio_max * 1.05),
+    };
+    let mut chart = ChartBuilder::on(area)
+        .caption(caption, ("sans-serif", 16))
+        .margin(8)
+        .x_label_area_size(24)
+        .y_label_area_size(40)
+        .build_cartesian_2d((x_min - 0.05 * span)..(x_max + 0.05 * span), y_range)
+        .map_err(err)?;
+    chart
+        .configure_mesh()
+        .label_style(("sans-serif", 12))
+        .draw()
+        .map_err(err)?;
+    for (c, (solver, objective)) in CONTROLLERS.iter().enumerate() {
+        let name = format!("{solver} {objective}");
+        let colour = Palette99::pick(c).to_rgba();
+        let points: Vec<(f64, f64)> = rows
+            .iter()
+            .filter(|r| r.controller == name)
+            .filter_map(|r| {
+                let y = match column {
+                    Column::FinishRate => Some(r.finished as f64 / r.runs.max(1) as f64),
+                    Column::TimeRatio => r.time_ratio.map(|s| s.median),
+                };
+                y.map(|y| (r.value, y))
+            })
+            .collect();
+        chart
+            .draw_series(LineSeries::new(points.clone(), colour.stroke_width(2)))
+            .map_err(err)?
+            .label(name)
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 16, y)], colour.stroke_width(2)));
+        chart
+            .draw_series(
+                points
+                    .into_iter()
+                    .map(|p| Circle::new(p, 3, colour.filled())),
+            )
+            .map_err(err)?;
+    }
+    if legend && column == Column::FinishRate {
+        chart
+            .configure_series_labels()
+            .label_font(("sans-serif", 12))
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .position(SeriesLabelPosition::LowerLeft)
+            .draw()
+            .map_err(err)?;
+    }
+    Ok(())
 }
 
 #[cfg(test)]

@@ -110,7 +110,7 @@ proptest! {
     #[test]
     fn a_mutated_reference_loads_or_is_refused_with_its_line(edits in prop::collection::vec(edit(), 1..4)) {
         // The first rows: a whole file takes long to mutate meaningfully.
-        let head: String = include_str!("../tracks/circle_ref.csv").lines().take(12).map(|l| format!("{l}\n")).collect();
+        let head: String = include_str!("../tracks/circle_ref.csv").lines().take(12).flat_map(|l| [l, "\n"]).collect();
         let text = mutate(&head, &edits);
         if let Err(e) = Trajectory::from_csv(&text, Path::new("fuzz.csv")) {
             let message = e.to_string();
@@ -152,7 +152,7 @@ proptest! {
         ]),
         value in prop_oneof![
             Just("-1".to_owned()), Just("0".to_owned()), Just("NaN".to_owned()),
-            Just("1e400".to_owned()), Just("".to_owned()), Just("0.5".to_owned()),
+            Just("1e400".to_owned()), Just(String::new()), Just("0.5".to_owned()),
             Just("1,2".to_owned()), "[ -~]{0,8}",
         ],
     ) {

@@ -721,5 +721,5 @@ fn the_disturbances_panel_perturbs_the_plant_and_a_push_moves_the_drone() {
     // A reset keeps the plant the panel set.
     harness.get_by_label("Reset").click();
     harness.run_steps(2);
-    assert_eq!(harness.state().plant().mass_scale, plant.mass_scale);
+    assert_eq!(harness.state().plant(), &plant);
 }

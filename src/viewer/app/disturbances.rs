@@ -64,7 +64,7 @@ impl RaceApp {
         let x = self.sim.state();
         let v = DVec3::new(x[3], x[4], 0.0);
         let ahead = if v.length() > 0.1 {
-            v.normalize()
+            v.normalize_or(DVec3::X)
         } else {
             DVec3::X
         };
