@@ -608,7 +608,7 @@ fn settings_tuned_in_the_window_and_saved_fly_the_same_race_with_fly_config() {
     let mut harness = window("circle");
     harness.run_steps(2);
     choose_in_menu(&mut harness, "MPPI backend", "CPU (lanes + rayon)");
-    assert!(harness.query_by_label("unsaved settings").is_none());
+    assert!(harness.query_by_label_contains("unsaved").is_none());
     harness
         .get_by_role_and_label(Role::Slider, "λ")
         .set_value_accesskit(2.0);
@@ -617,13 +617,13 @@ fn settings_tuned_in_the_window_and_saved_fly_the_same_race_with_fly_config() {
         .get_by_role_and_label(Role::Slider, "Q_near")
         .set_value_accesskit(3.0);
     harness.run_steps(2);
-    assert!(harness.query_by_label("unsaved settings").is_some());
+    assert!(harness.query_by_label("Settings file · unsaved").is_some());
     let dir = std::env::temp_dir().join(format!("mppi-settings-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("tuned.ron");
     harness.state_mut().save_settings(&path).unwrap();
     harness.run_steps(1);
-    assert!(harness.query_by_label("unsaved settings").is_none());
+    assert!(harness.query_by_label_contains("unsaved").is_none());
     // The race flown from its start with the tuned settings, ten control steps a frame.
     harness.get_by_label("Reset").click();
     harness

@@ -1,5 +1,6 @@
 //! The panel's top: the race's line, Play / Step / Reset, the control period, the Record toggle,
-//! the settings file, then every section below in order, and what the flying controller reports.
+//! then every section below in order (the settings file and the disturbances among them), and
+//! what the flying controller reports.
 
 use std::sync::Arc;
 
@@ -62,7 +63,6 @@ impl RaceApp {
                     .hint_text("file.rrd, or empty: the Rerun viewer"),
             );
         });
-        self.settings_panel(ui);
         ui.separator();
         self.objective_panel(ui);
         ui.separator();
@@ -71,6 +71,15 @@ impl RaceApp {
         ui.checkbox(&mut self.follow, "camera follows the drone");
         ui.separator();
         self.status(ui);
+        ui.separator();
+        let title = if self.settings_unsaved() {
+            "Settings file · unsaved"
+        } else {
+            "Settings file"
+        };
+        egui::CollapsingHeader::new(title)
+            .id_salt("settings file")
+            .show(ui, |ui| self.settings_panel(ui));
         ui.separator();
         egui::CollapsingHeader::new("Disturbances").show(ui, |ui| self.disturbances_panel(ui));
         ui.separator();
