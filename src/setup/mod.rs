@@ -329,9 +329,12 @@ pub fn metadata_markdown(
     ];
     let table = rows.map(|(k, v)| format!("| {k} | {v} |\n")).join("");
     let file = knobs::KnobFile::to_ron(&knobs::Knobs::from_settings(settings));
+    let plant = knobs::KnobFile::to_ron(&knobs::PlantKnobs::from_plant(&settings.sim.plant));
     format!(
         "# {title}\n\n| parameter | value |\n|---|---|\n{table}\n## Settings\n\nEvery knob, as \
-         `fly --config FILE.ron` reads them (save this block as the file):\n\n```ron\n{file}```\n"
+         `fly --config FILE.ron` reads them (save this block as the file):\n\n```ron\n{file}```\n\
+         \n## Plant\n\nHow the simulated drone differed from the controllers' model, as `fly \
+         --plant FILE.ron` reads it:\n\n```ron\n{plant}```\n"
     )
 }
 

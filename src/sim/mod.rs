@@ -459,3 +459,64 @@ pub fn speed(x: &State<f64>) -> f64 {
 pub fn total_thrust(x: &State<f64>) -> f64 {
     x[T..T + 4].iter().sum()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::controller::{ControlError, Diagnostics};
+
+    /// A controller that holds every rotor's thrust where it is.
+    struct Hold(Diagnostics);
+
+    impl Controller for Hold {
+        fn step(&mut self, _: f64, _: &State<f64>) -> Result<Input<f64>, ControlError> {
+            Ok([0.0; 4])
+        }
+        fn diagnostics(&self) -> &Diagnostics {
+            &self.0
+        }
+        fn solver(&self) -> &'static str {
+            "hold"
+        }
+        fn objective(&self) -> &'static str {
+            "none"
+        }
+        fn backend(&self) -> &'static str {
+            "cpu"
+        }
+    }
+
+    #[test]
+    fn a_state_that_blows_up_ends_the_run_as_diverged_naming_it() {
+        let mut x = QuadParams::default().hover_state([0.0, 0.0, 2.0], 0.0);
+        assert_eq!(divergence(&x), None);
+        x[W + 1] = f64::NAN;
+        assert!(divergence(&x).unwrap().starts_with("body rate"));
+        x[W + 1] = 0.0;
+        x[V] = 5e3;
+        assert!(divergence(&x).unwrap().starts_with("velocity"));
+        // A torque no drone survives spins the body past any rate within the first steps.
+        let track = Track::resolve("circle").unwrap();
+        let config = SimConfig {
+            plant: Plant {
+                torque_nm: [1e3, 0.0, 0.0],
+                ..Plant::default()
+            },
+            ..SimConfig::default()
+        };
+        let quad = QuadParams::default();
+        let report = run(
+            &track,
+            1,
+            &quad,
+            &mut Hold(Diagnostics::default()),
+            &config,
+            &mut |_| {},
+            &mut |_| ControlFlow::Continue(()),
+        );
+        assert_eq!(report.end, "diverged");
+        let error = report.error.unwrap();
+        assert!(error.contains("body rate"), "{error}");
+        assert!(serde_json::to_string(&report.series).is_ok());
+    }
+}
