@@ -137,27 +137,16 @@ pub(super) fn refuse_ignored_flags(matches: &clap::ArgMatches) -> Result<(), Str
 impl FlyArgs {
     /// The knobs this race flies: the settings file's, under the flags given.
     pub fn knobs(&self) -> Result<Knobs, CliError> {
-        match &self.config {
-            Some(path) => Ok(Knobs::load(path)
-                .map_err(CliError::bad)?
-                .overlaid(&self.knobs)),
-            None => Ok(self.knobs.clone()),
-        }
+        Knobs::under(&self.knobs, self.config.as_deref()).map_err(CliError::bad)
     }
 
     /// The race settings these flags describe: the knobs, and the objective's and the solver's
     /// own defaults where one is left out (σ, the contour weight).
     pub fn settings(&self) -> Result<RaceSettings, CliError> {
-        let flag = |e: KnobError| {
-            CliError::BadInput(format!("--{}: {}", e.key.replace('_', "-"), e.message))
-        };
+        let flag = |e: KnobError| CliError::BadInput(e.as_flag());
         let mut settings = self.knobs()?.settings().map_err(flag)?;
-        let plant = match &self.plant {
-            Some(path) => PlantKnobs::load(path)
-                .map_err(CliError::bad)?
-                .overlaid(&self.plant_knobs),
-            None => self.plant_knobs.clone(),
-        };
+        let plant =
+            PlantKnobs::under(&self.plant_knobs, self.plant.as_deref()).map_err(CliError::bad)?;
         // The plant's gusts and noise are drawn from the race's seed.
         settings.sim.plant = plant.plant(settings.mppi.seed).map_err(flag)?;
         Ok(settings)

@@ -51,15 +51,10 @@ pub(super) struct GuiArgs {
 /// `gui`: the window, or with `--screenshot` fly, render offscreen, write the PNG, print a line.
 pub(super) fn gui(args: &GuiArgs) -> Result<(), CliError> {
     let track = Track::resolve(&args.track.track).map_err(CliError::bad)?;
-    let knobs = match &args.config {
-        Some(path) => Knobs::load(path)
-            .map_err(CliError::bad)?
-            .overlaid(&args.knobs),
-        None => args.knobs.clone(),
-    };
-    let settings = knobs
+    let settings = Knobs::under(&args.knobs, args.config.as_deref())
+        .map_err(CliError::bad)?
         .settings()
-        .map_err(|e| CliError::BadInput(format!("--{}: {}", e.key.replace('_', "-"), e.message)))?;
+        .map_err(|e| CliError::BadInput(e.as_flag()))?;
     let reference = setup::load_reference(
         args.reference.as_deref(),
         settings.objective,

@@ -22,6 +22,12 @@ pub struct KnobError {
 }
 
 impl KnobError {
+    /// The knob named as the flag that sets it: `--q-near: …`.
+    #[must_use]
+    pub fn as_flag(&self) -> String {
+        format!("--{}: {}", self.key.replace('_', "-"), self.message)
+    }
+
     /// `key`'s value is wrong as `message` says.
     pub(super) fn new(key: &str, message: impl Into<String>) -> Self {
         Self {
@@ -69,6 +75,21 @@ pub trait KnobFile: Args + Serialize + DeserializeOwned {
     /// # Errors
     /// The first knob whose value cannot fly.
     fn check(&self) -> Result<(), KnobError>;
+
+    /// The file at `path` (when one is given) under the flags `flags`: what a command flies from
+    /// `--config` or `--plant` and its command line.
+    ///
+    /// # Errors
+    /// As [`KnobFile::load`].
+    fn under(flags: &Self, path: Option<&Path>) -> Result<Self, SettingsError>
+    where
+        Self: Clone,
+    {
+        match path {
+            Some(path) => Ok(Self::load(path)?.overlaid(flags)),
+            None => Ok(flags.clone()),
+        }
+    }
 
     /// These knobs with every one that `over` sets in its place: a settings file (`self`)
     /// under the flags of a command line (`over`).

@@ -6,6 +6,7 @@ use eframe::egui;
 use glam::DVec3;
 
 use super::RaceApp;
+use crate::model::V;
 
 impl RaceApp {
     /// The plant's sliders and the Push button.
@@ -62,7 +63,7 @@ impl RaceApp {
     /// along x when hovering), the direction turning a quarter round with each push.
     pub fn push(&mut self) {
         let x = self.sim.state();
-        let v = DVec3::new(x[3], x[4], 0.0);
+        let v = DVec3::new(x[V], x[V + 1], 0.0);
         let ahead = if v.length() > 0.1 {
             v.normalize_or(DVec3::X)
         } else {
