@@ -37,9 +37,9 @@ struct Iteration {
     hold_steps: u32,
     objective_offset: u32,
     inv_lambda: f32,
-    dt: f32,
+    dt: f32, // the first prediction step, s
     blocks: u32, // which element of `params.blocks` to read: 0, at run time (see `load_offsets`)
-    _pad0: u32,
+    dt_growth: f32, // ratio of each prediction step to the one before (1: uniform steps)
     _pad1: u32,
     _pad2: u32,
     aux: vec4f, // the objective's auxiliary input: σ, min, max, -
@@ -242,7 +242,7 @@ fn rollout(@builtin(global_invocation_id) gid: vec3u) {
     if m >= it.samples {
         return;
     }
-    let h = it.dt;
+    var h = it.dt;
     let model = it.model;
     let horizon = it.horizon;
     load_offsets();
@@ -256,6 +256,7 @@ fn rollout(@builtin(global_invocation_id) gid: vec3u) {
     for (var k = 0u; k < horizon; k++) {
         let d = draw(sampling, m, k, clock.x);
         let step = rk4_step(model, x, d.rates, h);
+        h *= it.dt_growth;
         x = step.next;
         record_position(k + 1u, x.p);
         feasibility_step(&feasibility, x);
@@ -273,17 +274,19 @@ struct Replay {
     sample: u32,
     thrusts: vec4f,
     clock: vec2u,
+    h: f32, // this step's length, growing as the rollout's
 }
 
 fn replay_start(m: u32) -> Replay {
-    return Replay(m, it.x0_t, vec2u(0u));
+    return Replay(m, it.x0_t, vec2u(0u), it.dt);
 }
 
 // Step k of the replay: the rotor rates that acted (as rk4_step's `acted`) and the auxiliary
 // input.
-fn replay_step(r: ptr<function, Replay>, s: Sampling, model: Model, h: f32, k: u32) -> Draw {
+fn replay_step(r: ptr<function, Replay>, s: Sampling, model: Model, k: u32) -> Draw {
     let d = draw(s, (*r).sample, k, (*r).clock.x);
-    let sat = saturate_input(model, (*r).thrusts, d.rates, h);
+    let sat = saturate_input(model, (*r).thrusts, d.rates, (*r).h);
+    (*r).h *= it.dt_growth;
     (*r).thrusts = sat.reached;
     (*r).clock = next_noise_step((*r).clock, s.hold);
     return Draw(sat.rate, d.aux);
@@ -341,7 +344,6 @@ fn reduce_partial(@builtin(global_invocation_id) gid: vec3u) {
     load_offsets();
     let sampling = load_sampling();
     let model = it.model;
-    let h = it.dt;
     let count = min(REDUCE_CHUNK, samples - first);
     let lowest = scratch[0];
     let inv_lambda = it.inv_lambda;
@@ -365,7 +367,7 @@ fn reduce_partial(@builtin(global_invocation_id) gid: vec3u) {
         sum_sq += w * w;
         var replay = replay_start(first + j);
         for (var k = 0u; k < horizon; k++) {
-            let d = replay_step(&replay, sampling, model, h, k);
+            let d = replay_step(&replay, sampling, model, k);
             let at = base + 2u + 4u * k;
             scratch[at] += w * d.rates.x;
             scratch[at + 1u] += w * d.rates.y;
@@ -391,11 +393,10 @@ fn store_inputs(@builtin(global_invocation_id) gid: vec3u) {
     load_offsets();
     let sampling = load_sampling();
     let model = it.model;
-    let h = it.dt;
     let horizon = it.horizon;
     var replay = replay_start(m);
     for (var k = 0u; k < horizon; k++) {
-        inputs[m * horizon + k] = replay_step(&replay, sampling, model, h, k).rates;
+        inputs[m * horizon + k] = replay_step(&replay, sampling, model, k).rates;
     }
 }
 

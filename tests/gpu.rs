@@ -376,6 +376,41 @@ fn costs_and_update_agree_with_the_cpu_with_held_noise() {
 }
 
 #[test]
+fn costs_and_update_agree_with_the_cpu_on_steps_growing_with_the_speed() {
+    // At 7.9 m/s, 0.12 s per m/s stretches the 20 steps to 0.95 s (each 1.06 times the one
+    // before): the kernels grow their steps as the CPU does, and the warm start moves the plan
+    // between step grids.
+    let track = Track::resolve("split_s").unwrap();
+    assert_parity_tuned(
+        &track,
+        &benchmark_state(&track, &QuadParams::default()),
+        gate_objective,
+        |p| p.horizon_per_speed_s = 0.12,
+        4,
+        &QuadParams::default(),
+    );
+}
+
+#[test]
+fn costs_and_update_agree_with_the_cpu_with_annealed_noise() {
+    // Two iterations a step, the second sampling with half the σ: each backend draws the same
+    // samples around the same nominal in the first, and around its own (nearly the same) in
+    // the second.
+    let track = Track::resolve("circle").unwrap();
+    assert_parity_tuned(
+        &track,
+        &approaching(&track, 2, 1.5, 6.0),
+        gate_objective,
+        |p| {
+            p.iterations = 2;
+            p.sigma_decay = 0.5;
+        },
+        3,
+        &QuadParams::default(),
+    );
+}
+
+#[test]
 fn costs_and_update_agree_with_the_cpu_with_drag() {
     // The kernels are built with drag (`HAS_DRAG`) for a quadrotor that has it; at 6 m/s the body
     // -frame drag is a sizeable force.

@@ -57,8 +57,8 @@ impl CpuBackend {
             self.sample_aux(job, a, aux_nominal);
         }
         self.costs.resize(m, 0.0);
-        let dt = Lanes::splat(params.dt_s as f32);
-        let sigma = params.sigma.as_array();
+        let dts: Vec<Lanes> = job.grid.dts().into_iter().map(Lanes::splat).collect();
+        let sigma = job.sigma();
         let seed = params.seed_u32();
         let (iteration, hold) = (job.iteration, params.noise_hold_steps);
         let (model, objective, feasibility) = (&self.model, job.objective, job.feasibility);
@@ -92,7 +92,7 @@ impl CpuBackend {
                                 nominal[k][r],
                             )
                         });
-                        let (next, acted) = rk4_step(model, &lane_states[k], &u, dt);
+                        let (next, acted) = rk4_step(model, &lane_states[k], &u, dts[k]);
                         lane_states[k + 1] = next;
                         inputs[k] = acted;
                     }

@@ -17,7 +17,7 @@ mod params;
 pub use cpu::CpuBackend;
 pub use gpu::{GpuBackend, SampledPaths};
 pub use noise::normals;
-pub use params::{DT_RULE, MAX_DT_S, MppiParams, NoiseSigma, ParamError};
+pub use params::{DT_GROWTH_RULE, DT_RULE, MAX_DT_S, MppiParams, NoiseSigma, ParamError};
 
 use std::time::Instant;
 
@@ -28,7 +28,9 @@ use crate::gpu::{FanSource, GpuContext, GpuError};
 use crate::model::{
     Constants, INPUT_DIM, Input, QuadParams, STATE_DIM, State, V, position_of, rk4_step,
 };
-use crate::objective::{AuxInput, Feasibility, FeasibilityParams, Objective, Rollout, StepContext};
+use crate::objective::{
+    AuxInput, Feasibility, FeasibilityParams, Objective, Rollout, StepContext, StepGrid,
+};
 use crate::track::Track;
 
 /// Rotor signs of the roll, pitch and yaw noise directions (the torque map of paper eq. 2), so
@@ -53,6 +55,19 @@ pub struct Job<'a> {
     pub feasibility: &'a Feasibility,
     /// The objective's auxiliary input, sampled and averaged like the rotor inputs.
     pub aux: Option<AuxInput>,
+    /// Factor on σ for this iteration: `sigma_decay` to the power of the iteration's index
+    /// within its control step.
+    pub sigma_scale: f32,
+    /// The prediction steps of this control step.
+    pub grid: StepGrid,
+}
+
+impl Job<'_> {
+    /// This iteration's noise σ (collective, roll, pitch, yaw), annealed by its index.
+    #[must_use]
+    pub fn sigma(&self) -> [f32; 4] {
+        self.params.sigma.as_array().map(|s| s * self.sigma_scale)
+    }
 }
 
 /// Noise key of the auxiliary input: its normals come from the same hash with the iteration
@@ -229,6 +244,8 @@ pub struct Mppi {
     nominal: Vec<Input<f32>>,
     /// Nominal auxiliary input, `K` values (zero when the objective has none).
     aux_nominal: Vec<f32>,
+    /// The prediction steps of the last control step.
+    grid: StepGrid,
     /// Leading steps of the nominal that a plan set (an iteration, or [`Mppi::set_nominal`]); the
     /// warm start fills the others from the objective's feed-forward.
     planned: usize,
@@ -285,6 +302,7 @@ impl Mppi {
             nominal: vec![[0.0; INPUT_DIM]; params.horizon],
             aux_nominal: vec![0.0; params.horizon],
             planned: 0,
+            grid: params.grid(0.0),
             iteration: 0,
             last_time_s: None,
             last_x0: [0.0; STATE_DIM],
@@ -408,8 +426,10 @@ impl Mppi {
     }
 
     /// One backend iteration; a GPU that fails with `fall_back` set is replaced by the CPU.
-    fn iterate(&mut self, x0: &State<f32>) -> Result<Stats, GpuError> {
+    fn iterate(&mut self, x0: &State<f32>, index: usize) -> Result<Stats, GpuError> {
         let job = Job {
+            sigma_scale: self.params.sigma_decay.powf(index as f64) as f32,
+            grid: self.grid,
             x0,
             iteration: self.iteration,
             params: &self.params,
@@ -433,13 +453,28 @@ impl Mppi {
         }
     }
 
-    /// Shifts the nominal from the step at `last_s` to the one at `time_s`, interpolating between
-    /// steps; the steps past the end of the old plan take the objective's feed-forward, or zero
-    /// (hold the thrusts).
-    fn warm_start(&mut self, last_s: f64, time_s: f64) {
+    /// Shifts the nominal from the plan made at `last_s` on the steps `before` to the steps
+    /// `grid` at `time_s`, interpolating between steps; the steps past the end of the old plan
+    /// take the objective's feed-forward, or zero (hold the thrusts).
+    fn warm_start(&mut self, last_s: f64, time_s: f64, before: StepGrid, grid: StepGrid) {
+        let k_len = grid.horizon;
+        let elapsed = (time_s - last_s).max(0.0);
         // Clamped: past the horizon every input comes from the feed-forward anyway.
-        let dt = self.params.dt_s;
-        let shift = ((time_s - last_s) / dt).clamp(0.0, self.params.horizon as f64);
+        let shift = (elapsed / grid.dt_s).clamp(0.0, k_len as f64);
+        // Where new step k starts in the old plan, in (fractional) old steps: a constant shift
+        // for uniform steps; for growing ones, the old step holding the same instant.
+        let position = |k: usize| {
+            let (whole, frac) = if grid.is_uniform() && before.is_uniform() {
+                (k + shift.floor() as usize, shift - shift.floor())
+            } else {
+                // The old step holding that instant, and how far into it (in time).
+                let t = grid.start_s(k) + elapsed;
+                let i = (before.at(t).floor().max(0.0) as usize).min(k_len + k);
+                let frac = ((t - before.start_s(i)) / before.dt(i)).clamp(0.0, 1.0);
+                (i, frac)
+            };
+            (whole, frac as f32)
+        };
         let old = self.nominal.clone();
         let planned = self.planned;
         let objective = &*self.objective;
@@ -447,21 +482,21 @@ impl Mppi {
             if i < planned {
                 return old[i];
             }
-            let t0 = last_s + i as f64 * dt;
+            let t0 = last_s + before.start_s(i);
             objective
-                .feedforward(t0, t0 + dt)
+                .feedforward(t0, t0 + before.dt(i))
                 .unwrap_or([0.0; INPUT_DIM])
         };
-        let whole = shift.floor() as usize;
-        let frac = (shift - shift.floor()) as f32;
         for (k, u) in self.nominal.iter_mut().enumerate() {
-            let (a, b) = (at(k + whole), at(k + whole + 1));
+            let (whole, frac) = position(k);
+            let (a, b) = (at(whole), at(whole + 1));
             *u = std::array::from_fn(|i| a[i] + (b[i] - a[i]) * frac);
         }
         let old = self.aux_nominal.clone();
         let at = |i: usize| old.get(i).copied().unwrap_or(0.0);
         for (k, v) in self.aux_nominal.iter_mut().enumerate() {
-            let (a, b) = (at(k + whole), at(k + whole + 1));
+            let (whole, frac) = position(k);
+            let (a, b) = (at(whole), at(whole + 1));
             *v = a + (b - a) * frac;
         }
     }
@@ -472,10 +507,9 @@ impl Mppi {
         x0: &State<f32>,
         inputs: &[Input<f32>],
     ) -> (Vec<State<f32>>, Vec<Input<f32>>) {
-        let dt = self.params.dt_s as f32;
         let mut states = vec![*x0];
         let mut acted_inputs = Vec::with_capacity(inputs.len());
-        for u in inputs {
+        for (u, dt) in inputs.iter().zip(self.grid.dts()) {
             let (next, acted) = rk4_step(&self.scalar_model, states.last().unwrap_or(x0), u, dt);
             states.push(next);
             acted_inputs.push(acted);
@@ -487,32 +521,38 @@ impl Mppi {
 impl Controller for Mppi {
     fn step(&mut self, time_s: f64, state: &State<f64>) -> Result<Input<f64>, ControlError> {
         let started = Instant::now();
+        let speed = DVec3::new(state[V], state[V + 1], state[V + 2]).length();
+        let before = self.grid;
+        self.grid = self.params.grid(speed);
         let ctx = StepContext {
             time_s,
             state,
-            dt_s: self.params.dt_s,
-            horizon: self.params.horizon,
+            grid: self.grid,
         };
         // The objective first, so that its feed-forward for the warm start's new steps knows
         // where the drone is now.
         self.objective.begin_step(&ctx);
-        self.warm_start(self.last_time_s.unwrap_or(time_s), time_s);
+        self.warm_start(
+            self.last_time_s.unwrap_or(time_s),
+            time_s,
+            before,
+            self.grid,
+        );
         self.last_time_s = Some(time_s);
         let here = position_of(state);
         // As far as any rollout can fly: current speed plus full acceleration over the horizon.
-        let horizon_s = self.params.dt_s * self.params.horizon as f64;
-        let speed = DVec3::new(state[V], state[V + 1], state[V + 2]).length();
+        let horizon_s = self.grid.length_s();
         let reach = speed * horizon_s + 0.5 * self.max_accel_m_s2 * horizon_s * horizon_s;
         self.feasibility.prepare(here, reach);
 
         let x0 = state.map(|v| v as f32);
         // Each further iteration samples around the previous one's result (fresh noise: the
         // iteration counter keys it), refining the same step's plan.
-        let mut stats = self.iterate(&x0)?;
+        let mut stats = self.iterate(&x0, 0)?;
         self.planned = self.params.horizon;
-        for _ in 1..self.params.iterations {
+        for index in 1..self.params.iterations {
             self.iteration = self.iteration.wrapping_add(1);
-            stats = self.iterate(&x0)?;
+            stats = self.iterate(&x0, index)?;
         }
 
         let (states, inputs) = self.rollout(&x0, &self.nominal);

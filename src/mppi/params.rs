@@ -3,6 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::model::LANES;
+use crate::objective::StepGrid;
 
 /// Standard deviations of the sampling noise, N/s, in the collective / roll / pitch / yaw basis.
 ///
@@ -55,6 +56,10 @@ pub const MAX_DT_S: f64 = 0.1;
 /// What [`MAX_DT_S`] asks of Δt, in words.
 pub const DT_RULE: &str = "must be a positive number of seconds, at most 0.1 (one RK4 step must resolve the attitude dynamics)";
 
+/// What [`MppiParams::dt_growth`] must be, in words.
+pub const DT_GROWTH_RULE: &str =
+    "must be a number in 1..=1.5 (the ratio of each prediction step to the one before)";
+
 /// Parameters of the sampling optimiser.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -76,6 +81,20 @@ pub struct MppiParams {
     /// Iterations per control step, each sampling around the previous one's result from the
     /// same measured state (1: the paper's single update per step).
     pub iterations: usize,
+    /// Ratio of each prediction step to the one before (1: the paper's uniform steps). Above 1
+    /// the steps grow geometrically from `Δt`, so the same `K` sampled inputs see further ahead
+    /// while the first steps, which act, stay fine.
+    pub dt_growth: f64,
+    /// Factor on σ from each iteration of a control step to the next (1: the same noise every
+    /// iteration): below 1 the later iterations refine around the earlier ones' result, as the
+    /// annealed iterations of DIAL-MPC do.
+    pub sigma_decay: f64,
+    /// Seconds of horizon per m/s of the drone's speed (0: off): above `K · Δt` the steps
+    /// grow geometrically so that the plan reaches as far ahead as braking from that speed
+    /// takes, while K, and so the sampled dimensions, stay the same. Overrides `dt_growth`.
+    pub horizon_per_speed_s: f64,
+    /// Longest horizon [`MppiParams::horizon_per_speed_s`] may stretch to, s.
+    pub horizon_max_s: f64,
 }
 
 impl Default for MppiParams {
@@ -89,6 +108,10 @@ impl Default for MppiParams {
             seed: 1,
             noise_hold_steps: 1,
             iterations: 2,
+            dt_growth: 1.0,
+            sigma_decay: 1.0,
+            horizon_per_speed_s: 0.0,
+            horizon_max_s: 1.1,
         }
     }
 }
@@ -141,6 +164,45 @@ impl MppiParams {
         if !(self.dt_s.is_finite() && self.dt_s > 0.0 && self.dt_s <= MAX_DT_S) {
             return err("dt", self.dt_s.to_string(), DT_RULE);
         }
+        if !(self.dt_growth.is_finite() && (1.0..=1.5).contains(&self.dt_growth)) {
+            return err("dt_growth", self.dt_growth.to_string(), DT_GROWTH_RULE);
+        }
+        let longest = |grid: StepGrid| grid.dt(self.horizon - 1) > MAX_DT_S * (1.0 + 1e-9);
+        if longest(self.grid(0.0)) {
+            return err(
+                "dt_growth",
+                self.dt_growth.to_string(),
+                "grows the last step beyond 0.1 s (one RK4 step must resolve the attitude dynamics): lower it, Δt or K",
+            );
+        }
+        if !(self.horizon_per_speed_s.is_finite() && self.horizon_per_speed_s >= 0.0) {
+            return err(
+                "horizon_per_speed",
+                self.horizon_per_speed_s.to_string(),
+                "must be a number ≥ 0 (seconds of horizon per m/s)",
+            );
+        }
+        if !(self.horizon_max_s.is_finite() && self.horizon_max_s > 0.0) {
+            return err(
+                "horizon_max",
+                self.horizon_max_s.to_string(),
+                "must be a positive number of seconds",
+            );
+        }
+        if self.horizon_per_speed_s > 0.0 && longest(self.grid(f64::MAX)) {
+            return err(
+                "horizon_max",
+                self.horizon_max_s.to_string(),
+                "stretches the last step beyond 0.1 s (one RK4 step must resolve the attitude dynamics): lower it, or raise K",
+            );
+        }
+        if !(self.sigma_decay > 0.0 && self.sigma_decay <= 1.0) {
+            return err(
+                "sigma_decay",
+                self.sigma_decay.to_string(),
+                "must be a number in (0, 1]",
+            );
+        }
         if !(self.lambda.is_finite() && self.lambda > 0.0) {
             return err(
                 "lambda",
@@ -161,6 +223,56 @@ impl MppiParams {
             );
         }
         Ok(())
+    }
+
+    /// The prediction steps of a control step at which the drone flies at `speed_m_s`: with
+    /// [`MppiParams::horizon_per_speed_s`] set, steps growing so that the horizon lasts that
+    /// long per m/s of speed (between `K · Δt` and [`MppiParams::horizon_max_s`]); otherwise
+    /// steps growing by [`MppiParams::dt_growth`].
+    #[must_use]
+    pub fn grid(&self, speed_m_s: f64) -> StepGrid {
+        let fixed = StepGrid {
+            dt_s: self.dt_s,
+            growth: self.dt_growth,
+            horizon: self.horizon,
+        };
+        if self.horizon_per_speed_s <= 0.0 {
+            return fixed;
+        }
+        let uniform = self.dt_s * self.horizon as f64;
+        let want = (self.horizon_per_speed_s * speed_m_s).min(self.horizon_max_s);
+        if want <= uniform || self.horizon < 2 {
+            return StepGrid {
+                growth: 1.0,
+                ..fixed
+            };
+        }
+        // The horizon's length grows monotonically with the ratio: bisection, 40 halvings of
+        // [1, 1.5] (far below any f32 step's resolution).
+        let (mut lo, mut hi) = (1.0f64, 1.5f64);
+        for _ in 0..40 {
+            let mid = 0.5 * (lo + hi);
+            let grid = StepGrid {
+                growth: mid,
+                ..fixed
+            };
+            if grid.length_s() > want {
+                hi = mid;
+            } else {
+                lo = mid;
+            }
+        }
+        StepGrid {
+            growth: lo,
+            ..fixed
+        }
+    }
+
+    /// Whether the prediction steps may grow (a fixed growth, or a horizon stretched with the
+    /// speed): the objectives that integrate over uniform steps (contouring) refuse them.
+    #[must_use]
+    pub fn grows(&self) -> bool {
+        !self.grid(0.0).is_uniform() || self.horizon_per_speed_s > 0.0
     }
 
     /// Samples rounded up to whole lane blocks (the extra samples are rolled out but unweighted).

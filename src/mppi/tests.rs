@@ -121,7 +121,8 @@ fn warm_start_shifts_by_the_elapsed_time() {
     let mut mppi = controller(1);
     mppi.nominal = (0..mppi.params.horizon).map(|k| [k as f32; 4]).collect();
     mppi.planned = mppi.params.horizon;
-    mppi.warm_start(2.0, 2.0 + 1.5 * mppi.params.dt_s);
+    let grid = mppi.params.grid(0.0);
+    mppi.warm_start(2.0, 2.0 + 1.5 * mppi.params.dt_s, grid, grid);
     assert!((mppi.nominal[0][0] - 1.5).abs() < 1e-5);
     assert!((mppi.nominal[3][2] - 4.5).abs() < 1e-5);
     let k = mppi.params.horizon;
@@ -187,6 +188,42 @@ fn steps_without_a_plan_start_from_the_objectives_feed_forward() {
 }
 
 #[test]
+fn growing_steps_reach_further_and_the_warm_start_follows_them_in_time() {
+    let params = MppiParams {
+        horizon_per_speed_s: 0.045,
+        ..MppiParams::default()
+    };
+    let uniform = params.grid(0.0);
+    assert!(uniform.is_uniform());
+    assert!((uniform.length_s() - 0.6).abs() < 1e-12);
+    // At 20 m/s the horizon stretches to 0.9 s on the same 20 steps; at 40 m/s to the cap.
+    let fast = params.grid(20.0);
+    assert!(fast.growth > 1.0 && (fast.length_s() - 0.9).abs() < 1e-9);
+    assert!((params.grid(40.0).length_s() - params.horizon_max_s).abs() < 1e-9);
+    let dts = fast.dts();
+    assert!((f64::from(dts[0]) - 0.03).abs() < 1e-9);
+    let summed: f64 = dts.iter().map(|&d| f64::from(d)).sum();
+    assert!((summed - 0.9).abs() < 1e-5, "{summed}");
+    for k in [0, 7, 20] {
+        assert!((fast.at(fast.start_s(k)) - k as f64).abs() < 1e-9);
+    }
+    // A plan on the fast steps whose inputs are their start times, shifted by 0.02 s onto
+    // uniform steps: each new step takes the old plan's input at the same instant.
+    let mut mppi = controller(1);
+    mppi.nominal = (0..20).map(|k| [fast.start_s(k) as f32; 4]).collect();
+    mppi.planned = 20;
+    mppi.warm_start(1.0, 1.02, fast, uniform);
+    for k in 0..15 {
+        let want = uniform.start_s(k) + 0.02;
+        assert!(
+            (f64::from(mppi.nominal[k][0]) - want).abs() < 1e-5,
+            "step {k}: {:?} against {want}",
+            mppi.nominal[k]
+        );
+    }
+}
+
+#[test]
 fn rejects_invalid_parameters() {
     let quad = QuadParams::default();
     let feas = || Feasibility::new(FeasibilityParams::default(), &quad, Vec::new());
@@ -213,6 +250,20 @@ fn rejects_invalid_parameters() {
         },
         MppiParams {
             iterations: 65,
+            ..MppiParams::default()
+        },
+        // The last of 20 steps growing by 1.1 lasts 0.18 s: one RK4 step no longer resolves it.
+        MppiParams {
+            dt_growth: 1.1,
+            ..MppiParams::default()
+        },
+        MppiParams {
+            horizon_per_speed_s: 0.05,
+            horizon_max_s: 2.0,
+            ..MppiParams::default()
+        },
+        MppiParams {
+            sigma_decay: 0.0,
             ..MppiParams::default()
         },
     ] {

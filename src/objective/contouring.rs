@@ -212,8 +212,8 @@ impl Objective for Contouring {
         );
         self.located = true;
         self.reference_lead_s = self.path.time_at_arc_length(self.theta0) - ctx.time_s;
-        self.dt = ctx.dt_s;
-        self.horizon = ctx.horizon;
+        self.dt = ctx.grid.dt_s;
+        self.horizon = ctx.grid.horizon;
     }
 
     fn cost(&self, rollout: &Rollout<'_>) -> f64 {
@@ -281,6 +281,7 @@ impl Objective for Contouring {
 mod tests {
     use super::*;
     use crate::model::{QuadParams, State};
+    use crate::objective::StepGrid;
     use crate::reference::Sample;
 
     /// A straight 20 m path along +x at 10 m/s.
@@ -323,8 +324,7 @@ mod tests {
         o.begin_step(&StepContext {
             time_s: 0.0,
             state: &x,
-            dt_s: 0.03,
-            horizon: 10,
+            grid: StepGrid::uniform(0.03, 10),
         });
         assert!((o.speed0 - 5.0).abs() < 1e-9);
         // Flying the path while progress keeps up: cheaper accelerating than holding back.
@@ -353,8 +353,7 @@ mod tests {
         o.begin_step(&StepContext {
             time_s: 0.1,
             state: &x,
-            dt_s: 0.03,
-            horizon: 10,
+            grid: StepGrid::uniform(0.03, 10),
         });
         let case = |l: usize| (0.1 * l as f32, 2.0 + 2.0 * l as f32, 4.0 * l as f32 - 14.0);
         let rollout = |l: usize| {
@@ -404,8 +403,7 @@ mod tests {
         o.begin_step(&StepContext {
             time_s: t,
             state: &reference.state_at(t),
-            dt_s: 0.03,
-            horizon: 20,
+            grid: StepGrid::uniform(0.03, 20),
         });
         let expected = o.path.arc_length_at_time(t);
         assert!(
@@ -425,8 +423,7 @@ mod tests {
         o.begin_step(&StepContext {
             time_s: t,
             state: &reference.state_at(t - behind),
-            dt_s: 0.03,
-            horizon: 20,
+            grid: StepGrid::uniform(0.03, 20),
         });
         assert!(
             (o.reference_lead_s + behind).abs() < 0.01,

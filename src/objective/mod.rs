@@ -131,10 +131,83 @@ pub struct StepContext<'a> {
     pub time_s: f64,
     /// The measured state the rollouts start from.
     pub state: &'a State<f64>,
-    /// Prediction step, s.
+    /// The prediction steps.
+    pub grid: StepGrid,
+}
+
+/// The prediction steps of one control step: `K` steps from `Δt`, each `growth` times the one
+/// before (1: the paper's uniform steps).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StepGrid {
+    /// The first step, s.
     pub dt_s: f64,
-    /// Prediction steps.
+    /// Ratio of each step to the one before.
+    pub growth: f64,
+    /// Steps `K`.
     pub horizon: usize,
+}
+
+impl StepGrid {
+    /// `horizon` steps of `dt_s` each.
+    #[must_use]
+    pub fn uniform(dt_s: f64, horizon: usize) -> Self {
+        Self {
+            dt_s,
+            growth: 1.0,
+            horizon,
+        }
+    }
+
+    /// Every step's length in `f32`, each the one before times the growth, as the WGSL
+    /// rollout computes them (so both backends step alike).
+    #[must_use]
+    pub fn dts(&self) -> Vec<f32> {
+        let growth = self.growth as f32;
+        std::iter::successors(Some(self.dt_s as f32), |dt| Some(dt * growth))
+            .take(self.horizon)
+            .collect()
+    }
+
+    /// Whether every step is `Δt` long. Exactly: uniform steps take the paper's arithmetic,
+    /// so that a race without growing steps flies bit for bit as before they existed.
+    #[must_use]
+    #[allow(clippy::float_cmp)]
+    pub fn is_uniform(&self) -> bool {
+        self.growth == 1.0
+    }
+
+    /// Time from the plan's start to the start of step `k`, s (`k = K`: the horizon's length).
+    #[must_use]
+    pub fn start_s(&self, k: usize) -> f64 {
+        if self.is_uniform() {
+            self.dt_s * k as f64
+        } else {
+            self.dt_s * (self.growth.powf(k as f64) - 1.0) / (self.growth - 1.0)
+        }
+    }
+
+    /// Length of step `k`, s.
+    #[must_use]
+    pub fn dt(&self, k: usize) -> f64 {
+        self.start_s(k + 1) - self.start_s(k)
+    }
+
+    /// The horizon's length, s.
+    #[must_use]
+    pub fn length_s(&self) -> f64 {
+        self.start_s(self.horizon)
+    }
+
+    /// Where time `t_s` from the plan's start falls, in (fractional) steps: the inverse of
+    /// [`StepGrid::start_s`].
+    #[must_use]
+    pub fn at(&self, t_s: f64) -> f64 {
+        if self.is_uniform() {
+            t_s / self.dt_s
+        } else {
+            (1.0 + t_s * (self.growth - 1.0) / self.dt_s).ln() / self.growth.ln()
+        }
+    }
 }
 
 /// One predicted trajectory: `states[0..=K]` (the first is the measured state) and the

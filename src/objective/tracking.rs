@@ -146,8 +146,8 @@ impl Objective for Tracking {
 
     fn begin_step(&mut self, ctx: &StepContext<'_>) {
         self.at_steps.clear();
-        for k in 0..=ctx.horizon {
-            let x = self.reference.state_at(ctx.time_s + k as f64 * ctx.dt_s);
+        for k in 0..=ctx.grid.horizon {
+            let x = self.reference.state_at(ctx.time_s + ctx.grid.start_s(k));
             self.at_steps.push(std::array::from_fn(|i| x[i] as f32));
         }
     }

@@ -25,7 +25,7 @@ use crate::model::{INPUT_DIM, Input, Q, STATE_DIM, State, T, V, position_of};
 pub const CSV_HEADER: &str = "t,px,py,pz,vx,vy,vz,qw,qx,qy,qz,wx,wy,wz,T1,T2,T3,T4,dT1,dT2,dT3,dT4";
 
 /// The references shipped in `tracks/`, by track name.
-pub const BUILTIN: [(&str, &str); 7] = [
+pub const BUILTIN: [(&str, &str); 9] = [
     ("circle", include_str!("../../tracks/circle_ref.csv")),
     ("figure8", include_str!("../../tracks/figure8_ref.csv")),
     ("split_s", include_str!("../../tracks/split_s_ref.csv")),
@@ -33,6 +33,8 @@ pub const BUILTIN: [(&str, &str); 7] = [
     ("oval", include_str!("../../tracks/oval_ref.csv")),
     ("dive", include_str!("../../tracks/dive_ref.csv")),
     ("slalom", include_str!("../../tracks/slalom_ref.csv")),
+    ("arena", include_str!("../../tracks/arena_ref.csv")),
+    ("ladder", include_str!("../../tracks/ladder_ref.csv")),
 ];
 
 /// One time sample: the state and the input held from it to the next sample.

@@ -183,6 +183,9 @@ pub fn controller(
             &settings.mppi,
         );
     }
+    if settings.objective == ObjectiveKind::Contouring && settings.mppi.grows() {
+        return Err(SetupError::Input(GROWING_STEPS_RULE.into()));
+    }
     let objective = objective::build(
         settings.objective,
         &settings.objective_params,
@@ -199,6 +202,9 @@ pub fn controller(
         device,
     )?))
 }
+
+/// Why contouring refuses growing prediction steps, in words.
+pub const GROWING_STEPS_RULE: &str = "contouring integrates its progress over uniform prediction steps: --dt-growth and --horizon-per-speed serve gate progress and tracking";
 
 /// A reference, and where it passes the gates of the race.
 pub type RaceReference = (Arc<Trajectory>, Vec<GatePass>);

@@ -1,7 +1,7 @@
 //! The rule each bounded knob's value obeys, as clap value parsers: a flag on the command line
 //! and a key of a settings file are checked by the same function, so they cannot disagree.
 
-use crate::mppi::{DT_RULE, MAX_DT_S};
+use crate::mppi::{DT_GROWTH_RULE, DT_RULE, MAX_DT_S};
 
 /// A whole number of at least 1.
 ///
@@ -80,5 +80,16 @@ pub fn prediction_step(s: &str) -> Result<f64, String> {
         Ok(v)
     } else {
         Err(format!("{DT_RULE}, got {s}"))
+    }
+}
+
+/// A prediction step's growth ratio: from 1 (uniform steps) to 1.5.
+///
+/// # Errors
+/// `s` is not one, said in words.
+pub fn dt_growth(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if (1.0..=1.5).contains(&v) => Ok(v),
+        _ => Err(format!("{DT_GROWTH_RULE}, got {s}")),
     }
 }

@@ -19,7 +19,7 @@ pub const DEFAULT_BORDER_M: f64 = 0.2;
 
 /// The tracks shipped in `tracks/` and embedded in the binary: (name, RON text). The paper's
 /// three come first; the rest are the evaluation set ([`EVALUATION`]).
-pub const BUILTIN: [(&str, &str); 7] = [
+pub const BUILTIN: [(&str, &str); 9] = [
     ("circle", include_str!("../../tracks/circle.ron")),
     ("figure8", include_str!("../../tracks/figure8.ron")),
     ("split_s", include_str!("../../tracks/split_s.ron")),
@@ -27,6 +27,8 @@ pub const BUILTIN: [(&str, &str); 7] = [
     ("oval", include_str!("../../tracks/oval.ron")),
     ("dive", include_str!("../../tracks/dive.ron")),
     ("slalom", include_str!("../../tracks/slalom.ron")),
+    ("arena", include_str!("../../tracks/arena.ron")),
+    ("ladder", include_str!("../../tracks/ladder.ron")),
 ];
 
 /// The paper's tracks, on which the controllers' defaults are tuned.
@@ -34,7 +36,7 @@ pub const TUNING: [&str; 3] = ["circle", "figure8", "split_s"];
 
 /// The evaluation set: tracks no default was ever tuned on, flown to check that what was tuned
 /// on [`TUNING`] holds elsewhere.
-pub const EVALUATION: [&str; 4] = ["hairpin", "oval", "dive", "slalom"];
+pub const EVALUATION: [&str; 6] = ["hairpin", "oval", "dive", "slalom", "arena", "ladder"];
 
 /// A race track: an ordered loop of gates flown `laps` times from `start`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

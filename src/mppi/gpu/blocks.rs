@@ -39,14 +39,14 @@ pub(super) struct IterationBlock {
     pub(super) objective_offset: u32,
     /// `1 / λ`.
     pub(super) inv_lambda: f32,
-    /// Prediction step, s.
+    /// The first prediction step, s.
     pub(super) dt: f32,
     /// Which element of `params.blocks` holds this iteration's blocks: always 0, but read at run
     /// time, so that no uniform load of a block has a constant offset (lavapipe would inline
     /// those that feed a branch or a loop and recompile the kernels whenever they change).
     pub(super) blocks: u32,
-    /// Padding to the next vec4.
-    pub(super) _pad0: u32,
+    /// Ratio of each prediction step to the one before.
+    pub(super) dt_growth: f32,
     /// Padding.
     pub(super) _pad1: u32,
     /// Padding.

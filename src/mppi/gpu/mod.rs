@@ -136,7 +136,7 @@ impl GpuBackend {
             x0_q: [x[Q], x[Q + 1], x[Q + 2], x[Q + 3]],
             x0_w: pad3(W),
             x0_t: [x[T], x[T + 1], x[T + 2], x[T + 3]],
-            sigma: p.sigma.as_array(),
+            sigma: job.sigma(),
             model: self.model,
             samples: self.samples,
             horizon: self.horizon,
@@ -145,11 +145,11 @@ impl GpuBackend {
             hold_steps: p.noise_hold_steps as u32,
             objective_offset: objective_offset as u32,
             blocks: 0,
-            _pad0: 0,
             _pad1: 0,
             _pad2: 0,
             inv_lambda: (1.0 / p.lambda) as f32,
-            dt: p.dt_s as f32,
+            dt: job.grid.dt_s as f32,
+            dt_growth: job.grid.growth as f32,
             aux: job.aux.map_or([0.0; 4], |a| [a.sigma, a.min, a.max, 0.0]),
         }
     }

@@ -90,7 +90,7 @@ fn iteration_layout() -> Layout {
         inv_lambda,
         dt,
         blocks,
-        _pad0,
+        dt_growth,
         _pad1,
         _pad2,
         aux,

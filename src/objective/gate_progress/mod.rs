@@ -470,10 +470,10 @@ impl Objective for GateProgress {
         self.previous_at_steps.clear();
         if let Some((t0, positions)) = &self.previous {
             let shift = match self.params.temporal_rule {
-                TemporalRule::SameTime => ((ctx.time_s - t0) / ctx.dt_s).max(0.0),
+                TemporalRule::SameTime => ctx.grid.at(ctx.time_s - t0).max(0.0),
                 TemporalRule::SameStep | TemporalRule::Off => 0.0,
             };
-            for k in 0..=ctx.horizon {
+            for k in 0..=ctx.grid.horizon {
                 let s = shift + k as f64;
                 let i = (s.floor() as usize).min(positions.len() - 1);
                 let j = (i + 1).min(positions.len() - 1);

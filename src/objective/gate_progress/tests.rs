@@ -3,6 +3,7 @@
 
 use super::*;
 use crate::model::{P, STATE_DIM};
+use crate::objective::StepGrid;
 use crate::track::Gate;
 
 /// Two gates facing +x at x = 0 and x = 4.
@@ -64,8 +65,7 @@ fn context(state: &State<f64>, time_s: f64) -> StepContext<'_> {
     StepContext {
         time_s,
         state,
-        dt_s: 0.1,
-        horizon: 4,
+        grid: StepGrid::uniform(0.1, 4),
     }
 }
 

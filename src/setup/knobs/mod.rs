@@ -21,7 +21,8 @@ use serde::{Deserialize, Serialize};
 
 use super::RaceSettings;
 use super::rules::{
-    gates_ahead, non_negative_f32, non_negative_f64, positive_f64, positive_usize, prediction_step,
+    dt_growth, fraction, gates_ahead, non_negative_f32, non_negative_f64, positive_f64,
+    positive_usize, prediction_step,
 };
 use crate::controller::SolverKind;
 use crate::model::QuadParams;
@@ -54,6 +55,21 @@ pub struct Knobs {
     /// [default: 0.03].
     #[arg(long, value_parser = prediction_step, allow_negative_numbers = true)]
     pub dt: Option<f64>,
+    /// Ratio of each prediction step to the one before (1–1.5; 1: uniform steps), so that
+    /// the horizon reaches further with the same K [default: 1].
+    #[arg(long, value_parser = dt_growth, allow_negative_numbers = true)]
+    pub dt_growth: Option<f64>,
+    /// Factor on σ from each MPPI iteration of a control step to the next ((0, 1]; 1: the same
+    /// noise each iteration) [default: 1].
+    #[arg(long, value_parser = fraction, allow_negative_numbers = true)]
+    pub sigma_decay: Option<f64>,
+    /// Seconds of horizon per m/s of the drone's speed (0: off): above K·Δt the steps grow
+    /// geometrically so that the plan reaches as far as braking takes [default: 0].
+    #[arg(long, value_parser = non_negative_f64, allow_negative_numbers = true)]
+    pub horizon_per_speed: Option<f64>,
+    /// The longest horizon `--horizon-per-speed` may stretch to, s [default: 1.1].
+    #[arg(long, value_parser = positive_f64, allow_negative_numbers = true)]
+    pub horizon_max: Option<f64>,
     /// Softmax temperature λ (in cost units, m²) [default: 1].
     #[arg(long, value_parser = positive_f64, allow_negative_numbers = true)]
     pub lambda: Option<f64>,
@@ -202,6 +218,10 @@ impl Knobs {
             samples: Some(mppi.samples),
             horizon: Some(mppi.horizon),
             dt: Some(mppi.dt_s),
+            dt_growth: Some(mppi.dt_growth),
+            sigma_decay: Some(mppi.sigma_decay),
+            horizon_per_speed: Some(mppi.horizon_per_speed_s),
+            horizon_max: Some(mppi.horizon_max_s),
             lambda: Some(mppi.lambda),
             sigma_collective: Some(mppi.sigma.collective),
             sigma_differential: None,
@@ -284,6 +304,10 @@ impl Knobs {
             seed: self.seed.unwrap_or(d.mppi.seed),
             noise_hold_steps: self.noise_hold.unwrap_or(d.mppi.noise_hold_steps),
             iterations: self.iterations.unwrap_or(d.mppi.iterations),
+            dt_growth: self.dt_growth.unwrap_or(d.mppi.dt_growth),
+            sigma_decay: self.sigma_decay.unwrap_or(d.mppi.sigma_decay),
+            horizon_per_speed_s: self.horizon_per_speed.unwrap_or(d.mppi.horizon_per_speed_s),
+            horizon_max_s: self.horizon_max.unwrap_or(d.mppi.horizon_max_s),
         };
         mppi.validate().map_err(|e| {
             let key = match e.name {
@@ -293,6 +317,14 @@ impl Knobs {
             };
             KnobError::new(key, format!("{}: {}", e.value, e.reason))
         })?;
+        if d.objective == ObjectiveKind::Contouring && mppi.grows() {
+            let key = if mppi.horizon_per_speed_s > 0.0 {
+                "horizon_per_speed"
+            } else {
+                "dt_growth"
+            };
+            return Err(KnobError::new(key, crate::setup::GROWING_STEPS_RULE));
+        }
         let sim = SimConfig {
             control_period_s: self
                 .period_ms
