@@ -57,10 +57,7 @@ impl RaceSettings {
             solver,
             objective,
             objective_params: ocp::default_objective_params(solver),
-            mppi: MppiParams {
-                sigma: default_sigma(objective),
-                ..MppiParams::default()
-            },
+            mppi: default_mppi(objective),
             quad: QuadParams::default(),
             sim: SimConfig::default(),
         }
@@ -73,6 +70,36 @@ impl RaceSettings {
         self.quad = quad;
         self
     }
+}
+
+/// MPPI's parameters for `objective`: Table I's, with the objective's own sampling
+/// ([`sampling_defaults`]).
+#[must_use]
+pub fn default_mppi(objective: ObjectiveKind) -> MppiParams {
+    let mut mppi = MppiParams::default();
+    sampling_defaults(objective, &mut mppi);
+    mppi
+}
+
+/// Sets how MPPI samples for `objective`: its noise, and the iterations and steps it flies
+/// best with. Gate progress, which samples widely around no reference, anneals its noise over
+/// three iterations (σ halved from each to the next) and stretches its horizon with the speed
+/// (0.045 s per m/s, up to 1.1 s): chosen on the tuning tracks on 2026-12-22
+/// (`docs/EXPERIMENTS.md`, *Annealed iterations and a horizon stretched with the speed*).
+/// Tracking and contouring keep two iterations of the same noise on uniform steps.
+pub fn sampling_defaults(objective: ObjectiveKind, mppi: &mut MppiParams) {
+    let table = MppiParams::default();
+    mppi.sigma = default_sigma(objective);
+    let (iterations, sigma_decay, horizon_per_speed_s) = match objective {
+        ObjectiveKind::Gate => (3, 0.5, 0.045),
+        ObjectiveKind::Tracking | ObjectiveKind::Contouring => {
+            (table.iterations, table.sigma_decay, table.horizon_per_speed_s)
+        }
+    };
+    mppi.iterations = iterations;
+    mppi.sigma_decay = sigma_decay;
+    mppi.horizon_per_speed_s = horizon_per_speed_s;
+    mppi.dt_growth = table.dt_growth;
 }
 
 /// The sampling noise `objective` declares for itself ([`ObjectiveKind::noise_sigma_n_per_s`]).

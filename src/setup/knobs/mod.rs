@@ -60,11 +60,12 @@ pub struct Knobs {
     #[arg(long, value_parser = dt_growth, allow_negative_numbers = true)]
     pub dt_growth: Option<f64>,
     /// Factor on σ from each MPPI iteration of a control step to the next ((0, 1]; 1: the same
-    /// noise each iteration) [default: 1].
+    /// noise each iteration) [default: 0.5 for gate progress, 1 for tracking and contouring].
     #[arg(long, value_parser = fraction, allow_negative_numbers = true)]
     pub sigma_decay: Option<f64>,
     /// Seconds of horizon per m/s of the drone's speed (0: off): above K·Δt the steps grow
-    /// geometrically so that the plan reaches as far as braking takes [default: 0].
+    /// geometrically so that the plan reaches as far as braking takes (contouring needs 0)
+    /// [default: 0.045 for gate progress, 0 for tracking and contouring].
     #[arg(long, value_parser = non_negative_f64, allow_negative_numbers = true)]
     pub horizon_per_speed: Option<f64>,
     /// The longest horizon `--horizon-per-speed` may stretch to, s [default: 1.1].
@@ -94,7 +95,8 @@ pub struct Knobs {
     #[arg(long, value_parser = positive_usize, allow_negative_numbers = true)]
     pub noise_hold: Option<usize>,
     /// MPPI iterations per control step (1–64), each sampling around the previous one's result
-    /// (1: the paper's single update) [default: 2].
+    /// (1: the paper's single update) [default: 3 for gate progress, 2 for tracking and
+    /// contouring].
     #[arg(long, value_parser = positive_usize, allow_negative_numbers = true)]
     pub iterations: Option<usize>,
     /// Gate progress: how progress toward the target gate is measured (`squared`: the paper's

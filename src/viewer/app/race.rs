@@ -110,8 +110,9 @@ impl RaceApp {
     }
 
     /// A controller for `kind` with `params`, continuing the race where it is (the gates already
-    /// passed count), on the running MPPI parameters (with `kind`'s default noise unless the
-    /// panel's σ sliders were moved).
+    /// passed count), on the running MPPI parameters (with `kind`'s own sampling — noise,
+    /// iterations, annealing and steps, [`setup::sampling_defaults`] — unless the panel's σ
+    /// sliders were moved).
     pub(super) fn controller(
         &self,
         kind: ObjectiveKind,
@@ -119,7 +120,7 @@ impl RaceApp {
     ) -> Result<Mppi, ViewerError> {
         let mut mppi = self.mppi.params().clone();
         if !self.noise_tuned {
-            mppi.sigma = setup::default_sigma(kind);
+            setup::sampling_defaults(kind, &mut mppi);
         }
         self.controller_with(kind, params, mppi)
     }
@@ -132,6 +133,9 @@ impl RaceApp {
         params: &ObjectiveParams,
         mppi: MppiParams,
     ) -> Result<Mppi, ViewerError> {
+        if kind == ObjectiveKind::Contouring && mppi.grows() {
+            return Err(ViewerError::Input(setup::GROWING_STEPS_RULE.into()));
+        }
         let objective = objective::build(
             kind,
             params,
