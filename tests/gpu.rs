@@ -392,22 +392,45 @@ fn costs_and_update_agree_with_the_cpu_on_steps_growing_with_the_speed() {
 }
 
 #[test]
-fn costs_and_update_agree_with_the_cpu_with_annealed_noise() {
-    // Two iterations a step, the second sampling with half the σ: each backend draws the same
-    // samples around the same nominal in the first, and around its own (nearly the same) in
-    // the second.
+fn the_second_iteration_samples_half_as_widely_on_both_backends() {
+    // The annealed σ is the host's (`Job::sigma`), given to both backends; each must sample
+    // with it. Two iterations a step: with σ halved from the first to the second, the second's
+    // acted inputs spread half as far about their mean as with the same σ, on the GPU as on the
+    // CPU. (The second iteration starts from each backend's own result of the first, nearly
+    // but not exactly the same, so its costs are not compared sample for sample.)
+    let Some(ctx) = gpu() else { return };
     let track = Track::resolve("circle").unwrap();
-    assert_parity_tuned(
-        &track,
-        &approaching(&track, 2, 1.5, 6.0),
-        gate_objective,
-        |p| {
-            p.iterations = 2;
-            p.sigma_decay = 0.5;
-        },
-        3,
-        &QuadParams::default(),
-    );
+    let start = approaching(&track, 2, 3.0, 4.0);
+    let spread = |gpu: bool, decay: f64| {
+        let mut mppi = controller(gpu.then_some(&ctx), &track, 8192);
+        let params = MppiParams {
+            iterations: 2,
+            sigma_decay: decay,
+            ..mppi.params().clone()
+        };
+        mppi.set_params(params).unwrap();
+        mppi.step(0.0, &start).unwrap();
+        let samples = mppi.samples().unwrap();
+        let k_len = mppi.params().horizon;
+        // The collective rate of the first step: the mean over the rotors.
+        let first: Vec<f64> = samples
+            .inputs
+            .chunks(k_len)
+            .map(|seq| seq[0].iter().map(|&r| f64::from(r)).sum::<f64>() / 4.0)
+            .collect();
+        let mean = first.iter().sum::<f64>() / first.len() as f64;
+        (first.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / first.len() as f64).sqrt()
+    };
+    for gpu in [false, true] {
+        let (same, halved) = (spread(gpu, 1.0), spread(gpu, 0.5));
+        let ratio = halved / same;
+        assert!(
+            (ratio - 0.5).abs() < 0.05,
+            "gpu {gpu}: spread {halved} N/s against {same} N/s, ratio {ratio}"
+        );
+    }
+    let (cpu, gpu) = (spread(false, 0.5), spread(true, 0.5));
+    assert!((cpu - gpu).abs() <= 0.01 * cpu, "{cpu} against {gpu} N/s");
 }
 
 #[test]

@@ -196,7 +196,8 @@ fn the_lap_timer_shows_how_far_behind_the_reference_the_race_is() {
     for last in [gates - 1, flown.len() - 1] {
         let gap = format!("{:+.2}", flown[last].time_s - planned[last].time_s);
         assert!(
-            harness.query_by_label(&gap).is_some(),
+            // Two passes may show the same gap: any one of the labels will do.
+            harness.query_all_by_label(&gap).next().is_some(),
             "the gap {gap} at pass {last} in the lap timer"
         );
     }

@@ -92,9 +92,11 @@ pub fn sampling_defaults(objective: ObjectiveKind, mppi: &mut MppiParams) {
     mppi.sigma = default_sigma(objective);
     let (iterations, sigma_decay, horizon_per_speed_s) = match objective {
         ObjectiveKind::Gate => (3, 0.5, 0.045),
-        ObjectiveKind::Tracking | ObjectiveKind::Contouring => {
-            (table.iterations, table.sigma_decay, table.horizon_per_speed_s)
-        }
+        ObjectiveKind::Tracking | ObjectiveKind::Contouring => (
+            table.iterations,
+            table.sigma_decay,
+            table.horizon_per_speed_s,
+        ),
     };
     mppi.iterations = iterations;
     mppi.sigma_decay = sigma_decay;
