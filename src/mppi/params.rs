@@ -167,8 +167,7 @@ impl MppiParams {
         if !(self.dt_growth.is_finite() && (1.0..=1.5).contains(&self.dt_growth)) {
             return err("dt_growth", self.dt_growth.to_string(), DT_GROWTH_RULE);
         }
-        let longest = |grid: StepGrid| grid.dt(self.horizon - 1) > MAX_DT_S * (1.0 + 1e-9);
-        if longest(self.grid(0.0)) {
+        if self.grid(0.0).dt(self.horizon - 1) > MAX_DT_S * (1.0 + 1e-9) {
             return err(
                 "dt_growth",
                 self.dt_growth.to_string(),
@@ -187,13 +186,6 @@ impl MppiParams {
                 "horizon_max",
                 self.horizon_max_s.to_string(),
                 "must be a positive number of seconds",
-            );
-        }
-        if self.horizon_per_speed_s > 0.0 && longest(self.grid(f64::MAX)) {
-            return err(
-                "horizon_max",
-                self.horizon_max_s.to_string(),
-                "stretches the last step beyond 0.1 s (one RK4 step must resolve the attitude dynamics): lower it, or raise K",
             );
         }
         if !(self.sigma_decay > 0.0 && self.sigma_decay <= 1.0) {
@@ -227,7 +219,8 @@ impl MppiParams {
 
     /// The prediction steps of a control step at which the drone flies at `speed_m_s`: with
     /// [`MppiParams::horizon_per_speed_s`] set, steps growing so that the horizon lasts that
-    /// long per m/s of speed (between `K · Δt` and [`MppiParams::horizon_max_s`]); otherwise
+    /// long per m/s of speed (between `K · Δt` and [`MppiParams::horizon_max_s`], no step over
+    /// [`MAX_DT_S`]); otherwise
     /// steps growing by [`MppiParams::dt_growth`].
     #[must_use]
     pub fn grid(&self, speed_m_s: f64) -> StepGrid {
@@ -262,8 +255,10 @@ impl MppiParams {
                 lo = mid;
             }
         }
+        // No step longer than one RK4 step resolves: a short K stretches only so far.
+        let longest = (MAX_DT_S / self.dt_s).powf(1.0 / (self.horizon - 1) as f64);
         StepGrid {
-            growth: lo,
+            growth: lo.min(longest.max(1.0)),
             ..fixed
         }
     }

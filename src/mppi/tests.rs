@@ -207,6 +207,15 @@ fn growing_steps_reach_further_and_the_warm_start_follows_them_in_time() {
     for k in [0, 7, 20] {
         assert!((fast.at(fast.start_s(k)) - k as f64).abs() < 1e-9);
     }
+    // Ten steps cannot reach 1.1 s without a step over 0.1 s: they stretch only that far.
+    let short = MppiParams {
+        horizon: 10,
+        ..params.clone()
+    };
+    short.validate().unwrap();
+    let stretched = short.grid(40.0);
+    assert!((stretched.dt(9) - MAX_DT_S).abs() < 1e-9, "{stretched:?}");
+    assert!(stretched.length_s() < short.horizon_max_s);
     // A plan on the fast steps whose inputs are their start times, shifted by 0.02 s onto
     // uniform steps: each new step takes the old plan's input at the same instant.
     let mut mppi = controller(1);
@@ -258,8 +267,7 @@ fn rejects_invalid_parameters() {
             ..MppiParams::default()
         },
         MppiParams {
-            horizon_per_speed_s: 0.05,
-            horizon_max_s: 2.0,
+            horizon_max_s: 0.0,
             ..MppiParams::default()
         },
         MppiParams {
