@@ -572,31 +572,30 @@ fn the_given_rotors_and_reference_stay_through_objective_solver_and_reset() {
 #[test]
 fn the_sampling_noise_follows_the_objective_in_the_menu() {
     use mppi_racing::objective::ObjectiveKind;
+    use mppi_racing::setup::samples_by_default;
     if !have_gpu() {
         return;
     }
     let mut harness = window("circle");
     harness.run_steps(2);
-    let sigma = |harness: &egui_kittest::Harness<'_, _>| {
+    let params = |harness: &egui_kittest::Harness<'_, _>| {
         let app: &mppi_racing::viewer::app::RaceApp = harness.state();
-        app.mppi_params().sigma
+        app.mppi_params().clone()
     };
-    assert_eq!(
-        sigma(&harness),
-        mppi_racing::setup::default_sigma(ObjectiveKind::Gate)
-    );
-    // Tracking samples narrowly around its reference's inputs; back on gate progress, widely.
+    // Gate progress anneals three iterations over a stretched horizon; tracking samples two,
+    // narrowly around its reference's inputs, on uniform steps; back on gate progress, its own.
+    assert!(samples_by_default(ObjectiveKind::Gate, &params(&harness)));
+    assert_eq!(params(&harness).iterations, 3);
     choose_in_menu(&mut harness, "objective", "tracking");
-    assert_eq!(
-        sigma(&harness),
-        mppi_racing::setup::default_sigma(ObjectiveKind::Tracking)
+    let tracking = params(&harness);
+    assert!(samples_by_default(ObjectiveKind::Tracking, &tracking));
+    assert!(
+        !tracking.grows() && tracking.iterations == 2,
+        "{tracking:?}"
     );
     assert_still_flying(&mut harness, 5, "tracking");
     choose_in_menu(&mut harness, "objective", "gate");
-    assert_eq!(
-        sigma(&harness),
-        mppi_racing::setup::default_sigma(ObjectiveKind::Gate)
-    );
+    assert!(samples_by_default(ObjectiveKind::Gate, &params(&harness)));
 }
 
 #[test]

@@ -104,6 +104,14 @@ pub fn sampling_defaults(objective: ObjectiveKind, mppi: &mut MppiParams) {
     mppi.dt_growth = table.dt_growth;
 }
 
+/// Whether `mppi` samples as `objective`'s own [`sampling_defaults`] say.
+#[must_use]
+pub fn samples_by_default(objective: ObjectiveKind, mppi: &MppiParams) -> bool {
+    let mut own = mppi.clone();
+    sampling_defaults(objective, &mut own);
+    own == *mppi
+}
+
 /// The sampling noise `objective` declares for itself ([`ObjectiveKind::noise_sigma_n_per_s`]).
 #[must_use]
 pub fn default_sigma(objective: ObjectiveKind) -> NoiseSigma {

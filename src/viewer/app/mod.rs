@@ -107,7 +107,8 @@ pub struct RaceApp {
     trail: Trail,
     /// The parameters being edited; applied at the next control step when valid.
     edited: MppiParams,
-    /// Whether the σ sliders were moved; until then σ is the flying objective's default.
+    /// Whether the sampling sliders (σ, iterations, σ's decay, the horizon's stretch) were moved;
+    /// until then the sampling is the flying objective's own ([`setup::sampling_defaults`]).
     noise_tuned: bool,
     /// The objective flying, and every objective's parameters.
     objective: ObjectiveKind,
@@ -235,7 +236,7 @@ impl RaceApp {
             quad,
             mppi,
             trail: Trail::default(),
-            noise_tuned: params.sigma != setup::default_sigma(kind),
+            noise_tuned: !setup::samples_by_default(kind, &params),
             edited: params,
             refused: None,
             playing: true,

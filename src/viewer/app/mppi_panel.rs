@@ -1,9 +1,10 @@
-//! The MPPI section of the panel: the backend menu and λ, σ, M, K, Δt and the iterations, applied
-//! at the next control step when valid.
+//! The MPPI section of the panel: the backend menu and λ, σ, M, K, Δt, the iterations, σ's decay
+//! and the horizon's stretch, applied at the next control step when valid.
 
 use eframe::egui;
 
 use super::RaceApp;
+use crate::mppi::MppiParams;
 
 impl RaceApp {
     /// MPPI's backend and parameters, applied at the next control step when valid (refused with
@@ -57,8 +58,17 @@ impl RaceApp {
         ui.add(egui::Slider::new(&mut edited.horizon, 5..=60).text("horizon K"));
         ui.add(egui::Slider::new(&mut edited.dt_s, 0.005..=0.1).text("Δt (s)"));
         ui.add(egui::Slider::new(&mut edited.iterations, 1..=8).text("iterations per step"));
+        ui.add(egui::Slider::new(&mut edited.sigma_decay, 0.1..=1.0).text("σ decay / iteration"));
+        ui.add(
+            egui::Slider::new(&mut edited.horizon_per_speed_s, 0.0..=0.1)
+                .text("horizon (s per m/s)"),
+        );
         if edited != self.edited {
-            self.noise_tuned |= edited.sigma != self.edited.sigma;
+            // The sampling an objective brings when it is switched to (its noise, iterations,
+            // annealing and stretch) no longer applies once any of them is moved here.
+            let sampling =
+                |p: &MppiParams| (p.sigma, p.iterations, p.sigma_decay, p.horizon_per_speed_s);
+            self.noise_tuned |= sampling(&edited) != sampling(&self.edited);
             self.edited = edited;
             self.refused = self
                 .mppi

@@ -255,7 +255,7 @@ impl RaceApp {
     /// was.
     pub fn fly_settings(&mut self, settings: &RaceSettings) -> Result<(), ViewerError> {
         self.restart(settings)?;
-        self.noise_tuned = settings.mppi.sigma != setup::default_sigma(settings.objective);
+        self.noise_tuned = !setup::samples_by_default(settings.objective, &settings.mppi);
         Ok(())
     }
 
