@@ -220,8 +220,7 @@ impl MppiParams {
     /// The prediction steps of a control step at which the drone flies at `speed_m_s`: with
     /// [`MppiParams::horizon_per_speed_s`] set, steps growing so that the horizon lasts that
     /// long per m/s of speed (between `K · Δt` and [`MppiParams::horizon_max_s`], no step over
-    /// [`MAX_DT_S`]); otherwise
-    /// steps growing by [`MppiParams::dt_growth`].
+    /// [`MAX_DT_S`]); otherwise steps growing by [`MppiParams::dt_growth`].
     #[must_use]
     pub fn grid(&self, speed_m_s: f64) -> StepGrid {
         let fixed = StepGrid {
