@@ -403,9 +403,9 @@ impl Mppi {
     /// Takes over `other`'s running plan (a controller rebuilt mid-race: another objective's
     /// weights, another backend): its nominal, how much of it was planned and on which steps, the
     /// time it was planned at and its iteration count, so that the next step shifts the plan by
-    /// the time since then and draws the noise `other` would have. The objective's own state (gate progress's
-    /// previous plan, for its temporal rule) is the new objective's: the step after a rebuild
-    /// registers any predicted pass.
+    /// the time since then and draws the noise `other` would have. The objective's own state
+    /// (gate progress's previous plan, for its temporal rule) is the new objective's: the step
+    /// after a rebuild registers any predicted pass.
     ///
     /// # Panics
     /// If the two horizons differ.
