@@ -91,7 +91,7 @@ pub struct MppiParams {
     pub sigma_decay: f64,
     /// Seconds of horizon per m/s of the drone's speed (0: off): above `K · Δt` the steps
     /// grow geometrically so that the plan reaches as far ahead as braking from that speed
-    /// takes, while K, and so the sampled dimensions, stay the same. Overrides `dt_growth`.
+    /// takes, while K, and so the sampled dimensions, stay the same. Excludes `dt_growth`.
     pub horizon_per_speed_s: f64,
     /// Longest horizon [`MppiParams::horizon_per_speed_s`] may stretch to, s.
     pub horizon_max_s: f64,
@@ -167,7 +167,19 @@ impl MppiParams {
         if !(self.dt_growth.is_finite() && (1.0..=1.5).contains(&self.dt_growth)) {
             return err("dt_growth", self.dt_growth.to_string(), DT_GROWTH_RULE);
         }
-        if self.grid(0.0).dt(self.horizon - 1) > MAX_DT_S * (1.0 + 1e-9) {
+        let fixed = StepGrid {
+            dt_s: self.dt_s,
+            growth: self.dt_growth,
+            horizon: self.horizon,
+        };
+        if self.horizon_per_speed_s > 0.0 && !fixed.is_uniform() {
+            return err(
+                "dt_growth",
+                self.dt_growth.to_string(),
+                "a fixed growth and a horizon stretched with the speed exclude each other: set the stretch to 0 (--horizon-per-speed 0, or horizon_per_speed: 0.0 in a file) to fix the growth",
+            );
+        }
+        if fixed.dt(self.horizon - 1) > MAX_DT_S * (1.0 + 1e-9) {
             return err(
                 "dt_growth",
                 self.dt_growth.to_string(),

@@ -270,6 +270,12 @@ fn rejects_invalid_parameters() {
             horizon_max_s: 0.0,
             ..MppiParams::default()
         },
+        // A fixed growth beside a stretch that would set its own.
+        MppiParams {
+            dt_growth: 1.02,
+            horizon_per_speed_s: 0.045,
+            ..MppiParams::default()
+        },
         MppiParams {
             sigma_decay: 0.0,
             ..MppiParams::default()

@@ -56,7 +56,8 @@ pub struct Knobs {
     #[arg(long, value_parser = prediction_step, allow_negative_numbers = true)]
     pub dt: Option<f64>,
     /// Ratio of each prediction step to the one before (1–1.5; 1: uniform steps), so that
-    /// the horizon reaches further with the same K [default: 1].
+    /// the horizon reaches further with the same K; with gate progress it needs
+    /// `--horizon-per-speed 0`, which it replaces [default: 1].
     #[arg(long, value_parser = dt_growth, allow_negative_numbers = true)]
     pub dt_growth: Option<f64>,
     /// Factor on σ from each MPPI iteration of a control step to the next ((0, 1]; 1: the same
