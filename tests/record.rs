@@ -161,8 +161,10 @@ fn an_interrupted_run_leaves_a_readable_file() {
 
 #[test]
 fn the_windows_record_toggle_logs_one_pose_per_step_it_flies() {
-    // `viewer::LiveRecording` is what the window's Record toggle runs; here it records 50
-    // hand-stepped control steps, as the window does per frame.
+    // `viewer::LiveRecording` is what the window's Record toggle runs; here it records `STEPS`
+    // hand-stepped control steps (1.5 s: at M = 1024 the first pass comes at 0.5–1.1 s), as the
+    // window does per frame.
+    const STEPS: usize = 75;
     use mppi_racing::sim::Simulation;
     use mppi_racing::viewer::LiveRecording;
     use mppi_racing::{GateProgress, GateProgressParams, Mppi, MppiParams, QuadParams, SimConfig};
@@ -182,7 +184,7 @@ fn the_windows_record_toggle_logs_one_pose_per_step_it_flies() {
         ..mppi_racing::setup::RaceSettings::default()
     };
     let mut recording = LiveRecording::start(&sink, &track, &settings, "cpu").unwrap();
-    for _ in 0..50 {
+    for _ in 0..STEPS {
         sim.control(&mut mppi);
         recording.log(&sim, &mut mppi);
         sim.advance(&mut |_| {});
@@ -193,15 +195,15 @@ fn the_windows_record_toggle_logs_one_pose_per_step_it_flies() {
     let planned =
         mppi_racing::sim::race(&reference, &track, 1, std::path::Path::new("ref")).unwrap();
     report.compare_with_reference(&reference, &planned, false);
-    assert!(!report.passes.is_empty(), "a gate passed in 1 s");
+    assert!(!report.passes.is_empty(), "a gate passed in 1.5 s");
     recording.stop(&report).unwrap();
     let rows = rows_per_entity(&path);
     assert_eq!(rows["/plots/gap_to_reference_s"], report.passes.len() + 1);
     assert_eq!(
-        rows["/world/drone"], 50,
+        rows["/world/drone"], STEPS,
         "one pose per recorded step: {rows:?}"
     );
-    assert_eq!(rows["/plots/speed_m_s"], 50);
+    assert_eq!(rows["/plots/speed_m_s"], STEPS);
     for entity in [
         "/world/gates/0",
         "/world/samples",

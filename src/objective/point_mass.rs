@@ -207,6 +207,15 @@ impl GatePlan {
         time_between(self.positions[i], vi, self.positions[j], vj, self.accel)
     }
 
+    /// The same gate velocities, each segment's time taken at `accel` (a line chosen at one
+    /// acceleration, timed at another).
+    #[must_use]
+    pub fn retimed(mut self, accel: Accel) -> Self {
+        self.accel = accel;
+        self.update_segments();
+        self
+    }
+
     /// Recomputes every segment's time.
     fn update_segments(&mut self) {
         let n = self.positions.len();

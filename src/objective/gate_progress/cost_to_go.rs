@@ -32,8 +32,12 @@ pub(super) fn plan(params: &GateProgressParams, frames: &[GateFrame]) -> Option<
                 .map(|f| f.normal.to_array())
                 .collect::<Vec<_>>(),
             &[4.0, 8.0, 12.0],
-            accel(params),
+            Accel {
+                thrust: params.point_mass_accel_m_s2 * params.racing_line_thrust_share,
+                ..accel(params)
+            },
         )
+        .retimed(accel(params))
     })
 }
 

@@ -84,6 +84,10 @@ pub struct GateProgressParams {
     /// 80 per m² (`center_weight`): at 10 the drone traded speed for centred passes (seeds 1–5,
     /// c060b50: time ratios 1.084 / 1.144 / 1.270 on circle / figure-8 / Split-S against
     /// 1.068 / 1.121 / 1.220 at 16, passing 0.28–0.30 m from the centres instead of 0.32–0.33 m).
+    /// 16 is the paper's form's; 32 the default's since 2026-12-22, with the cost-to-go at 110 per
+    /// s, its racing line at 0.65 of the thrust
+    /// ([`GateProgressParams::racing_line_thrust_share`]) and a centre weight of 90 (80 passed
+    /// Split-S 0.402 m from the centres on average, over the 0.40 m the references are held to).
     pub linear_progress_weight: f64,
     /// Weight of the near-gate term `Q_near`.
     pub q_near: f64,
@@ -144,12 +148,23 @@ pub struct GateProgressParams {
     /// 1.338 / 1.682 / 1.268 / 1.354 to 1.187 / 1.367 / 1.086 / 1.150 (hairpin / oval / dive /
     /// slalom).
     pub lookahead_gates: usize,
-    /// Cost per second of the cost-to-go.
+    /// Cost per second of the cost-to-go: 110 since 2026-12-22 (25 before, when the racing line
+    /// was chosen at the full thrust and a heavier weight slowed the circle and figure-8).
     pub cost_to_go_weight: f64,
     /// The point mass's largest acceleration from its thrust, in any direction, m/s² (the
     /// default quadrotor's four rotors over its mass, 4 · 6.879 N / 0.85 kg; the setup gives the
     /// quadrotor's own).
     pub point_mass_accel_m_s2: f64,
+    /// The share of [`GateProgressParams::point_mass_accel_m_s2`] at which the lap's racing line
+    /// (the velocity through each gate) is chosen, (0, 1]; the planned times from each gate on
+    /// stay at the full acceleration. The point mass turns without an attitude to turn, so at
+    /// its full acceleration it plans gate crossings faster than the drone flies them (figure-8:
+    /// 8.9 and 11.7 m/s against the reference's 7.1 and 10.4); a line chosen at a lower share
+    /// crosses them slower. With 0.65, a cost-to-go of 110 per s and a progress weight of 32 (the
+    /// default since 2026-12-22, with a centre weight of 90; before: 1, 25, 16 and 80) the tuning
+    /// set's medians (seeds 1–5) went from 1.029 / 1.087 / 1.080 to 1.026 / 1.049 / 1.049: a line
+    /// the drone can fly can be trusted with more weight.
+    pub racing_line_thrust_share: f64,
 }
 
 /// How far outside a gate's frame the detour of [`GateProgressParams::detour_behind`] goes, m.
@@ -159,12 +174,12 @@ impl Default for GateProgressParams {
     fn default() -> Self {
         Self {
             progress: ProgressMeasure::Linear,
-            linear_progress_weight: 16.0,
+            linear_progress_weight: 32.0,
             q_near: 1.0,
             near_threshold_m: 2.0,
             q_near_mode: QNearMode::Lateral,
             temporal_rule: TemporalRule::Off,
-            center_weight: 80.0,
+            center_weight: 90.0,
             center_free_radius_m: 0.3,
             miss_penalty: 1.0e3,
             miss_radius_m: 50.0,
@@ -174,8 +189,9 @@ impl Default for GateProgressParams {
             time_aim_m: 1.0,
             time_handover_speed_m_s: 10.0,
             lookahead_gates: 3,
-            cost_to_go_weight: 25.0,
+            cost_to_go_weight: 110.0,
             point_mass_accel_m_s2: 4.0 * 6.879 / 0.85,
+            racing_line_thrust_share: 0.65,
         }
     }
 }

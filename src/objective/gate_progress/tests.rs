@@ -69,12 +69,15 @@ fn context(state: &State<f64>, time_s: f64) -> StepContext<'_> {
     }
 }
 
-/// The paper's form, in which these tests were written: the temporal rule on and no
-/// cost-to-go (the cost-to-go has tests of its own, and the default turns it on).
+/// The paper's form, in which these tests were written: the temporal rule on, no cost-to-go
+/// (it has tests of its own, and the default turns it on), 16 per metre of progress and 80 per m²
+/// of crossing offset.
 fn params() -> GateProgressParams {
     GateProgressParams {
         temporal_rule: TemporalRule::SameStep,
         lookahead_gates: 0,
+        linear_progress_weight: 16.0,
+        center_weight: 80.0,
         ..GateProgressParams::default()
     }
 }
@@ -422,5 +425,41 @@ fn the_cost_to_go_is_continuous_through_a_gate_and_charges_a_wrong_heading() {
         "{} vs {}",
         at(-1.0, 0, away),
         at(-1.0, 0, v)
+    );
+}
+
+#[test]
+fn a_racing_line_chosen_at_a_lower_thrust_share_crosses_the_gates_slower() {
+    let track = crate::track::Track::resolve("figure8").unwrap();
+    let line = |share: f64| {
+        let params = GateProgressParams {
+            racing_line_thrust_share: share,
+            ..GateProgressParams::default()
+        };
+        let o = GateProgress::new(params, track.frames());
+        o.plan.expect("the cost-to-go is on by default")
+    };
+    let (full, share) = (line(1.0), line(0.5));
+    let speed = |plan: &GatePlan| {
+        let v = &plan.velocities;
+        v.iter()
+            .map(|v| v.iter().map(|c| c * c).sum::<f64>().sqrt())
+            .sum::<f64>()
+            / v.len() as f64
+    };
+    assert!(
+        speed(&share) < 0.9 * speed(&full),
+        "mean gate speed {} at half the thrust, {} at all of it",
+        speed(&share),
+        speed(&full)
+    );
+    // Both are timed at the full acceleration, for which the full line is the quicker (its own
+    // optimum); the half line timed at half the thrust would be slower still.
+    assert_eq!(share.accel, full.accel);
+    assert!(
+        full.lap_s() <= share.lap_s(),
+        "{} > {}",
+        full.lap_s(),
+        share.lap_s()
     );
 }

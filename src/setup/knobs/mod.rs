@@ -104,7 +104,8 @@ pub struct Knobs {
     /// eq. 7) [default: linear].
     #[arg(long, value_enum)]
     pub progress: Option<ProgressMeasure>,
-    /// Gate progress: cost per metre of progress with `--progress linear` [default: 16].
+    /// Gate progress: cost per metre of progress with `--progress linear` (16: the paper's form)
+    /// [default: 32].
     #[arg(long, value_parser = non_negative_f64, allow_negative_numbers = true)]
     pub progress_weight: Option<f64>,
     /// Gate progress: weight `Q_near` of the near-gate term [default: 1].
@@ -116,7 +117,7 @@ pub struct Knobs {
     /// Gate progress: form of the near-gate term [default: lateral].
     #[arg(long, value_enum)]
     pub q_near_mode: Option<QNearMode>,
-    /// Gate progress: weight of the crossing offset from the gate centre, per m² [default: 80].
+    /// Gate progress: weight of the crossing offset from the gate centre, per m² [default: 90].
     #[arg(long, value_parser = non_negative_f64, allow_negative_numbers = true)]
     pub center_weight: Option<f64>,
     /// Gate progress: passes this close to the gate centre earn the full centre reward, m
@@ -147,13 +148,18 @@ pub struct Knobs {
     /// [default: 3].
     #[arg(long, value_parser = gates_ahead, allow_negative_numbers = true)]
     pub lookahead_gates: Option<usize>,
-    /// Gate progress: cost per second of the cost-to-go [default: 25].
+    /// Gate progress: cost per second of the cost-to-go [default: 110].
     #[arg(long, value_parser = non_negative_f64, allow_negative_numbers = true)]
     pub cost_to_go_weight: Option<f64>,
     /// Gate progress: the cost-to-go's point-mass acceleration, m/s² [default: the
     /// quadrotor's thrust over its mass, 32.4 with the default rotors].
     #[arg(long, value_parser = positive_f64, allow_negative_numbers = true)]
     pub point_mass_accel: Option<f64>,
+    /// Gate progress: the share of the point-mass acceleration at which the cost-to-go's racing
+    /// line (its gate velocities) is chosen, (0, 1]; its times stay at the full acceleration
+    /// [default: 0.65].
+    #[arg(long, value_parser = fraction, allow_negative_numbers = true)]
+    pub racing_line_thrust_share: Option<f64>,
     /// Tracking: weight of the position error, per m² [default: 200].
     #[arg(long, value_parser = non_negative_f64, allow_negative_numbers = true)]
     pub q_position: Option<f64>,
@@ -248,6 +254,7 @@ impl Knobs {
             lookahead_gates: Some(gate.lookahead_gates),
             cost_to_go_weight: Some(gate.cost_to_go_weight),
             point_mass_accel: Some(gate.point_mass_accel_m_s2),
+            racing_line_thrust_share: Some(gate.racing_line_thrust_share),
             q_position: Some(tracking.position),
             q_velocity: Some(tracking.velocity),
             q_attitude: Some(tracking.attitude),
@@ -376,6 +383,10 @@ impl Knobs {
         gate.lookahead_gates = self.lookahead_gates.unwrap_or(gate.lookahead_gates);
         set(&mut gate.cost_to_go_weight, self.cost_to_go_weight);
         set(&mut gate.point_mass_accel_m_s2, self.point_mass_accel);
+        set(
+            &mut gate.racing_line_thrust_share,
+            self.racing_line_thrust_share,
+        );
         set(&mut tracking.position, self.q_position);
         set(&mut tracking.velocity, self.q_velocity);
         set(&mut tracking.attitude, self.q_attitude);
