@@ -453,8 +453,8 @@ fn a_racing_line_chosen_at_a_lower_thrust_share_crosses_the_gates_slower() {
         speed(&share),
         speed(&full)
     );
-    // Both are timed at the full acceleration, for which the full line is the quicker (its own
-    // optimum); the half line timed at half the thrust would be slower still.
+    // Both are timed at the full acceleration, at which the full line is the quicker: it is
+    // that acceleration's own optimum.
     assert_eq!(share.accel, full.accel);
     assert!(
         full.lap_s() <= share.lap_s(),
