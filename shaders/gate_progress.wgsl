@@ -32,7 +32,7 @@ struct ObjectiveParams {
     ctg_accel: f32,
     ctg_gravity: f32,
     ctg_rows: u32, // the cost-to-go's table in the words, after the previous nominal (0: off)
-    _pad0: u32,
+    passes_left: u32, // the gates the race still has to pass (u32 max: no end)
     _pad1: u32,
 }
 
@@ -337,6 +337,22 @@ fn gp_cost_to_go(gp: GpParams, start: u32, passes: u32, p: vec3f, v: vec3f) -> f
     return o.ctg_weight * (time + objective_param(base + 3u));
 }
 
+// `GateProgress::evaluate_lanes`'s `finish_s`: a sample that finishes the race between steps
+// k - 1 and k (signed distances `sa` and `sb`) is charged the time it finishes before the
+// horizon's end; the step times follow the cost-to-go's table.
+fn gp_finish_cost(gp: GpParams, k: u32, sa: f32, sb: f32, steps: u32) -> f32 {
+    if !GP_CTG {
+        return 0.0;
+    }
+    let o = objective_block();
+    let handovers = (gp.gates + 3u) & ~3u;
+    let base = gp.gates * FRAME_WORDS + handovers + gp.previous * 4u + o.ctg_rows * 4u;
+    let t0 = objective_param(base + k - 1u);
+    let t1 = objective_param(base + k);
+    let at = t0 + sa / (sa - sb) * (t1 - t0);
+    return o.ctg_weight * (at - objective_param(base + steps));
+}
+
 fn objective_start(x0: State) -> ObjectiveCarry {
     return ObjectiveCarry(objective_block().passed, x0.v);
 }
@@ -385,6 +401,11 @@ fn gp_cross(r: ptr<function, Progress>, k: u32, b: vec3f, sb: f32) {
 
 fn objective_cost(c: ObjectiveCarry, steps: u32) -> f32 {
     let gp = gp_params();
+    // After the race's last gate nothing is charged (`GateProgress::evaluate_lanes`).
+    let left = objective_block().passes_left;
+    if left == 0u {
+        return 0.0;
+    }
     let a = path_position(0u);
     let f = gp_frame(gp, c.start);
     var r = Progress(
@@ -426,7 +447,11 @@ fn objective_cost(c: ObjectiveCarry, steps: u32) -> f32 {
         if k > steps {
             break;
         }
+        let sa = r.sa;
         gp_cross(&r, k, b, sb);
+        if r.passes - c.start >= left {
+            return r.cost + gp_finish_cost(gp, k, sa, sb, steps);
+        }
         k++;
     }
     if GP_TIME {

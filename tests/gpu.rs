@@ -314,28 +314,44 @@ fn costs_and_update_agree_with_the_cpu_with_the_cost_to_go() {
     assert_parity(&circle, &approaching(&circle, 2, 1.5, 12.0), planned);
 }
 
+/// Five gates 1.5 m apart along +x, one lap.
+const ROW: &str = r#"Track(
+    name: "row",
+    laps: 1,
+    start: Pose(position: (0.0, 0.0, 1.5), yaw_deg: 0.0),
+    gates: [
+        Gate(position: (2.0, 0.0, 1.5), yaw_deg: 0.0, size: (1.5, 1.5)),
+        Gate(position: (3.5, 0.0, 1.5), yaw_deg: 0.0, size: (1.5, 1.5)),
+        Gate(position: (5.0, 0.0, 1.5), yaw_deg: 0.0, size: (1.5, 1.5)),
+        Gate(position: (6.5, 0.0, 1.5), yaw_deg: 0.0, size: (1.5, 1.5)),
+        Gate(position: (8.0, 0.0, 1.5), yaw_deg: 0.0, size: (1.5, 1.5)),
+    ],
+)"#;
+
 #[test]
 fn costs_and_update_agree_with_the_cpu_through_a_row_of_close_gates() {
     // Gates 1.5 m apart flown at 12 m/s: the nominal passes four within the 0.6 s horizon, so
     // the GPU twin switches target after target (a frame and a handover loaded per pass).
-    let row = r#"Track(
-        name: "row",
-        laps: 1,
-        start: Pose(position: (0.0, 0.0, 1.5), yaw_deg: 0.0),
-        gates: [
-            Gate(position: (2.0, 0.0, 1.5), yaw_deg: 0.0, size: (1.5, 1.5)),
-            Gate(position: (3.5, 0.0, 1.5), yaw_deg: 0.0, size: (1.5, 1.5)),
-            Gate(position: (5.0, 0.0, 1.5), yaw_deg: 0.0, size: (1.5, 1.5)),
-            Gate(position: (6.5, 0.0, 1.5), yaw_deg: 0.0, size: (1.5, 1.5)),
-            Gate(position: (8.0, 0.0, 1.5), yaw_deg: 0.0, size: (1.5, 1.5)),
-        ],
-    )"#;
-    let track = Track::from_ron(row, std::path::Path::new("row.ron")).unwrap();
+    let track = Track::from_ron(ROW, std::path::Path::new("row.ron")).unwrap();
     assert!(
         track.frames()[0].normal.x > 0.999,
         "the row is flown along +x"
     );
     assert_parity(&track, &approaching(&track, 0, 1.0, 12.0), gate_objective);
+}
+
+#[test]
+fn costs_and_update_agree_with_the_cpu_through_the_finish() {
+    // The last two gates of a one-lap race at 12 m/s: most samples finish within the horizon,
+    // are charged the time they finish before its end and nothing after; the others the
+    // point mass's time to the finish on its finishing line.
+    let track = Track::from_ron(ROW, std::path::Path::new("row.ron")).unwrap();
+    let finishing = |track: &Track| -> Box<dyn Objective> {
+        let gates = track.gates.len();
+        let o = GateProgress::new(GateProgressParams::default(), track.frames());
+        Box::new(o.with_finish(gates).with_passed(gates - 2))
+    };
+    assert_parity(&track, &approaching(&track, 3, 1.0, 12.0), finishing);
 }
 
 #[test]

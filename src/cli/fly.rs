@@ -200,8 +200,10 @@ pub(super) struct Flight {
 /// parameters and the controller built and checked (not the recorder, nor a GPU's limits), so
 /// a bench or a sweep can build each of its runs on the CPU before flying any (`batch_fly`).
 pub(super) fn prepare_flight(args: &FlyArgs, backend: BackendChoice) -> Result<Flight, CliError> {
-    let track = Track::resolve(&args.track.track).map_err(CliError::bad)?;
+    let mut track = Track::resolve(&args.track.track).map_err(CliError::bad)?;
     let laps = args.laps.unwrap_or(track.laps);
+    // The race flown is `laps` long: the controller is built for the race's finish.
+    track.laps = laps;
     let settings = args.settings()?;
     let reference = setup::load_reference(
         args.reference.as_deref(),

@@ -30,7 +30,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::model::{Input, LANES, Lanes, State, position_of};
 use crate::reference::Trajectory;
-use crate::track::GateFrame;
+use crate::track::Track;
 
 /// The objectives to choose from (`fly --objective`, the viewer's menu).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -93,22 +93,28 @@ pub struct ObjectiveParams {
     pub contouring: ContouringParams,
 }
 
-/// The objective `kind` over `frames` (and `reference`, for the reference-based ones), with
-/// `gates_passed` gates already flown (a switch during a race keeps the race's progress).
+/// The objective `kind` for a race of `track.laps` laps of `track` (and `reference`, for the
+/// reference-based ones), with `gates_passed` gates already flown (a switch during a race keeps
+/// the race's progress).
 ///
 /// # Errors
 /// A reference-based objective without a reference, or contouring limits out of range.
 pub fn build(
     kind: ObjectiveKind,
     params: &ObjectiveParams,
-    frames: Vec<GateFrame>,
+    track: &Track,
     reference: Option<Arc<Trajectory>>,
     gates_passed: usize,
 ) -> Result<Box<dyn Objective>, String> {
     let missing = || format!("the {} objective needs a reference trajectory", kind.name());
     Ok(match kind {
         ObjectiveKind::Gate => {
-            Box::new(GateProgress::new(params.gate.clone(), frames).with_passed(gates_passed))
+            let race_gates = track.gates.len() * track.laps as usize;
+            Box::new(
+                GateProgress::new(params.gate.clone(), track.frames())
+                    .with_finish(race_gates)
+                    .with_passed(gates_passed),
+            )
         }
         ObjectiveKind::Tracking => Box::new(Tracking::new(
             params.tracking.clone(),
@@ -370,7 +376,6 @@ pub trait Objective: Send + Sync {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::track::Track;
 
     #[test]
     fn one_switch_builds_every_objective_and_reference_ones_need_a_reference() {
@@ -378,15 +383,15 @@ mod tests {
         let reference = Trajectory::builtin("circle").map(Arc::new);
         let params = ObjectiveParams::default();
         for kind in ObjectiveKind::ALL {
-            let built = build(kind, &params, track.frames(), reference.clone(), 0).unwrap();
+            let built = build(kind, &params, &track, reference.clone(), 0).unwrap();
             assert_eq!(built.name(), kind.name());
             assert_eq!(built.reference().is_some(), kind.needs_reference());
             assert!(built.wgsl().is_some(), "{} has a WGSL twin", kind.name());
-            let missing = build(kind, &params, track.frames(), None, 0);
+            let missing = build(kind, &params, &track, None, 0);
             assert_eq!(missing.is_err(), kind.needs_reference());
         }
         // A switch mid-race keeps the race's progress: the target is the next gate.
-        let gate = build(ObjectiveKind::Gate, &params, track.frames(), None, 8).unwrap();
+        let gate = build(ObjectiveKind::Gate, &params, &track, None, 8).unwrap();
         assert_eq!(gate.target_gate(), Some(8 % track.gates.len()));
     }
 }

@@ -156,17 +156,21 @@ fn moves(v: [f64; 3], step: f64) -> Vec<[f64; 3]> {
 }
 
 /// The velocities at which a lap's gates are crossed and the time from each gate to the next:
-/// the point mass's racing line through the gates.
+/// the point mass's racing line through the gates. A lap is closed (the last gate leads to the
+/// first); a race's finish is an open chain ([`GatePlan::finish`]).
 #[derive(Clone, Debug, PartialEq)]
 pub struct GatePlan {
     /// Gate centres.
     pub positions: Vec<[f64; 3]>,
     /// The velocity through each gate.
     pub velocities: Vec<[f64; 3]>,
-    /// The time from gate `i` (at its velocity) to gate `i + 1` (at its), s.
+    /// The time from gate `i` (at its velocity) to gate `i + 1` (at its), s: one per gate on a
+    /// lap, one fewer on an open chain.
     pub segment_s: Vec<f64>,
     /// The bounds it was planned with.
     pub accel: Accel,
+    /// An open chain: the first gate's velocity is given, and nothing follows the last.
+    pub open: bool,
 }
 
 impl GatePlan {
@@ -190,6 +194,7 @@ impl GatePlan {
                 positions: positions.to_vec(),
                 velocities: normals.iter().map(|n| n.map(|c| c * speed)).collect(),
                 accel,
+                open: false,
             };
             plan.optimise(400);
             plan
@@ -199,6 +204,32 @@ impl GatePlan {
             .map(|&s| from(s))
             .min_by(|a, b| a.lap_s().total_cmp(&b.lap_s()))
             .expect("at least one guess")
+    }
+
+    /// The line through a race's last gates, `positions` (a chain that ends there), entered
+    /// through the first at `velocities[0]`: the other velocities refined from `velocities`
+    /// ([`GatePlan::optimise`]) for a race that flies on nowhere, so the last gate is crossed at
+    /// whatever velocity is quickest.
+    ///
+    /// # Panics
+    /// When the two differ in length.
+    #[must_use]
+    pub fn finish(positions: &[[f64; 3]], velocities: Vec<[f64; 3]>, accel: Accel) -> Self {
+        assert_eq!(positions.len(), velocities.len(), "a velocity per gate");
+        let mut plan = Self {
+            segment_s: Vec::new(),
+            positions: positions.to_vec(),
+            velocities,
+            accel,
+            open: true,
+        };
+        plan.optimise(400);
+        plan
+    }
+
+    /// The segments: every gate's on a lap, all but the last's on an open chain.
+    fn segments(&self) -> usize {
+        self.positions.len() - usize::from(self.open)
     }
 
     /// The time of gate `i`'s segment with gate `i`'s velocity `vi` and the next gate's `vj`.
@@ -219,7 +250,7 @@ impl GatePlan {
     /// Recomputes every segment's time.
     fn update_segments(&mut self) {
         let n = self.positions.len();
-        self.segment_s = (0..n)
+        self.segment_s = (0..self.segments())
             .map(|i| self.segment(i, self.velocities[i], self.velocities[(i + 1) % n]))
             .collect();
     }
@@ -234,17 +265,26 @@ impl GatePlan {
     /// each gate's velocity (the two segments meeting at a gate are all its velocity changes).
     /// The moves are along each axis, faster or slower, and turned left or right, each step
     /// halved when no move helps: the lap time is a max of per-axis bang-bang times, piecewise
-    /// smooth with kinks where two axes bind, on which moves along one axis alone stall.
+    /// smooth with kinks where two axes bind, on which moves along one axis alone stall. An open
+    /// chain keeps its first velocity, and its last gate has only the segment into it.
     pub fn optimise(&mut self, rounds: usize) {
         let n = self.positions.len();
         let mut step = vec![4.0f64; n];
+        if self.open {
+            step[0] = 0.0;
+        }
         self.update_segments();
         for _ in 0..rounds {
-            for i in 0..n {
+            for i in usize::from(self.open)..n {
                 let before = (i + n - 1) % n;
+                let last = self.open && i + 1 == n;
                 let around = |v: [f64; 3]| {
-                    self.segment(before, self.velocities[before], v)
-                        + self.segment(i, v, self.velocities[(i + 1) % n])
+                    let out = if last {
+                        0.0
+                    } else {
+                        self.segment(i, v, self.velocities[(i + 1) % n])
+                    };
+                    self.segment(before, self.velocities[before], v) + out
                 };
                 let mut best = (around(self.velocities[i]), None);
                 for v in moves(self.velocities[i], step[i]) {
@@ -271,12 +311,17 @@ impl GatePlan {
     #[must_use]
     pub fn tail_s(&self, from: usize, to: usize) -> f64 {
         let n = self.positions.len();
-        let span = |a: usize, b: usize| (a..b).map(|k| self.segment_s[k % n]).sum::<f64>();
-        if to >= from {
-            span(from, to)
-        } else {
-            -span(to, from)
-        }
+        signed_span(from, to, |k| self.segment_s[k % n])
+    }
+}
+
+/// The sum of `segment_s(k)` from `from` up to `to`, negated when `to` lies before `from`.
+pub fn signed_span(from: usize, to: usize, segment_s: impl Fn(usize) -> f64) -> f64 {
+    let span = |a: usize, b: usize| (a..b).map(&segment_s).sum::<f64>();
+    if to >= from {
+        span(from, to)
+    } else {
+        -span(to, from)
     }
 }
 
@@ -386,6 +431,7 @@ mod tests {
             positions: positions.clone(),
             velocities: normals.iter().map(|n| n.map(|c| c * 5.0)).collect(),
             accel: A,
+            open: false,
         };
         guessed.update_segments();
         let plan = GatePlan::new(&positions, &normals, &[5.0], A);
@@ -409,5 +455,21 @@ mod tests {
             (plan.tail_s(3, 1) + plan.tail_s(1, 3)).abs() < 1e-12,
             "backwards"
         );
+        // A race that ends at the last gate: from the first at the lap's velocity, the
+        // finish is crossed faster than the lap's line, which sets up the turn that follows, and
+        // the three legs to it take less time.
+        let finish = GatePlan::finish(&positions, plan.velocities.clone(), A);
+        let kept = (0..3).all(|i| (finish.velocities[0][i] - plan.velocities[0][i]).abs() < 1e-12);
+        assert!(kept, "the first gate's velocity is given");
+        assert_eq!(finish.segment_s.len(), 3);
+        let speed = |v: [f64; 3]| v.iter().map(|c| c * c).sum::<f64>().sqrt();
+        assert!(
+            speed(finish.velocities[3]) > speed(plan.velocities[3]) + 1.0,
+            "{:?} vs {:?}",
+            finish.velocities[3],
+            plan.velocities[3]
+        );
+        let legs: f64 = plan.segment_s[..3].iter().sum();
+        assert!(finish.lap_s() < legs - 0.05, "{} vs {legs}", finish.lap_s());
     }
 }

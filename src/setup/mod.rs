@@ -226,7 +226,7 @@ pub fn controller(
     let objective = objective::build(
         settings.objective,
         &settings.objective_params,
-        track.frames(),
+        track,
         reference,
         gates_passed,
     )

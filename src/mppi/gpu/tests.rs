@@ -145,7 +145,7 @@ fn every_parameter_block_is_laid_out_as_its_wgsl_struct() {
                 ctg_accel,
                 ctg_gravity,
                 ctg_rows,
-                _pad0,
+                passes_left,
                 _pad1,
             }),
         ),

@@ -214,8 +214,13 @@ pub struct GateProgress {
     previous_at_steps: Vec<DVec3>,
     /// The point mass's racing line through the gates, for the cost-to-go (none: off).
     plan: Option<GatePlan>,
+    /// The line through the race's last gates (none: a race without end).
+    finish: Option<cost_to_go::Finish>,
     /// The cost-to-go's rows for the race's target ([`cost_to_go`]).
     ctg_table: Vec<[f32; 4]>,
+    /// The time of each prediction step's start, s, as `f32` (the last: the horizon's end): a
+    /// rollout that finishes the race is charged when it does.
+    step_times: Vec<f32>,
 }
 
 impl GateProgress {
@@ -232,14 +237,33 @@ impl GateProgress {
             previous: None,
             previous_at_steps: Vec::new(),
             plan: None,
+            finish: None,
             ctg_table: Vec::new(),
+            step_times: Vec::new(),
         };
         objective.handovers = (0..objective.frames.len())
             .map(|i| objective.handover(i))
             .collect();
         objective.plan = cost_to_go::plan(&objective.params, &objective.frames);
-        objective.ctg_table = objective.cost_to_go_table();
+        objective.update_table();
         objective
+    }
+
+    /// The same objective for a race that ends at its `gates`-th pass (laps × gates): the
+    /// cost-to-go stops at the finish ([`cost_to_go::Finish`]).
+    #[must_use]
+    pub fn with_finish(mut self, gates: usize) -> Self {
+        self.finish = self
+            .plan
+            .as_ref()
+            .map(|lap| cost_to_go::Finish::new(&self.params, lap, gates));
+        self.update_table();
+        self
+    }
+
+    /// The cost-to-go's table for the race's target.
+    fn update_table(&mut self) {
+        self.ctg_table = self.cost_to_go_table();
     }
 
     /// What a rollout's step is charged, beyond its progress, when its target switches from
@@ -277,7 +301,7 @@ impl GateProgress {
     #[must_use]
     pub fn with_passed(mut self, passed: usize) -> Self {
         self.passed = passed;
-        self.ctg_table = self.cost_to_go_table();
+        self.update_table();
         self
     }
 
@@ -379,14 +403,35 @@ impl GateProgress {
     #[must_use]
     pub fn evaluate_lanes(&self, states: &[State<Lanes>]) -> ([f64; LANES], [usize; LANES]) {
         let zero = Lanes::splat(0.0);
+        // Lanes that have passed the race's last gate: nothing after it is charged.
+        let left = self.passes_left();
+        let finished = |ahead: &[usize; LANES]| {
+            LaneMask::from_bits(
+                (0..LANES)
+                    .filter(|&l| ahead[l] >= left)
+                    .fold(0, |b, l| b | 1 << l),
+            )
+        };
         // Each lane's target, as gates beyond the race's; pass rewards and miss penalties.
         let mut ahead = [0usize; LANES];
         let mut events = [0f64; LANES];
+        // A lane that finishes within the horizon is charged the time it finishes before the
+        // horizon's end (negative) in place of the cost-to-go: continuous with a rollout that
+        // reaches the finish just at the end.
+        let finish_s = |k: usize, sa: f64, sb: f64| match self.step_times.as_slice() {
+            [.., end] if self.plan.is_some() => {
+                let (t0, t1) = (self.step_times[k - 1], self.step_times[k]);
+                let at = f64::from(t0) + sa / (sa - sb) * f64::from(t1 - t0);
+                self.params.cost_to_go_weight * (at - f64::from(*end))
+            }
+            _ => 0.0,
+        };
         let mut cost = zero;
         let mut a = lane_position(&states[0]);
         // Carried from one step to the next: the point's signed distance and potential.
         let [mut sa, mut potential_a] =
             self.per_target(&ahead, |f| [f.signed_distance(&a), self.potential(f, &a)]);
+        let mut done = finished(&ahead);
         for (k, state) in states.iter().enumerate().skip(1) {
             let b = lane_position(state);
             // Toward each lane's target before the step; redone below if a lane switches.
@@ -397,7 +442,7 @@ impl GateProgress {
                     self.near_cost(f, &a),
                 ]
             });
-            let crossed = sa.lt(zero).bits() ^ sb.lt(zero).bits();
+            let crossed = (sa.lt(zero).bits() ^ sb.lt(zero).bits()) & !done.bits();
             let mut switched = false;
             for l in (0..LANES).filter(|&l| crossed >> l & 1 == 1) {
                 let gate = (self.passed + ahead[l]) % self.frames.len();
@@ -416,6 +461,9 @@ impl GateProgress {
                             ahead[l] += 1;
                             events[l] += self.handovers[gate];
                             switched = true;
+                            if ahead[l] >= left {
+                                events[l] += finish_s(k, sa, sb);
+                            }
                         }
                     }
                     Crossing::Beside { offset_m } if offset_m <= self.params.miss_radius_m => {
@@ -430,8 +478,9 @@ impl GateProgress {
                 [sb, potential_b] =
                     self.per_target(&ahead, |f| [f.signed_distance(&b), self.potential(f, &b)]);
             }
-            cost = cost + (potential_b - potential_a) + near_a;
+            cost = cost + Lanes::select(done, zero, (potential_b - potential_a) + near_a);
             (a, sa, potential_a) = (b, sb, potential_b);
+            done = finished(&ahead);
         }
         if self.plan.is_some() {
             let last = &states[states.len() - 1];
@@ -442,6 +491,7 @@ impl GateProgress {
             let last = &states[states.len() - 1];
             let v = [last[V], last[V + 1], last[V + 2]];
             let [time] = self.per_target(&ahead, |f| [self.time_to_go(f, &a, &v)]);
+            let time = Lanes::select(done, zero, time);
             cost = cost + Lanes::splat(self.params.time_weight as f32) * time;
         }
         let cost = cost.to_array();
@@ -479,10 +529,13 @@ impl Objective for GateProgress {
             && self.frame(self.passed).signed_distance(here) >= 0.0
         {
             self.passed += 1;
-            self.ctg_table = self.cost_to_go_table();
+            self.update_table();
         }
         self.last_position = Some(here);
 
+        self.step_times = (0..=ctx.grid.horizon)
+            .map(|k| ctx.grid.start_s(k) as f32)
+            .collect();
         self.previous_at_steps.clear();
         if let Some((t0, positions)) = &self.previous {
             let shift = match self.params.temporal_rule {
@@ -562,7 +615,7 @@ impl Objective for GateProgress {
             ctg_accel: p.point_mass_accel_m_s2 as f32,
             ctg_gravity: crate::model::GRAVITY as f32,
             ctg_rows: self.ctg_table.len() as u32,
-            _pad0: 0,
+            passes_left: self.passes_left().min(u32::MAX as usize) as u32,
             _pad1: 0,
         }));
         for frame in &self.frames {
@@ -575,6 +628,9 @@ impl Objective for GateProgress {
         }
         for row in &self.ctg_table {
             words.extend(row);
+        }
+        if !self.ctg_table.is_empty() {
+            words.extend(&self.step_times);
         }
     }
 }
@@ -621,8 +677,9 @@ pub(crate) struct GateProgressBlock {
     pub(crate) ctg_gravity: f32,
     /// Rows of the cost-to-go's table in the words (0: off).
     pub(crate) ctg_rows: u32,
-    /// Padding to a multiple of 16 bytes.
-    pub(crate) _pad0: u32,
+    /// The gates the race still has to pass (`u32::MAX`: no end): samples that pass that many
+    /// cost nothing after the last.
+    pub(crate) passes_left: u32,
     /// Padding.
     pub(crate) _pad1: u32,
 }

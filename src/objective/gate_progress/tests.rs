@@ -463,3 +463,40 @@ fn a_racing_line_chosen_at_a_lower_thrust_share_crosses_the_gates_slower() {
         share.lap_s()
     );
 }
+
+#[test]
+fn a_finished_race_charges_nothing_after_its_last_gate_and_rewards_finishing_early() {
+    // A race of two passes, the first flown: gate 1 (x = 4) is the finish. Steps of 0.1 s.
+    let race = |finish: bool| {
+        let o = objective(GateProgressParams::default());
+        let mut o = if finish { o.with_finish(2) } else { o };
+        o = o.with_passed(1);
+        o.begin_step(&context(&[0f64; STATE_DIM], 0.0));
+        o
+    };
+    let (ended, endless) = (race(true), race(false));
+    // Through the finish at the same moment, then on at speed or dawdling: alike once the race
+    // is over, not in a race without end (which heads for the next lap's gates).
+    let on = [3.0, 4.5, 6.0, 7.5, 9.0];
+    let dawdling = [3.0, 4.5, 4.6, 4.7, 4.8];
+    let (a, b) = (evaluate(&ended, &on, 0.0), evaluate(&ended, &dawdling, 0.0));
+    assert_eq!((a.1, b.1), (1, 1), "both pass the finish");
+    assert!((a.0 - b.0).abs() < 1e-3, "{} vs {}", a.0, b.0);
+    let (c, d) = (
+        evaluate(&endless, &on, 0.0),
+        evaluate(&endless, &dawdling, 0.0),
+    );
+    assert!((c.0 - d.0).abs() > 1.0, "{} vs {}", c.0, d.0);
+    // Crossing later costs the cost-to-go's weight per second of the delay: 2/3 of the first
+    // step in (at 0.067 s) against half of the second (at 0.15 s).
+    let later = evaluate(&ended, &[3.0, 3.5, 4.5, 6.0, 7.5], 0.0);
+    let delay = 0.15 - 0.1 * 2.0 / 3.0;
+    let weight = GateProgressParams::default().cost_to_go_weight;
+    assert!(
+        (later.0 - a.0 - weight * delay).abs() < 0.05,
+        "{} − {} against {}",
+        later.0,
+        a.0,
+        weight * delay
+    );
+}

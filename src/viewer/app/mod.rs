@@ -187,14 +187,8 @@ impl RaceApp {
             settings.mppi.clone(),
         );
         let objective_params = settings.objective_params.clone();
-        let objective = objective::build(
-            kind,
-            &objective_params,
-            track.frames(),
-            reference.clone(),
-            0,
-        )
-        .map_err(ViewerError::Input)?;
+        let objective = objective::build(kind, &objective_params, track, reference.clone(), 0)
+            .map_err(ViewerError::Input)?;
         let mppi = setup::mppi(
             track,
             &quad,

@@ -139,7 +139,7 @@ impl RaceApp {
         let objective = objective::build(
             kind,
             params,
-            self.track.frames(),
+            &self.track,
             self.reference.clone(),
             self.sim.progress().gates_passed,
         )
