@@ -582,10 +582,10 @@ fn the_sampling_noise_follows_the_objective_in_the_menu() {
         let app: &mppi_racing::viewer::app::RaceApp = harness.state();
         app.mppi_params().clone()
     };
-    // Gate progress anneals three iterations over a stretched horizon; tracking samples two,
+    // Gate progress anneals four iterations over a stretched horizon; tracking samples two,
     // narrowly around its reference's inputs, on uniform steps; back on gate progress, its own.
     assert!(samples_by_default(ObjectiveKind::Gate, &params(&harness)));
-    assert_eq!(params(&harness).iterations, 3);
+    assert_eq!(params(&harness).iterations, 4);
     choose_in_menu(&mut harness, "objective", "tracking");
     let tracking = params(&harness);
     assert!(samples_by_default(ObjectiveKind::Tracking, &tracking));

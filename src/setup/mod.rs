@@ -83,15 +83,16 @@ pub fn default_mppi(objective: ObjectiveKind) -> MppiParams {
 
 /// Sets how MPPI samples for `objective`: its noise, and the iterations and steps it flies
 /// best with. Gate progress, which samples widely around no reference, anneals its noise over
-/// three iterations (σ halved from each to the next) and stretches its horizon with the speed
+/// four iterations (σ halved from each to the next) and stretches its horizon with the speed
 /// (0.045 s per m/s, up to 1.1 s): chosen on the tuning tracks on 2026-12-22
-/// (`docs/EXPERIMENTS.md`, *Annealed iterations and a horizon stretched with the speed*).
+/// (`docs/EXPERIMENTS.md`, *Annealed iterations and a horizon stretched with the speed*; the
+/// fourth iteration since the race's finish was priced, *The race's finish*).
 /// Tracking and contouring keep two iterations of the same noise on uniform steps.
 pub fn sampling_defaults(objective: ObjectiveKind, mppi: &mut MppiParams) {
     let table = MppiParams::default();
     mppi.sigma = default_sigma(objective);
     let (iterations, sigma_decay, horizon_per_speed_s) = match objective {
-        ObjectiveKind::Gate => (3, 0.5, 0.045),
+        ObjectiveKind::Gate => (4, 0.5, 0.045),
         ObjectiveKind::Tracking | ObjectiveKind::Contouring => (
             table.iterations,
             table.sigma_decay,

@@ -96,7 +96,7 @@ pub struct Knobs {
     #[arg(long, value_parser = positive_usize, allow_negative_numbers = true)]
     pub noise_hold: Option<usize>,
     /// MPPI iterations per control step (1–64), each sampling around the previous one's result
-    /// (1: the paper's single update) [default: 3 for gate progress, 2 for tracking and
+    /// (1: the paper's single update) [default: 4 for gate progress, 2 for tracking and
     /// contouring].
     #[arg(long, value_parser = positive_usize, allow_negative_numbers = true)]
     pub iterations: Option<usize>,
