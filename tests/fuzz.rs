@@ -149,7 +149,7 @@ proptest! {
             "lambda", "samples", "horizon", "dt", "sigma-collective", "q-near", "iterations",
             "lookahead-gates", "thrust-max", "period-ms", "mass-scale", "latency-ms",
             "rotor-scale", "wind-g", "motor-lag-ms", "seed", "objective", "temporal-rule",
-            "racing-line-thrust-share",
+            "racing-line-thrust-share", "race-end",
         ]),
         value in prop_oneof![
             Just("-1".to_owned()), Just("0".to_owned()), Just("NaN".to_owned()),

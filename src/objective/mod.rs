@@ -12,7 +12,7 @@ mod tracking;
 
 pub use feasibility::{Feasibility, FeasibilityParams};
 pub use gate_progress::{
-    GateProgress, GateProgressParams, ProgressMeasure, QNearMode, TemporalRule,
+    GateProgress, GateProgressParams, ProgressMeasure, QNearMode, RaceEnd, TemporalRule,
 };
 
 pub use contouring::{Contouring, ContouringParams};

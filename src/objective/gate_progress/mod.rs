@@ -62,6 +62,19 @@ pub enum TemporalRule {
     SameTime,
 }
 
+/// How the cost-to-go treats the race's end.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum RaceEnd {
+    /// The race ends at its last gate: the line through the last gates is chosen for an end
+    /// that flies on nowhere, and nothing after the last gate is charged
+    /// ([`cost_to_go::Finish`]).
+    Finish,
+    /// As if the laps went on: the lap's line to the end, progress toward the next lap's first
+    /// gate after the last (the form before 2026-12-22's finish).
+    Endless,
+}
+
 /// How progress toward the target gate is measured.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
@@ -165,6 +178,10 @@ pub struct GateProgressParams {
     /// set's medians (seeds 1–5) went from 1.029 / 1.087 / 1.080 to 1.026 / 1.049 / 1.049: a line
     /// the drone can fly can be trusted with more weight.
     pub racing_line_thrust_share: f64,
+    /// How the race's end is priced: at the finish since 2026-12-22 (tuning set, seeds 1–5, three
+    /// iterations: 1.026 / 1.049 / 1.049 → 1.029 / 1.043 / 1.038; evaluation set 1.018–1.077,
+    /// every track faster than 1.038–1.101 before, the hairpin by 5.6 %).
+    pub race_end: RaceEnd,
 }
 
 /// How far outside a gate's frame the detour of [`GateProgressParams::detour_behind`] goes, m.
@@ -192,6 +209,7 @@ impl Default for GateProgressParams {
             cost_to_go_weight: 110.0,
             point_mass_accel_m_s2: 4.0 * 6.879 / 0.85,
             racing_line_thrust_share: 0.65,
+            race_end: RaceEnd::Finish,
         }
     }
 }
@@ -256,6 +274,7 @@ impl GateProgress {
         self.finish = self
             .plan
             .as_ref()
+            .filter(|_| self.params.race_end == RaceEnd::Finish)
             .map(|lap| cost_to_go::Finish::new(&self.params, lap, gates));
         self.update_table();
         self
@@ -478,7 +497,10 @@ impl GateProgress {
                 [sb, potential_b] =
                     self.per_target(&ahead, |f| [f.signed_distance(&b), self.potential(f, &b)]);
             }
-            cost = cost + Lanes::select(done, zero, (potential_b - potential_a) + near_a);
+            // Masked term by term: unmasked, the sum rounds as it did before the finish.
+            cost = cost
+                + Lanes::select(done, zero, potential_b - potential_a)
+                + Lanes::select(done, zero, near_a);
             (a, sa, potential_a) = (b, sb, potential_b);
             done = finished(&ahead);
         }

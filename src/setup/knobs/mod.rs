@@ -27,7 +27,9 @@ use super::rules::{
 use crate::controller::SolverKind;
 use crate::model::QuadParams;
 use crate::mppi::{MppiParams, NoiseSigma};
-use crate::objective::{ObjectiveKind, ObjectiveParams, ProgressMeasure, QNearMode, TemporalRule};
+use crate::objective::{
+    ObjectiveKind, ObjectiveParams, ProgressMeasure, QNearMode, RaceEnd, TemporalRule,
+};
 use crate::sim::SimConfig;
 
 /// The knobs, each `None` where the default of the chosen solver and objective holds. As flags,
@@ -160,6 +162,10 @@ pub struct Knobs {
     /// [default: 0.65].
     #[arg(long, value_parser = fraction, allow_negative_numbers = true)]
     pub racing_line_thrust_share: Option<f64>,
+    /// Gate progress: how the race's end is priced (`endless`: as if the laps went on, the form
+    /// before 2026-12-22) [default: finish].
+    #[arg(long, value_enum)]
+    pub race_end: Option<RaceEnd>,
     /// Tracking: weight of the position error, per m² [default: 200].
     #[arg(long, value_parser = non_negative_f64, allow_negative_numbers = true)]
     pub q_position: Option<f64>,
@@ -255,6 +261,7 @@ impl Knobs {
             cost_to_go_weight: Some(gate.cost_to_go_weight),
             point_mass_accel: Some(gate.point_mass_accel_m_s2),
             racing_line_thrust_share: Some(gate.racing_line_thrust_share),
+            race_end: Some(gate.race_end),
             q_position: Some(tracking.position),
             q_velocity: Some(tracking.velocity),
             q_attitude: Some(tracking.attitude),
@@ -387,6 +394,7 @@ impl Knobs {
             &mut gate.racing_line_thrust_share,
             self.racing_line_thrust_share,
         );
+        gate.race_end = self.race_end.unwrap_or(gate.race_end);
         set(&mut tracking.position, self.q_position);
         set(&mut tracking.velocity, self.q_velocity);
         set(&mut tracking.attitude, self.q_attitude);
