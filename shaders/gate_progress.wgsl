@@ -9,8 +9,8 @@
 //   struct ObjectiveParams                  its parameter block, read as `objective_block()`
 // and reads its words with `objective_param(i)` (both written by `GateProgress::gpu_params`: the
 // frames, one word per gate of handovers padded to a multiple of four, the previous nominal's
-// positions); `objective_cost` may replay the sample from its positions `path_position(k)`,
-// k ≤ steps.
+// positions, and with the cost-to-go its table (four words a row) and the prediction steps' start
+// times); `objective_cost` may replay the sample from its positions `path_position(k)`, k ≤ steps.
 
 // `GateProgressBlock` of src/objective/gate_progress/mod.rs, field for field.
 struct ObjectiveParams {

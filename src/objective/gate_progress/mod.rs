@@ -16,7 +16,9 @@
 //! lateral offset from the gate's axis with a weight fading to zero at the threshold, so that
 //! entering the near zone or passing the gate is never more expensive than waiting in front of it;
 //! and the horizon's last state is charged its point-mass cost-to-go through the next gates (on
-//! by default), or, the older form, its time-to-go to its target alone (off by default).
+//! by default), or, the older form, its time-to-go to its target alone (off by default). A race
+//! that ends ([`GateProgress::with_finish`]) charges a rollout that passes its last gate the time
+//! it does so, and nothing after.
 //!
 //! This file holds the objective and its CPU costs; `cost_to_go` the cost-to-go through the next
 //! gates; `time_to_go` the one-gate time-to-go; `tests` its tests. Its WGSL twin is
@@ -180,7 +182,7 @@ pub struct GateProgressParams {
     pub racing_line_thrust_share: f64,
     /// How the race's end is priced: at the finish since 2026-12-22 (tuning set, seeds 1–5, three
     /// iterations: 1.026 / 1.049 / 1.049 → 1.029 / 1.043 / 1.038; evaluation set 1.018–1.077,
-    /// every track faster than 1.038–1.101 before, the hairpin by 5.6 %).
+    /// every track faster than 1.038–1.101 before, the hairpin by 5.5 %).
     pub race_end: RaceEnd,
 }
 
@@ -612,7 +614,8 @@ impl Objective for GateProgress {
     fn gpu_params(&self, block: &mut Vec<u8>, words: &mut Vec<f32>) {
         let p = &self.params;
         // The twin's block, then its words: the frames, their handovers (padded to four words),
-        // then the previous nominal's positions (none: the temporal rule does not apply).
+        // then the previous nominal's positions (none: the temporal rule does not apply), and
+        // with the cost-to-go its table and the step times (`gp_finish_cost`).
         let previous = if p.temporal_rule == TemporalRule::Off {
             0
         } else {
