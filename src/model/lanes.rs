@@ -4,7 +4,15 @@
 
 use glam::DVec3;
 
-use super::{Lanes, P, State};
+use super::{LANES, Lanes, P, State};
+
+/// One bit per lane for which `pred` holds (lane `l` is bit `l`), for a `LaneMask` or a test of
+/// whether any lane needs a branch.
+#[inline(always)]
+#[must_use]
+pub fn lane_bits(pred: impl Fn(usize) -> bool) -> u32 {
+    (0..LANES).filter(|&l| pred(l)).fold(0, |b, l| b | 1 << l)
+}
 
 /// A point for each of `LANES` samples, one register per coordinate.
 pub type LanePoint = [Lanes; 3];

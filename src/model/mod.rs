@@ -10,7 +10,7 @@ mod lanes;
 mod real;
 
 pub use dual::{Dual, Value, hessian_of_weighted, jacobian};
-pub use lanes::{LanePoint, dot, lane_point, lane_position, splat_point};
+pub use lanes::{LanePoint, dot, lane_bits, lane_point, lane_position, splat_point};
 pub(crate) use real::simd;
 pub use real::{LANES, LaneMask, Lanes, Real};
 

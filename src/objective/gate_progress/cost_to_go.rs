@@ -19,7 +19,7 @@
 //! reference, which crosses it flat out, against 0.01–0.04 s on the same leg of the laps before.
 
 use super::{GateProgress, GateProgressParams};
-use crate::model::{GRAVITY, LANES, LaneMask, LanePoint, Lanes};
+use crate::model::{GRAVITY, LANES, LaneMask, LanePoint, Lanes, lane_bits};
 use crate::objective::point_mass::{Accel, GatePlan, signed_span, time_to_state};
 use crate::track::GateFrame;
 
@@ -174,9 +174,7 @@ impl GateProgress {
         let hi = (0..LANES).map(row).max().unwrap_or(0);
         let mut out = Lanes::splat(0.0);
         for j in lo..=hi {
-            let bits = (0..LANES)
-                .filter(|&l| row(l) == j && ahead[l] < left)
-                .fold(0, |b, l| b | 1 << l);
+            let bits = lane_bits(|l| row(l) == j && ahead[l] < left);
             if bits == 0 {
                 continue;
             }

@@ -36,8 +36,8 @@ use glam::DVec3;
 use super::point_mass::GatePlan;
 use super::{LaneRollouts, Objective, PackedRollouts, Rollout, StepContext};
 use crate::model::{
-    LANES, LaneMask, LanePoint, Lanes, Real, State, V, dot, lane_point, lane_position, position_of,
-    splat_point,
+    LANES, LaneMask, LanePoint, Lanes, Real, State, V, dot, lane_bits, lane_point, lane_position,
+    position_of, splat_point,
 };
 use crate::track::{Crossing, GateFrame, LaneFrame};
 
@@ -224,9 +224,7 @@ impl GateProgress {
         let hi = ahead.iter().copied().fold(0, usize::max);
         let mut out = f(frame(lo));
         for j in lo + 1..=hi {
-            let bits = (0..LANES)
-                .filter(|&l| ahead[l] == j)
-                .fold(0, |b, l| b | 1 << l);
+            let bits = lane_bits(|l| ahead[l] == j);
             if bits != 0 {
                 let mask = LaneMask::from_bits(bits);
                 let v = f(frame(j));
@@ -254,13 +252,8 @@ impl GateProgress {
         let zero = Lanes::splat(0.0);
         // Lanes that have passed the race's last gate: nothing after it is charged.
         let left = self.passes_left();
-        let finished = |ahead: &[usize; LANES]| {
-            LaneMask::from_bits(
-                (0..LANES)
-                    .filter(|&l| ahead[l] >= left)
-                    .fold(0, |b, l| b | 1 << l),
-            )
-        };
+        let finished =
+            |ahead: &[usize; LANES]| LaneMask::from_bits(lane_bits(|l| ahead[l] >= left));
         // Each lane's target, as gates beyond the race's; pass rewards and miss penalties.
         let mut ahead = [0usize; LANES];
         let mut events = [0f64; LANES];
@@ -268,7 +261,7 @@ impl GateProgress {
         // horizon's end (negative) in place of the cost-to-go: continuous with a rollout that
         // reaches the finish just at the end.
         let finish_s = |k: usize, sa: f64, sb: f64| match self.step_times.as_slice() {
-            [.., end] if self.plan.is_some() => {
+            [.., end] => {
                 let (t0, t1) = (self.step_times[k - 1], self.step_times[k]);
                 let at = f64::from(t0) + sa / (sa - sb) * f64::from(t1 - t0);
                 self.params.cost_to_go_weight * (at - f64::from(*end))
@@ -385,9 +378,9 @@ impl Objective for GateProgress {
         }
         self.last_position = Some(here);
 
-        self.step_times = (0..=ctx.grid.horizon)
-            .map(|k| ctx.grid.start_s(k) as f32)
-            .collect();
+        self.step_times.clear();
+        self.step_times
+            .extend((0..=ctx.grid.horizon).map(|k| ctx.grid.start_s(k) as f32));
         self.previous_at_steps.clear();
         if let Some((t0, positions)) = &self.previous {
             let shift = match self.params.temporal_rule {
