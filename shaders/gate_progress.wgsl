@@ -1,5 +1,6 @@
-// WGSL twin of src/objective/gate_progress.rs: the reference-free gate-progress objective
-// (paper eqs. 6-8) with temporally consistent gate switching and the Q_near term.
+// WGSL twin of src/objective/gate_progress/ (mod.rs, cost_to_go.rs, time_to_go.rs): the
+// reference-free gate-progress objective (paper eqs. 6-8) with temporally consistent gate
+// switching and the Q_near term.
 //
 // Objective interface (every objective twin provides it; the rollout kernel calls it):
 //   struct ObjectiveCarry                   what the cost carries from one step to the next

@@ -255,7 +255,7 @@ pub(super) fn fly_report(args: &FlyArgs, bar: &ProgressBar) -> Result<RunReport,
     }
     let stop = interrupt_flag();
 
-    // The measured state at every control step, for --trajectory.
+    // The plant's true state at every control step, for --trajectory.
     let mut flown = Vec::new();
     bar.set_length((track.gates.len() * laps as usize) as u64);
     bar.set_position(0);

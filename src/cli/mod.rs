@@ -1,9 +1,14 @@
 //! The command line: `mppi-racing fly …`, one file per command, the argument groups they share
-//! ([`args`]), the runner of many `fly`s that `bench` and `sweep` are made of ([`batch`]), and the
-//! output helpers ([`output`]).
+//! ([`args`]), the runner of many `fly`s that `bench`, `sweep` and `robustness` are made of
+//! ([`batch`]), and the output helpers ([`output`]).
 //!
-//! Exit codes: 0 when the command ran (whatever the flight's outcome, which the report states),
-//! 2 for bad input (arguments, track files), 1 for anything else.
+//! Exit codes: 0 when the command ran, a flight that crashed or ran out of time included (the
+//! report states it); 1, after the report, when `fly`'s controller failed or its state diverged,
+//! or when `plan`'s trajectory does not fly the track; 2 for bad input (arguments, track files;
+//! clap's usage errors too); 1 for anything else; 130 for a second Ctrl-C. A batch (`bench`,
+//! `sweep`, `robustness`) keeps a run whose controller failed or whose state diverged and exits
+//! 0; a run that cannot fly stops it, and it exits with that run's code after writing the runs
+//! flown.
 
 mod args;
 mod batch;

@@ -1,6 +1,7 @@
-//! The process's one wgpu device: created once, shared by the MPPI kernels and the renderer,
-//! which receives it through eframe's `WgpuSetup::Existing`; and the [`FanSource`] through which
-//! the renderer draws the kernels' sampled paths.
+//! A wgpu device: each GPU backend `mppi::make_backend` builds opens its own (so every GPU run
+//! of a bench, sweep or robustness batch has one), and the viewer opens one that its MPPI kernels
+//! and its renderer share, the renderer receiving it through eframe's `WgpuSetup::Existing`; and
+//! the [`FanSource`] through which the renderer draws the kernels' sampled paths.
 //!
 //! Adapter choice honours `WGPU_BACKEND` (which APIs to try; Vulkan, Metal and DX12 otherwise) and `WGPU_ADAPTER_NAME` (a
 //! case-insensitive substring of the adapter's name). Device loss and errors nobody captured are
@@ -64,13 +65,13 @@ struct Faults {
     uncaptured: Mutex<Option<String>>,
 }
 
-/// The instance, adapter, device and queue, created once.
+/// An instance, adapter, device and queue, created together by [`GpuContext::new`].
 pub struct GpuContext {
     /// The wgpu instance (a renderer creates its surfaces from it).
     pub instance: wgpu::Instance,
     /// The adapter the device was created on.
     pub adapter: wgpu::Adapter,
-    /// The device the kernels and the renderer share.
+    /// The device the kernels run on (in the viewer, shared with the renderer).
     pub device: wgpu::Device,
     /// Its queue.
     pub queue: wgpu::Queue,

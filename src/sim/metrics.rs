@@ -99,10 +99,10 @@ pub struct RunReport {
     pub crashed: bool,
     /// What the crash was.
     pub crash_reason: Option<String>,
-    /// How the run ended: `finished`, `crashed`, `timeout`, `interrupted` or
-    /// `controller_failed`.
+    /// How the run ended: `finished`, `crashed`, `timeout`, `interrupted`, `controller_failed`
+    /// or `diverged`.
     pub end: String,
-    /// Why the controller failed, when it did.
+    /// Why the controller failed, or what diverged and when, when the run ended so.
     pub error: Option<String>,
     /// Gates flown through.
     pub gates_passed: usize,

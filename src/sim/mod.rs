@@ -94,7 +94,8 @@ pub struct Progress {
 pub struct StepView<'a> {
     /// Simulated time, s.
     pub time_s: f64,
-    /// Measured state.
+    /// The plant's true state at the control step (on a perturbed plant not the late and noisy
+    /// state the controller was given, [`Simulation::measured`]).
     pub state: &'a State<f64>,
     /// Input the controller chose.
     pub input: &'a Input<f64>,
@@ -233,7 +234,8 @@ impl Simulation {
         }
     }
 
-    /// The race is over: finished, crashed, out of time, or its controller failed.
+    /// The race is over: finished, crashed, out of time, its controller failed, or its state
+    /// diverged.
     #[must_use]
     pub fn over(&self) -> bool {
         self.referee.finished()

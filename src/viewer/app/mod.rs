@@ -286,7 +286,8 @@ impl RaceApp {
         self.sim.plant()
     }
 
-    /// Whether the race has ended (finished, crashed, timed out or its controller failed).
+    /// Whether the race has ended (finished, crashed, timed out, its controller failed or its
+    /// state diverged).
     #[must_use]
     pub fn race_over(&self) -> bool {
         self.sim.over()
