@@ -828,3 +828,43 @@ fn flags_a_command_would_ignore_are_refused() {
         assert_bad_input(&out, &[flag, "--screenshot"]);
     }
 }
+
+#[test]
+fn an_interrupted_sweep_writes_the_runs_it_flew_and_exits_130() {
+    let out = std::env::temp_dir().join(format!("mppi-sweep-ctrl-c-{}", std::process::id()));
+    let child = Command::new(env!("CARGO_BIN_EXE_mppi-racing"))
+        .args([
+            "sweep",
+            "--tracks",
+            "circle",
+            "--seeds",
+            "1,2,3,4,5,6,7,8",
+            "--quiet",
+        ])
+        .arg("--out")
+        .arg(&out)
+        .args(["--", "--laps", "1", "--backend", "cpu", "--samples", "1024"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_secs(4));
+    let killed = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+    let done = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&done.stderr);
+    assert_eq!(done.status.code(), Some(130), "{stderr}");
+    assert!(stderr.contains("stopped after"), "{stderr}");
+    let runs: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    let flown = runs.as_array().map_or(0, Vec::len);
+    assert!(
+        flown < 8,
+        "{flown} of 8 runs: the sweep was not interrupted"
+    );
+    assert!(out.join("sweep.csv").exists());
+    std::fs::remove_dir_all(&out).ok();
+}

@@ -8,13 +8,13 @@ use std::sync::Arc;
 
 use mppi_racing::controller::{ControlError, Controller};
 use mppi_racing::gpu::{GpuContext, GpuError};
-use mppi_racing::model::{QuadParams, State, V, rk4_step};
+use mppi_racing::model::{LANES, QuadParams, State, V, rk4_step};
 use mppi_racing::mppi::{
     Backend, CpuBackend, GpuBackend, Mppi, MppiParams, SampledPaths, benchmark_state,
 };
 use mppi_racing::objective::{
-    Contouring, ContouringParams, GateProgress, GateProgressParams, Objective, ProgressMeasure,
-    QNearMode, Rollout, StepContext, Tracking, TrackingParams,
+    Contouring, ContouringParams, GateProgress, GateProgressParams, LaneRollouts, Objective,
+    ProgressMeasure, QNearMode, Rollout, StepContext, Tracking, TrackingParams,
 };
 use mppi_racing::reference::Trajectory;
 use mppi_racing::sim::{self, SimConfig};
@@ -647,6 +647,9 @@ impl Objective for BrokenTwin {
     fn begin_step(&mut self, _: &StepContext<'_>) {}
     fn cost(&self, _: &Rollout<'_>) -> f64 {
         0.0
+    }
+    fn lane_costs(&self, _: &LaneRollouts<'_>) -> [f64; LANES] {
+        [0.0; LANES]
     }
     fn wgsl(&self) -> Option<&'static str> {
         Some("fn objective_start(x0: State) -> ObjectiveCarry { return 1.0; }")

@@ -134,29 +134,58 @@ fn an_unreachable_viewer_is_named_and_best_effort_flies_on() {
 }
 
 #[test]
-fn an_interrupted_run_leaves_a_readable_file() {
+fn an_interrupted_run_exits_130_with_its_report_and_a_complete_file() {
     let path = temp("interrupted.rrd");
     let child = mppi()
-        .args(["fly", "--track", "split_s", "--quiet", "--record"])
+        .args(["fly", "--track", "split_s", "--quiet", "--json", "--record"])
         .arg(&path)
         .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
-    std::thread::sleep(std::time::Duration::from_millis(1500));
+    std::thread::sleep(std::time::Duration::from_millis(2500));
     let killed = Command::new("kill")
         .args(["-INT", &child.id().to_string()])
         .status()
         .unwrap();
     assert!(killed.success());
     let out = child.wait_with_output().unwrap();
-    assert!(out.status.success(), "exit {:?}", out.status);
-    assert!(String::from_utf8_lossy(&out.stdout).contains("interrupted"));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(130), "{stderr}");
+    assert!(stderr.contains("interrupted"), "{stderr}");
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("the JSON report");
+    assert_eq!(report["end"], "interrupted");
+    assert_eq!(report["finished"], false);
     let rows = rows_per_entity(&path);
     assert!(
         rows.get("/world/drone").copied().unwrap_or(0) > 10,
         "{rows:?}"
     );
     assert!(rows.contains_key("/run/result"));
+    verify_with_rerun(&path);
+}
+
+/// `rerun rrd verify FILE`, with the Rerun CLI of the SDK's version (`pip install
+/// rerun-sdk==0.36.3`; `.ci/run` installs it and sets `MPPI_RACING_REQUIRE_RERUN=1`, so there
+/// its absence fails the test instead of skipping the check).
+fn verify_with_rerun(path: &Path) {
+    let verified = Command::new("rerun")
+        .args(["rrd", "verify"])
+        .arg(path)
+        .output();
+    match verified {
+        Ok(out) => assert!(
+            out.status.success(),
+            "rerun rrd verify {}: {}{}",
+            path.display(),
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        ),
+        Err(e) if std::env::var_os("MPPI_RACING_REQUIRE_RERUN").is_some() => {
+            panic!("MPPI_RACING_REQUIRE_RERUN is set but the rerun CLI does not run: {e}")
+        }
+        Err(e) => eprintln!("note: rerun CLI not found ({e}); `rerun rrd verify` skipped"),
+    }
 }
 
 #[test]

@@ -5,7 +5,8 @@
 //! Exit codes: 0 when the command ran, a flight that crashed or ran out of time included (the
 //! report states it); 1, after the report, when `fly`'s controller failed or its state diverged,
 //! or when `plan`'s trajectory does not fly the track; 2 for bad input (arguments, track files;
-//! clap's usage errors too); 1 for anything else; 130 for a second Ctrl-C. A batch (`bench`,
+//! clap's usage errors too); 1 for anything else; 130 after Ctrl-C (what was flown is written,
+//! the report marked `interrupted`; a second Ctrl-C exits at once). A batch (`bench`,
 //! `sweep`, `robustness`) keeps a run whose controller failed or whose state diverged and exits
 //! 0; a run that cannot fly stops it, and it exits with that run's code after writing the runs
 //! flown.
@@ -31,6 +32,10 @@ use crate::setup::SetupError;
 
 /// Exit code for bad input.
 pub const EXIT_BAD_INPUT: u8 = 2;
+
+/// Exit code of a command that Ctrl-C stopped after it wrote what it had (128 + SIGINT, as a
+/// shell reports a process killed by it, so a script can tell).
+pub const EXIT_INTERRUPTED: u8 = 130;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -109,6 +114,10 @@ pub fn main() -> ExitCode {
         None => gui::gui(&gui::GuiArgs::parse_from(["gui"])),
     };
     match result {
+        Ok(()) if interrupted() => {
+            eprintln!("interrupted: what was flown before Ctrl-C is written, marked as such");
+            ExitCode::from(EXIT_INTERRUPTED)
+        }
         Ok(()) => ExitCode::SUCCESS,
         Err(CliError::BadInput(msg)) => {
             eprintln!("error: {msg}");
@@ -151,16 +160,24 @@ impl From<SetupError> for CliError {
     }
 }
 
-/// A flag set by the first Ctrl-C, so the run ends cleanly (report printed, recording closed);
-/// a second Ctrl-C exits at once. Installed once per process (`bench` flies many runs).
+/// The flag [`interrupt_flag`] hands out, once a command asked for it.
+static INTERRUPT: std::sync::OnceLock<Arc<AtomicBool>> = std::sync::OnceLock::new();
+
+/// Whether Ctrl-C stopped the command.
+fn interrupted() -> bool {
+    INTERRUPT.get().is_some_and(|f| f.load(Ordering::Relaxed))
+}
+
+/// A flag set by the first Ctrl-C, so the run ends cleanly (report printed, recording closed)
+/// and the command exits with [`EXIT_INTERRUPTED`]; a second Ctrl-C exits at once. Installed
+/// once per process (`bench` flies many runs).
 fn interrupt_flag() -> Arc<AtomicBool> {
-    static FLAG: std::sync::OnceLock<Arc<AtomicBool>> = std::sync::OnceLock::new();
-    Arc::clone(FLAG.get_or_init(|| {
+    Arc::clone(INTERRUPT.get_or_init(|| {
         let flag = Arc::new(AtomicBool::new(false));
         let handler_flag = Arc::clone(&flag);
         let installed = ctrlc::set_handler(move || {
             if handler_flag.swap(true, Ordering::Relaxed) {
-                std::process::exit(130);
+                std::process::exit(i32::from(EXIT_INTERRUPTED));
             }
         });
         if let Err(e) = installed {

@@ -10,12 +10,24 @@ use std::ops::{Add, Div, Mul, Neg, Sub};
 /// The SIMD vectors the CPU backend computes in: one AVX-512 register of `f32` (16 lanes) when
 /// the build targets AVX-512 (`target-cpu=native`, set in `.cargo/config.toml`, on such a
 /// machine), one AVX2 register (8 lanes) otherwise. Chosen at compile time because `wide`
-/// selects its instructions by the build's target features.
-#[cfg(target_feature = "avx512f")]
+/// selects its instructions by the build's target features. The features `lanes-8` and
+/// `lanes-16` force a width whatever the CPU (16 lanes on AVX2 run as two halves), so one
+/// machine can check that both widths fly the same races (`tools/flight-fingerprint.sh
+/// --check`): every lane's arithmetic is IEEE `+ − × ÷ √` without fused or approximate
+/// instructions, and the reductions over samples do not depend on the width (`mppi::cpu`).
+#[cfg(all(feature = "lanes-8", feature = "lanes-16"))]
+compile_error!("the features `lanes-8` and `lanes-16` exclude each other");
+#[cfg(any(
+    feature = "lanes-16",
+    all(target_feature = "avx512f", not(feature = "lanes-8"))
+))]
 pub(crate) mod simd {
     pub use wide::{f32x16 as F32, i32x16 as I32, u32x16 as U32};
 }
-#[cfg(not(target_feature = "avx512f"))]
+#[cfg(not(any(
+    feature = "lanes-16",
+    all(target_feature = "avx512f", not(feature = "lanes-8"))
+)))]
 pub(crate) mod simd {
     pub use wide::{f32x8 as F32, i32x8 as I32, u32x8 as U32};
 }

@@ -1,6 +1,7 @@
 //! The CPU backend: samples advanced `LANES` at a time in structure-of-arrays form (one SIMD
 //! register per state component), blocks of lanes in parallel with rayon, and a weighted update
-//! summed over fixed chunks so the result does not depend on the thread count.
+//! summed in one fixed order, so the result depends neither on the thread count nor on the lane
+//! width: a seed flies the same race on every x86-64 machine.
 
 use rayon::prelude::*;
 
@@ -10,10 +11,21 @@ use crate::model::{
     Constants, INPUT_DIM, Input, LANES, Lanes, QuadParams, Real, STATE_DIM, State, rk4_step,
 };
 use crate::mppi::normals;
-use crate::objective::{AuxInput, LaneRollouts, Objective, Rollout};
+use crate::objective::{AuxInput, LaneRollouts};
 
 /// Samples per partial sum of the weighted update (fixed, for a thread-independent result).
 const REDUCE_CHUNK: usize = 256;
+
+/// The weighted update's `f32` partial sums: sample `s` of a chunk adds into slot `s mod
+/// SUM_SLOTS`, as if the samples came 16 lanes wide whatever `LANES` is, so an 8-lane build
+/// (two blocks a slot row) rounds exactly as a 16-lane one.
+const SUM_SLOTS: usize = 16;
+/// Blocks of `LANES` samples in one row of the slots.
+const SLOT_BLOCKS: usize = SUM_SLOTS / LANES;
+const _: () = assert!(SUM_SLOTS.is_multiple_of(LANES) && REDUCE_CHUNK.is_multiple_of(SUM_SLOTS));
+
+/// One step's weighted inputs (the rotor inputs and the auxiliary input) in the slots of a chunk.
+type SlotSums = [[Lanes; INPUT_DIM + 1]; SLOT_BLOCKS];
 
 /// MPPI sampling, rollouts and update on the CPU.
 pub struct CpuBackend {
@@ -70,13 +82,8 @@ impl CpuBackend {
             .zip(self.costs.par_chunks_mut(LANES))
             .enumerate()
             .for_each_init(
-                || {
-                    (
-                        vec![[Lanes::splat(0.0); STATE_DIM]; k_len + 1],
-                        PerLane::new(k_len, aux_len),
-                    )
-                },
-                |(lane_states, per_lane), (block, (inputs, costs))| {
+                || vec![[Lanes::splat(0.0); STATE_DIM]; k_len + 1],
+                |lane_states, (block, (inputs, costs))| {
                     let first = (block * LANES) as u32;
                     lane_states[0] = x0_lanes;
                     for k in 0..k_len {
@@ -102,9 +109,7 @@ impl CpuBackend {
                         inputs,
                         aux: &sampled_aux[block * k_len..][..aux_len],
                     };
-                    let task = objective
-                        .lane_costs(&lanes)
-                        .unwrap_or_else(|| per_lane.costs(objective, &lanes));
+                    let task = objective.lane_costs(&lanes);
                     for (c, (f, t)) in costs.iter_mut().zip(feasible.into_iter().zip(task)) {
                         *c = f + t;
                     }
@@ -157,15 +162,16 @@ impl CpuBackend {
                 0.0 // padding of the last block, a rollout that blew up, or beyond the cutoff
             }
         };
-        // Partial sums over fixed chunks, added in order: the result does not depend on how
-        // rayon splits the work, so a seed fixes the run whatever the thread count. Within a
-        // chunk each lane sums its own samples in `f32` (at most REDUCE_CHUNK / LANES terms of
-        // weights in [0, 1]); the lanes and the chunks are then added in `f64`.
-        // Each weighted step holds the rotor inputs and the auxiliary input (zero without one,
-        // and then its buffer is not read).
+        // Partial sums over fixed chunks, added in order, so the result does not depend on how
+        // rayon splits the work. Within a chunk each of the SUM_SLOTS slots sums its samples in
+        // `f32` (at most REDUCE_CHUNK / SUM_SLOTS terms of weights in [0, 1]); the slots and the
+        // chunks are then added in order in `f64`, and Σw, Σw² sample by sample in `f64`. A
+        // block whose weights are all zero is skipped: adding its zero products would change no
+        // sum. Each weighted step holds the rotor inputs and the auxiliary input (zero without
+        // one, and then its buffer is not read).
         let has_aux = job.aux.is_some();
         let blocks_per_chunk = REDUCE_CHUNK / LANES;
-        let partials: Vec<(f64, f64, Vec<[Lanes; INPUT_DIM + 1]>)> = self
+        let partials: Vec<(f64, f64, Vec<SlotSums>)> = self
             .costs
             .par_chunks(REDUCE_CHUNK)
             .zip(self.sampled.par_chunks(blocks_per_chunk * k_len))
@@ -173,7 +179,8 @@ impl CpuBackend {
             .enumerate()
             .map(|(chunk, ((chunk_costs, chunk_inputs), chunk_aux))| {
                 let (mut s, mut s2) = (0.0f64, 0.0f64);
-                let mut acc = vec![[Lanes::splat(0.0); INPUT_DIM + 1]; k_len];
+                let mut acc: Vec<SlotSums> =
+                    vec![[[Lanes::splat(0.0); INPUT_DIM + 1]; SLOT_BLOCKS]; k_len];
                 for (b, ((block_costs, seq), aux_seq)) in chunk_costs
                     .chunks(LANES)
                     .zip(chunk_inputs.chunks(k_len))
@@ -186,17 +193,20 @@ impl CpuBackend {
                     if w.iter().all(|&w| w <= 0.0) {
                         continue; // most blocks: every sample beyond the cutoff
                     }
-                    s += w.iter().sum::<f64>();
-                    s2 += w.iter().map(|w| w * w).sum::<f64>();
+                    for &w in &w {
+                        s += w;
+                        s2 += w * w;
+                    }
                     let w = Lanes::from_array(w.map(|w| w as f32));
+                    let slot = b % SLOT_BLOCKS;
                     for (a, u) in acc.iter_mut().zip(seq) {
                         for i in 0..INPUT_DIM {
-                            a[i] = a[i] + w * u[i];
+                            a[slot][i] = a[slot][i] + w * u[i];
                         }
                     }
                     if has_aux {
                         for (a, &e) in acc.iter_mut().zip(aux_seq) {
-                            a[INPUT_DIM] = a[INPUT_DIM] + w * e;
+                            a[slot][INPUT_DIM] = a[slot][INPUT_DIM] + w * e;
                         }
                     }
                 }
@@ -208,9 +218,14 @@ impl CpuBackend {
         for (s, s2, acc) in &partials {
             sum += s;
             sum_sq += s2;
-            for (a, b) in weighted.iter_mut().zip(acc) {
+            for (a, slots) in weighted.iter_mut().zip(acc) {
                 for i in 0..=INPUT_DIM {
-                    a[i] += b[i].to_array().iter().map(|&v| f64::from(v)).sum::<f64>();
+                    // Slot order: block row by block row, lane by lane.
+                    a[i] += slots
+                        .iter()
+                        .flat_map(|b| b[i].to_array())
+                        .map(f64::from)
+                        .sum::<f64>();
                 }
             }
         }
@@ -243,66 +258,6 @@ fn nominal_in_lane_0(first_sample: u32, v: Lanes, nominal: f32) -> Lanes {
         v.with_lane(0, nominal)
     } else {
         v
-    }
-}
-
-/// Each lane's rollout on its own, for an objective without a SIMD form.
-struct PerLane {
-    states: Vec<Vec<State<f32>>>,
-    inputs: Vec<Vec<Input<f32>>>,
-    aux: Vec<Vec<f32>>,
-}
-
-impl PerLane {
-    fn new(k_len: usize, aux_len: usize) -> Self {
-        Self {
-            states: vec![vec![[0.0; STATE_DIM]; k_len + 1]; LANES],
-            inputs: vec![vec![[0.0; INPUT_DIM]; k_len]; LANES],
-            aux: vec![vec![0.0; aux_len]; LANES],
-        }
-    }
-
-    /// [`Objective::cost`] of each lane of `lanes`.
-    fn costs(&mut self, objective: &dyn Objective, lanes: &LaneRollouts<'_>) -> [f64; LANES] {
-        for (k, x) in lanes.states.iter().enumerate() {
-            unpack_state(x, k, &mut self.states);
-        }
-        for (k, u) in lanes.inputs.iter().enumerate() {
-            let u = u.map(Lanes::to_array);
-            for (l, seq) in self.inputs.iter_mut().enumerate() {
-                seq[k] = std::array::from_fn(|r| u[r][l]);
-            }
-        }
-        for (k, v) in lanes.aux.iter().enumerate() {
-            for (seq, value) in self.aux.iter_mut().zip(v.to_array()) {
-                seq[k] = value;
-            }
-        }
-        std::array::from_fn(|l| {
-            objective.cost(&Rollout {
-                states: &self.states[l],
-                inputs: &self.inputs[l],
-                aux: &self.aux[l],
-            })
-        })
-    }
-}
-
-/// Writes the lanes of `x` into step `k` of each lane's own state sequence, by `LANES` × `LANES`
-/// register transposes (element by element it cost 0.3 ms of a 5.9 ms iteration at M = 8192).
-#[inline(always)]
-fn unpack_state(x: &State<Lanes>, k: usize, states: &mut [Vec<State<f32>>]) {
-    const FULL: usize = STATE_DIM / LANES * LANES;
-    for first in (0..FULL).step_by(LANES) {
-        let columns = Lanes::transpose(std::array::from_fn(|i| x[first + i]));
-        for (lane_states, column) in states.iter_mut().zip(columns) {
-            lane_states[k][first..first + LANES].copy_from_slice(&column);
-        }
-    }
-    for i in FULL..STATE_DIM {
-        for (lane_states, value) in states.iter_mut().zip(x[i].to_array()) {
-            lane_states[k][i] = value;
-        }
     }
 }
 

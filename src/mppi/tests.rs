@@ -1,7 +1,8 @@
 //! The optimiser on its own: it must lower a cost it is given and be reproducible.
 
 use super::*;
-use crate::objective::FeasibilityParams;
+use crate::model::{LANES, lane_point, lane_position};
+use crate::objective::{FeasibilityParams, LaneRollouts};
 use crate::track::Track;
 
 /// Toy objective: squared distance of the rollout's end from a point 1 m above and 0.3 m ahead.
@@ -14,9 +15,16 @@ impl Objective for ReachPoint {
     fn begin_step(&mut self, _: &StepContext<'_>) {}
     fn cost(&self, rollout: &Rollout<'_>) -> f64 {
         let end = rollout.position(rollout.states.len() - 1);
-        end.distance_squared(DVec3::new(0.3, 0.0, 3.0))
+        end.distance_squared(REACH_TARGET)
+    }
+    fn lane_costs(&self, rollouts: &LaneRollouts<'_>) -> [f64; LANES] {
+        let end = lane_position(&rollouts.states[rollouts.states.len() - 1]);
+        std::array::from_fn(|l| lane_point(&end, l).distance_squared(REACH_TARGET))
     }
 }
+
+/// Where [`ReachPoint`] wants the rollout to end.
+const REACH_TARGET: DVec3 = DVec3::new(0.3, 0.0, 3.0);
 
 fn controller(seed: u64) -> Mppi {
     let quad = QuadParams::default();
@@ -143,6 +151,9 @@ impl Objective for FeedForward {
     fn begin_step(&mut self, _: &StepContext<'_>) {}
     fn cost(&self, _: &Rollout<'_>) -> f64 {
         0.0
+    }
+    fn lane_costs(&self, _: &LaneRollouts<'_>) -> [f64; LANES] {
+        [0.0; LANES]
     }
     fn feedforward(&self, t0_s: f64, _t1_s: f64) -> Option<Input<f32>> {
         Some(std::array::from_fn(|i| (i + 1) as f32 + t0_s as f32))

@@ -223,8 +223,8 @@ impl Objective for Contouring {
             .into()
     }
 
-    fn lane_costs(&self, rollouts: &LaneRollouts<'_>) -> Option<[f64; LANES]> {
-        Some(self.lane_cost(rollouts).to_array().map(f64::from))
+    fn lane_costs(&self, rollouts: &LaneRollouts<'_>) -> [f64; LANES] {
+        self.lane_cost(rollouts).to_array().map(f64::from)
     }
 
     fn wgsl(&self) -> Option<&'static str> {
@@ -377,9 +377,7 @@ mod tests {
             inputs: &each[l].1,
             aux: &each[l].2,
         });
-        let costs = o
-            .lane_costs(&PackedRollouts::pack(&rollouts).view())
-            .unwrap();
+        let costs = o.lane_costs(&PackedRollouts::pack(&rollouts).view());
         for (l, rollout) in rollouts.iter().enumerate() {
             let alone = o.cost(rollout);
             assert!(

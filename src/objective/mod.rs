@@ -318,12 +318,10 @@ pub trait Objective: Send + Sync {
     /// The task cost of one rollout. Called concurrently for many rollouts.
     fn cost(&self, rollout: &Rollout<'_>) -> f64;
 
-    /// The task costs of `LANES` rollouts at once (the CPU backend's layout), for objectives
-    /// with a SIMD form; the backend then skips unpacking the lanes. `None`: it calls
-    /// [`Objective::cost`] lane by lane.
-    fn lane_costs(&self, _rollouts: &LaneRollouts<'_>) -> Option<[f64; LANES]> {
-        None
-    }
+    /// The task costs of `LANES` rollouts at once, in the CPU backend's layout: lane `l` of
+    /// the result is [`Objective::cost`] of lane `l`'s rollout, computed lane by lane (no lane
+    /// may depend on another, so the costs do not depend on the lane width).
+    fn lane_costs(&self, rollouts: &LaneRollouts<'_>) -> [f64; LANES];
 
     /// Called once per control step, after its last MPPI iteration, with the rollout of the new
     /// nominal input sequence (the gate objective keeps it for its temporal rule).

@@ -156,9 +156,9 @@ impl Objective for Tracking {
         f64::from(self.rollout_cost(rollout.states, rollout.inputs))
     }
 
-    fn lane_costs(&self, rollouts: &LaneRollouts<'_>) -> Option<[f64; LANES]> {
+    fn lane_costs(&self, rollouts: &LaneRollouts<'_>) -> [f64; LANES] {
         let cost = self.rollout_cost(rollouts.states, rollouts.inputs);
-        Some(cost.to_array().map(f64::from))
+        cost.to_array().map(f64::from)
     }
 
     fn wgsl(&self) -> Option<&'static str> {

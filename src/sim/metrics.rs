@@ -144,6 +144,10 @@ pub struct RunReport {
     pub tracking_rmse_std_m: Option<f64>,
     /// Each gate pass.
     pub passes: Vec<GatePass>,
+    /// The flight's fingerprint ([`fingerprint`]): equal for two runs that flew the same race
+    /// bit for bit (empty in a report written before it existed).
+    #[serde(default)]
+    pub fingerprint: String,
     /// The simulated time and the plant's state when the run ended (not in the JSON).
     #[serde(skip, default = "no_final_state")]
     pub final_state: (f64, State<f64>),
@@ -154,6 +158,24 @@ pub struct RunReport {
 /// A report read back from JSON carries no final state (it is not written).
 fn no_final_state() -> (f64, State<f64>) {
     (0.0, [0.0; crate::model::STATE_DIM])
+}
+
+/// A 64-bit FNV-1a digest, in hex, of a flight's gate passes and time series as the JSON report
+/// writes them (shortest round-trip decimals, so every bit of every value counts), less the
+/// steps' wall times (`solve_ms`), which no two runs share. Two runs flew the same race, bit for
+/// bit, when their fingerprints are equal: another machine, thread count or lane width must not
+/// change it (`tools/flight-fingerprint.sh`).
+#[must_use]
+pub fn fingerprint(passes: &[GatePass], series: &Series) -> String {
+    let flown = Series {
+        solve_ms: Vec::new(),
+        ..series.clone()
+    };
+    let json = serde_json::to_vec(&(passes, &flown)).expect("numbers and strings serialise");
+    let digest = json.iter().fold(0xcbf2_9ce4_8422_2325_u64, |h, &b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
+    });
+    format!("{digest:016x}")
 }
 
 impl RunReport {
@@ -222,6 +244,7 @@ impl RunReport {
             })
             .collect();
         let closest: Vec<f64> = passes.iter().map(|p| p.closest_m).collect();
+        let fingerprint = fingerprint(&passes, &series);
         let finished = referee.finished();
         let crash = referee.crash();
         let iterations = steps.iterations.iter().map(|&i| i as f64);
@@ -273,6 +296,7 @@ impl RunReport {
             tracking_rmse_m: None,
             tracking_rmse_std_m: None,
             passes,
+            fingerprint,
             final_state: (0.0, [0.0; STATE_DIM]),
             series,
         }

@@ -12,6 +12,9 @@
 use std::collections::VecDeque;
 
 use glam::DVec3;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Exp, StandardNormal};
 use serde::{Deserialize, Serialize};
 
 use crate::model::{
@@ -201,7 +204,8 @@ pub(super) struct Perturbed {
     commands: VecDeque<(f64, Input<f64>)>,
     /// The input acting now.
     acting: Input<f64>,
-    rng: SplitMix64,
+    /// The sensor noise's generator (the gusts are drawn from their own when the plant is made).
+    rng: ChaCha8Rng,
 }
 
 impl Perturbed {
@@ -217,17 +221,26 @@ impl Perturbed {
             return None;
         }
         let real = plant.quad(quad);
-        let mut rng = SplitMix64(plant.seed ^ 0x6a09_e667_f3bc_c908);
+        // One stream each for the gusts and the sensor noise: a plant with gusts and one without
+        // see the same noise. `ChaCha8`'s stream is fixed by its seed on every platform.
+        let mut gust_rng = ChaCha8Rng::seed_from_u64(plant.seed);
+        gust_rng.set_stream(GUST_STREAM);
+        let mut rng = ChaCha8Rng::seed_from_u64(plant.seed);
+        rng.set_stream(NOISE_STREAM);
         let mut gusts = Vec::new();
-        if plant.gust_g > 0.0 {
+        // Gusts arrive as a Poisson process (exponential times between them).
+        let arrivals = Exp::new(1.0 / plant.gust_interval_s)
+            .ok()
+            .filter(|_| plant.gust_g > 0.0 && plant.gust_interval_s > 0.0);
+        if let Some(between) = arrivals {
             let weight = quad.mass_kg * GRAVITY;
             let mut t = 0.0;
             loop {
-                t += -plant.gust_interval_s * (1.0 - rng.uniform()).ln();
+                t += between.sample(&mut gust_rng);
                 if t >= duration_s {
                     break;
                 }
-                let heading = std::f64::consts::TAU * rng.uniform();
+                let heading = std::f64::consts::TAU * gust_rng.random::<f64>();
                 let force = DVec3::new(heading.cos(), heading.sin(), 0.0) * plant.gust_g * weight;
                 gusts.push((t, t + plant.gust_duration_s, force));
             }
@@ -345,14 +358,15 @@ impl Perturbed {
         ] {
             if sigma > 0.0 {
                 for value in &mut m[start..start + 3] {
-                    *value += sigma * self.rng.normal();
+                    *value += sigma * self.rng.sample::<f64, _>(StandardNormal);
                 }
             }
         }
         if p.noise_attitude_rad > 0.0 {
             // q ⊗ (1, δ/2): a small rotation about the body axes, renormalised.
-            let d: [f64; 3] =
-                std::array::from_fn(|_| 0.5 * p.noise_attitude_rad * self.rng.normal());
+            let d: [f64; 3] = std::array::from_fn(|_| {
+                0.5 * p.noise_attitude_rad * self.rng.sample::<f64, _>(StandardNormal)
+            });
             let [w, x, y, z] = [m[Q], m[Q + 1], m[Q + 2], m[Q + 3]];
             let q = [
                 w - x * d[0] - y * d[1] - z * d[2],
@@ -384,31 +398,10 @@ fn rk4<const N: usize>(
     std::array::from_fn(|i| s[i] + h / 6.0 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]))
 }
 
-/// splitmix64 (Steele, Lea, Flood 2014): a small, seedable generator, enough for gust times and
-/// sensor noise (the sampler's noise has its own, `mppi::noise`).
-struct SplitMix64(u64);
-
-impl SplitMix64 {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in [0, 1).
-    fn uniform(&mut self) -> f64 {
-        (self.next() >> 11) as f64 / (1u64 << 53) as f64
-    }
-
-    /// Standard normal (Box–Muller).
-    fn normal(&mut self) -> f64 {
-        let u1 = 1.0 - self.uniform();
-        let u2 = self.uniform();
-        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-    }
-}
+/// The `ChaCha8` stream the gust times and headings are drawn from.
+const GUST_STREAM: u64 = 1;
+/// The `ChaCha8` stream the sensor noise is drawn from.
+const NOISE_STREAM: u64 = 2;
 
 #[cfg(test)]
 mod tests {

@@ -16,8 +16,6 @@ pub enum CrashReason {
         /// Index of the gate on the track.
         gate: usize,
     },
-    /// The state became non-finite.
-    Diverged,
 }
 
 impl std::fmt::Display for CrashReason {
@@ -25,7 +23,6 @@ impl std::fmt::Display for CrashReason {
         match self {
             Self::Ground => write!(f, "hit the ground"),
             Self::GateFrame { gate } => write!(f, "hit the frame of gate {gate}"),
-            Self::Diverged => write!(f, "state diverged"),
         }
     }
 }
@@ -122,7 +119,8 @@ impl Referee {
             return None;
         }
         if !b.is_finite() {
-            return Some(self.crashed(CrashReason::Diverged));
+            // Not a crash: the simulation ends such a run as `diverged` before it gets here.
+            return None;
         }
         if b.z < 0.0 {
             return Some(self.crashed(CrashReason::Ground));

@@ -401,8 +401,8 @@ impl Objective for GateProgress {
         self.evaluate(rollout).0
     }
 
-    fn lane_costs(&self, rollouts: &LaneRollouts<'_>) -> Option<[f64; LANES]> {
-        Some(self.evaluate_lanes(rollouts.states).0)
+    fn lane_costs(&self, rollouts: &LaneRollouts<'_>) -> [f64; LANES] {
+        self.evaluate_lanes(rollouts.states).0
     }
 
     fn end_step(&mut self, ctx: &StepContext<'_>, nominal: &Rollout<'_>) {

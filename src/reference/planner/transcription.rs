@@ -173,8 +173,11 @@ fn interval_defect(
     std::array::from_fn(|i| next[i] - z[x1 + i])
 }
 
+/// The sum of every interval's absolute defects: computed in parallel, added in interval order
+/// (rayon's `sum` adds in the order its split took, which follows the thread count, and this
+/// sum steers the line search).
 pub(super) fn l1_defect(problem: &PlanProblem, layout: &Layout, z: &[f64]) -> f64 {
-    (0..layout.n)
+    let per_interval: Vec<f64> = (0..layout.n)
         .into_par_iter()
         .map(|k| {
             interval_defect(problem, layout, z, k)
@@ -182,7 +185,8 @@ pub(super) fn l1_defect(problem: &PlanProblem, layout: &Layout, z: &[f64]) -> f6
                 .map(|d| d.abs())
                 .sum::<f64>()
         })
-        .sum()
+        .collect();
+    per_interval.iter().sum()
 }
 
 pub(super) fn max_defect(problem: &PlanProblem, layout: &Layout, z: &[f64]) -> f64 {

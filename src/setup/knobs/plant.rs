@@ -9,9 +9,10 @@ use super::file::{KnobError, KnobFile};
 use crate::setup::rules::{non_negative_f64, positive_f64};
 use crate::sim::{Plant, SimConfig};
 
-/// The plant's knobs, each `None` where the model's value holds (no perturbation).
+/// The plant's knobs, each `None` where the model's value holds (no perturbation). A plant file
+/// holds them as `Plant(mass_scale: 1.15, …)` or unnamed, `(mass_scale: 1.15, …)`.
 #[derive(Args, Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(rename = "Plant", deny_unknown_fields)]
 pub struct PlantKnobs {
     /// Plant: mass over the model's (the controllers are not told) [default: 1].
     #[arg(long, value_parser = positive_f64, allow_negative_numbers = true)]
