@@ -12,6 +12,7 @@ mod real;
 pub use dual::{Dual, Value, hessian_of_weighted, jacobian};
 pub use lanes::{LanePoint, dot, lane_bits, lane_point, lane_position, splat_point};
 pub(crate) use real::simd;
+pub(crate) use real::{EIGHT, Eight};
 pub use real::{LANES, LaneMask, Lanes, Real};
 
 use glam::DVec3;

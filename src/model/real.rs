@@ -14,7 +14,7 @@ use std::ops::{Add, Div, Mul, Neg, Sub};
 /// `lanes-16` force a width whatever the CPU (16 lanes on AVX2 run as two halves), so one
 /// machine can check that both widths fly the same races (`tools/flight-fingerprint.sh
 /// --check`): every lane's arithmetic is IEEE `+ − × ÷ √` without fused or approximate
-/// instructions, and the reductions over samples do not depend on the width (`mppi::cpu`).
+/// instructions, and the reductions over samples are eight wide in every build (`mppi::cpu`).
 #[cfg(all(feature = "lanes-8", feature = "lanes-16"))]
 compile_error!("the features `lanes-8` and `lanes-16` exclude each other");
 #[cfg(any(
@@ -96,6 +96,13 @@ impl Real for f32 {
 /// Number of MPPI samples advanced together by the CPU backend (one SIMD register of `f32`).
 pub const LANES: usize = F32::LANES as usize;
 
+/// Eight `f32` lanes (an AVX2 register): the width in which the CPU backend's weighted update
+/// sums in every build, so that its rounding does not follow `LANES` (`mppi::cpu`).
+pub(crate) type Eight = wide::f32x8;
+
+/// The lanes of an [`Eight`].
+pub(crate) const EIGHT: usize = 8;
+
 /// `LANES` independent `f32` values operated on element-wise, one SIMD register ([`simd`]`::F32`:
 /// explicit SIMD instructions, not left to the auto-vectoriser, which scalarised parts of the
 /// RK4 step and cost 1.6x; measured in BENCHMARKS.md). Products and sums are not fused: the
@@ -131,6 +138,16 @@ impl Lanes {
     #[must_use]
     pub fn to_array(self) -> [f32; LANES] {
         self.0.to_array()
+    }
+
+    /// The lanes in groups of [`EIGHT`], in lane order (one group of 8 lanes, two of 16).
+    #[inline(always)]
+    #[must_use]
+    pub(crate) fn eights(self) -> [Eight; LANES / EIGHT] {
+        let a = self.0.to_array();
+        std::array::from_fn(|g| {
+            Eight::from(std::array::from_fn::<f32, EIGHT, _>(|l| a[g * EIGHT + l]))
+        })
     }
 
     /// Lane `l`.

@@ -8,7 +8,8 @@ use rayon::prelude::*;
 use super::{AUX_NOISE_KEY, Backend, Job, MIX, Samples, Stats, WEIGHT_CUTOFF};
 use crate::gpu::GpuError;
 use crate::model::{
-    Constants, INPUT_DIM, Input, LANES, Lanes, QuadParams, Real, STATE_DIM, State, rk4_step,
+    Constants, EIGHT, Eight, INPUT_DIM, Input, LANES, Lanes, QuadParams, Real, STATE_DIM, State,
+    rk4_step,
 };
 use crate::mppi::normals;
 use crate::objective::{AuxInput, LaneRollouts};
@@ -16,16 +17,15 @@ use crate::objective::{AuxInput, LaneRollouts};
 /// Samples per partial sum of the weighted update (fixed, for a thread-independent result).
 const REDUCE_CHUNK: usize = 256;
 
-/// The weighted update's `f32` partial sums: sample `s` of a chunk adds into slot `s mod
-/// SUM_SLOTS`, as if the samples came 16 lanes wide whatever `LANES` is, so an 8-lane build
-/// (two blocks a slot row) rounds exactly as a 16-lane one.
-const SUM_SLOTS: usize = 16;
-/// Blocks of `LANES` samples in one row of the slots.
-const SLOT_BLOCKS: usize = SUM_SLOTS / LANES;
-const _: () = assert!(SUM_SLOTS.is_multiple_of(LANES) && REDUCE_CHUNK.is_multiple_of(SUM_SLOTS));
+/// The weighted update's `f32` partial sums are [`Eight`] lanes wide whatever `LANES` is:
+/// sample `s` of a chunk adds into slot `s mod 8`, in sample order (a 16-lane block adds its
+/// two halves in turn), and Σw, Σw² add the weights eight at a time. These are the sums an
+/// AVX2 build formed before they were fixed (2026-12-25), so its flights did not change, and
+/// every width now flies them.
+const _: () = assert!(LANES.is_multiple_of(EIGHT) && REDUCE_CHUNK.is_multiple_of(LANES));
 
 /// One step's weighted inputs (the rotor inputs and the auxiliary input) in the slots of a chunk.
-type SlotSums = [[Lanes; INPUT_DIM + 1]; SLOT_BLOCKS];
+type SlotSums = [Eight; INPUT_DIM + 1];
 
 /// MPPI sampling, rollouts and update on the CPU.
 pub struct CpuBackend {
@@ -163,12 +163,11 @@ impl CpuBackend {
             }
         };
         // Partial sums over fixed chunks, added in order, so the result does not depend on how
-        // rayon splits the work. Within a chunk each of the SUM_SLOTS slots sums its samples in
-        // `f32` (at most REDUCE_CHUNK / SUM_SLOTS terms of weights in [0, 1]); the slots and the
-        // chunks are then added in order in `f64`, and Σw, Σw² sample by sample in `f64`. A
-        // block whose weights are all zero is skipped: adding its zero products would change no
-        // sum. Each weighted step holds the rotor inputs and the auxiliary input (zero without
-        // one, and then its buffer is not read).
+        // rayon splits the work. Within a chunk each of the eight slots sums its samples in `f32`
+        // (at most REDUCE_CHUNK / 8 terms of weights in [0, 1]); the slots and the chunks are
+        // then added in order in `f64`. A block whose weights are all zero is skipped: adding
+        // its zero products would change no sum. Each weighted step holds the rotor inputs and
+        // the auxiliary input (zero without one, and then its buffer is not read).
         let has_aux = job.aux.is_some();
         let blocks_per_chunk = REDUCE_CHUNK / LANES;
         let partials: Vec<(f64, f64, Vec<SlotSums>)> = self
@@ -179,8 +178,7 @@ impl CpuBackend {
             .enumerate()
             .map(|(chunk, ((chunk_costs, chunk_inputs), chunk_aux))| {
                 let (mut s, mut s2) = (0.0f64, 0.0f64);
-                let mut acc: Vec<SlotSums> =
-                    vec![[[Lanes::splat(0.0); INPUT_DIM + 1]; SLOT_BLOCKS]; k_len];
+                let mut acc: Vec<SlotSums> = vec![[Eight::splat(0.0); INPUT_DIM + 1]; k_len];
                 for (b, ((block_costs, seq), aux_seq)) in chunk_costs
                     .chunks(LANES)
                     .zip(chunk_inputs.chunks(k_len))
@@ -193,20 +191,23 @@ impl CpuBackend {
                     if w.iter().all(|&w| w <= 0.0) {
                         continue; // most blocks: every sample beyond the cutoff
                     }
-                    for &w in &w {
-                        s += w;
-                        s2 += w * w;
+                    for eight in w.chunks(EIGHT) {
+                        s += eight.iter().sum::<f64>();
+                        s2 += eight.iter().map(|w| w * w).sum::<f64>();
                     }
-                    let w = Lanes::from_array(w.map(|w| w as f32));
-                    let slot = b % SLOT_BLOCKS;
+                    let w = Lanes::from_array(w.map(|w| w as f32)).eights();
                     for (a, u) in acc.iter_mut().zip(seq) {
                         for i in 0..INPUT_DIM {
-                            a[slot][i] = a[slot][i] + w * u[i];
+                            for (&w, u) in w.iter().zip(u[i].eights()) {
+                                a[i] += w * u;
+                            }
                         }
                     }
                     if has_aux {
-                        for (a, &e) in acc.iter_mut().zip(aux_seq) {
-                            a[slot][INPUT_DIM] = a[slot][INPUT_DIM] + w * e;
+                        for (a, e) in acc.iter_mut().zip(aux_seq) {
+                            for (&w, e) in w.iter().zip(e.eights()) {
+                                a[INPUT_DIM] += w * e;
+                            }
                         }
                     }
                 }
@@ -220,11 +221,10 @@ impl CpuBackend {
             sum_sq += s2;
             for (a, slots) in weighted.iter_mut().zip(acc) {
                 for i in 0..=INPUT_DIM {
-                    // Slot order: block row by block row, lane by lane.
-                    a[i] += slots
+                    a[i] += slots[i]
+                        .to_array()
                         .iter()
-                        .flat_map(|b| b[i].to_array())
-                        .map(f64::from)
+                        .map(|&v| f64::from(v))
                         .sum::<f64>();
                 }
             }
