@@ -843,7 +843,9 @@ fn an_interrupted_sweep_writes_the_runs_it_flew_and_exits_130() {
         ])
         .arg("--out")
         .arg(&out)
-        .args(["--", "--laps", "1", "--backend", "cpu", "--samples", "1024"])
+        // One lap at the default M: about 2.5 s a run here, so Ctrl-C at 4 s stops the sweep
+        // early even on a fast machine.
+        .args(["--", "--laps", "1", "--backend", "cpu"])
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
         .spawn()
