@@ -100,6 +100,27 @@ fn a_bad_settings_file_is_refused_with_its_line_and_key() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+#[test]
+fn a_plant_file_is_read_as_a_user_writes_it_and_a_bad_key_names_the_keys() {
+    let dir = temp_dir("plant");
+    let named = write(&dir, "heavy.ron", "Plant(\n    mass_scale: 1.15,\n)\n");
+    let unnamed = write(&dir, "heavy2.ron", "(\n    mass_scale: 1.15,\n)\n");
+    let by_named = json(&[&LAP[..], &["--plant", &named]].concat());
+    let by_unnamed = json(&[&LAP[..], &["--plant", &unnamed]].concat());
+    let by_flag = json(&[&LAP[..], &["--mass-scale", "1.15"]].concat());
+    assert_eq!(by_named["plant"]["mass_scale"], 1.15);
+    assert_eq!(by_named["fingerprint"], by_flag["fingerprint"]);
+    assert_eq!(by_unnamed["fingerprint"], by_flag["fingerprint"]);
+    let bad = write(&dir, "bad.ron", "Plant(\n    mass_scale: 1.1,\n    motor_lag: 30,\n)\n");
+    let out = mppi(&["fly", "--plant", &bad]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    for needle in ["bad.ron:3: motor_lag", "motor_lag_ms", "mass_scale", "latency_ms"] {
+        assert!(stderr.contains(needle), "{needle:?} not in {stderr}");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
 /// A sweep's rows without the step time (a wall time, which no two runs share).
 fn rows(stdout: &[u8]) -> Vec<serde_json::Value> {
     let table: serde_json::Value = serde_json::from_slice(stdout).unwrap();
