@@ -111,11 +111,20 @@ fn a_plant_file_is_read_as_a_user_writes_it_and_a_bad_key_names_the_keys() {
     assert_eq!(by_named["plant"]["mass_scale"], 1.15);
     assert_eq!(by_named["fingerprint"], by_flag["fingerprint"]);
     assert_eq!(by_unnamed["fingerprint"], by_flag["fingerprint"]);
-    let bad = write(&dir, "bad.ron", "Plant(\n    mass_scale: 1.1,\n    motor_lag: 30,\n)\n");
+    let bad = write(
+        &dir,
+        "bad.ron",
+        "Plant(\n    mass_scale: 1.1,\n    motor_lag: 30,\n)\n",
+    );
     let out = mppi(&["fly", "--plant", &bad]);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{stderr}");
-    for needle in ["bad.ron:3: motor_lag", "motor_lag_ms", "mass_scale", "latency_ms"] {
+    for needle in [
+        "bad.ron:3: motor_lag",
+        "motor_lag_ms",
+        "mass_scale",
+        "latency_ms",
+    ] {
         assert!(stderr.contains(needle), "{needle:?} not in {stderr}");
     }
     std::fs::remove_dir_all(&dir).ok();
