@@ -5,6 +5,8 @@
 //! Markdown table, a CSV file and a figure (finish rate and time ratio against the level, one line
 //! per controller). Crashes are scored apart from errors, as Sun et al. (T-RO 2022) score them.
 
+mod randomized;
+
 use std::fmt::Write as _;
 
 use plotters::prelude::*;
@@ -12,6 +14,8 @@ use serde::Serialize;
 
 use crate::sim::RunReport;
 use crate::stats::{Spread, mean};
+
+pub use randomized::PlantRanges;
 
 /// The controllers compared: (solver, objective), as `fly --solver`, `--objective` name them.
 pub const CONTROLLERS: [(&str, &str); 5] = [
@@ -33,6 +37,14 @@ pub struct Level {
     pub value: f64,
     /// The `fly` flags that set it.
     pub flags: Vec<String>,
+}
+
+impl Level {
+    /// Whether runs of `self` and of `other` share a row of the table: the same perturbation at
+    /// the same level (every randomized plant of a seed shares one).
+    fn same_row(&self, other: &Self) -> bool {
+        self.perturbation == other.perturbation && self.label == other.label
+    }
 }
 
 fn level(perturbation: &'static str, label: String, value: f64, flags: &[String]) -> Level {
@@ -254,7 +266,7 @@ pub fn summarise(runs: &[RobustnessRun]) -> Vec<RobustnessRow> {
         let controller = format!("{} {}", run.report.solver, run.report.objective);
         if !cells
             .iter()
-            .any(|(l, c)| *l == &run.level && *c == controller)
+            .any(|(l, c)| l.same_row(&run.level) && *c == controller)
         {
             cells.push((&run.level, controller));
         }
@@ -265,7 +277,7 @@ pub fn summarise(runs: &[RobustnessRun]) -> Vec<RobustnessRow> {
             let reports: Vec<&RunReport> = runs
                 .iter()
                 .filter(|r| {
-                    &r.level == level
+                    r.level.same_row(level)
                         && format!("{} {}", r.report.solver, r.report.objective) == controller
                 })
                 .map(|r| &r.report)
@@ -363,7 +375,7 @@ pub fn csv(rows: &[RobustnessRow]) -> String {
     csv
 }
 
-/// The figure: for each perturbation with levels (not `none` or `realistic`), the finish rate
+/// The figure: for each perturbation with levels (not `none`, `realistic` or `randomized`), the finish rate
 /// and the median time ratio against the level, one line per controller. Returns PNG bytes.
 ///
 /// # Errors
@@ -372,7 +384,9 @@ pub fn figure(rows: &[RobustnessRow]) -> Result<Vec<u8>, String> {
     crate::paper::register_font();
     let mut kinds: Vec<&str> = Vec::new();
     for r in rows {
-        if !["none", "realistic"].contains(&r.perturbation) && !kinds.contains(&r.perturbation) {
+        if !["none", "realistic", "randomized"].contains(&r.perturbation)
+            && !kinds.contains(&r.perturbation)
+        {
             kinds.push(r.perturbation);
         }
     }

@@ -870,3 +870,26 @@ fn an_interrupted_sweep_writes_the_runs_it_flew_and_exits_130() {
     assert!(out.join("sweep.csv").exists());
     std::fs::remove_dir_all(&out).ok();
 }
+
+#[test]
+fn a_bad_ranges_file_for_randomized_plants_is_refused_before_flying() {
+    let bad = temp_track(
+        "bad-ranges.ron",
+        "Ranges(\n    mass_scale: (1.3, 0.8),\n)\n",
+    );
+    let out = mppi(&[
+        "robustness",
+        "--randomize",
+        "2",
+        "--ranges",
+        bad.to_str().unwrap(),
+        "--out",
+        std::env::temp_dir()
+            .join("mppi-ranges-out")
+            .to_str()
+            .unwrap(),
+    ]);
+    assert_bad_input(&out, &["bad-ranges.ron:2: mass_scale"]);
+    let out = mppi(&["robustness", "--randomize", "0", "--out", "x"]);
+    assert_bad_input(&out, &["--randomize"]);
+}

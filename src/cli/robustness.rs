@@ -11,7 +11,7 @@ use super::args::{backend_flag, positive_usize};
 use super::batch::{batch_fly, batch_tracks, fly_all, for_track};
 use super::output::{print_result, write_output};
 use crate::mppi::BackendChoice;
-use crate::robustness::{self, RobustnessRun};
+use crate::robustness::{self, Level, PlantRanges, RobustnessRun};
 
 #[derive(Args, Debug)]
 pub(super) struct RobustnessArgs {
@@ -30,6 +30,16 @@ pub(super) struct RobustnessArgs {
     /// unperturbed plant is always flown).
     #[arg(long, value_delimiter = ',')]
     pub only: Vec<String>,
+    /// Instead of the grid, fly N plants per seed, each with every perturbation at once, drawn
+    /// from `--ranges` (one row per controller over them all; the unperturbed plant is flown too).
+    #[arg(long, value_name = "N", value_parser = positive_usize, conflicts_with = "only")]
+    pub randomize: Option<usize>,
+    /// The ranges `--randomize` draws from, a RON file: `Ranges(mass_scale: (0.8, 1.3), …)`
+    /// (every key optional; defaults: mass 0.8–1.3, thrust 0.8–1.1, one rotor 0.8–1.0, motor lag
+    /// 10–50 ms, drag 0–2, wind 0–0.2 g, gusts 0–0.3 g, torque 0–0.02 N·m, latency 0–40 ms,
+    /// command delay 0–20 ms, noise ×0–2).
+    #[arg(long, value_name = "FILE.ron", requires = "randomize")]
+    pub ranges: Option<PathBuf>,
     /// Runs flown at once, each on its share of the cores [default: the cores].
     #[arg(long, value_parser = positive_usize, allow_negative_numbers = true)]
     pub jobs: Option<usize>,
@@ -53,31 +63,18 @@ pub(super) struct RobustnessArgs {
 /// Flies the grid and writes its report.
 pub(super) fn robustness(args: &RobustnessArgs) -> Result<(), CliError> {
     let tracks = batch_tracks(&args.tracks, &args.seeds)?;
-    let grid: Vec<_> = robustness::default_grid()
-        .into_iter()
-        .filter(|l| {
-            args.only.is_empty()
-                || l.perturbation == "none"
-                || args.only.iter().any(|o| o == l.perturbation)
-        })
-        .collect();
-    if let Some(unknown) = args
-        .only
-        .iter()
-        .find(|o| !grid.iter().any(|l| l.perturbation == o.as_str()))
-    {
-        return Err(CliError::BadInput(format!(
-            "--only: no perturbation '{unknown}'"
-        )));
-    }
+    let cells = match args.randomize {
+        Some(n) => randomized_cells(args, n)?,
+        None => grid_cells(args)?,
+    };
     let backend = backend_flag(args.backend);
     let mut settled = None;
-    let mut cells = Vec::new();
+    let mut levels = Vec::new();
     let mut commands = Vec::new();
-    for level in &grid {
+    for (level, seeds) in &cells {
         for (solver, objective) in robustness::CONTROLLERS {
             for (entry, track) in args.tracks.iter().zip(&tracks) {
-                for seed in &args.seeds {
+                for seed in seeds {
                     let seed = seed.to_string();
                     let laps = args.laps.to_string();
                     let mut argv: Vec<String> = [
@@ -106,11 +103,12 @@ pub(super) fn robustness(args: &RobustnessArgs) -> Result<(), CliError> {
                     };
                     argv.extend(for_track(&shared, &track.name));
                     commands.push(batch_fly("robustness", argv, &mut settled)?);
-                    cells.push(level.clone());
+                    levels.push(level.clone());
                 }
             }
         }
     }
+
     std::fs::create_dir_all(&args.out)
         .map_err(|e| CliError::BadInput(format!("--out {}: {e}", args.out.display())))?;
     let cores = std::thread::available_parallelism().map_or(1, usize::from);
@@ -119,7 +117,7 @@ pub(super) fn robustness(args: &RobustnessArgs) -> Result<(), CliError> {
         .runs
         .into_iter()
         .map(|run| RobustnessRun {
-            level: cells[run.index].clone(),
+            level: levels[run.index].clone(),
             command: run.command,
             report: run.report,
         })
@@ -140,4 +138,49 @@ pub(super) fn robustness(args: &RobustnessArgs) -> Result<(), CliError> {
     let png = robustness::figure(&rows).map_err(|e| CliError::failed(anyhow::anyhow!(e)))?;
     write_output(&args.out, "robustness.png", &png)?;
     flown.ended
+}
+
+/// The grid's cells (those `--only` keeps, and the unperturbed plant), each flown at every seed.
+fn grid_cells(args: &RobustnessArgs) -> Result<Vec<(Level, Vec<u64>)>, CliError> {
+    let grid: Vec<Level> = robustness::default_grid()
+        .into_iter()
+        .filter(|l| {
+            args.only.is_empty()
+                || l.perturbation == "none"
+                || args.only.iter().any(|o| o == l.perturbation)
+        })
+        .collect();
+    if let Some(unknown) = args
+        .only
+        .iter()
+        .find(|o| !grid.iter().any(|l| l.perturbation == o.as_str()))
+    {
+        return Err(CliError::BadInput(format!(
+            "--only: no perturbation '{unknown}'"
+        )));
+    }
+    Ok(grid
+        .into_iter()
+        .map(|level| (level, args.seeds.clone()))
+        .collect())
+}
+
+/// The unperturbed plant at every seed, then `n` randomized plants of each seed at that seed.
+fn randomized_cells(args: &RobustnessArgs, n: usize) -> Result<Vec<(Level, Vec<u64>)>, CliError> {
+    let ranges = match &args.ranges {
+        Some(path) => PlantRanges::load(path).map_err(CliError::BadInput)?,
+        None => PlantRanges::default(),
+    };
+    let none = robustness::default_grid()
+        .into_iter()
+        .filter(|l| l.perturbation == "none")
+        .map(|level| (level, args.seeds.clone()));
+    let label = format!("{n} per seed");
+    let drawn = args.seeds.iter().flat_map(|&seed| {
+        ranges
+            .draw(n, seed, &label)
+            .into_iter()
+            .map(move |level| (level, vec![seed]))
+    });
+    Ok(none.chain(drawn).collect())
 }
