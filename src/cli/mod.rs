@@ -69,7 +69,8 @@ enum Command {
     Gui(Box<gui::GuiArgs>),
     /// Fly every controller on a drone that differs from its model: each plant perturbation
     /// (mass, thrust, a weak rotor, motor lag, drag, gusts, torque, latency, command delay,
-    /// noise) alone at each level, and a realistic plant; write `robustness.md`, `.csv`, `.png`.
+    /// noise) alone at each level, and a realistic plant, or (`--randomize N`) N random plants a
+    /// seed with all of them at once; write `robustness.md`, `.csv`, `.png`.
     Robustness(robustness::RobustnessArgs),
     /// Plan a time-optimal reference trajectory through a track's gates (the tracking and
     /// contouring objectives follow it), or solve CPC's Split-S problem to check the planner.

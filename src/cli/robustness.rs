@@ -1,6 +1,7 @@
 //! `robustness`: every controller on a drone that differs from its model — each perturbation of
-//! the grid alone at each level, then the realistic plant — written as `robustness.md` / `.csv`,
-//! `robustness.png` and every run (`results.json`).
+//! the grid alone at each level, then the realistic plant, or (`--randomize N`) N plants a seed
+//! with every perturbation at once — written as `robustness.md` / `.csv`, `robustness.png` and
+//! every run (`results.json`).
 
 use std::path::PathBuf;
 
@@ -60,7 +61,7 @@ pub(super) struct RobustnessArgs {
     pub fly: Vec<String>,
 }
 
-/// Flies the grid and writes its report.
+/// Flies the grid (or the randomized plants) and writes its report.
 pub(super) fn robustness(args: &RobustnessArgs) -> Result<(), CliError> {
     let tracks = batch_tracks(&args.tracks, &args.seeds)?;
     let cells = match args.randomize {
